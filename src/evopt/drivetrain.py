@@ -1,0 +1,362 @@
+"""Backward-simulation drivetrain model (thesis 2.1, 3.2; SPEC section 1).
+
+From the reference speed trace, grade and wind, each step k -> k+1 computes the force at the
+wheel-road contact from the step's mean speed, carries it back through gearbox, motor and
+battery, and limits it by the motor's constant-torque / constant-power envelope. Where the trace
+asks for more than the envelope gives, the vehicle applies the envelope's limit, reaches a lower
+speed, and continues from the speed actually reached (trace miss, thesis Figs. 3.8-3.9).
+
+Implementation: one vectorised pass assuming the vehicle follows the trace; only the stretches
+where it cannot (rare on standard cycles) are stepped in Python, from the first infeasible step
+until the vehicle is back on the trace; then one vectorised pass over the actual speeds gives
+every output. Results are therefore identical to a plain per-step loop (``evopt._reference``),
+which the tests check.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Iterable, Sequence
+
+import numpy as np
+import pandas as pd
+
+from .cycles import as_trip, load_cycle
+from .errors import InputError
+from .units import G_MPS2, J_PER_KWH, M_PER_KM
+from .vehicle import Vehicle, load_vehicle
+
+#: operating-region codes in the per-step table
+REGIONS = ("idle", "constant_torque", "constant_power", "regen", "friction")
+
+# relative slack on the envelope, so that a trace touching it exactly counts as followed
+_SLACK = 1e-9
+_BISECTION_STEPS = 60  # halves a bracket of <= 40 m/s^2 to below 1e-16 m/s^2
+
+
+# Pure force and envelope functions ---------------------------------------------------------
+def rolling_coefficient(f_rc: float, v_mps: np.ndarray | float) -> np.ndarray | float:
+    """f_r = f_rc (1 + 3.6 v / 100) (thesis 2.3, v in m/s) [-]."""
+    return f_rc * (1.0 + 0.036 * v_mps)
+
+
+def wheel_force_terms(veh: Vehicle, v_bar: np.ndarray, accel: np.ndarray, cos_t: np.ndarray,
+                      sin_t: np.ndarray, wind: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Inertial, rolling, aerodynamic and grade forces at the wheels [N] (thesis 2.2-2.5, 2.7).
+
+    Rolling resistance acts only while the vehicle moves (v_bar > 0); the air-speed term keeps
+    the sign of (v + v_wind), so a tail wind faster than the vehicle pushes it.
+    """
+    moving = v_bar > 0.0
+    inertia = veh.sigma * veh.mass_kg * accel
+    rolling = np.where(moving, veh.weight_n * rolling_coefficient(veh.f_rc, v_bar) * cos_t, 0.0)
+    air = v_bar + wind
+    aero = np.where(moving, 0.5 * veh.f_aero * air * np.abs(air), 0.0)
+    grade = np.where(moving, veh.weight_n * sin_t, 0.0)
+    return inertia, rolling, aero, grade
+
+
+def motor_torque_limit(veh: Vehicle, motor_speed_radps: np.ndarray | float) -> np.ndarray | float:
+    """Envelope: T_max below base speed, P_max / w above (thesis Fig. 3.1) [N m]."""
+    w = np.maximum(motor_speed_radps, 1e-12)
+    return np.minimum(veh.motor_max_torque_nm, veh.motor_max_power_w / w)
+
+
+def tractive_force_limit(veh: Vehicle, v_bar: np.ndarray | float) -> np.ndarray | float:
+    """Largest wheel force the motor can give at mean step speed v_bar [N] (envelope x gear / r)."""
+    w_m = v_bar / veh.wheel_radius_m * veh.gear_ratio
+    return motor_torque_limit(veh, w_m) * veh.gear_ratio * veh.eta_mech / veh.wheel_radius_m
+
+
+# Trace-miss stepping -----------------------------------------------------------------------
+class _StepModel:
+    """Scalar force model of one step, for the few steps where the trace is missed."""
+
+    def __init__(self, veh: Vehicle):
+        self.veh = veh
+        self.sm = veh.sigma * veh.mass_kg
+        self.mg = veh.weight_n
+        self.half_faero = 0.5 * veh.f_aero
+        self.v_max = veh.top_speed_mps
+        self.f_ct = veh.motor_max_torque_nm * veh.gear_ratio * veh.eta_mech / veh.wheel_radius_m
+        self.p_eff = veh.motor_max_power_w * veh.eta_mech
+        self.v_base = veh.motor_base_speed_radps * veh.wheel_radius_m / veh.gear_ratio
+
+    def excess(self, v0: float, a: float, dt: float, cos_t: float, sin_t: float, wind: float) -> float:
+        """Required wheel force minus the envelope's limit [N] (> 0: infeasible); inf above top speed."""
+        v1 = v0 + a * dt
+        if v1 > self.v_max * (1.0 + _SLACK):
+            return np.inf
+        v1 = max(v1, 0.0)
+        vb = 0.5 * (v0 + v1)
+        if vb <= 0.0:
+            return -np.inf
+        air = vb + wind
+        force = (self.sm * (v1 - v0) / dt + self.mg * self.veh.f_rc * (1.0 + 0.036 * vb) * cos_t
+                 + self.half_faero * air * abs(air) + self.mg * sin_t)
+        if force <= 0.0:
+            return force - 1.0  # braking or coasting: always within the envelope
+        limit = self.f_ct if vb <= self.v_base else self.p_eff / vb
+        return force - limit * (1.0 + _SLACK)
+
+    def limited_speed(self, v0: float, v_target: float, dt: float, cos_t: float, sin_t: float,
+                      wind: float) -> float:
+        """Speed reached after one step at the envelope's limit (bisection on the acceleration).
+
+        The bracket's lower end is always feasible and is what is returned, so the step never
+        leaves the envelope, even by rounding.
+        """
+        a_hi = (v_target - v0) / dt
+        a_lo = -v0 / dt  # come to rest: needs no traction unless on a steep climb
+        if self.excess(v0, a_lo, dt, cos_t, sin_t, wind) > 0.0:
+            return 0.0  # cannot hold speed at all (climb beyond the motor): stall
+        for _ in range(_BISECTION_STEPS):
+            mid = 0.5 * (a_lo + a_hi)
+            if self.excess(v0, mid, dt, cos_t, sin_t, wind) > 0.0:
+                a_hi = mid
+            else:
+                a_lo = mid
+        return max(v0 + a_lo * dt, 0.0)
+
+
+def _actual_speed(veh: Vehicle, t: np.ndarray, v_ref: np.ndarray, cos_t: np.ndarray,
+                  sin_t: np.ndarray, wind: np.ndarray) -> np.ndarray:
+    """Actual speed at every sample: the trace where the envelope allows it, else the limit."""
+    dt = np.diff(t)
+    v0, v1 = v_ref[:-1], v_ref[1:]
+    v_bar = 0.5 * (v0 + v1)
+    forces = wheel_force_terms(veh, v_bar, (v1 - v0) / dt, cos_t, sin_t, wind)
+    force = forces[0] + forces[1] + forces[2] + forces[3]
+    infeasible = ((force > 0.0) & (force > tractive_force_limit(veh, v_bar) * (1.0 + _SLACK))) | (
+        v1 > veh.top_speed_mps * (1.0 + _SLACK))
+    if not infeasible.any():
+        return v_ref.copy()
+    v = v_ref.copy()
+    model = _StepModel(veh)
+    n_steps = len(dt)
+    k = int(np.argmax(infeasible))
+    while k < n_steps:
+        # here v[k] may be below the trace; step until a step ends on the trace again
+        while k < n_steps:
+            ct, st, wd, step = float(cos_t[k]), float(sin_t[k]), float(wind[k]), float(dt[k])
+            v_now, target = float(v[k]), float(v_ref[k + 1])
+            if model.excess(v_now, (target - v_now) / step, step, ct, st, wd) <= 0.0:
+                v[k + 1] = target
+                k += 1
+                break
+            v[k + 1] = model.limited_speed(v_now, target, step, ct, st, wd)
+            k += 1
+        # back on the trace: the vectorised pass is valid again from step k on
+        later = np.flatnonzero(infeasible[k:])
+        if later.size == 0:
+            break
+        k += int(later[0])
+    return v
+
+
+# Results -----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SimulationResult:
+    """Outcome of :func:`simulate`.
+
+    Totals are attributes; :attr:`steps` is the per-sample DataFrame (row i holds the actual
+    speed at sample i and the step (i-1 -> i) quantities; row 0 has no step and zero power).
+    """
+
+    vehicle: Vehicle
+    arrays: dict[str, np.ndarray] = field(repr=False)
+    energy_j: float
+    distance_m: float
+    duration_s: float
+    trace_miss_count: int
+    max_shortfall_mps: float
+    regen_j: float
+    friction_brake_j: float
+    traction_j: float
+
+    @property
+    def energy_kwh(self) -> float:
+        """Battery energy used over the trip, auxiliary load included [kWh]."""
+        return self.energy_j / J_PER_KWH
+
+    @property
+    def distance_km(self) -> float:
+        """Distance actually driven [km]."""
+        return self.distance_m / M_PER_KM
+
+    @property
+    def kwh_per_km(self) -> float:
+        """Battery energy per distance [kWh/km] (NaN for a trip that does not move)."""
+        return self.energy_kwh / self.distance_km if self.distance_m > 0 else float("nan")
+
+    @property
+    def steps(self) -> pd.DataFrame:
+        """Per-sample table (SI units, see module docs for the columns)."""
+        frame = pd.DataFrame({k: v for k, v in self.arrays.items() if k != "region_code"})
+        frame["region"] = pd.Categorical.from_codes(self.arrays["region_code"], REGIONS)
+        return frame
+
+    def totals(self) -> dict[str, float | int | str]:
+        """Trip totals with units in the names (for tables and ``--json``)."""
+        return {
+            "vehicle": self.vehicle.name,
+            "energy_kwh": self.energy_kwh,
+            "distance_km": self.distance_km,
+            "kwh_per_km": self.kwh_per_km,
+            "duration_s": self.duration_s,
+            "traction_kwh": self.traction_j / J_PER_KWH,
+            "regen_kwh": self.regen_j / J_PER_KWH,
+            "friction_brake_kwh": self.friction_brake_j / J_PER_KWH,
+            "trace_miss_count": self.trace_miss_count,
+            "max_shortfall_kph": self.max_shortfall_mps * 3.6,
+        }
+
+    def __repr__(self) -> str:
+        return (f"SimulationResult({self.vehicle.name}: {self.energy_kwh:.3f} kWh over "
+                f"{self.distance_km:.2f} km = {self.kwh_per_km:.4f} kWh/km, "
+                f"{self.trace_miss_count} trace-miss steps)")
+
+
+# The model ---------------------------------------------------------------------------------
+def simulate_arrays(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, grade: np.ndarray,
+                    wind_mps: np.ndarray) -> SimulationResult:
+    """:func:`simulate` on already checked float arrays (no validation; for batch use)."""
+    t = time_s
+    dt = np.diff(t)
+    theta = np.arctan(0.5 * (grade[:-1] + grade[1:]))
+    cos_t, sin_t = np.cos(theta), np.sin(theta)
+    wind = 0.5 * (wind_mps[:-1] + wind_mps[1:])
+    v = _actual_speed(veh, t, speed_mps, cos_t, sin_t, wind)
+
+    v0, v1 = v[:-1], v[1:]
+    v_bar = 0.5 * (v0 + v1)
+    accel = (v1 - v0) / dt
+    f_inertia, f_roll, f_aero, f_grade = wheel_force_terms(veh, v_bar, accel, cos_t, sin_t, wind)
+    force = f_inertia + f_roll + f_aero + f_grade
+    p_wheel = force * v_bar
+    w_wheel = v_bar / veh.wheel_radius_m
+    w_motor = w_wheel * veh.gear_ratio
+    traction = force > 0.0
+    braking = force < 0.0
+
+    # braking: shared by axle loads (weight moves forward as the vehicle slows); only the
+    # driven axle(s) regenerate, within the motor envelope and above the low-speed cut-off
+    front_share = np.clip(veh.front_static_share - accel * veh.cg_height_m / (G_MPS2 * veh.wheelbase_m), 0.0, 1.0)
+    if veh.traction == "FWD":
+        driven_share = front_share
+    elif veh.traction == "RWD":
+        driven_share = 1.0 - front_share
+    else:
+        driven_share = np.ones_like(front_share)
+    p_brake = np.where(braking, -p_wheel, 0.0)
+    if veh.brake_blending == "axle_load":
+        p_driven = driven_share * p_brake
+    else:  # regen_first: the driven axles take the braking force up to their grip
+        grip_n = veh.tyre_road_mu * driven_share * veh.weight_n * cos_t
+        p_driven = np.minimum(p_brake, grip_n * v_bar)
+    t_limit = motor_torque_limit(veh, w_motor)
+    regen_cap = t_limit * w_motor / veh.eta_mech
+    p_regen = np.where(v_bar >= veh.regen_min_speed_mps, np.minimum(p_driven, regen_cap), 0.0)
+    p_friction = p_brake - p_regen
+
+    eta_total = veh.eta_motor * veh.eta_mech * veh.eta_batt
+    p_trac = np.where(traction, p_wheel, 0.0)
+    p_batt = p_trac / eta_total - p_regen * eta_total + veh.aux_power_w
+    motor_torque = np.where(traction, force * veh.wheel_radius_m / (veh.gear_ratio * veh.eta_mech),
+                            -np.divide(p_regen * veh.eta_mech, w_motor, out=np.zeros_like(w_motor),
+                                       where=w_motor > 0))
+    region = np.where(traction, np.where(w_motor <= veh.motor_base_speed_radps, 1, 2),
+                      np.where(p_regen > 0, 3, np.where(braking, 4, 0)))
+
+    ref_end = speed_mps[1:]
+    shortfall = ref_end - v1
+    missed = shortfall > 1e-9 * np.maximum(1.0, ref_end)
+
+    def pad(x: np.ndarray, fill: float = 0.0) -> np.ndarray:
+        return np.concatenate([[fill], x])
+
+    arrays = {
+        "time_s": t,
+        "dt_s": pad(dt),
+        "speed_ref_mps": speed_mps,
+        "speed_mps": v,
+        "distance_m": pad(np.cumsum(v_bar * dt)),
+        "accel_mps2": pad(accel),
+        "grade": grade,
+        "force_inertia_n": pad(f_inertia),
+        "force_rolling_n": pad(f_roll),
+        "force_aero_n": pad(f_aero),
+        "force_grade_n": pad(f_grade),
+        "wheel_force_n": pad(force),
+        "wheel_torque_nm": pad(force * veh.wheel_radius_m),
+        "wheel_power_w": pad(p_wheel),
+        "wheel_speed_radps": pad(w_wheel),
+        "motor_speed_radps": pad(w_motor),
+        "motor_torque_nm": pad(motor_torque),
+        "motor_torque_limit_nm": pad(t_limit),
+        "regen_power_w": pad(p_regen),
+        "friction_brake_power_w": pad(p_friction),
+        "battery_power_w": pad(p_batt),
+        "trace_miss": pad(missed.astype(bool), False).astype(bool),
+        "region_code": pad(region, 0).astype(np.int8),
+    }
+    return SimulationResult(
+        vehicle=veh,
+        arrays=arrays,
+        energy_j=float(np.dot(p_batt, dt)),
+        distance_m=float(arrays["distance_m"][-1]),
+        duration_s=float(t[-1] - t[0]),
+        trace_miss_count=int(missed.sum()),
+        max_shortfall_mps=float(max(0.0, shortfall.max())),
+        regen_j=float(np.dot(p_regen, dt)),
+        friction_brake_j=float(np.dot(p_friction, dt)),
+        traction_j=float(np.dot(p_trac, dt)),
+    )
+
+
+def _trip_arrays(trip: pd.DataFrame | str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    frame = load_cycle(trip) if isinstance(trip, str) else as_trip(trip)
+    return tuple(frame[c].to_numpy(dtype=float) for c in ("time_s", "speed_mps", "grade", "wind_mps"))  # type: ignore[return-value]
+
+
+def simulate(vehicle: Vehicle | str, trip: pd.DataFrame | str) -> SimulationResult:
+    """Simulate one trip with one vehicle.
+
+    Parameters
+    ----------
+    vehicle : a :class:`Vehicle` or the name/file of one (:func:`evopt.load_vehicle`).
+    trip : a trip DataFrame (:func:`evopt.cycles.as_trip` columns) or a cycle name/CSV path.
+
+    Returns
+    -------
+    SimulationResult : totals (``energy_kwh``, ``distance_km``, ``kwh_per_km``, trace-miss count
+    and max shortfall) and the per-step table ``.steps``.
+    """
+    return simulate_arrays(load_vehicle(vehicle), *_trip_arrays(trip))
+
+
+def simulate_many(pairs: Iterable[tuple[Vehicle | str, pd.DataFrame | str]]) -> list[SimulationResult]:
+    """Simulate many (vehicle, trip) pairs; each distinct trip is checked and converted once."""
+    cache: dict[int, tuple[np.ndarray, ...]] = {}
+    vehicles: dict[str, Vehicle] = {}
+    out = []
+    for vehicle, trip in pairs:
+        if isinstance(vehicle, str):
+            vehicle = vehicles.setdefault(vehicle, load_vehicle(vehicle))
+        key = id(trip)
+        if key not in cache:
+            cache[key] = (_trip_arrays(trip), trip)  # keep trip alive so its id stays unique
+        out.append(simulate_arrays(vehicle, *cache[key][0]))
+    return out
+
+
+def totals_table(results: Sequence[SimulationResult]) -> pd.DataFrame:
+    """Totals of many results as a DataFrame, one row each."""
+    return pd.DataFrame([r.totals() for r in results])
+
+
+__all__ = [
+    "SimulationResult", "simulate", "simulate_many", "simulate_arrays", "totals_table",
+    "wheel_force_terms", "motor_torque_limit", "tractive_force_limit", "rolling_coefficient",
+    "InputError",
+]

@@ -1,0 +1,285 @@
+"""The :class:`Vehicle` description, the bundled vehicle library and vehicle files.
+
+A vehicle is a flat, validated record of SI quantities. The five thesis cars ship as TOML files
+under ``evopt/data/vehicles/``, each value with its public source; parameters that no public
+source gives (efficiencies, sigma, f_rc, CG height) take the shared defaults of
+:data:`SHARED_DEFAULTS`, the same for every car, so that no car carries a fudge factor.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+from .errors import InputError
+from .units import G_MPS2, J_PER_KWH, M_PER_KM, key_to_si
+
+Traction = Literal["FWD", "RWD", "4WD"]
+TRACTIONS: tuple[str, ...] = ("FWD", "RWD", "4WD")
+BrakeBlending = Literal["axle_load", "regen_first"]
+BRAKE_BLENDINGS: tuple[str, ...] = ("axle_load", "regen_first")
+
+#: Values no public source gives for a particular car, shared by every bundled car.
+#: Each is a textbook figure, not a fit to Table 3.2 (see docs/drivetrain.md for the references).
+SHARED_DEFAULTS: dict[str, float] = {
+    # rotational-inertia factor of a single-reduction EV (Ehsani et al., "Modern Electric, Hybrid
+    # Electric and Fuel Cell Vehicles", 1.04 + 0.0025 i_g^2 for the ICE case is far too high for a
+    # single-speed motor drive; 1.05 is the usual single-reduction figure)
+    "sigma": 1.05,
+    # rolling-resistance constant of the f_r = f_rc (1 + v[km/h]/100) law (thesis 2.3), set so
+    # that the law gives 7.2 N/kN at 80 km/h, the speed of the ISO 28580 tyre test: the middle of
+    # EU tyre-label class B (6.6-7.7 N/kN, Regulation (EU) 2020/740), where OEM EV tyres sit
+    "f_rc": 0.004,
+    # air density at the WLTP test temperature (23 degC, 1 atm): 1.19 kg/m^3, rounded
+    "air_density_kgpm3": 1.2,
+    # cycle-average efficiencies: motor + inverter, single reduction gear, battery one-way
+    "eta_motor": 0.90,
+    "eta_mech": 0.97,
+    "eta_batt": 0.97,
+    # auxiliary load, as in the thesis (section 3.5.1)
+    "aux_power_w": 750.0,
+    # CG height of a passenger car (no car publishes it)
+    "cg_height_m": 0.55,
+    # regenerative braking fades out below walking pace; below this speed friction brakes only
+    "regen_min_speed_mps": 5.0 / 3.6,
+    # dry asphalt tyre-road friction, bounds what one axle can brake under "regen_first"
+    "tyre_road_mu": 0.9,
+    # WLTP test mass = kerb mass + 75 kg driver + 25 kg (UN GTR 15 "mass in running order" plus
+    # the 25 kg allowance); the 15 % payload share is left out because GVWs are not all published
+    "test_mass_allowance_kg": 100.0,
+}
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """A battery-electric vehicle for the backward-simulation drivetrain model (SI units).
+
+    Parameters
+    ----------
+    name : identifier, e.g. ``"bmw-i3-120ah"``.
+    mass_kg : vehicle test mass m [kg] (kerb mass + driver + load).
+    sigma : rotational-inertia factor (>= 1) on the inertial force sigma m a [-].
+    f_rc : rolling-resistance constant of f_r = f_rc (1 + 3.6 v / 100), v in m/s [-].
+    air_density_kgpm3 : air density rho [kg/m^3].
+    drag_coef : aerodynamic drag coefficient C_d [-].
+    frontal_area_m2 : frontal area A_f [m^2].
+    wheel_radius_m : dynamic wheel radius r_d [m].
+    gear_ratio : reduction ratio i_g, motor speed over wheel speed [-].
+    eta_motor, eta_mech, eta_batt : motor (+inverter), gearbox and battery efficiencies (0, 1].
+    motor_max_torque_nm : constant-torque limit T_max at the motor shaft [N m].
+    motor_max_power_w : constant-power limit P_max at the motor shaft [W].
+    top_speed_mps : top speed [m/s]; fixes the motor's maximum speed.
+    traction : driven axle(s): ``"FWD"``, ``"RWD"`` or ``"4WD"``.
+    wheelbase_m, cg_height_m : geometry for weight transfer under braking [m].
+    front_static_share : share of the weight on the front axle at rest [-].
+    aux_power_w : auxiliary electrical load, drawn at every step [W].
+    regen_min_speed_mps : below this mean step speed no energy is regenerated [m/s].
+    brake_blending : how braking is shared: ``"axle_load"`` (SPEC 1: by the axles' normal loads
+        with weight transfer, only the driven axles regenerate) or ``"regen_first"`` (series
+        blending as in most production EVs: the driven axles brake first, up to tyre grip
+        mu N and the motor envelope, friction brakes take the rest).
+    tyre_road_mu : tyre-road friction coefficient for ``"regen_first"`` [-].
+    battery_usable_j : usable battery energy [J] (optional; for range checks).
+    wltp_range_m : published WLTP range [m] (optional; for validation).
+    description, sources : free text and per-value citations.
+    """
+
+    name: str
+    mass_kg: float
+    drag_coef: float
+    frontal_area_m2: float
+    wheel_radius_m: float
+    gear_ratio: float
+    motor_max_torque_nm: float
+    motor_max_power_w: float
+    top_speed_mps: float
+    traction: Traction
+    wheelbase_m: float
+    front_static_share: float
+    sigma: float = SHARED_DEFAULTS["sigma"]
+    f_rc: float = SHARED_DEFAULTS["f_rc"]
+    air_density_kgpm3: float = SHARED_DEFAULTS["air_density_kgpm3"]
+    eta_motor: float = SHARED_DEFAULTS["eta_motor"]
+    eta_mech: float = SHARED_DEFAULTS["eta_mech"]
+    eta_batt: float = SHARED_DEFAULTS["eta_batt"]
+    cg_height_m: float = SHARED_DEFAULTS["cg_height_m"]
+    aux_power_w: float = SHARED_DEFAULTS["aux_power_w"]
+    regen_min_speed_mps: float = SHARED_DEFAULTS["regen_min_speed_mps"]
+    brake_blending: BrakeBlending = "axle_load"
+    tyre_road_mu: float = SHARED_DEFAULTS["tyre_road_mu"]
+    battery_usable_j: float | None = None
+    wltp_range_m: float | None = None
+    description: str = ""
+    sources: dict[str, str] = field(default_factory=dict, compare=False)
+
+    def __post_init__(self) -> None:
+        def bad(name: str, why: str) -> InputError:
+            return InputError(
+                f"vehicle {self.name!r}: {name} = {getattr(self, name)!r} {why}"
+            )
+
+        for name in ("mass_kg", "drag_coef", "frontal_area_m2", "wheel_radius_m", "gear_ratio",
+                     "motor_max_torque_nm", "motor_max_power_w", "top_speed_mps", "wheelbase_m",
+                     "air_density_kgpm3"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+                raise bad(name, "must be a positive finite number")
+        for name in ("f_rc", "cg_height_m", "aux_power_w", "regen_min_speed_mps"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+                raise bad(name, "must be a finite number >= 0")
+        if not (isinstance(self.sigma, (int, float)) and 1.0 <= self.sigma < 3.0):
+            raise bad("sigma", "must be in [1, 3): the rotational-inertia factor adds to the mass")
+        for name in ("eta_motor", "eta_mech", "eta_batt"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0.0 < value <= 1.0):
+                raise bad(name, "must be an efficiency in (0, 1]")
+        if not (isinstance(self.front_static_share, (int, float)) and 0.0 <= self.front_static_share <= 1.0):
+            raise bad("front_static_share", "must be in [0, 1]")
+        if self.traction not in TRACTIONS:
+            raise bad("traction", f"must be one of {TRACTIONS}")
+        if self.brake_blending not in BRAKE_BLENDINGS:
+            raise bad("brake_blending", f"must be one of {BRAKE_BLENDINGS}")
+        if not (isinstance(self.tyre_road_mu, (int, float)) and 0.0 < self.tyre_road_mu <= 2.0):
+            raise bad("tyre_road_mu", "must be in (0, 2]")
+        for name in ("battery_usable_j", "wltp_range_m"):
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, (int, float)) and value > 0):
+                raise bad(name, "must be positive or None")
+
+    # Derived quantities -------------------------------------------------------------------
+    @property
+    def f_aero(self) -> float:
+        """Aerodynamic coefficient f_aero = rho C_d A_f [kg/m] (thesis 3.15)."""
+        return self.air_density_kgpm3 * self.drag_coef * self.frontal_area_m2
+
+    @property
+    def motor_base_speed_radps(self) -> float:
+        """Base speed P_max / T_max where the envelope turns from constant torque to power [rad/s]."""
+        return self.motor_max_power_w / self.motor_max_torque_nm
+
+    @property
+    def motor_max_speed_radps(self) -> float:
+        """Motor speed at top speed [rad/s]."""
+        return self.top_speed_mps / self.wheel_radius_m * self.gear_ratio
+
+    @property
+    def battery_usable_kwh(self) -> float | None:
+        """Usable battery energy [kWh], if known."""
+        return None if self.battery_usable_j is None else self.battery_usable_j / J_PER_KWH
+
+    @property
+    def wltp_range_km(self) -> float | None:
+        """Published WLTP range [km], if known."""
+        return None if self.wltp_range_m is None else self.wltp_range_m / M_PER_KM
+
+    @property
+    def weight_n(self) -> float:
+        """m g [N]."""
+        return self.mass_kg * G_MPS2
+
+    def replace(self, **changes: Any) -> "Vehicle":
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    def with_f_aero(self, f_aero: float) -> "Vehicle":
+        """A copy whose drag coefficient gives the aerodynamic coefficient f_aero [kg/m]."""
+        return self.replace(drag_coef=f_aero / (self.air_density_kgpm3 * self.frontal_area_m2))
+
+    # Files ----------------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """All fields as a plain dict (SI keys), for JSON/TOML."""
+        out = dataclasses.asdict(self)
+        return {k: v for k, v in out.items() if v is not None}
+
+    def to_file(self, path: str | Path) -> Path:
+        """Write the vehicle as ``.json`` or ``.toml`` (by the file's suffix)."""
+        path = Path(path)
+        data = self.to_dict()
+        if path.suffix == ".json":
+            path.write_text(json.dumps(data, indent=2))
+        elif path.suffix == ".toml":
+            import tomli_w
+
+            path.write_text(tomli_w.dumps(data))
+        else:
+            raise InputError(f"vehicle file {path}: suffix must be .json or .toml")
+        return path
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], *, origin: str = "<dict>") -> "Vehicle":
+        """Build a vehicle from a mapping whose keys may carry units (``motor_max_power_kw``).
+
+        ``kerb_mass_kg`` is accepted instead of ``mass_kg``: the test mass is then kerb mass plus
+        the WLTP allowance of :data:`SHARED_DEFAULTS`.
+        """
+        fields = {f.name for f in dataclasses.fields(cls)}
+        si: dict[str, Any] = {}
+        for key, value in data.items():
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                key, value = key_to_si(key, value)
+            si[key] = value
+        if "kerb_mass_kg" in si:
+            kerb = si.pop("kerb_mass_kg")
+            if "mass_kg" not in si:
+                si["mass_kg"] = float(kerb) + SHARED_DEFAULTS["test_mass_allowance_kg"]
+        unknown = sorted(set(si) - fields)
+        if unknown:
+            raise InputError(f"vehicle file {origin}: unknown keys {unknown}; known keys: {sorted(fields)}")
+        required = [f.name for f in dataclasses.fields(cls)
+                    if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+        missing = [name for name in required if name not in si]
+        if missing:
+            raise InputError(f"vehicle file {origin}: missing keys {missing}")
+        return cls(**si)
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> "Vehicle":
+        """Read a vehicle from a ``.toml``, ``.json`` or ``.yaml`` file."""
+        path = Path(path)
+        if not path.is_file():
+            raise InputError(f"vehicle file {path} does not exist")
+        text = path.read_text()
+        try:
+            if path.suffix == ".toml":
+                data = tomllib.loads(text)
+            elif path.suffix == ".json":
+                data = json.loads(text)
+            elif path.suffix in (".yaml", ".yml"):
+                import yaml
+
+                data = yaml.safe_load(text)
+            else:
+                raise InputError(f"vehicle file {path}: suffix must be .toml, .json or .yaml")
+        except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+            raise InputError(f"vehicle file {path} is not valid: {exc}") from None
+        return cls.from_dict(data, origin=str(path))
+
+
+def _library() -> Any:
+    return resources.files("evopt") / "data" / "vehicles"
+
+
+def list_vehicles() -> list[str]:
+    """Names of the bundled vehicles."""
+    return sorted(p.name[: -len(".toml")] for p in _library().iterdir() if p.name.endswith(".toml"))
+
+
+def load_vehicle(name_or_path: str | Path | Vehicle) -> Vehicle:
+    """A bundled vehicle by name (see :func:`list_vehicles`) or a vehicle file by path."""
+    if isinstance(name_or_path, Vehicle):
+        return name_or_path
+    text = str(name_or_path)
+    if text in list_vehicles():
+        with resources.as_file(_library() / f"{text}.toml") as path:
+            return Vehicle.from_file(path)
+    path = Path(text)
+    if path.suffix in (".toml", ".json", ".yaml", ".yml") or path.exists():
+        return Vehicle.from_file(path)
+    raise InputError(f"unknown vehicle {text!r}: not a bundled vehicle {list_vehicles()} nor a file")
