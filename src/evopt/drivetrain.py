@@ -82,10 +82,15 @@ class _StepModel:
         self.p_eff = veh.motor_max_power_w * veh.eta_mech
         self.v_base = veh.motor_base_speed_radps * veh.wheel_radius_m / veh.gear_ratio
 
-    def excess(self, v0: float, a: float, dt: float, cos_t: float, sin_t: float, wind: float) -> float:
-        """Required wheel force minus the envelope's limit [N] (> 0: infeasible); inf above top speed."""
+    def excess(self, v0: float, a: float, dt: float, cos_t: float, sin_t: float, wind: float,
+               slack: float = _SLACK) -> float:
+        """Required wheel force minus the envelope's limit [N] (> 0: infeasible); inf above top speed.
+
+        ``slack`` (relative) lets a trace that touches the envelope count as followed; the
+        limited step itself is solved with no slack.
+        """
         v1 = v0 + a * dt
-        if v1 > self.v_max * (1.0 + _SLACK):
+        if v1 > self.v_max * (1.0 + slack):
             return np.inf
         v1 = max(v1, 0.0)
         vb = 0.5 * (v0 + v1)
@@ -97,7 +102,7 @@ class _StepModel:
         if force <= 0.0:
             return force - 1.0  # braking or coasting: always within the envelope
         limit = self.f_ct if vb <= self.v_base else self.p_eff / vb
-        return force - limit * (1.0 + _SLACK)
+        return force - limit * (1.0 + slack)
 
     def limited_speed(self, v0: float, v_target: float, dt: float, cos_t: float, sin_t: float,
                       wind: float) -> float:
@@ -108,11 +113,11 @@ class _StepModel:
         """
         a_hi = (v_target - v0) / dt
         a_lo = -v0 / dt  # come to rest: needs no traction unless on a steep climb
-        if self.excess(v0, a_lo, dt, cos_t, sin_t, wind) > 0.0:
+        if self.excess(v0, a_lo, dt, cos_t, sin_t, wind, 0.0) > 0.0:
             return 0.0  # cannot hold speed at all (climb beyond the motor): stall
         for _ in range(_BISECTION_STEPS):
             mid = 0.5 * (a_lo + a_hi)
-            if self.excess(v0, mid, dt, cos_t, sin_t, wind) > 0.0:
+            if self.excess(v0, mid, dt, cos_t, sin_t, wind, 0.0) > 0.0:
                 a_hi = mid
             else:
                 a_lo = mid

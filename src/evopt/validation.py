@@ -1,4 +1,119 @@
-"""Validation against published figures: thesis Table 3.2 and official cycle consumption."""
+"""Validation against published figures: thesis Table 3.2 and official cycle consumption.
+
+Table 3.2 of the thesis multiplies each car's WLTC class 3b battery consumption [kWh/km] by its
+WLTP range and compares the product with the manufacturer's usable battery energy; the thesis's
+bar is 5 %. :func:`validate_table` reproduces it with the bundled, cited vehicle data and the
+shared defaults (no per-car factor), beside the thesis's own computed figures.
+"""
+
 from __future__ import annotations
-def validate_table(): ...
-def cycle_consumption_table(): ...
+
+from typing import Iterable
+
+import pandas as pd
+
+from .cycles import load_cycle
+from .drivetrain import simulate_many
+from .vehicle import Vehicle, list_vehicles, load_vehicle
+
+#: Thesis Table 3.2: manufacturer usable kWh, thesis computed kWh, thesis difference %.
+THESIS_TABLE_3_2: dict[str, tuple[float, float, float]] = {
+    "bmw-i3-120ah": (37.90, 39.20, 3.43),
+    "renault-zoe-ze50-r135": (52.00, 52.33, 0.63),
+    "nissan-leaf-40kwh": (36.00, 37.60, 4.44),
+    "peugeot-e208": (45.00, 46.49, 3.31),
+    "tesla-model3-lr-awd": (72.50, 71.60, 1.24),
+}
+
+#: The thesis's bar for Table 3.2 [%].
+TABLE_3_2_TOLERANCE_PCT = 5.0
+
+_KWH_PER_GALLON_EQUIVALENT = 33.705  # US EPA's MPGe definition
+_KM_PER_MILE = 1.609344
+
+
+def _mpge_to_kwh_per_100km(mpge: float) -> float:
+    return _KWH_PER_GALLON_EQUIVALENT / mpge / _KM_PER_MILE * 100.0
+
+
+#: US EPA label figures (fueleconomy.gov), city (UDDS-based) and highway (HWFET-based), MPGe.
+#: Label values are at the wall and include the EPA's 0.7 derating for on-road conditions, so they
+#: are not the raw battery-side cycle consumption; :func:`cycle_consumption_table` converts them.
+EPA_LABEL_MPGE: dict[str, dict[str, float]] = {
+    "bmw-i3-120ah": {"udds": 124.0, "hwfet": 102.0},  # 2019 BMW i3 (120 Ah)
+    "nissan-leaf-40kwh": {"udds": 124.0, "hwfet": 99.0},  # 2019 Nissan Leaf (40 kWh)
+}
+#: label -> raw battery-side: x 0.7 (the EPA derating) x 0.88 (typical level-2 wall-to-battery)
+EPA_LABEL_TO_BATTERY = 0.7 * 0.88
+
+
+def _vehicles(vehicles: Iterable[str | Vehicle] | None) -> list[Vehicle]:
+    names = list(THESIS_TABLE_3_2) if vehicles is None else list(vehicles)
+    return [load_vehicle(v) for v in names]
+
+
+def validate_table(vehicles: Iterable[str | Vehicle] | None = None, *, cycle: str = "wltc_3b",
+                   **overrides: object) -> pd.DataFrame:
+    """Reproduce thesis Table 3.2 on WLTC class 3b.
+
+    Parameters
+    ----------
+    vehicles : vehicles or their names; default the five thesis cars.
+    cycle : the cycle (default WLTC class 3b, as the thesis).
+    **overrides : vehicle fields applied to every car alike (e.g. ``brake_blending="regen_first"``).
+
+    Returns
+    -------
+    DataFrame, one row per car: ``kwh_per_km`` (battery, aux included), ``computed_kwh`` =
+    kWh/km x WLTP range, ``difference_pct`` against the manufacturer's usable kWh, the thesis's
+    computed kWh and difference, and whether the row is within the thesis's 5 % bar.
+    """
+    cars = [v.replace(**overrides) if overrides else v for v in _vehicles(vehicles)]
+    trip = load_cycle(cycle)
+    results = simulate_many((car, trip) for car in cars)
+    rows = []
+    for car, res in zip(cars, results):
+        thesis = THESIS_TABLE_3_2.get(car.name)
+        battery = car.battery_usable_kwh if car.battery_usable_kwh is not None else (thesis[0] if thesis else None)
+        range_km = car.wltp_range_km
+        computed = res.kwh_per_km * range_km if range_km is not None else float("nan")
+        diff = (computed - battery) / battery * 100.0 if battery else float("nan")
+        rows.append({
+            "vehicle": car.name,
+            "traction": car.traction,
+            "wltp_range_km": range_km,
+            "battery_usable_kwh": battery,
+            "kwh_per_km": res.kwh_per_km,
+            "computed_kwh": computed,
+            "difference_pct": diff,
+            "within_5pct": bool(abs(diff) <= TABLE_3_2_TOLERANCE_PCT),
+            "thesis_computed_kwh": thesis[1] if thesis else float("nan"),
+            "thesis_difference_pct": thesis[2] if thesis else float("nan"),
+            "trace_miss_count": res.trace_miss_count,
+        })
+    return pd.DataFrame(rows)
+
+
+def cycle_consumption_table(vehicles: Iterable[str | Vehicle] | None = None,
+                            cycles: Iterable[str] = ("udds", "hwfet"), **overrides: object) -> pd.DataFrame:
+    """kWh/100 km on UDDS and HWFET (battery side, aux included) beside EPA label figures.
+
+    ``epa_label_kwh_per_100km`` is the published label value (at the wall, derated);
+    ``epa_battery_estimate_kwh_per_100km`` = label x :data:`EPA_LABEL_TO_BATTERY`, a rough
+    battery-side equivalent. NaN where no official figure exists (cars not sold in the US).
+    """
+    cars = [v.replace(**overrides) if overrides else v for v in _vehicles(vehicles)]
+    rows = []
+    for cycle in cycles:
+        trip = load_cycle(cycle)
+        for car, res in zip(cars, simulate_many((car, trip) for car in cars)):
+            mpge = EPA_LABEL_MPGE.get(car.name, {}).get(cycle)
+            label = _mpge_to_kwh_per_100km(mpge) if mpge else float("nan")
+            rows.append({
+                "vehicle": car.name,
+                "cycle": cycle,
+                "kwh_per_100km": res.kwh_per_km * 100.0,
+                "epa_label_kwh_per_100km": label,
+                "epa_battery_estimate_kwh_per_100km": label * EPA_LABEL_TO_BATTERY,
+            })
+    return pd.DataFrame(rows)

@@ -1,0 +1,266 @@
+"""The problem zoo: regression instances with independently obtained references.
+
+Each folder under ``problems/`` is one instance: ``scenario.toml`` names the problem ``kind`` and
+its inputs; ``reference.toml`` says how the reference was obtained (``how``, ``source``) and lists
+``[[check]]`` entries, each a metric with its expected ``value`` and tolerance (``rtol``/``atol``)
+or bounds (``min``/``max``). A metric may be a ratio of two metrics, ``"a/b"``. An instance
+whose honest result is known to leave its reference sets ``expect = "miss"`` with a ``reason``:
+it then reports ``known-miss`` and, should it ever pass, ``unexpected-pass`` (a failure, so that
+the reference is revisited).
+
+Kinds are the functions in :data:`KINDS`; adding an instance of an existing kind is adding a
+folder, nothing else.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import pandas as pd
+
+from .cycles import as_trip, load_cycle
+from .drivetrain import simulate
+from .errors import InputError
+from .units import J_PER_KWH, MPS_PER_KPH
+from .vehicle import Vehicle, load_vehicle
+
+Metrics = dict[str, float]
+
+
+# Inputs ------------------------------------------------------------------------------------
+def _vehicle(spec: Any, folder: Path) -> Vehicle:
+    """A vehicle from a name, a file in the folder, or an inline table (``base`` + overrides)."""
+    if isinstance(spec, str):
+        path = folder / spec
+        return load_vehicle(path if path.exists() else spec)
+    if isinstance(spec, dict):
+        spec = dict(spec)
+        base = spec.pop("base", None)
+        if base is None:
+            return Vehicle.from_dict(spec, origin=str(folder))
+        vehicle = load_vehicle(base)
+        merged = {**vehicle.to_dict(), **spec}
+        return Vehicle.from_dict(merged, origin=str(folder))
+    raise InputError(f"{folder}: inputs.vehicle must be a name, a file or a table")
+
+
+def _trip(spec: Any, folder: Path) -> pd.DataFrame:
+    """A trip from a cycle name, a CSV in the folder, or a generator table.
+
+    Generators: ``{kind = "constant", speed_kph, duration_s, dt_s}``;
+    ``{kind = "ramp", points = [[t_s, speed_kph], ...], dt_s}`` (piecewise-linear speed).
+    """
+    if isinstance(spec, str):
+        path = folder / spec
+        return load_cycle(path if path.exists() else spec)
+    if isinstance(spec, dict):
+        kind = spec.get("kind")
+        dt = float(spec.get("dt_s", 1.0))
+        if kind == "constant":
+            n = int(round(float(spec["duration_s"]) / dt)) + 1
+            t = np.arange(n) * dt
+            v = np.full(n, float(spec["speed_kph"]) * MPS_PER_KPH)
+        elif kind == "ramp":
+            points = np.asarray(spec["points"], dtype=float)
+            t = np.arange(0.0, points[-1, 0] + dt / 2, dt)
+            v = np.interp(t, points[:, 0], points[:, 1]) * MPS_PER_KPH
+        else:
+            raise InputError(f"{folder}: unknown trip generator kind {kind!r} (constant, ramp)")
+        frame = pd.DataFrame({"time_s": t, "speed_mps": v})
+        if "grade" in spec:
+            frame["grade"] = float(spec["grade"])
+        return as_trip(frame, origin=str(folder))
+    raise InputError(f"{folder}: inputs.trip must be a cycle name, a CSV file or a generator table")
+
+
+# Kinds -------------------------------------------------------------------------------------
+def _drivetrain_metrics(vehicle: Vehicle, trip: pd.DataFrame, report_speed_at_s: list[float]) -> Metrics:
+    res = simulate(vehicle, trip)
+    steps = res.arrays
+    eta = vehicle.eta_motor * vehicle.eta_mech * vehicle.eta_batt
+    balance = (res.traction_j / eta - res.regen_j * eta + vehicle.aux_power_w * res.duration_s - res.energy_j)
+    traction = steps["motor_torque_nm"] > 0
+    ratio = np.divide(steps["motor_torque_nm"], steps["motor_torque_limit_nm"],
+                      out=np.zeros_like(steps["motor_torque_nm"]), where=traction)
+    excess = np.where(traction, ratio - 1.0, -1.0)
+    metrics: Metrics = {
+        **{k: float(v) for k, v in res.totals().items() if isinstance(v, (int, float))},
+        "balance_residual_kwh": balance / J_PER_KWH,
+        "envelope_excess_max": float(excess.max()),
+        "max_abs_wheel_force_n": float(np.abs(steps["wheel_force_n"]).max()),
+        "max_road_load_n": float((steps["force_rolling_n"] + steps["force_aero_n"]).max()),
+    }
+    metrics["wheel_force_over_road_load"] = metrics["max_abs_wheel_force_n"] / max(metrics["max_road_load_n"], 1e-300)
+    for at in report_speed_at_s:
+        metrics[f"speed_mps@{at:g}"] = float(np.interp(at, steps["time_s"], steps["speed_mps"]))
+    return metrics
+
+
+def run_drivetrain(scenario: dict[str, Any], folder: Path) -> Metrics:
+    """Kind ``drivetrain``: simulate one trip; with ``[inputs.variants]``, one run per variant
+    (vehicle overrides), metrics prefixed ``"<variant>."``."""
+    inputs = scenario.get("inputs", {})
+    vehicle = _vehicle(inputs["vehicle"], folder)
+    trip = _trip(inputs["trip"], folder)
+    at = [float(x) for x in inputs.get("report_speed_at_s", [])]
+    variants = inputs.get("variants")
+    if not variants:
+        return _drivetrain_metrics(vehicle, trip, at)
+    metrics: Metrics = {}
+    for name, changes in variants.items():
+        for key, value in _drivetrain_metrics(vehicle.replace(**changes), trip, at).items():
+            metrics[f"{name}.{key}"] = value
+    return metrics
+
+
+def run_table_3_2(scenario: dict[str, Any], folder: Path) -> Metrics:
+    """Kind ``table_3_2``: one row of thesis Table 3.2 (WLTC 3b kWh/km x WLTP range)."""
+    from .validation import validate_table
+
+    inputs = scenario.get("inputs", {})
+    overrides = inputs.get("overrides", {})
+    row = validate_table([inputs["vehicle"]], cycle=inputs.get("cycle", "wltc_3b"), **overrides).iloc[0]
+    return {"computed_kwh": float(row["computed_kwh"]), "kwh_per_km": float(row["kwh_per_km"]),
+            "trace_miss_count": float(row["trace_miss_count"])}
+
+
+#: problem kind -> function(scenario, folder) -> metrics
+KINDS: dict[str, Callable[[dict[str, Any], Path], Metrics]] = {
+    "drivetrain": run_drivetrain,
+    "table_3_2": run_table_3_2,
+}
+
+
+# Runner ------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Instance:
+    """One zoo instance (a folder)."""
+
+    name: str
+    folder: Path
+    scenario: dict[str, Any]
+    reference: dict[str, Any]
+
+    @property
+    def kind(self) -> str:
+        return str(self.scenario.get("kind", "?"))
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    instance: str
+    kind: str
+    metric: str
+    value: float
+    reference: str
+    error: float
+    passed: bool
+    seconds: float
+
+
+def default_root() -> Path:
+    """``problems/`` of the source tree (next to ``src/``), or ``$EVOPT_PROBLEMS``."""
+    import os
+
+    env = os.environ.get("EVOPT_PROBLEMS")
+    if env:
+        return Path(env)
+    here = Path(__file__).resolve()
+    for parent in here.parents:
+        if (parent / "problems").is_dir():
+            return parent / "problems"
+    return Path.cwd() / "problems"
+
+
+def discover(root: Path | None = None) -> list[Instance]:
+    """Every instance folder under ``root`` (folders whose name starts with ``_`` are skipped)."""
+    root = default_root() if root is None else Path(root)
+    if not root.is_dir():
+        raise InputError(f"problem zoo folder {root} does not exist")
+    out = []
+    for folder in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(("_", "."))):
+        scen, ref = folder / "scenario.toml", folder / "reference.toml"
+        if not scen.is_file() or not ref.is_file():
+            raise InputError(f"zoo instance {folder.name}: needs scenario.toml and reference.toml")
+        try:
+            out.append(Instance(folder.name, folder, tomllib.loads(scen.read_text()), tomllib.loads(ref.read_text())))
+        except tomllib.TOMLDecodeError as exc:
+            raise InputError(f"zoo instance {folder.name}: invalid TOML: {exc}") from None
+    return out
+
+
+def _metric(metrics: Metrics, name: str, instance: str) -> float:
+    if name in metrics:
+        return metrics[name]
+    if "/" in name:
+        num, den = name.split("/", 1)
+        return _metric(metrics, num, instance) / _metric(metrics, den, instance)
+    raise InputError(f"zoo instance {instance}: metric {name!r} not produced; available: {sorted(metrics)}")
+
+
+def _check(check: dict[str, Any], value: float) -> tuple[str, float, bool]:
+    if "value" in check:
+        ref = float(check["value"])
+        rtol, atol = float(check.get("rtol", 0.0)), float(check.get("atol", 0.0))
+        err = abs(value - ref)
+        ok = math.isfinite(value) and err <= atol + rtol * abs(ref)
+        rel = err / abs(ref) if ref != 0 else err
+        tol = f"rtol {rtol:g}" if rtol else f"atol {atol:g}"
+        return f"{ref:.6g} ({tol})", rel, ok
+    lo, hi = float(check.get("min", -math.inf)), float(check.get("max", math.inf))
+    ok = math.isfinite(value) and lo <= value <= hi
+    err = max(lo - value, value - hi, 0.0)
+    return f"[{lo:g}, {hi:g}]", err, ok
+
+
+def run_instance(inst: Instance) -> tuple[str, list[CheckResult]]:
+    """Run one instance; returns its status and one result per check."""
+    if inst.kind not in KINDS:
+        raise InputError(f"zoo instance {inst.name}: unknown kind {inst.kind!r}; known: {sorted(KINDS)}")
+    start = time.perf_counter()
+    metrics = KINDS[inst.kind](inst.scenario, inst.folder)
+    seconds = time.perf_counter() - start
+    checks = inst.reference.get("check", [])
+    if not checks:
+        raise InputError(f"zoo instance {inst.name}: reference.toml has no [[check]]")
+    results = []
+    for check in checks:
+        value = _metric(metrics, check["metric"], inst.name)
+        ref, err, ok = _check(check, value)
+        results.append(CheckResult(inst.name, inst.kind, check["metric"], value, ref, err, ok, seconds))
+    all_ok = all(r.passed for r in results)
+    if inst.reference.get("expect") == "miss":
+        status = "unexpected-pass" if all_ok else "known-miss"
+    else:
+        status = "pass" if all_ok else "FAIL"
+    return status, results
+
+
+def status_ok(status: str) -> bool:
+    """Whether a status leaves the zoo green."""
+    return status in ("pass", "known-miss")
+
+
+def run(names: list[str] | None = None, root: Path | None = None) -> pd.DataFrame:
+    """Run the zoo (or the named instances) and return one row per check."""
+    instances = discover(root)
+    if names:
+        known = {i.name for i in instances}
+        unknown = [n for n in names if n not in known]
+        if unknown:
+            raise InputError(f"unknown zoo instances {unknown}; see `evopt zoo list`")
+        instances = [i for i in instances if i.name in names]
+    rows = []
+    for inst in instances:
+        status, results = run_instance(inst)
+        for r in results:
+            rows.append({"instance": r.instance, "kind": r.kind, "status": status, "metric": r.metric,
+                         "value": r.value, "reference": r.reference, "error": r.error,
+                         "check_passed": r.passed, "time_s": r.seconds})
+    return pd.DataFrame(rows)
