@@ -41,14 +41,15 @@ def simulate_loop(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, grade
     def torque_limit(w_m: float) -> float:
         return t_max if w_m * t_max <= p_max else p_max / w_m
 
-    def fits(v0: float, v1: float, dt: float, cos_t: float, sin_t: float, wind: float) -> bool:
-        if v1 > veh.top_speed_mps * (1 + 1e-9):
+    def fits(v0: float, v1: float, dt: float, cos_t: float, sin_t: float, wind: float,
+             slack: float = 1e-9) -> bool:
+        if v1 > veh.top_speed_mps * (1 + slack):
             return False
         f, vb = forces(v0, v1, dt, cos_t, sin_t, wind)
         if f <= 0.0:
             return True
         w_m = vb / r * ig
-        return f * r / (ig * veh.eta_mech) <= torque_limit(w_m) * (1 + 1e-9)
+        return f * r / (ig * veh.eta_mech) <= torque_limit(w_m) * (1 + slack)
 
     for k in range(n - 1):
         dt = float(time_s[k + 1] - time_s[k])
@@ -58,13 +59,13 @@ def simulate_loop(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, grade
         v0, target = v[k], float(speed_mps[k + 1])
         if fits(v0, target, dt, cos_t, sin_t, wind):
             v1 = target
-        elif not fits(v0, 0.0, dt, cos_t, sin_t, wind):
+        elif not fits(v0, 0.0, dt, cos_t, sin_t, wind, 0.0):
             v1 = 0.0
         else:
             lo, hi = 0.0, target  # bisection on the speed reached (lo always feasible)
             for _ in range(60):
                 mid = 0.5 * (lo + hi)
-                if fits(v0, mid, dt, cos_t, sin_t, wind):
+                if fits(v0, mid, dt, cos_t, sin_t, wind, 0.0):
                     lo = mid
                 else:
                     hi = mid
@@ -74,6 +75,8 @@ def simulate_loop(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, grade
             misses += 1
             shortfall_max = max(shortfall_max, target - v1)
         f, vb = forces(v0, v1, dt, cos_t, sin_t, wind)
+        if target - v1 > 1e-9 * max(1.0, target) and f > 0.0:
+            f = min(f, torque_limit(vb / r * ig) * ig * veh.eta_mech / r)  # a stall: the limit
         distance += vb * dt
         p_wheel = f * vb
         w_m = vb / r * ig

@@ -238,6 +238,15 @@ def simulate_arrays(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, gra
     accel = (v1 - v0) / dt
     f_inertia, f_roll, f_aero, f_grade = wheel_force_terms(veh, v_bar, accel, cos_t, sin_t, wind)
     force = f_inertia + f_roll + f_aero + f_grade
+    ref_end = speed_mps[1:]
+    shortfall = ref_end - v1
+    missed = shortfall > 1e-9 * np.maximum(1.0, ref_end)
+    if missed.any():
+        # a stall (the limit cannot even hold the speed, the car stops within the step and the
+        # brakes hold it) asks more than the limit of the mean-speed step: apply the limit
+        capped = np.where(missed, np.minimum(force, tractive_force_limit(veh, v_bar)), force)
+        f_inertia = f_inertia + (capped - force)
+        force = capped
     p_wheel = force * v_bar
     w_wheel = v_bar / veh.wheel_radius_m
     w_motor = w_wheel * veh.gear_ratio
@@ -272,10 +281,6 @@ def simulate_arrays(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, gra
                                        where=w_motor > 0))
     region = np.where(traction, np.where(w_motor <= veh.motor_base_speed_radps, 1, 2),
                       np.where(p_regen > 0, 3, np.where(braking, 4, 0)))
-
-    ref_end = speed_mps[1:]
-    shortfall = ref_end - v1
-    missed = shortfall > 1e-9 * np.maximum(1.0, ref_end)
 
     def pad(x: np.ndarray, fill: float = 0.0) -> np.ndarray:
         return np.concatenate([[fill], x])
