@@ -1,5 +1,9 @@
 import json
 
+import matplotlib
+
+matplotlib.use("Agg")
+
 import pandas as pd
 
 from evopt.cli import main
@@ -9,7 +13,9 @@ from conftest import close
 
 def test_simulate_json_and_steps_csv(capsys, tmp_path):
     out = tmp_path / "steps.csv"
-    assert main(["simulate", "bmw-i3-120ah", "wltc_3b", "--json", "--out", str(out)]) == 0
+    png = tmp_path / "fig.png"
+    assert main(["simulate", "bmw-i3-120ah", "wltc_3b", "--json", "--out", str(out), "--plot", str(png)]) == 0
+    assert png.stat().st_size > 10_000
     totals = json.loads(capsys.readouterr().out)
     close(totals["distance_km"], 23.266, rtol=1e-4)
     steps = pd.read_csv(out)

@@ -1,6 +1,6 @@
 """The ``evopt`` command line.
 
-    evopt simulate VEHICLE CYCLE [--json] [--out steps.csv]
+    evopt simulate VEHICLE CYCLE [--json] [--out steps.csv] [--plot fig.png]
     evopt validate [--json] [--brake-blending regen_first]
     evopt vehicles | evopt cycles
     evopt zoo list | evopt zoo run [NAME ...] [--json]
@@ -34,6 +34,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     result = simulate(vehicle, args.cycle)
     if args.out:
         result.steps.to_csv(args.out, index=False)
+    if args.plot:
+        result.plot(args.plot)
     totals = result.totals()
     if args.json:
         print(json.dumps(totals, indent=2))
@@ -104,6 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("cycle", nargs="?", default="wltc_3b", help="bundled cycle name (evopt cycles) or a trip CSV")
     p.add_argument("--json", action="store_true", help="print totals as JSON")
     p.add_argument("--out", help="write the per-step table to this CSV")
+    p.add_argument("--plot", help="save speed, battery power and motor operating points to this PNG")
     p.add_argument("--brake-blending", choices=["axle_load", "regen_first"])
     p.set_defaults(func=_cmd_simulate)
 

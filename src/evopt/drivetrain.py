@@ -216,6 +216,34 @@ class SimulationResult:
             "max_shortfall_kph": self.max_shortfall_mps * 3.6,
         }
 
+    def plot(self, path: str | None = None):  # -> matplotlib Figure
+        """Speed trace (reference and actual), battery power, and motor operating points over the
+        envelope (thesis Figs. 3.3, 3.4, 3.7). Needs matplotlib (``pip install evopt[plot]``);
+        saves to ``path`` if given and returns the figure."""
+        try:
+            import matplotlib.pyplot as plt
+        except ImportError as exc:  # pragma: no cover - depends on the environment
+            raise ImportError("plotting needs matplotlib: pip install 'evopt[plot]'") from exc
+        a, veh = self.arrays, self.vehicle
+        fig, (ax1, ax2, ax3) = plt.subplots(1, 3, figsize=(15, 4))
+        ax1.plot(a["time_s"], a["speed_ref_mps"] * 3.6, label="reference", lw=1)
+        ax1.plot(a["time_s"], a["speed_mps"] * 3.6, label="actual", lw=1, ls="--")
+        ax1.set(xlabel="time [s]", ylabel="speed [km/h]", title=f"{veh.name}: speed")
+        ax1.legend()
+        ax2.plot(a["time_s"], a["battery_power_w"] / 1e3, lw=0.8)
+        ax2.set(xlabel="time [s]", ylabel="battery power [kW]", title="battery power (negative: regen)")
+        w = np.linspace(1e-3, veh.motor_max_speed_radps, 300)
+        limit = motor_torque_limit(veh, w)
+        ax3.plot(w * 60 / (2 * np.pi), limit, "k-", lw=1, label="envelope")
+        ax3.plot(w * 60 / (2 * np.pi), -limit, "k-", lw=1)
+        ax3.scatter(a["motor_speed_radps"] * 60 / (2 * np.pi), a["motor_torque_nm"], s=3, label="operating points")
+        ax3.set(xlabel="motor speed [rpm]", ylabel="motor torque [N m]", title="motor operating points")
+        ax3.legend()
+        fig.tight_layout()
+        if path:
+            fig.savefig(path, dpi=120)
+        return fig
+
     def __repr__(self) -> str:
         return (f"SimulationResult({self.vehicle.name}: {self.energy_kwh:.3f} kWh over "
                 f"{self.distance_km:.2f} km = {self.kwh_per_km:.4f} kWh/km, "
