@@ -375,7 +375,7 @@ def simulate(vehicle: Vehicle | str, trip: pd.DataFrame | str) -> SimulationResu
 
 def simulate_many(pairs: Iterable[tuple[Vehicle | str, pd.DataFrame | str]]) -> list[SimulationResult]:
     """Simulate many (vehicle, trip) pairs; each distinct trip is checked and converted once."""
-    cache: dict[int, tuple[np.ndarray, ...]] = {}
+    cache: dict[int, tuple[tuple[np.ndarray, ...], object]] = {}
     vehicles: dict[str, Vehicle] = {}
     out = []
     for vehicle, trip in pairs:
