@@ -6,9 +6,10 @@ import evopt
 from evopt.units import J_PER_KWH
 
 
-def test_bundled_library_has_the_five_thesis_cars():
+def test_bundled_library_has_the_five_thesis_cars_and_the_generic_one():
     assert evopt.list_vehicles() == sorted([
-        "bmw-i3-120ah", "renault-zoe-ze50-r135", "nissan-leaf-40kwh", "peugeot-e208", "tesla-model3-lr-awd"])
+        "bmw-i3-120ah", "renault-zoe-ze50-r135", "nissan-leaf-40kwh", "peugeot-e208", "tesla-model3-lr-awd",
+        "generic-compact-ev"])
 
 
 def test_unit_suffixed_keys_are_converted_to_si():
@@ -28,7 +29,8 @@ def test_every_bundled_car_names_its_source():
     for name in evopt.list_vehicles():
         veh = evopt.load_vehicle(name)
         assert veh.sources.get("specs"), name
-        assert veh.battery_usable_kwh and veh.wltp_range_km, name
+        if name != "generic-compact-ev":  # not a real car: no published range
+            assert veh.battery_usable_kwh and veh.wltp_range_km, name
 
 
 @pytest.mark.parametrize("field, value, fragment", [

@@ -7,12 +7,18 @@ The public API (the names that docs, the problem zoo and users call):
 - drivetrain: :func:`simulate`, :func:`simulate_many`, :class:`SimulationResult`
 - validation: :func:`validate_table`, :func:`cycle_consumption_table`
 - measurements and state estimation: :func:`synthesize_measurements`, :func:`estimate_states`
+- parameter estimation: :func:`estimate_road_load` (stage A), :func:`estimate_mass` (stage B),
+  :func:`estimate_from_energy` (stage C), :func:`characterise` (the two-stage strategy)
+- energy requirement: :func:`predict_demand`, :func:`consumption_kwh_per_km`, :func:`mean_trip`
 """
 
 from .cycles import as_trip, list_cycles, load_cycle, trip_from_gps
 from .drivetrain import SimulationResult, simulate, simulate_many, totals_table
 from .errors import EvoptError, InputError, SolverError
 from .measurements import GrossError, Measurements, SensorNoise, synthesize_measurements
+from .parameters import (Characterisation, IdentifiabilityWarning, ParameterEstimate, characterise,
+                         estimate_from_energy, estimate_mass, estimate_road_load)
+from .prediction import consumption_kwh_per_km, mean_trip, predict_demand
 from .state_estimation import StateEstimate, estimate_states
 from .validation import cycle_consumption_table, validate_table
 from .vehicle import SHARED_DEFAULTS, Vehicle, list_vehicles, load_vehicle
@@ -26,5 +32,8 @@ __all__ = [
     "validate_table", "cycle_consumption_table",
     "synthesize_measurements", "Measurements", "SensorNoise", "GrossError",
     "estimate_states", "StateEstimate",
+    "estimate_road_load", "estimate_mass", "estimate_from_energy", "characterise",
+    "ParameterEstimate", "Characterisation", "IdentifiabilityWarning",
+    "predict_demand", "consumption_kwh_per_km", "mean_trip",
     "EvoptError", "InputError", "SolverError",
 ]

@@ -4,6 +4,9 @@
     evopt validate [--json] [--brake-blending regen_first]
     evopt vehicles | evopt cycles
     evopt zoo list | evopt zoo run [NAME ...] [--json]
+    evopt synthesize VEHICLE CYCLE --seed N --out trip.csv [--gross-error]
+    evopt estimate TRIP.csv --vehicle VEHICLE [--stage A|B] [--loss huber] [--json]
+    evopt predict --range-km 100 [--vehicle V] [--station-trips CYCLE ...] [--history TRIP.csv ...]
 """
 
 from __future__ import annotations
@@ -97,6 +100,83 @@ def _cmd_zoo(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+def _noise(args: argparse.Namespace):
+    from .measurements import SensorNoise
+
+    return SensorNoise(speed_sd_mps=args.speed_sd_mps, wheel_speed_rel_sd=args.wheel_speed_rel_sd,
+                       power_rel_sd=args.power_rel_sd, power_abs_sd_w=args.power_abs_sd_w)
+
+
+def _add_noise_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("sensor noise (standard deviations; defaults: a real logger's)")
+    g.add_argument("--speed-sd-mps", type=float, default=0.1)
+    g.add_argument("--wheel-speed-rel-sd", type=float, default=0.005)
+    g.add_argument("--power-rel-sd", type=float, default=0.02)
+    g.add_argument("--power-abs-sd-w", type=float, default=200.0)
+
+
+def _cmd_synthesize(args: argparse.Namespace) -> int:
+    from .measurements import GrossError, synthesize_measurements
+
+    errors = [GrossError()] if args.gross_error else None
+    m = synthesize_measurements(args.vehicle, args.cycle, seed=args.seed, noise=_noise(args), gross_errors=errors)
+    m.table.to_csv(args.out, index=False)
+    print(f"{len(m.table)} samples of {m.vehicle.name} on {args.cycle} written to {args.out}")
+    return 0
+
+
+def _cmd_estimate(args: argparse.Namespace) -> int:
+    from .measurements import read_measurements
+    from .parameters import estimate_mass, estimate_road_load
+    from .state_estimation import estimate_states
+
+    m = read_measurements(args.trip, _noise(args))
+    states = estimate_states(m)
+    options = dict(states=states, bad_data=not args.no_bad_data, solver=args.solver, confidence=args.confidence)
+    if args.stage == "A":
+        result = estimate_road_load(m, args.vehicle, loss=args.loss, **options)
+    else:
+        result = estimate_mass(m, args.vehicle, **options)
+    if args.json:
+        print(json.dumps({"states": {"iterations": states.iterations, "converged": states.converged,
+                                     "J": states.J, "dof": states.dof, "flagged": states.flagged,
+                                     "wheel_radius_m": states.wheel_radius_m},
+                          "parameters": result.to_dict()}, indent=2))
+        return 0
+    print(f"state estimate: {states.status} in {states.iterations} iterations, J/dof = {states.J:.0f}/"
+          f"{states.dof:.0f}, r_d = {states.wheel_radius_m:.4f} m, {len(states.flagged)} measurements removed")
+    print(result)
+    if len(result.removed):
+        print("rows removed as bad data:")
+        _print_frame(result.removed, "{:.1f}")
+    return 0
+
+
+def _cmd_predict(args: argparse.Namespace) -> int:
+    from .measurements import read_measurements
+    from .prediction import predict_demand
+
+    if args.demand:
+        try:
+            ranges = pd.read_csv(args.demand)
+        except (OSError, ValueError) as exc:
+            raise EvoptError(f"cannot read demand table {args.demand!r}: {exc}") from exc
+    elif args.range_km:
+        ranges = args.range_km
+    else:
+        raise EvoptError("give --range-km or --demand")
+    history = [read_measurements(p, _noise(args)) for p in args.history] if args.history else None
+    table = predict_demand(ranges, args.vehicle, history=history, station_trips=args.station_trips,
+                           kwh_per_km=args.kwh_per_km, method=args.method, uncertainty=args.uncertainty)
+    if args.out:
+        table.to_csv(args.out, index=False)
+    if args.json:
+        print(json.dumps(table.to_dict(orient="records"), indent=2))
+    else:
+        _print_frame(table)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="evopt", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -117,6 +197,42 @@ def build_parser() -> argparse.ArgumentParser:
 
     for name in ("vehicles", "cycles"):
         sub.add_parser(name, help=f"list bundled {name}").set_defaults(func=_cmd_list)
+
+    p = sub.add_parser("synthesize", help="write a synthetic trip-measurement CSV with known truth")
+    p.add_argument("vehicle")
+    p.add_argument("cycle", nargs="?", default="wltc_3b")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True)
+    p.add_argument("--gross-error", action="store_true", help="+500 N m on power between 44 and 50 s (thesis Fig. 3.15)")
+    _add_noise_options(p)
+    p.set_defaults(func=_cmd_synthesize)
+
+    p = sub.add_parser("estimate", help="estimate states and parameters (with intervals) from a trip CSV")
+    p.add_argument("trip", help="CSV: time_s, speed_mps|speed_kph, wheel_speed_radps, power_w|power_kw, [grade]")
+    p.add_argument("--vehicle", required=True, help="the vehicle; its mass (stage A) or sigma, f_aero (stage B) are known")
+    p.add_argument("--stage", choices=["A", "B"], default="A",
+                   help="A: sigma, f_rc, f_aero with mass known; B: mass, f_rc with sigma, f_aero known")
+    p.add_argument("--loss", choices=["squared", "huber"], default="squared")
+    p.add_argument("--no-bad-data", action="store_true", help="skip the chi-square / normalised-residual loop")
+    p.add_argument("--solver", help="cvxpy solver (default CLARABEL)")
+    p.add_argument("--confidence", type=float, default=0.95)
+    p.add_argument("--json", action="store_true")
+    _add_noise_options(p)
+    p.set_defaults(func=_cmd_estimate)
+
+    p = sub.add_parser("predict", help="energy demand [kWh] from range demand [km]: a vehicles table")
+    p.add_argument("--range-km", type=float, nargs="+")
+    p.add_argument("--demand", help="CSV with vehicle_id, range_km [, vehicle]")
+    p.add_argument("--vehicle", help="vehicle or generic parameters (default generic-compact-ev)")
+    p.add_argument("--kwh-per-km", type=float, help="a known consumption instead of simulating")
+    p.add_argument("--station-trips", nargs="+", help="trips recorded near the station (cycle names or CSVs)")
+    p.add_argument("--history", nargs="+", help="the vehicle's own measured trips (CSV)")
+    p.add_argument("--method", choices=["per_trip", "profile"], default="per_trip")
+    p.add_argument("--uncertainty", action="store_true")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--out", help="write the vehicles table to this CSV")
+    _add_noise_options(p)
+    p.set_defaults(func=_cmd_predict)
 
     p = sub.add_parser("zoo", help="the problem zoo")
     zsub = p.add_subparsers(dest="zoo_command", required=True)

@@ -352,8 +352,8 @@ def simulate_arrays(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, gra
     )
 
 
-def _trip_arrays(trip: pd.DataFrame | str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    frame = load_cycle(trip) if isinstance(trip, str) else as_trip(trip)
+def _trip_arrays(trip: pd.DataFrame | str, origin: str = "trip") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    frame = load_cycle(trip) if isinstance(trip, str) else as_trip(trip, origin=origin)
     return tuple(frame[c].to_numpy(dtype=float) for c in ("time_s", "speed_mps", "grade", "wind_mps"))  # type: ignore[return-value]
 
 

@@ -146,3 +146,18 @@ def synthesize_measurements(vehicle: Vehicle | str, trip: pd.DataFrame | str, *,
         table.loc[rows, "power_w"] += err.torque_nm * truth.loc[rows, "wheel_speed_radps"]
         corrupted |= rows.to_numpy()
     return Measurements(table=table, noise=noise, truth=truth, vehicle=veh, corrupted=corrupted)
+
+
+def read_measurements(path: str, noise: SensorNoise | None = None) -> Measurements:
+    """Read a measurement CSV (``time_s``, ``speed_mps`` or ``speed_kph``, ``wheel_speed_radps``,
+    ``power_w`` or ``power_kw``, optional ``grade``) into :class:`Measurements`."""
+    try:
+        table = pd.read_csv(path)
+    except (OSError, ValueError) as exc:
+        raise InputError(f"cannot read measurements {path!r}: {exc}") from exc
+    if "speed_mps" not in table.columns and "speed_kph" in table.columns:
+        table["speed_mps"] = pd.to_numeric(table.pop("speed_kph"), errors="coerce") / 3.6
+    if "power_w" not in table.columns and "power_kw" in table.columns:
+        table["power_w"] = pd.to_numeric(table.pop("power_kw"), errors="coerce") * 1e3
+    check_measurements(table, origin=str(path))
+    return Measurements(table=table, noise=noise or SensorNoise())

@@ -150,9 +150,34 @@ def _gauss_newton(p, v, wm, wp, wv, ww, prior, tol, max_iter):
     return torque, w, r, max_iter, False
 
 
+def _huber_steps(p, v, wm, sd, prior, torque, w, r, huber_m, solver, max_iter, tol):
+    """Gauss-Newton with a Huber loss: each linearised step is a cvxpy problem on the sparse H."""
+    import cvxpy as cp
+
+    from ._lsq import _solve_cvxpy
+
+    n = len(p)
+    z = np.concatenate([p, v, wm])
+    inv_sd = 1.0 / np.concatenate([sd[s].to_numpy() for s in SENSORS])
+    sq_prior = np.sqrt(prior)
+    for it in range(1, max_iter + 1):
+        H = sp.diags(inv_sd) @ _jacobian(torque, w, r)
+        dz = inv_sd * (z - np.concatenate([torque * w, w * r, w]))
+        dx = cp.Variable(2 * n + 1)
+        problem = cp.Problem(cp.Minimize(cp.sum(cp.huber(dz - H @ dx, huber_m))
+                                         + cp.sum_squares(sq_prior * (torque + dx[:n]))))
+        _solve_cvxpy(problem, solver)
+        d = np.asarray(dx.value)
+        torque, w, r = torque + d[:n], w + d[n:2 * n], r + float(d[2 * n])
+        if np.max(np.abs(d[n:2 * n])) < tol * 1e-2 and abs(d[2 * n]) < tol * 1e-4:
+            return torque, w, r, it, True
+    return torque, w, r, max_iter, False
+
+
 def estimate_states(measurements: Measurements | pd.DataFrame, *, tol: float = 1e-6, max_iter: int = 50,
                     bad_data: bool = True, confidence: float = 0.99, lnr_threshold: float = 3.0,
-                    max_removals: int = 100, torque_prior_sd_nm: float = TORQUE_PRIOR_SD_NM) -> StateEstimate:
+                    max_removals: int = 100, torque_prior_sd_nm: float = TORQUE_PRIOR_SD_NM,
+                    loss: str = "squared", huber_m: float = 1.345, solver: str | None = None) -> StateEstimate:
     """Estimate torque, wheel speed and wheel radius from a trip's measurements.
 
     Parameters
@@ -170,7 +195,15 @@ def estimate_states(measurements: Measurements | pd.DataFrame, *, tol: float = 1
         a passenger car's wheel-torque range. With a looser prior (1e4) Gauss-Newton needs ~140 iterations.
         J and dof count only real measurements; dof is the effective sum of (1 - leverage),
         so a standstill power reading, made redundant by the prior, counts, and a critical one does not.
+    loss : ``"squared"`` (weighted LS with the bad-data loop) or ``"huber"``: from the LS
+        estimate, Gauss-Newton steps each solved as a cvxpy problem with the Huber loss (knee
+        ``huber_m`` standard deviations) on the sparse linearised measurements, so a gross error
+        in a redundant measurement is down-weighted by construction (no removal loop). Slower
+        (a cvxpy solve per iteration, ~0.3 s at 1800 samples) and, like any estimator here,
+        blind to errors in the critical power readings.
     """
+    if loss not in ("squared", "huber"):
+        raise InputError(f"loss must be 'squared' or 'huber', got {loss!r}")
     if isinstance(measurements, pd.DataFrame):
         measurements = Measurements(table=measurements)
     table = check_measurements(measurements.table)
@@ -187,6 +220,10 @@ def estimate_states(measurements: Measurements | pd.DataFrame, *, tol: float = 1
     while True:
         wp, wv, ww = (inv_var[s] * active[s] for s in SENSORS)
         torque, w, r, iters, converged = _gauss_newton(p, v, wm, wp, wv, ww, prior, tol, max_iter)
+        if loss == "huber":
+            torque, w, r, extra, converged = _huber_steps(p, v, wm, sd, prior, torque, w, r, huber_m, solver,
+                                                          max_iter, tol)
+            iters += extra
         res = {"power_w": p - torque * w, "speed_mps": v - w * r, "wheel_speed_radps": wm - w}
         J = float(sum(np.dot(inv_var[s] * active[s], res[s] ** 2) for s in SENSORS))
         blocks = _blocks(torque, w, r, wp, wv, ww, prior)
@@ -208,7 +245,7 @@ def estimate_states(measurements: Measurements | pd.DataFrame, *, tol: float = 1
             # has no meaningful normalised residual
             ok = active[s] & (omega > 1e-4 * sd[s].to_numpy() ** 2)
             normalised[s] = np.where(ok, np.abs(res[s]) / np.sqrt(np.where(ok, omega, 1.0)), np.nan)
-        if not bad_data or J <= threshold or len(flagged) >= max_removals:
+        if loss == "huber" or not bad_data or J <= threshold or len(flagged) >= max_removals:
             break
         worst_sensor, worst_row, worst = None, -1, lnr_threshold
         for s in SENSORS:

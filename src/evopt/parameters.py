@@ -1,0 +1,648 @@
+"""Parameter estimation: road load, mass, and energy-only estimation (thesis 2.3, 3.4, Fig. 4.3; SPEC 3).
+
+From the estimated states (torque T, mean wheel speed w, wheel radius r_d of each step k-1 -> k)
+the drivetrain model's force balance of every step is
+
+    T_k / r_d - m g sin(theta_k) = sigma m a_k + f_rc m g (1 + 0.036 vbar_k) cos(theta_k)
+                                   + f_aero 0.5 (vbar_k + wind_k)|vbar_k + wind_k|
+
+with vbar_k = w_k r_d the step's mean speed and a_k = (v_k - v_{k-1}) / dt_k. Only the mean
+speeds are estimated, and differencing them per step is doubly wrong: it is not a_k (the
+central difference of mean speeds averages two steps' accelerations), and its noise (sd ~0.08
+m/s^2 at logger-grade sensors) sits in a regressor, which attenuates sigma by var(noise)/var(a):
+-2.3 % at the default noise on WLTC. Both are removed exactly by summing the balance over a
+window of consecutive moving steps a..b with weights c = 1/2 at the window's ends and 1 inside:
+
+    sum c_k a_k dt_k = vbar_b - vbar_a          (exact, any dt)
+
+so each window gives one regression row whose inertial regressor m (vbar_b - vbar_a) carries the
+noise of two speeds against a signal of a whole acceleration phase (default 10 steps: bias
+< 0.1 % of sigma, below a quarter of its standard error). Windows never span a standstill
+(estimated speed below ``MOVING_MPS``), where the model's resistances switch off and the torque is
+unobservable. Rows are weighted by 1/variance propagated from the state estimate.
+
+Each stage is a cvxpy problem (:mod:`evopt._lsq`): stage A linear in (sigma, f_rc, f_aero) with
+mass known; stage B in (m, f_rc) with sigma and f_aero known, solved as the thesis's sequence of
+linear LS problems (Gauss-Newton on the product m f_rc) and, exactly, as the linear problem in
+(m, q = m f_rc); stage C from trip energies only, by Gauss-Newton on E_i(p) through the
+drivetrain model. Every result carries estimates, standard errors, covariance, confidence
+intervals, residual statistics, the solver status and flags for what the data cannot support.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+from ._lsq import RANK_TOL, Fit, solve_weighted
+from .drivetrain import _trip_arrays, simulate_arrays
+from .errors import InputError
+from .measurements import Measurements, check_measurements
+from .state_estimation import StateEstimate, estimate_states
+from .units import G_MPS2, J_PER_KWH
+from .vehicle import Vehicle, load_vehicle
+
+#: a step whose estimated mean speed is below this is treated as standstill [m/s]
+MOVING_MPS = 0.5
+#: default regression window, in steps
+WINDOW_STEPS = 10
+#: a parameter whose standard error exceeds this share of its value is flagged as not identified
+MAX_REL_SE = 0.5
+
+#: lower bounds used with ``bounds=True`` (physics: sigma adds rotating mass; drag is not negative)
+LOWER_BOUNDS = {"sigma": 1.0, "f_rc": 0.0, "f_aero": 0.0, "mass_kg": 1.0, "q": 0.0}
+
+
+class IdentifiabilityWarning(UserWarning):
+    """A parameter estimate the data barely support (flagged in the result)."""
+
+
+@dataclass(frozen=True)
+class ParameterEstimate:
+    """Result of a parameter estimator.
+
+    estimates, std_errors : Series by parameter name (``sigma``, ``f_rc``, ``f_aero``, ``mass_kg``).
+    covariance : DataFrame. ``ci`` : DataFrame with ``low``/``high`` at ``confidence``.
+    J, dof, chi2_threshold : weighted residual sum of squares, its degrees of freedom and the
+        99 % chi-square bound (J beyond it means the noise model or the data are wrong).
+    rows : per regression row (or trip): start/end time, residual, normalised residual.
+    removed : rows removed as bad data (with their largest normalised residual).
+    flags : parameter -> reason, for estimates the data cannot support (at a bound, huge
+        standard error, near-collinear); empty when every estimate stands.
+    vehicle : the input vehicle with the estimates put in.
+    """
+
+    stage: str
+    estimates: pd.Series
+    std_errors: pd.Series
+    covariance: pd.DataFrame
+    confidence: float
+    J: float
+    dof: float
+    chi2_threshold: float
+    rows: pd.DataFrame
+    removed: pd.DataFrame
+    status: str
+    solver: str
+    loss: str
+    iterations: int
+    condition_number: float
+    rank: int
+    flags: dict[str, str]
+    vehicle: Vehicle
+    details: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def ci(self) -> pd.DataFrame:
+        """Confidence intervals (normal, at ``confidence``) of every estimate."""
+        z = float(stats.norm.ppf(0.5 + self.confidence / 2))
+        return pd.DataFrame({"low": self.estimates - z * self.std_errors,
+                             "high": self.estimates + z * self.std_errors})
+
+    def table(self) -> pd.DataFrame:
+        """Estimates, standard errors, intervals and flags as one table."""
+        ci = self.ci
+        return pd.DataFrame({"estimate": self.estimates, "std_error": self.std_errors,
+                             "ci_low": ci["low"], "ci_high": ci["high"],
+                             "flag": pd.Series(self.flags, dtype=object).reindex(self.estimates.index).fillna("")})
+
+    def __getitem__(self, name: str) -> float:
+        return float(self.estimates[name])
+
+    def to_dict(self) -> dict:
+        """Plain-Python summary (for ``--json``)."""
+        return {
+            "stage": self.stage, "loss": self.loss, "status": self.status, "solver": self.solver,
+            "iterations": self.iterations, "confidence": self.confidence,
+            "estimates": {k: float(v) for k, v in self.estimates.items()},
+            "std_errors": {k: float(v) for k, v in self.std_errors.items()},
+            "ci": {k: [float(lo), float(hi)] for k, lo, hi in zip(self.ci.index, self.ci["low"], self.ci["high"])},
+            "J": self.J, "dof": self.dof, "chi2_threshold": self.chi2_threshold,
+            "condition_number": self.condition_number, "rank": self.rank,
+            "removed": self.removed.to_dict(orient="records"), "flags": dict(self.flags),
+        }
+
+    def __repr__(self) -> str:
+        lines = [f"ParameterEstimate(stage {self.stage}, {self.loss} loss, {self.status}, J/dof = "
+                 f"{self.J:.1f}/{self.dof:.0f}, {len(self.removed)} rows removed)"]
+        t = self.table()
+        for name, row in t.iterrows():
+            flag = f"  [{row['flag']}]" if row["flag"] else ""
+            lines.append(f"  {name:8s} {row['estimate']:.6g} +/- {row['std_error']:.2g} "
+                         f"({self.confidence:.0%} CI {row['ci_low']:.6g} .. {row['ci_high']:.6g}){flag}")
+        return "\n".join(lines)
+
+
+# Regression rows --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RoadLoadRows:
+    """Window sums of the force balance (see module docstring); one row per window.
+
+    Per row: ``force_ns`` = sum c T/r_d dt [N s]; ``dv_mps`` = vbar_b - vbar_a; ``rolling_s`` =
+    sum c g (1 + 0.036 vbar) cos(theta) dt [m/s]; ``grade_mps`` = sum c g sin(theta) dt [m/s];
+    ``aero_m`` = sum c 0.5 (vbar + wind)|vbar + wind| dt [m^2/s]; ``force_var`` and ``dv_var`` are
+    the propagated variances of force_ns and dv_mps; start_s/end_s bound the window.
+    """
+
+    frame: pd.DataFrame
+
+    def __len__(self) -> int:
+        return len(self.frame)
+
+
+def road_load_rows(states: StateEstimate, grade: np.ndarray | None = None, wind_mps: np.ndarray | None = None,
+                   *, window_steps: int = WINDOW_STEPS, moving_mps: float = MOVING_MPS) -> RoadLoadRows:
+    """Build the windowed regression rows from a state estimate (vectorised, O(N))."""
+    if not (isinstance(window_steps, (int, np.integer)) and window_steps >= 2):
+        raise InputError(f"window_steps = {window_steps!r} must be an integer >= 2")
+    s = states.states
+    t = s["time_s"].to_numpy(dtype=float)
+    n = len(t)
+    r = states.wheel_radius_m
+    vb = s["speed_mps"].to_numpy(dtype=float)
+    force = s["torque_nm"].to_numpy(dtype=float) / r
+    force_sd = s["torque_sd_nm"].to_numpy(dtype=float) / r
+    speed_sd = s["wheel_speed_sd_radps"].to_numpy(dtype=float) * r
+    grade = np.zeros(n) if grade is None else np.asarray(grade, dtype=float)
+    wind = np.zeros(n) if wind_mps is None else np.asarray(wind_mps, dtype=float)
+    dt = np.empty(n)
+    dt[0] = np.nan
+    dt[1:] = np.diff(t)
+    theta = np.empty(n)
+    theta[0] = 0.0
+    theta[1:] = np.arctan(0.5 * (grade[:-1] + grade[1:]))
+    wstep = np.empty(n)
+    wstep[0] = 0.0
+    wstep[1:] = 0.5 * (wind[:-1] + wind[1:])
+
+    moving = vb > moving_mps
+    moving[0] = False  # sample 0 closes no step
+    idx = np.flatnonzero(moving)
+    if len(idx) == 0:
+        return RoadLoadRows(pd.DataFrame(columns=["start_s", "end_s", "first", "last", "force_ns", "dv_mps",
+                                                  "rolling_s", "grade_mps", "aero_m", "force_var", "dv_var"]))
+    seg_start = np.r_[True, np.diff(idx) > 1]
+    seg_first = np.flatnonzero(seg_start)
+    seg_id = np.cumsum(seg_start) - 1
+    pos = np.arange(len(idx)) - seg_first[seg_id]
+    chunk_start = seg_start | (pos % window_steps == 0)
+    chunk = np.cumsum(chunk_start) - 1
+    size = np.bincount(chunk)
+    first = idx[np.flatnonzero(chunk_start)]
+    last = first + size - 1
+    keep_chunk = size >= 2  # a lone step has no pair to difference
+    c = np.ones(len(idx))
+    c[chunk_start] = 0.5
+    c[np.r_[chunk_start[1:], True]] = 0.5
+    d = dt[idx]
+    air = vb[idx] + wstep[idx]
+
+    def wsum(x: np.ndarray) -> np.ndarray:
+        return np.bincount(chunk, weights=c * x * d, minlength=len(size))
+
+    frame = pd.DataFrame({
+        "start_s": t[first - 1], "end_s": t[last], "first": first, "last": last,
+        "force_ns": wsum(force[idx]),
+        "dv_mps": vb[last] - vb[first],
+        "rolling_s": wsum(G_MPS2 * np.cos(theta[idx]) * (1.0 + 0.036 * vb[idx])),
+        "grade_mps": wsum(G_MPS2 * np.sin(theta[idx])),
+        "aero_m": wsum(0.5 * air * np.abs(air)),
+        "force_var": np.bincount(chunk, weights=(c * d * force_sd[idx]) ** 2, minlength=len(size)),
+        "dv_var": speed_sd[first] ** 2 + speed_sd[last] ** 2,
+    })
+    return RoadLoadRows(frame[keep_chunk].reset_index(drop=True))
+
+
+# Shared helpers ---------------------------------------------------------------------------
+def _states_and_trip(measurements: Measurements | pd.DataFrame, states: StateEstimate | None,
+                     context: str) -> tuple[StateEstimate, np.ndarray | None, np.ndarray | None]:
+    if isinstance(measurements, StateEstimate):
+        raise InputError(f"{context}: pass the measurements (and optionally states=...), not a StateEstimate")
+    if isinstance(measurements, pd.DataFrame):
+        measurements = Measurements(table=measurements)
+    if not isinstance(measurements, Measurements):
+        raise InputError(f"{context}: expected Measurements or a measurement DataFrame, got {type(measurements).__name__}")
+    table = check_measurements(measurements.table, context)
+    grade = wind = None
+    for col in ("grade", "wind_mps"):
+        if col in table.columns:
+            vals = pd.to_numeric(table[col], errors="coerce").to_numpy(dtype=float)
+            if not np.isfinite(vals).all():
+                k = int(np.flatnonzero(~np.isfinite(vals))[0])
+                raise InputError(f"{context}: column {col!r} is NaN or not a number at row {table.index[k]}")
+            if col == "grade":
+                grade = vals
+            else:
+                wind = vals
+    if states is None:
+        states = estimate_states(measurements)
+    elif len(states.states) != len(table):
+        raise InputError(f"{context}: states have {len(states.states)} samples, measurements {len(table)}")
+    return states, grade, wind
+
+
+def _interval_flags(names: Sequence[str], p: np.ndarray, se: np.ndarray, fit: Fit | None,
+                    max_rel_se: float) -> dict[str, str]:
+    flags: dict[str, str] = {}
+    for j, name in enumerate(names):
+        if fit is not None and fit.at_bound[j]:
+            flags[name] = f"at its lower bound {LOWER_BOUNDS.get(name, 0.0):g}: the standard error is not valid"
+        elif not np.isfinite(se[j]) or se[j] > max_rel_se * abs(p[j]):
+            flags[name] = (f"not identified by these data: standard error {se[j]:.3g} is more than "
+                           f"{max_rel_se:.0%} of the estimate {p[j]:.3g}")
+    for name, why in flags.items():
+        warnings.warn(f"{name}: {why}", IdentifiabilityWarning, stacklevel=4)
+    return flags
+
+
+def _robust_fit(A: np.ndarray, y: np.ndarray, var: np.ndarray, names: tuple[str, ...], *, lower, loss, huber_m,
+                solver, bad_data: bool, lnr_threshold: float, context: str, rows: pd.DataFrame,
+                col_var: np.ndarray | None = None, max_removals: int = 50) -> tuple[Fit, np.ndarray, pd.DataFrame]:
+    """Solve; with ``bad_data`` remove the row of largest normalised residual while chi2 fails.
+
+    ``col_var`` (rows x parameters): noise variance of each regressor, for the errors-in-variables
+    correction of the squared loss.
+    """
+    keep = np.ones(len(y), dtype=bool)
+    removed = []
+    while True:
+        correction = None
+        if col_var is not None and loss == "squared":
+            correction = np.diag(np.sum(col_var[keep] / var[keep][:, None], axis=0))
+        fit = solve_weighted(A[keep], y[keep], 1.0 / np.sqrt(var[keep]), names=names, lower=lower, loss=loss,
+                             huber_m=huber_m, solver=solver, context=context, correction=correction)
+        dof = keep.sum() - len(names)
+        threshold = float(stats.chi2.ppf(0.99, max(dof, 1)))
+        if not bad_data or loss != "squared" or fit.J <= threshold or len(removed) >= max_removals:
+            break
+        lnr = np.abs(fit.normalised) / np.sqrt(np.clip(1.0 - fit.leverage, 1e-12, None))
+        worst = int(np.argmax(lnr))
+        if lnr[worst] <= lnr_threshold:
+            break
+        row = np.flatnonzero(keep)[worst]
+        removed.append({"start_s": float(rows["start_s"].iloc[row]), "end_s": float(rows["end_s"].iloc[row]),
+                        "normalised_residual": float(lnr[worst])})
+        keep[row] = False
+    return fit, keep, pd.DataFrame(removed, columns=["start_s", "end_s", "normalised_residual"])
+
+
+def _result(stage: str, names: tuple[str, ...], p: np.ndarray, cov: np.ndarray, fit: Fit, keep: np.ndarray,
+            rows: pd.DataFrame, removed: pd.DataFrame, vehicle: Vehicle, *, loss: str, confidence: float,
+            iterations: int, max_rel_se: float, details: dict | None = None) -> ParameterEstimate:
+    if not 0 < confidence < 1:
+        raise InputError(f"confidence = {confidence!r} must be in (0, 1)")
+    se = np.sqrt(np.clip(np.diag(cov), 0, None))
+    dof = float(keep.sum() - len(names))
+    out_rows = rows[["start_s", "end_s"]].copy()
+    out_rows["residual"] = np.nan
+    out_rows["normalised_residual"] = np.nan
+    out_rows.loc[keep, "residual"] = fit.residuals
+    out_rows.loc[keep, "normalised_residual"] = fit.normalised
+    out_rows["used"] = keep
+    flags = _interval_flags(names, p, se, fit, max_rel_se)
+    est = pd.Series(p, index=list(names), name="estimate")
+    return ParameterEstimate(
+        stage=stage, estimates=est, std_errors=pd.Series(se, index=list(names), name="std_error"),
+        covariance=pd.DataFrame(cov, index=list(names), columns=list(names)), confidence=confidence,
+        J=fit.J, dof=dof, chi2_threshold=float(stats.chi2.ppf(0.99, max(dof, 1))), rows=out_rows, removed=removed,
+        status=fit.status, solver=fit.solver, loss=loss, iterations=iterations,
+        condition_number=fit.condition_number, rank=int(np.sum(fit.singular_values >= 1e-7)), flags=flags,
+        vehicle=apply_estimates(vehicle, est), details=details or {},
+    )
+
+
+def apply_estimates(vehicle: Vehicle, estimates: pd.Series | dict) -> Vehicle:
+    """A copy of ``vehicle`` with estimated parameters (sigma, f_rc, f_aero, mass_kg) put in."""
+    est = dict(estimates)
+    changes = {k: float(est[k]) for k in ("sigma", "f_rc", "mass_kg") if k in est}
+    if "sigma" in changes:
+        changes["sigma"] = max(changes["sigma"], 1.0)  # an estimate a hair below 1 is rounding
+    if "f_rc" in changes:
+        changes["f_rc"] = max(changes["f_rc"], 0.0)
+    veh = vehicle.replace(**changes) if changes else vehicle
+    if "f_aero" in est:
+        veh = veh.with_f_aero(max(float(est["f_aero"]), 1e-9))
+    return veh
+
+
+def _lower(names: Sequence[str], bounds: bool | dict) -> np.ndarray | None:
+    if bounds is False or bounds is None:
+        return None
+    table = LOWER_BOUNDS if bounds is True else {**{k: -np.inf for k in names}, **bounds}
+    unknown = set(table) - set(LOWER_BOUNDS) - set(names) if isinstance(bounds, dict) else set()
+    if unknown:
+        raise InputError(f"bounds: unknown parameters {sorted(unknown)}; known {list(names)}")
+    return np.array([table.get(k, -np.inf) for k in names], dtype=float)
+
+
+def _scale(fit: Fit, dof: float, scale: str) -> float:
+    if scale == "known":
+        return 1.0
+    if scale == "estimated":
+        return fit.J / dof if dof > 0 else np.inf
+    raise InputError(f"scale must be 'estimated' or 'known', got {scale!r}")
+
+
+# Stage A ----------------------------------------------------------------------------------
+def estimate_road_load(measurements: Measurements | pd.DataFrame, vehicle: Vehicle | str, *,
+                       states: StateEstimate | None = None, bounds: bool | dict = True, loss: str = "squared",
+                       huber_m: float = 1.345, bad_data: bool = True, lnr_threshold: float = 3.0,
+                       solver: str | None = None, window_steps: int = WINDOW_STEPS, confidence: float = 0.95,
+                       scale: str = "estimated", max_rel_se: float = MAX_REL_SE) -> ParameterEstimate:
+    """Stage A: sigma, f_rc and f_aero [kg/m] of one trip, with the vehicle's mass known.
+
+    measurements : the trip's measurement table (or :class:`Measurements` with its sensor noise);
+        ``grade`` [rise/run] and ``wind_mps`` columns are used when present.
+    vehicle : supplies the known mass ``mass_kg`` [kg] (and sigma as the prior for row weights).
+    states : a state estimate of these measurements (else :func:`estimate_states` is run).
+    bounds : ``True`` for sigma >= 1, f_rc >= 0, f_aero >= 0; ``False``; or a dict of lower bounds.
+    loss : ``"squared"`` (weighted LS; with ``bad_data`` windows of normalised residual above
+        ``lnr_threshold`` are removed while the chi-square test fails) or ``"huber"`` (robust,
+        full-data cvxpy problem, knee ``huber_m`` in standard deviations, sandwich covariance).
+    scale : ``"estimated"`` multiplies the covariance by J/dof; ``"known"`` trusts the sensor sds.
+    """
+    veh = load_vehicle(vehicle)
+    states, grade, wind = _states_and_trip(measurements, states, "estimate_road_load")
+    rows = road_load_rows(states, grade, wind, window_steps=window_steps).frame
+    names = ("sigma", "f_rc", "f_aero")
+    m = veh.mass_kg
+    A = np.column_stack([m * rows["dv_mps"], m * rows["rolling_s"], rows["aero_m"]])
+    y = (rows["force_ns"] - m * rows["grade_mps"]).to_numpy()
+    var = (rows["force_var"] + (veh.sigma * m) ** 2 * rows["dv_var"]).to_numpy()
+    col_var = np.zeros_like(A)
+    col_var[:, 0] = m * m * rows["dv_var"].to_numpy()
+    fit, keep, removed = _robust_fit(A, y, var, names, lower=_lower(names, bounds), loss=loss, huber_m=huber_m,
+                                     solver=solver, bad_data=bad_data, lnr_threshold=lnr_threshold,
+                                     context="stage A (sigma, f_rc, f_aero)", rows=rows, col_var=col_var)
+    dof = keep.sum() - len(names)
+    cov = fit.cov_unscaled * (_scale(fit, dof, scale) if loss == "squared" else 1.0)
+    return _result("A", names, fit.p, cov, fit, keep, rows, removed, veh, loss=loss, confidence=confidence,
+                   iterations=1, max_rel_se=max_rel_se, details={"known": {"mass_kg": m}})
+
+
+# Stage B ----------------------------------------------------------------------------------
+def estimate_mass(measurements: Measurements | pd.DataFrame, vehicle: Vehicle | str, *,
+                  states: StateEstimate | None = None, method: str = "sequential", initial: tuple[float, float] | None = None,
+                  bounds: bool | dict = True, bad_data: bool = True, lnr_threshold: float = 3.0,
+                  solver: str | None = None, window_steps: int = WINDOW_STEPS, confidence: float = 0.95,
+                  scale: str = "estimated", tol: float = 1e-12, max_iter: int = 50,
+                  max_rel_se: float = MAX_REL_SE) -> ParameterEstimate:
+    """Stage B: mass m [kg] and f_rc of one trip, with sigma and f_aero known (from ``vehicle``).
+
+    method : ``"sequential"`` (the thesis's sequence of linear LS problems: Gauss-Newton on the
+        model y = m x1 + m f_rc x2, each step a cvxpy problem, from ``initial`` = (m, f_rc),
+        default the vehicle's) or ``"linear"`` (exact: the model is linear in (m, q = m f_rc);
+        f_rc = q / m, its standard error by the delta method). Both minimise the same weighted
+        sum of squares, so they agree to rounding; the tests hold them to 1e-6.
+    """
+    veh = load_vehicle(vehicle)
+    states, grade, wind = _states_and_trip(measurements, states, "estimate_mass")
+    rows = road_load_rows(states, grade, wind, window_steps=window_steps).frame
+    x1 = (veh.sigma * rows["dv_mps"] + rows["grade_mps"]).to_numpy()
+    x2 = rows["rolling_s"].to_numpy()
+    y = (rows["force_ns"] - veh.f_aero * rows["aero_m"]).to_numpy()
+    # weights from the prior mass, fixed, so that both methods minimise the same function
+    var = (rows["force_var"] + (veh.sigma * veh.mass_kg) ** 2 * rows["dv_var"]).to_numpy()
+    names = ("mass_kg", "f_rc")
+    lower = _lower(names, bounds)
+    context = "stage B (mass, f_rc)"
+    # the linear form in (m, q) also gives the rows kept after bad-data removal
+    lin_lower = None if lower is None else np.array([lower[0], 0.0 if np.isfinite(lower[1]) else -np.inf])
+    col_var = np.zeros((len(y), 2))
+    col_var[:, 0] = veh.sigma ** 2 * rows["dv_var"].to_numpy()
+    fit, keep, removed = _robust_fit(np.column_stack([x1, x2]), y, var, ("mass_kg", "q"), lower=lin_lower,
+                                     loss="squared", huber_m=1.345, solver=solver, bad_data=bad_data,
+                                     lnr_threshold=lnr_threshold, context=context, rows=rows, col_var=col_var)
+    dof = keep.sum() - 2
+    s2 = _scale(fit, dof, scale)
+    if method == "linear":
+        m_hat, q_hat = fit.p
+        jac = np.array([[1.0, 0.0], [-q_hat / m_hat ** 2, 1.0 / m_hat]])  # d(m, f_rc)/d(m, q)
+        p = np.array([m_hat, q_hat / m_hat])
+        cov = jac @ (fit.cov_unscaled * s2) @ jac.T
+        iterations = 1
+        at_bound_fit = fit
+    elif method == "sequential":
+        xa, xb, yk, wk = x1[keep], x2[keep], y[keep], 1.0 / np.sqrt(var[keep])
+        corr = np.diag(np.sum(col_var[keep] / var[keep][:, None], axis=0))
+        p = np.array(initial if initial is not None else (veh.mass_kg, veh.f_rc), dtype=float)
+        iterations, converged = 0, False
+        for iterations in range(1, max_iter + 1):
+            resid = yk - p[0] * xa - p[0] * p[1] * xb
+            jac_rows = np.column_stack([xa + p[1] * xb, p[0] * xb])
+            # the linearised step, with bounds on the new iterate: dp >= lower - p
+            step = solve_weighted(jac_rows, resid, wk, names=names, lower=None if lower is None else lower - p,
+                                  solver=solver, context=context, correction=corr, center=p)
+            p = p + step.p
+            if np.all(np.abs(step.p) <= tol * np.maximum(np.abs(p), 1e-300)):
+                converged = True
+                break
+        if not converged:
+            raise InputError(f"{context}: sequential LS did not converge in {max_iter} iterations "
+                             "(use method='linear', the exact reformulation)")
+        at_bound_fit = step
+        jac_rows = np.column_stack([xa + p[1] * xb, p[0] * xb])
+        final = solve_weighted(jac_rows, yk - p[0] * xa - p[0] * p[1] * xb, wk, names=names, solver=solver,
+                               context=context, correction=corr, center=p)
+        cov = final.cov_unscaled * s2
+        fit = Fit(**{**fit.__dict__, "p": p, "at_bound": step.at_bound})
+    else:
+        raise InputError(f"method must be 'sequential' or 'linear', got {method!r}")
+    return _result("B", names, p, cov, at_bound_fit if method == "linear" else fit, keep, rows, removed, veh,
+                   loss="squared", confidence=confidence, iterations=iterations, max_rel_se=max_rel_se,
+                   details={"known": {"sigma": veh.sigma, "f_aero": veh.f_aero}, "method": method,
+                            "q": float(p[0] * p[1])})
+
+
+# Stage C ----------------------------------------------------------------------------------
+_STAGE_C_PARAMS = ("sigma", "f_rc", "f_aero", "mass_kg")
+
+
+def _with(veh: Vehicle, names: Sequence[str], p: np.ndarray) -> Vehicle:
+    changes = {n: float(v) for n, v in zip(names, p) if n != "f_aero"}
+    out = veh.replace(**changes) if changes else veh
+    if "f_aero" in names:
+        out = out.with_f_aero(float(p[list(names).index("f_aero")]))
+    return out
+
+
+def trip_energies_kwh(vehicle: Vehicle, trips: Sequence[tuple]) -> np.ndarray:
+    """Battery energy of each trip [kWh] (trips as checked arrays from :func:`as_trip`)."""
+    return np.array([simulate_arrays(vehicle, *arrs).energy_kwh for arrs in trips])
+
+
+def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequence[float], vehicle: Vehicle | str, *,
+                         parameters: Sequence[str] = ("sigma", "f_rc", "f_aero"), initial: dict | None = None,
+                         energy_sd_kwh: Sequence[float] | float | None = None, bounds: bool | dict = True,
+                         solver: str | None = None, confidence: float = 0.95, tol: float = 1e-9,
+                         max_iter: int = 50, scale: str = "known", max_rel_se: float = MAX_REL_SE) -> ParameterEstimate:
+    """Stage C: parameters from trips' speed traces and the battery energy each used [kWh].
+
+    Gauss-Newton on E_i(p) (the drivetrain model's battery energy of trip i), with H = dE/dp by
+    central differences; each step is a cvxpy LS problem with the bounds on the new iterate.
+    energy_sd_kwh : sd of each energy reading (default 1 % of the reading + 0.05 kWh: state of
+        charge read to 0.1 % of a ~50 kWh pack). The weighted Jacobian's rank and condition
+        number are reported; a parameter combination the trips cannot identify (relative
+        singular value below :data:`evopt._lsq.RANK_TOL`) raises an error naming the parameters
+        involved, and one they identify only weakly is flagged.
+    scale : ``"known"`` (default: trust ``energy_sd_kwh``; with a handful of trips J/dof is too
+        noisy to estimate the scale) or ``"estimated"``.
+    """
+    veh = load_vehicle(vehicle)
+    names = tuple(parameters)
+    bad = [n for n in names if n not in _STAGE_C_PARAMS]
+    if bad or not names or len(set(names)) != len(names):
+        raise InputError(f"parameters {list(names)}: choose distinct names among {list(_STAGE_C_PARAMS)}")
+    arrays = [_trip_arrays(trip, origin=f"trip {i}") for i, trip in enumerate(trips)]
+    e = np.asarray(energies_kwh, dtype=float)
+    if e.ndim != 1 or len(e) != len(arrays):
+        raise InputError(f"energies_kwh has {e.size} values for {len(arrays)} trips")
+    if not np.isfinite(e).all():
+        raise InputError(f"energies_kwh is NaN or infinite for trip {int(np.flatnonzero(~np.isfinite(e))[0])}")
+    if len(arrays) < len(names):
+        raise InputError(f"stage C: {len(arrays)} trips cannot identify {len(names)} parameters {list(names)}")
+    sd = 0.01 * np.abs(e) + 0.05 if energy_sd_kwh is None else np.broadcast_to(np.asarray(energy_sd_kwh, float), e.shape)
+    if not (np.isfinite(sd).all() and (sd > 0).all()):
+        raise InputError("energy_sd_kwh must be finite and > 0 for every trip")
+    w = 1.0 / sd
+    defaults = {"sigma": veh.sigma, "f_rc": veh.f_rc, "f_aero": veh.f_aero, "mass_kg": veh.mass_kg}
+    init = {**defaults, **(initial or {})}
+    p = np.array([init[n] for n in names], dtype=float)
+    lower = _lower(names, bounds)
+    lo_valid = np.array([LOWER_BOUNDS[n] for n in names])  # the vehicle itself refuses values below these
+    context = f"stage C ({', '.join(names)})"
+
+    def model(q: np.ndarray) -> np.ndarray:
+        return trip_energies_kwh(_with(veh, names, q), arrays)
+
+    def jacobian(q: np.ndarray) -> np.ndarray:
+        H = np.empty((len(arrays), len(names)))
+        for j in range(len(names)):
+            h = 1e-5 * max(abs(q[j]), 1e-3 if names[j] == "f_rc" else 1e-2)
+            up, dn = q.copy(), q.copy()
+            up[j] += h
+            dn[j] -= h
+            if dn[j] < lo_valid[j]:  # one-sided at the physical bound
+                dn[j] = q[j]
+            H[:, j] = (model(up) - model(dn)) / (up[j] - dn[j])
+        return H
+
+    e_hat = model(p)
+    cost = float(np.sum((w * (e - e_hat)) ** 2))
+    converged = False
+    for it in range(1, max_iter + 1):
+        H = jacobian(p)
+        step = solve_weighted(H, e - e_hat, w, names=names, lower=None if lower is None else lower - p,
+                              solver=solver, context=context)
+        lam = 1.0
+        while True:
+            trial = np.maximum(p + lam * step.p, lo_valid)
+            e_trial = model(trial)
+            c_trial = float(np.sum((w * (e - e_trial)) ** 2))
+            if c_trial <= cost * (1 + 1e-12) or lam < 1e-6:
+                break
+            lam *= 0.5
+        moved = np.abs(trial - p)
+        p, e_hat, cost = trial, e_trial, c_trial
+        if np.all(moved <= tol * np.maximum(np.abs(p), 1e-12)):
+            converged = True
+            break
+    H = jacobian(p)
+    final = solve_weighted(H, e - e_hat, w, names=names, solver=solver, context=context)
+    rank = int(np.sum(final.singular_values >= RANK_TOL))
+    dof = len(e) - len(names)
+    cov = final.cov_unscaled * (_scale(Fit(**{**final.__dict__, "J": cost}), dof, scale) if dof > 0 else 1.0)
+    fit = Fit(**{**final.__dict__, "p": p, "residuals": e - e_hat, "normalised": w * (e - e_hat),
+                 "J": cost, "at_bound": step.at_bound if lower is not None else np.zeros(len(names), bool)})
+    rows = pd.DataFrame({"start_s": [a[0][0] for a in arrays], "end_s": [a[0][-1] for a in arrays]})
+    res = _result("C", names, p, cov, fit, np.ones(len(e), bool), rows, pd.DataFrame(columns=["start_s", "end_s"]),
+                  veh, loss="squared", confidence=confidence, iterations=it, max_rel_se=max_rel_se,
+                  details={"converged": converged, "energies_kwh": e_hat, "jacobian": H,
+                           "singular_values": final.singular_values})
+    res.rows["energy_kwh"] = e
+    res.rows["model_kwh"] = e_hat
+    return ParameterEstimate(**{**res.__dict__, "rank": rank})
+
+
+# The two-stage strategy (thesis Fig. 4.3) ---------------------------------------------------
+@dataclass(frozen=True)
+class Characterisation:
+    """Result of :func:`characterise`.
+
+    vehicle : the vehicle with its current parameters after the last trip.
+    history : one row per trip: stage used, estimates and standard errors after the trip, J/dof,
+        rows removed, flags.
+    results : the per-trip :class:`ParameterEstimate` (stage A, B) or one stage C result.
+    road_load : the fused stage A estimate (sigma, f_rc, f_aero) over every stage A trip so far,
+        with its covariance, or None.
+    """
+
+    vehicle: Vehicle
+    history: pd.DataFrame
+    results: list[ParameterEstimate]
+    road_load: pd.DataFrame | None
+
+
+def characterise(vehicle: Vehicle | str, trips: Sequence, *, road_load_known: bool = False, redo_every: int = 10,
+                 energies_kwh: Sequence[float] | None = None, **options) -> Characterisation:
+    """Characterise a vehicle from its trips with the two-stage strategy of thesis Fig. 4.3.
+
+    trips : power-measured trips (:class:`Measurements` or measurement tables), in the order
+        driven; or, with ``energies_kwh``, speed traces whose battery energy is all that is
+        known (stage C over all of them at once).
+    road_load_known : whether the vehicle's sigma, f_rc and f_aero are already trusted. If not,
+        the first trip runs stage A with the vehicle's (known) mass. Later trips run stage B
+        (mass and f_rc, which change with load and tyres), with sigma and f_aero known; every
+        ``redo_every`` trips stage A is run again (the vehicle ages, thesis 3.4). Successive stage
+        A estimates are fused by their information (inverse covariance), so the road-load
+        constants sharpen as trips accumulate; the mass is per trip.
+    options : passed to the stage estimators (``solver``, ``bounds``, ``loss``, ...).
+    """
+    veh = load_vehicle(vehicle)
+    if energies_kwh is not None:
+        res = estimate_from_energy(trips, energies_kwh, veh, **options)
+        hist = pd.DataFrame([{"trip": "all", "stage": "C", **res.estimates.to_dict(),
+                              **{f"{k}_se": v for k, v in res.std_errors.items()}, "flags": "; ".join(res.flags)}])
+        return Characterisation(vehicle=res.vehicle, history=hist, results=[res], road_load=None)
+    if not (isinstance(redo_every, int) and redo_every >= 1):
+        raise InputError(f"redo_every = {redo_every!r} must be an integer >= 1")
+    if len(trips) == 0:
+        raise InputError("characterise: no trips given")
+    info = None  # fused stage A: information matrix and information vector
+    since_a = 0  # trips since stage A last ran
+    results, history = [], []
+    for k, trip in enumerate(trips):
+        if not road_load_known or since_a >= redo_every:
+            res = estimate_road_load(trip, veh, **options)
+            cov = res.covariance.to_numpy()
+            if res.flags:
+                fused = res.estimates.to_numpy()  # a flagged trip is reported, not fused
+            else:
+                inv = np.linalg.inv(cov)
+                info = (inv, inv @ res.estimates.to_numpy()) if info is None else (
+                    info[0] + inv, info[1] + inv @ res.estimates.to_numpy())
+                fused = np.linalg.solve(info[0], info[1])
+            veh = apply_estimates(veh, pd.Series(fused, index=res.estimates.index))
+            road_load_known, since_a, stage = True, 1, "A"
+        else:
+            res = estimate_mass(trip, veh, **{k_: v for k_, v in options.items() if k_ not in ("loss", "huber_m")})
+            veh = apply_estimates(veh, res.estimates)
+            since_a += 1
+            stage = "B"
+        results.append(res)
+        history.append({"trip": k, "stage": stage, "sigma": veh.sigma, "f_rc": veh.f_rc, "f_aero": veh.f_aero,
+                        "mass_kg": veh.mass_kg, **{f"{n}_se": float(v) for n, v in res.std_errors.items()},
+                        "J_per_dof": res.J / max(res.dof, 1), "removed": len(res.removed),
+                        "flags": "; ".join(f"{n}: {w}" for n, w in res.flags.items())})
+    road_load = None
+    if info is not None:
+        cov = np.linalg.inv(info[0])
+        est = np.linalg.solve(info[0], info[1])
+        road_load = pd.DataFrame({"estimate": est, "std_error": np.sqrt(np.diag(cov))},
+                                 index=["sigma", "f_rc", "f_aero"])
+    return Characterisation(vehicle=veh, history=pd.DataFrame(history), results=results, road_load=road_load)
