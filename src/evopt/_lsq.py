@@ -113,10 +113,13 @@ def solve_weighted(A: np.ndarray, y: np.ndarray, w_sqrt: np.ndarray, *, names: t
         Gc = G - Cs
         if center is not None:
             g = g + (np.asarray(correction, dtype=float) @ np.asarray(center, dtype=float)) / col
-        if np.linalg.eigvalsh(Gc)[0] <= 1e-3 * np.linalg.eigvalsh(G)[0]:
-            j = int(np.argmax(np.diag(Cs)))
+        # a regressor whose noise is half its total variation or more carries no signal
+        for j in np.flatnonzero(np.diag(Cs) > 0.5 * np.diag(G)):
             raise InputError(f"{context}: parameter {names[j]!r} cannot be identified: the noise in its "
-                             "regressor is as large as its signal over these data")
+                             "regressor is as large as its signal over these data (e.g. no accelerations for sigma)")
+        if np.linalg.eigvalsh(Gc)[0] <= 1e-6 * np.linalg.eigvalsh(G)[0]:
+            raise InputError(f"{context}: parameters {list(names)} cannot be identified separately: "
+                             "the noise in the regressors is as large as their signal")
     L = np.linalg.cholesky(Gc)
     c = linalg.solve_triangular(L, g, lower=True)
     lo = np.full(k, -np.inf) if lower is None else np.asarray(lower, dtype=float) * col

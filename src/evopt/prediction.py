@@ -12,7 +12,9 @@ Two ways to turn several trips into one consumption figure:
 - ``"profile"`` (the thesis's): average the speed profiles sample by sample, then simulate the
   mean trip once. Averaging smooths the accelerations of every trip (their peaks do not line up
   in time), so the mean trip needs less inertial and braking work and the figure is *lower* than
-  what the trips themselves use: on the bundled cycles by ~10-25 %.
+  what the trips themselves use: on the four bundled cycles WLTC, UDDS, HWFET and NEDC with the
+  generic car 0.082 against 0.136 kWh/km (-39 %; dissimilar trips of unequal length are the worst
+  case, repeated drives of one route smooth less).
 - ``"per_trip"``: simulate every trip and average their kWh/km (distance-weighted: total energy
   over total distance, which is what a day of such trips uses per km). This is the unbiased one
   and the default; ``"profile"`` is there to reproduce the thesis.
@@ -228,6 +230,6 @@ def _demand_table(range_km, vehicle_ids) -> pd.DataFrame:
     if bad.any():
         k = int(np.flatnonzero(bad.to_numpy())[0])
         raise InputError(f"demand table: range_km of vehicle {table['vehicle_id'].iloc[k]!r} is "
-                         f"{table['range_km'].iloc[k]!r}; it must be a number >= 0")
+                         f"{table['range_km'].tolist()[k]!r}; it must be a number >= 0")
     table["range_km"] = r.astype(float)
     return table.reset_index(drop=True)

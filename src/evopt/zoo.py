@@ -54,11 +54,17 @@ def _trip(spec: Any, folder: Path) -> pd.DataFrame:
     """A trip from a cycle name, a CSV in the folder, or a generator table.
 
     Generators: ``{kind = "constant", speed_kph, duration_s, dt_s}``;
-    ``{kind = "ramp", points = [[t_s, speed_kph], ...], dt_s}`` (piecewise-linear speed).
+    ``{kind = "ramp", points = [[t_s, speed_kph], ...], dt_s}`` (piecewise-linear speed);
+    ``{kind = "slice", cycle, start_s, end_s}`` (part of a cycle, time from 0).
     """
     if isinstance(spec, str):
         path = folder / spec
         return load_cycle(path if path.exists() else spec)
+    if isinstance(spec, dict) and spec.get("kind") == "slice":
+        cyc = _trip(spec["cycle"], folder)
+        a, b = float(spec["start_s"]), float(spec["end_s"])
+        part = cyc[(cyc.time_s >= a) & (cyc.time_s <= b)].reset_index(drop=True)
+        return part.assign(time_s=part.time_s - a)
     if isinstance(spec, dict):
         kind = spec.get("kind")
         dt = float(spec.get("dt_s", 1.0))
@@ -71,7 +77,7 @@ def _trip(spec: Any, folder: Path) -> pd.DataFrame:
             t = np.arange(0.0, points[-1, 0] + dt / 2, dt)
             v = np.interp(t, points[:, 0], points[:, 1]) * MPS_PER_KPH
         else:
-            raise InputError(f"{folder}: unknown trip generator kind {kind!r} (constant, ramp)")
+            raise InputError(f"{folder}: unknown trip generator kind {kind!r} (constant, ramp, slice)")
         frame = pd.DataFrame({"time_s": t, "speed_mps": v})
         if "grade" in spec:
             frame["grade"] = float(spec["grade"])
@@ -130,10 +136,145 @@ def run_table_3_2(scenario: dict[str, Any], folder: Path) -> Metrics:
             "trace_miss_count": float(row["trace_miss_count"])}
 
 
+def _measurements(inputs: dict[str, Any], vehicle: Vehicle, folder: Path):
+    """Synthetic measurements: ``seed``, ``noise`` (SensorNoise fields) or ``noise_scale`` (x the
+    logger defaults), ``gross_errors`` ([{start_s, end_s, torque_nm}]), ``corrupt`` ([{row, sensor, add}])."""
+    from .measurements import GrossError, SensorNoise, synthesize_measurements
+
+    if "noise_scale" in inputs:
+        k = float(inputs["noise_scale"])
+        base = SensorNoise()
+        noise = SensorNoise(base.speed_sd_mps * k, base.wheel_speed_rel_sd * k, base.power_rel_sd * k,
+                            base.power_abs_sd_w * k, base.wheel_speed_floor_radps * k)
+    else:
+        noise = SensorNoise(**inputs.get("noise", {}))
+    errors = [GrossError(**e) for e in inputs.get("gross_errors", [])]
+    m = synthesize_measurements(vehicle, _trip(inputs["trip"], folder), seed=int(inputs["seed"]), noise=noise,
+                                gross_errors=errors or None)
+    for c in inputs.get("corrupt", []):
+        m.table.loc[int(c["row"]), c["sensor"]] += float(c["add"])
+    return m
+
+
+def _truth_and_prior(inputs: dict[str, Any], folder: Path) -> tuple[Vehicle, Vehicle]:
+    """``vehicle`` with ``[inputs.truth]`` overrides (the data's) and ``[inputs.prior]`` (the estimator's)."""
+    from .parameters import apply_estimates
+
+    base = _vehicle(inputs["vehicle"], folder)
+    truth = apply_estimates(base, inputs.get("truth", {}))
+    return truth, apply_estimates(truth, inputs.get("prior", {}))
+
+
+def run_state_estimation(scenario: dict[str, Any], folder: Path) -> Metrics:
+    """Kind ``state_estimation``: synthetic trip -> :func:`evopt.estimate_states`, against the truth."""
+    from .state_estimation import estimate_states
+
+    inputs = scenario["inputs"]
+    vehicle = _vehicle(inputs["vehicle"], folder)
+    m = _measurements(inputs, vehicle, folder)
+    est = estimate_states(m, loss=inputs.get("loss", "squared"))
+    truth = m.truth
+    z_w = (est.states.wheel_speed_radps - truth.wheel_speed_radps) / est.states.wheel_speed_sd_radps
+    out: Metrics = {
+        "converged": float(est.converged), "iterations": float(est.iterations), "J": est.J, "dof": est.dof,
+        "J_per_dof": est.J / est.dof, "wheel_radius_m": est.wheel_radius_m,
+        "wheel_radius_z": (est.wheel_radius_m - vehicle.wheel_radius_m) / est.wheel_radius_sd_m,
+        "wheel_speed_rms_z": float(np.sqrt(np.mean(z_w ** 2))), "flagged_count": float(len(est.flagged)),
+        "chi2_passed": float(est.J <= est.chi2_threshold),
+    }
+    for row, sensor in est.flagged:
+        out[f"flagged.{row}.{sensor}"] = 1.0
+    return out
+
+
+def run_parameter_estimation(scenario: dict[str, Any], folder: Path) -> Metrics:
+    """Kind ``parameter_estimation``: stage ``A``, ``B`` (``method``) or ``C`` against the synthetic truth.
+
+    Metrics per parameter p: ``p``, ``p_se``, ``p_z`` = (estimate - truth) / se, ``p_rel_err``;
+    ``flag.p`` = 1 when flagged; ``removed_count``, ``removed_start_s``/``removed_end_s`` (first),
+    ``J_per_dof``, ``flag_count``, ``iterations``, ``rank``.
+    """
+    import warnings
+
+    from . import parameters as par
+
+    inputs = scenario["inputs"]
+    truth, prior = _truth_and_prior(inputs, folder)
+    stage = inputs["stage"]
+    options = dict(inputs.get("options", {}))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", par.IdentifiabilityWarning)
+        if stage in ("A", "B"):
+            m = _measurements(inputs, truth, folder)
+            fn = par.estimate_road_load if stage == "A" else par.estimate_mass
+            est = fn(m, prior, **options)
+        elif stage == "C":
+            trips = [_trip(t, folder) for t in inputs["trips"]]
+            energies = np.array([simulate(truth, t).energy_kwh for t in trips])
+            rel_sd = float(inputs.get("energy_rel_noise", 0.0))
+            if rel_sd:
+                energies = energies * (1 + rel_sd * np.random.default_rng(int(inputs["seed"])).normal(size=len(trips)))
+            est = par.estimate_from_energy(trips, energies, prior, **options)
+        else:
+            raise InputError(f"{folder}: stage must be A, B or C, got {stage!r}")
+    true_vals = {"sigma": truth.sigma, "f_rc": truth.f_rc, "f_aero": truth.f_aero, "mass_kg": truth.mass_kg}
+    out: Metrics = {"J_per_dof": est.J / max(est.dof, 1), "flag_count": float(len(est.flags)),
+                    "removed_count": float(len(est.removed)), "iterations": float(est.iterations), "rank": float(est.rank)}
+    for name in est.estimates.index:
+        value, se = float(est.estimates[name]), float(est.std_errors[name])
+        out[name], out[f"{name}_se"] = value, se
+        out[f"{name}_z"] = (value - true_vals[name]) / se if se > 0 else math.inf
+        out[f"{name}_rel_err"] = abs(value / true_vals[name] - 1)
+        out[f"flag.{name}"] = float(name in est.flags)
+    if len(est.removed):
+        out["removed_start_s"] = float(est.removed.start_s.iloc[0])
+        out["removed_end_s"] = float(est.removed.end_s.iloc[0])
+    return out
+
+
+def run_least_squares(scenario: dict[str, Any], folder: Path) -> Metrics:
+    """Kind ``least_squares``: the estimators' cvxpy LS core on a table ``a0..ak, y, sd`` (CSV).
+
+    ``lower`` optional bounds; ``loss``. Metrics ``p0..``, ``se0..`` (unscaled covariance), ``J``."""
+    from ._lsq import solve_weighted
+
+    inputs = scenario["inputs"]
+    table = pd.read_csv(folder / inputs["table"])
+    cols = sorted((c for c in table.columns if c.startswith("a")), key=lambda c: int(c[1:]))
+    lower = inputs.get("lower")
+    fit = solve_weighted(table[cols].to_numpy(), table["y"].to_numpy(), 1.0 / table["sd"].to_numpy(),
+                         names=tuple(cols), lower=None if lower is None else np.array(lower, dtype=float),
+                         loss=inputs.get("loss", "squared"), solver=inputs.get("solver"), context=folder.name)
+    out: Metrics = {"J": fit.J}
+    for j in range(len(cols)):
+        out[f"p{j}"] = float(fit.p[j])
+        out[f"se{j}"] = float(np.sqrt(fit.cov_unscaled[j, j]))
+    return out
+
+
+def run_demand(scenario: dict[str, Any], folder: Path) -> Metrics:
+    """Kind ``demand``: :func:`evopt.predict_demand`; metrics ``kwh_per_km``, ``energy_kwh.<vehicle_id>``."""
+    from .prediction import predict_demand
+
+    inputs = scenario["inputs"]
+    trips = [_trip(t, folder) for t in inputs.get("station_trips", [])] or None
+    vehicle = _vehicle(inputs["vehicle"], folder) if "vehicle" in inputs else None
+    table = predict_demand(inputs["range_km"], vehicle, station_trips=trips, kwh_per_km=inputs.get("kwh_per_km"),
+                           method=inputs.get("method", "per_trip"), vehicle_ids=inputs.get("vehicle_ids"))
+    out: Metrics = {"kwh_per_km": float(table.kwh_per_km.iloc[0])}
+    for vid, e in zip(table.vehicle_id, table.energy_kwh):
+        out[f"energy_kwh.{vid}"] = float(e)
+    return out
+
+
 #: problem kind -> function(scenario, folder) -> metrics
 KINDS: dict[str, Callable[[dict[str, Any], Path], Metrics]] = {
     "drivetrain": run_drivetrain,
     "table_3_2": run_table_3_2,
+    "state_estimation": run_state_estimation,
+    "parameter_estimation": run_parameter_estimation,
+    "least_squares": run_least_squares,
+    "demand": run_demand,
 }
 
 
@@ -224,6 +365,18 @@ def run_instance(inst: Instance) -> tuple[str, list[CheckResult]]:
     if inst.kind not in KINDS:
         raise InputError(f"zoo instance {inst.name}: unknown kind {inst.kind!r}; known: {sorted(KINDS)}")
     start = time.perf_counter()
+    expected_error = inst.reference.get("expect_error")
+    if expected_error is not None:
+        # a degenerate member: the right answer is a clear error saying why
+        try:
+            KINDS[inst.kind](inst.scenario, inst.folder)
+        except InputError as exc:
+            ok = expected_error.lower() in str(exc).lower()
+            result = CheckResult(inst.name, inst.kind, "raises InputError", float(ok), f"contains {expected_error!r}",
+                                 0.0 if ok else 1.0, ok, time.perf_counter() - start)
+            return ("pass" if ok else "FAIL"), [result]
+        return "FAIL", [CheckResult(inst.name, inst.kind, "raises InputError", 0.0, f"contains {expected_error!r}",
+                                    1.0, False, time.perf_counter() - start)]
     metrics = KINDS[inst.kind](inst.scenario, inst.folder)
     seconds = time.perf_counter() - start
     checks = inst.reference.get("check", [])

@@ -1,0 +1,285 @@
+"""Parameter estimators on synthetic trips with known truth (issue 4).
+
+Truth: the BMW i3 with the thesis's sigma 1.10, f_aero 0.7389 and f_rc 0.0010 (and a realistic
+0.010). References: the synthetic truth, numpy least squares built here from the rows, the exact
+linear reformulation of stage B, scipy.optimize.least_squares for stage C, the thesis's tables.
+"""
+
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy import optimize
+
+import evopt
+from evopt.measurements import GrossError, SensorNoise, synthesize_measurements
+from evopt.parameters import road_load_rows, trip_energies_kwh
+from evopt.state_estimation import estimate_states
+
+THESIS_TRUTH = {"sigma": 1.10, "f_rc": 0.0010, "f_aero": 0.7389}
+#: thesis Tables 3.4 / 3.5 / 3.6 relative errors to beat (SPEC 3)
+THESIS_ERR_3_4 = {"sigma": abs(1.11739 / 1.1 - 1), "f_rc": abs(0.00097 / 0.001 - 1), "f_aero": abs(0.73913 / 0.7389 - 1)}
+THESIS_ERR_3_5_FRC = abs(0.001081 / 0.001 - 1)
+THESIS_ERR_3_6 = {"sigma": abs(1.09 / 1.1 - 1), "f_rc": 0.05, "f_aero": abs(0.7387 / 0.7389 - 1)}
+#: the documented "thesis conditions": every sensor 100x better than a logger's (the thesis states
+#: no noise level; its 0.03 % on f_aero from one WLTC needs about this)
+THESIS_NOISE = SensorNoise(speed_sd_mps=1e-3, wheel_speed_rel_sd=5e-5, power_rel_sd=2e-4, power_abs_sd_w=2.0,
+                           wheel_speed_floor_radps=1e-4)
+
+
+def truth_vehicle(f_rc=0.0010):
+    return evopt.load_vehicle("bmw-i3-120ah").replace(sigma=1.10, f_rc=f_rc).with_f_aero(0.7389)
+
+
+def rel_err(est, name, truth):
+    return abs(est[name] / truth[name] - 1)
+
+
+@pytest.fixture(scope="module")
+def logger_trip():
+    veh = truth_vehicle(0.010)
+    m = synthesize_measurements(veh, "wltc_3b", seed=11)
+    return veh, m, estimate_states(m)
+
+
+def test_stage_a_recovers_the_truth_at_logger_noise(logger_trip):
+    veh, m, states = logger_trip
+    est = evopt.estimate_road_load(m, veh, states=states)
+    truth = {**THESIS_TRUTH, "f_rc": 0.010}
+    assert est.status == "optimal" and est.flags == {} and len(est.removed) == 0
+    for name in truth:
+        lo, hi = est.ci.loc[name]
+        assert lo <= truth[name] <= hi, name
+    # at the defaults: sigma and the realistic f_rc beat the thesis's 1.6 % and 3 %; f_aero cannot
+    # reach 0.03 % from one WLTC at a logger's noise (its standard error is ~1.6 %)
+    assert rel_err(est.estimates, "sigma", truth) < THESIS_ERR_3_4["sigma"] / 3
+    assert rel_err(est.estimates, "f_rc", truth) < THESIS_ERR_3_4["f_rc"]
+    assert est.std_errors["f_aero"] / 0.7389 > 10 * THESIS_ERR_3_4["f_aero"]
+    assert 0.7 < est.J / est.dof < 1.3
+
+
+def test_stage_a_equals_numpy_least_squares_on_the_same_rows(logger_trip):
+    # independent reference: the errors-in-variables corrected normal equations solved by numpy
+    veh, m, states = logger_trip
+    est = evopt.estimate_road_load(m, veh, states=states, bounds=False)
+    rows = road_load_rows(states).frame
+    mass = veh.mass_kg
+    A = np.column_stack([mass * rows.dv_mps, mass * rows.rolling_s, rows.aero_m])
+    y = rows.force_ns - mass * rows.grade_mps
+    w = 1 / (rows.force_var + (veh.sigma * mass) ** 2 * rows.dv_var)
+    G = (A * w.to_numpy()[:, None]).T @ A
+    G[0, 0] -= np.sum(w * mass ** 2 * rows.dv_var)
+    p = np.linalg.solve(G, (A * w.to_numpy()[:, None]).T @ y)
+    np.testing.assert_allclose(est.estimates.to_numpy(), p, rtol=1e-9)
+    # and with no errors-in-variables term it is plain weighted lstsq
+    sw = np.sqrt(w.to_numpy())
+    plain = np.linalg.lstsq(A * sw[:, None], y * sw, rcond=None)[0]
+    fit = evopt._lsq.solve_weighted(A, y.to_numpy(), sw, names=("a", "b", "c"))
+    np.testing.assert_allclose(fit.p, plain, rtol=1e-10)
+
+
+def test_table_3_4_at_thesis_conditions_beats_every_thesis_figure():
+    veh = truth_vehicle()
+    est = evopt.estimate_road_load(synthesize_measurements(veh, "wltc_3b", seed=0, noise=THESIS_NOISE), veh)
+    for name in THESIS_TRUTH:
+        assert rel_err(est.estimates, name, THESIS_TRUTH) < THESIS_ERR_3_4[name], name
+        lo, hi = est.ci.loc[name]
+        assert lo <= THESIS_TRUTH[name] <= hi, name
+
+
+def test_table_3_5_stage_b_sequential_equals_the_exact_linear_form(logger_trip):
+    veh, m, states = logger_trip
+    start = veh.replace(mass_kg=1400.0, f_rc=0.0015)  # the thesis's "before" values
+    seq = evopt.estimate_mass(m, start, states=states, method="sequential")
+    lin = evopt.estimate_mass(m, start, states=states, method="linear")
+    np.testing.assert_allclose(seq.estimates.to_numpy(), lin.estimates.to_numpy(), rtol=1e-6)
+    np.testing.assert_allclose(seq.std_errors.to_numpy(), lin.std_errors.to_numpy(), rtol=1e-6)
+    assert 2 <= seq.iterations <= 10
+    truth = {"mass_kg": veh.mass_kg, "f_rc": 0.010}
+    for name in truth:
+        lo, hi = seq.ci.loc[name]
+        assert lo <= truth[name] <= hi, name
+    assert rel_err(seq.estimates, "f_rc", truth) < THESIS_ERR_3_5_FRC
+    # the thesis's mass estimate 1425.23 from 1400 kg; ours is within 0.5 % of the truth
+    assert rel_err(seq.estimates, "mass_kg", truth) < 0.005
+
+
+def test_table_3_5_at_thesis_conditions():
+    veh = truth_vehicle()
+    m = synthesize_measurements(veh, "wltc_3b", seed=0, noise=THESIS_NOISE)
+    est = evopt.estimate_mass(m, veh.replace(mass_kg=1400.0, f_rc=0.0015))
+    assert rel_err(est.estimates, "f_rc", THESIS_TRUTH) < THESIS_ERR_3_5_FRC / 10
+    assert abs(est["mass_kg"] - veh.mass_kg) < 1.0
+
+
+def test_gross_error_is_detected_identified_and_harmless():
+    veh = truth_vehicle()
+    clean = evopt.estimate_road_load(synthesize_measurements(veh, "wltc_3b", seed=5), veh)
+    bad = synthesize_measurements(veh, "wltc_3b", seed=5, gross_errors=[GrossError(44, 50, 500.0)])
+    naive = evopt.estimate_road_load(bad, veh, bad_data=False)
+    assert naive.J > naive.chi2_threshold  # detected by the chi-square test
+    removed = evopt.estimate_road_load(bad, veh)
+    assert len(removed.removed) == 1  # identified: one window, and it holds seconds 44-50
+    row = removed.removed.iloc[0]
+    assert row.start_s <= 44 and row.end_s >= 50 and row.normalised_residual > 10
+    huber = evopt.estimate_road_load(bad, veh, loss="huber")
+    ci = clean.ci
+    for est in (removed, huber):
+        for name in THESIS_TRUTH:
+            assert ci.loc[name, "low"] <= est[name] <= ci.loc[name, "high"], (est.loss, name)
+    # without either, the error drags f_aero out of the clean interval
+    assert not ci.loc["f_aero", "low"] <= naive["f_aero"] <= ci.loc["f_aero", "high"] or \
+        not ci.loc["f_rc", "low"] <= naive["f_rc"] <= ci.loc["f_rc", "high"]
+
+
+def test_intervals_are_calibrated_over_replications():
+    # a small Monte Carlo (the 200-replication one is benchmarks/bench_estimation.py --coverage)
+    veh = truth_vehicle(0.010)
+    truth_a = np.array([1.10, 0.010, 0.7389])
+    truth_b = np.array([veh.mass_kg, 0.010])
+    hits_a, hits_b, z = np.zeros(3), np.zeros(2), []
+    reps = 40
+    for seed in range(reps):
+        m = synthesize_measurements(veh, "udds", seed=500 + seed)
+        states = estimate_states(m)
+        a = evopt.estimate_road_load(m, veh, states=states)
+        b = evopt.estimate_mass(m, veh, states=states)
+        hits_a += (a.ci.low.to_numpy() <= truth_a) & (truth_a <= a.ci.high.to_numpy())
+        hits_b += (b.ci.low.to_numpy() <= truth_b) & (truth_b <= b.ci.high.to_numpy())
+        z.append((a.estimates.to_numpy() - truth_a) / a.std_errors.to_numpy())
+    # 95 % intervals over 40 draws: a binomial 95 % band is 34..40 hits
+    assert (hits_a >= 34).all() and (hits_b >= 34).all(), (hits_a, hits_b)
+    # and the standard errors are the spread: rms z within the chi-square band for 40 draws
+    rms = np.sqrt(np.mean(np.square(z), axis=0))
+    assert ((rms > 0.75) & (rms < 1.25)).all(), rms
+
+
+def test_a_flat_cruise_cannot_identify_sigma():
+    veh = truth_vehicle()
+    t = np.arange(0, 600.0)
+    cruise = pd.DataFrame({"time_s": t, "speed_mps": np.full(t.size, 20.0)})
+    for seed in range(3):  # a refusal, whatever the noise draw
+        m = synthesize_measurements(veh, cruise, seed=seed)
+        with pytest.raises(evopt.InputError, match="'sigma' cannot be identified: the noise in its regressor"):
+            evopt.estimate_road_load(m, veh)
+
+
+def test_one_speed_flags_rolling_and_drag_but_not_sigma():
+    veh = truth_vehicle()
+    t = np.arange(0, 600.0)
+    ramp = pd.DataFrame({"time_s": t, "speed_mps": np.minimum(t / 10, 1.0) * 20.0})
+    with pytest.warns(evopt.IdentifiabilityWarning, match="f_aero"):
+        est = evopt.estimate_road_load(synthesize_measurements(veh, ramp, seed=1), veh)
+    assert set(est.flags) == {"f_rc", "f_aero"}
+    assert abs(est["sigma"] - 1.10) < 3.5 * est.std_errors["sigma"]
+
+
+def test_a_trip_at_standstill_is_an_error_naming_the_problem():
+    veh = truth_vehicle()
+    m = synthesize_measurements(veh, pd.DataFrame({"time_s": np.arange(100.0), "speed_mps": np.zeros(100)}), seed=0)
+    with pytest.raises(evopt.InputError, match="0 usable rows for 3 parameters"):
+        evopt.estimate_road_load(m, veh)
+
+
+def test_mismatched_states_and_bad_tables_are_named(logger_trip):
+    veh, m, states = logger_trip
+    short = m.table.iloc[:100]
+    with pytest.raises(evopt.InputError, match="states have 1801 samples, measurements 100"):
+        evopt.estimate_road_load(short, veh, states=states)
+    with pytest.raises(evopt.InputError, match=r"missing sensor columns \['power_w'\]"):
+        evopt.estimate_mass(m.table.drop(columns="power_w"), veh)
+    table = m.table.copy()
+    table.loc[7, "grade"] = np.nan
+    with pytest.raises(evopt.InputError, match="'grade' is NaN.*row 7"):
+        evopt.estimate_road_load(table, veh)
+    with pytest.raises(evopt.InputError, match="loss must be"):
+        evopt.estimate_road_load(m, veh, states=states, loss="l1")
+
+
+# Stage C ----------------------------------------------------------------------------------
+def wltc_phases():
+    """The four WLTC 3b phases as four trips (thesis 3.5: 'cycles generated from the WLTP cycle')."""
+    w = evopt.load_cycle("wltc_3b")
+    edges = [0, 589, 1022, 1477, 1800]
+    return [w[(w.time_s >= a) & (w.time_s <= b)].assign(time_s=lambda d, a=a: d.time_s - a).reset_index(drop=True)
+            for a, b in zip(edges[:-1], edges[1:])]
+
+
+def test_table_3_6_stage_c_recovers_the_truth_from_exact_energies():
+    veh = truth_vehicle()
+    trips = wltc_phases()
+    energies = [evopt.simulate(veh, t).energy_kwh for t in trips]
+    start = veh.replace(sigma=1.15, f_rc=0.0015).with_f_aero(1.7389)  # the thesis's "before"
+    est = evopt.estimate_from_energy(trips, energies, start, energy_sd_kwh=0.001)
+    assert est.details["converged"] and est.rank == 3
+    for name in THESIS_TRUTH:
+        assert rel_err(est.estimates, name, THESIS_TRUTH) < min(THESIS_ERR_3_6[name], 1e-5), name
+
+
+def test_stage_c_matches_scipy_least_squares_on_noisy_energies():
+    veh = truth_vehicle(0.010)
+    trips = wltc_phases() + ["udds", "hwfet"]
+    rng = np.random.default_rng(3)
+    e_true = np.array([evopt.simulate(veh, t).energy_kwh for t in trips])
+    sd = 0.005 * e_true + 0.01
+    energies = e_true + rng.normal(0, 1, len(trips)) * sd
+    params = ("f_rc", "f_aero")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", evopt.IdentifiabilityWarning)
+        est = evopt.estimate_from_energy(trips, energies, veh, parameters=params, energy_sd_kwh=sd)
+    arrays = [evopt.drivetrain._trip_arrays(t) for t in trips]
+
+    def resid(p):
+        return (energies - trip_energies_kwh(veh.replace(f_rc=p[0]).with_f_aero(p[1]), arrays)) / sd
+
+    ref = optimize.least_squares(resid, x0=[0.004, 0.8], x_scale=[0.001, 0.1], xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    np.testing.assert_allclose(est.estimates.to_numpy(), ref.x, rtol=1e-5)
+    for j, name in enumerate(params):
+        lo, hi = est.ci.loc[name]
+        assert lo <= [0.010, 0.7389][j] <= hi
+
+
+def test_stage_c_refuses_what_the_trips_cannot_identify():
+    veh = truth_vehicle()
+    with pytest.raises(evopt.InputError, match=r"cannot be identified separately"):
+        evopt.estimate_from_energy(["udds"] * 3, [1.5, 1.5, 1.5], veh)
+    t = np.arange(0, 300.0)
+    cruise = [pd.DataFrame({"time_s": t, "speed_mps": np.full(t.size, v)}) for v in (10.0, 20.0, 30.0)]
+    energies = [evopt.simulate(veh, c).energy_kwh for c in cruise]
+    with pytest.raises(evopt.InputError, match="'sigma' cannot be identified: its regressor is zero"):
+        evopt.estimate_from_energy(cruise, energies, veh)
+    with pytest.raises(evopt.InputError, match="2 trips cannot identify 3 parameters"):
+        evopt.estimate_from_energy(cruise[:2], energies[:2], veh)
+    with pytest.raises(evopt.InputError, match="energies_kwh has 2 values for 3 trips"):
+        evopt.estimate_from_energy(cruise, energies[:2], veh)
+
+
+def test_stage_c_flags_sigma_when_energies_are_read_from_a_state_of_charge():
+    # trips that start and end at rest see sigma only through the regen asymmetry: with the
+    # energies read to 1 % (a state-of-charge gauge) it is not identified, and says so
+    veh = truth_vehicle()
+    trips = wltc_phases()
+    e = np.array([evopt.simulate(veh, t).energy_kwh for t in trips]) * (1 + 0.01 * np.array([1, -1, 0.5, -0.5]))
+    with pytest.warns(evopt.IdentifiabilityWarning, match="sigma"):
+        est = evopt.estimate_from_energy(trips, e, veh)
+    assert "sigma" in est.flags
+
+
+# The two-stage strategy -------------------------------------------------------------------
+def test_characterise_runs_stage_a_then_b_and_redoes_a():
+    truth = truth_vehicle(0.010)
+    trips = [synthesize_measurements(truth, c, seed=20 + i) for i, c in enumerate(["wltc_3b", "udds", "hwfet", "udds"])]
+    prior = truth.replace(sigma=1.2, f_rc=0.006).with_f_aero(0.6)
+    char = evopt.characterise(prior, trips, redo_every=2)
+    assert list(char.history.stage) == ["A", "B", "A", "B"]
+    # the fused road load is sharper than either stage A trip alone, and holds the truth
+    se_single = char.results[0].std_errors
+    assert (char.road_load["std_error"] < se_single).all()
+    for name, value in THESIS_TRUTH.items():
+        value = 0.010 if name == "f_rc" else value
+        est, se = char.road_load.loc[name]
+        assert abs(est - value) < 3 * se, name
+    assert abs(char.vehicle.mass_kg - truth.mass_kg) < 3 * char.results[-1].std_errors["mass_kg"]
+    known = evopt.characterise(truth, trips[:2], road_load_known=True)
+    assert list(known.history.stage) == ["B", "B"]
