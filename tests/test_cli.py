@@ -53,3 +53,34 @@ def test_zoo_list_and_run(capsys):
     assert main(["zoo", "run", "drivetrain_cruise_80kph", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert data["failed"] == [] and data["results"][0]["status"] == "pass"
+
+
+def test_synthesize_estimate_and_predict(capsys, tmp_path):
+    trip = tmp_path / "trip.csv"
+    assert main(["synthesize", "bmw-i3-120ah", "wltc_3b", "--seed", "1", "--out", str(trip), "--gross-error"]) == 0
+    capsys.readouterr()
+    assert main(["estimate", str(trip), "--vehicle", "bmw-i3-120ah", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    par = out["parameters"]
+    assert par["stage"] == "A" and par["status"] == "optimal" and out["states"]["converged"]
+    # the bundled i3 (sigma 1.05, f_rc 0.004): inside the 95 % intervals; the gross error removed
+    for name, truth in (("sigma", 1.05), ("f_rc", 0.004), ("f_aero", 1.2 * 0.29 * 2.38)):
+        lo, hi = par["ci"][name]
+        assert lo <= truth <= hi, name
+    assert len(par["removed"]) == 1 and par["removed"][0]["start_s"] <= 44 <= 50 <= par["removed"][0]["end_s"]
+    assert main(["estimate", str(trip), "--vehicle", "bmw-i3-120ah", "--stage", "B", "--json"]) == 0
+    mass = json.loads(capsys.readouterr().out)["parameters"]["ci"]["mass_kg"]
+    assert mass[0] <= 1445.0 <= mass[1]
+    table = tmp_path / "vehicles.csv"
+    assert main(["predict", "--range-km", "100", "--kwh-per-km", "0.1275", "--out", str(table), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)[0]["energy_kwh"] == 12.75
+    assert pd.read_csv(table).energy_kwh.iloc[0] == 12.75
+
+
+def test_estimate_errors_are_one_line(capsys, tmp_path):
+    bad = tmp_path / "bad.csv"
+    pd.DataFrame({"time_s": [0, 1, 2], "speed_mps": [0, 1, 2]}).to_csv(bad, index=False)
+    assert main(["estimate", str(bad), "--vehicle", "bmw-i3-120ah"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "missing sensor columns" in err
+    assert main(["predict"]) == 2

@@ -283,3 +283,26 @@ def test_characterise_runs_stage_a_then_b_and_redoes_a():
     assert abs(char.vehicle.mass_kg - truth.mass_kg) < 3 * char.results[-1].std_errors["mass_kg"]
     known = evopt.characterise(truth, trips[:2], road_load_known=True)
     assert list(known.history.stage) == ["B", "B"]
+
+
+def test_grade_from_altitude_and_the_solver_choice_do_not_change_the_answer():
+    # a graded real trip (NREL TSDC): altitude integrated from the grade must give the same
+    # estimate as the grade itself; OSQP and Clarabel agree after polishing
+    veh = truth_vehicle(0.010)
+    m = synthesize_measurements(veh, "tsdc_42648", seed=4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", evopt.IdentifiabilityWarning)
+        by_grade = evopt.estimate_road_load(m, veh, bounds=False)
+        t, v, grade = m.table.time_s.to_numpy(), m.truth.speed_mps.to_numpy(), m.table.grade.to_numpy()
+        dist = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))])
+        # altitude whose per-step rise over the GPS distance is the grade of that step
+        vg = np.clip(m.table.speed_mps.to_numpy(), 0, None)
+        dgps = np.diff(np.concatenate([[0.0], np.cumsum(0.5 * (vg[1:] + vg[:-1]) * np.diff(t))]))
+        alt = np.concatenate([[100.0], 100.0 + np.cumsum(grade[:-1] * dgps)])
+        table = m.table.drop(columns="grade").assign(altitude_m=alt)
+        by_alt = evopt.estimate_road_load(evopt.Measurements(table=table, noise=m.noise), veh, bounds=False)
+        osqp = evopt.estimate_road_load(m, veh, bounds=False, solver="OSQP")
+    assert dist[-1] > 1000
+    np.testing.assert_allclose(osqp.estimates.to_numpy(), by_grade.estimates.to_numpy(), rtol=1e-9)
+    # the altitude route re-derives grade from noisy GPS distance: same answer within a tenth of an sd
+    assert (np.abs(by_alt.estimates - by_grade.estimates) < 0.1 * by_grade.std_errors).all()

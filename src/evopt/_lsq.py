@@ -73,7 +73,8 @@ def _solve_cvxpy(problem: cp.Problem, solver: str | None) -> tuple[str, str]:
 def solve_weighted(A: np.ndarray, y: np.ndarray, w_sqrt: np.ndarray, *, names: tuple[str, ...],
                    lower: np.ndarray | None = None, loss: str = "squared", huber_m: float = 1.345,
                    solver: str | None = None, context: str = "estimation",
-                   correction: np.ndarray | None = None, center: np.ndarray | None = None) -> Fit:
+                   correction: np.ndarray | None = None, center: np.ndarray | None = None,
+                   leverage: bool = False) -> Fit:
     """Minimise the weighted squared (or Huber) loss of y - A p subject to p >= lower.
 
     ``w_sqrt`` is 1/sd per row; ``lower`` may hold -inf for unbounded parameters; the error for
@@ -83,7 +84,8 @@ def solve_weighted(A: np.ndarray, y: np.ndarray, w_sqrt: np.ndarray, *, names: t
     the squared loss into the errors-in-variables corrected one (method of moments; Fuller,
     *Measurement Error Models*, 1987, 2.2): ||W^1/2 (y - A p)||^2 - (p + center)^T C (p + center),
     whose minimiser is unbiased to first order when A itself is noisy. ``center`` is the point
-    the parameters are steps from (Gauss-Newton), default 0.
+    the parameters are steps from (Gauss-Newton), default 0. ``leverage`` computes the
+    diagonal of the weighted hat matrix (for normalised residuals).
     """
     A = np.asarray(A, dtype=float)
     n, k = A.shape
@@ -91,12 +93,12 @@ def solve_weighted(A: np.ndarray, y: np.ndarray, w_sqrt: np.ndarray, *, names: t
         raise InputError(f"{context}: {n} usable rows for {k} parameters {list(names)}: not enough data")
     As = A * w_sqrt[:, None]
     ys = y * w_sqrt
-    col = np.sqrt(np.einsum("ij,ij->j", As, As))
+    G_raw = As.T @ As  # one BLAS pass over the rows; everything after is k x k
+    col = np.sqrt(np.diag(G_raw))
     for j in np.flatnonzero(~(col > 0)):
         raise InputError(f"{context}: parameter {names[j]!r} cannot be identified: its regressor is zero "
                          "over the data (e.g. no accelerations for sigma, no motion for f_rc)")
-    An = As / col
-    G = An.T @ An
+    G = G_raw / np.outer(col, col)
     sv = np.sqrt(np.clip(np.linalg.eigvalsh(G), 0.0, None))[::-1]
     rel = sv / sv[0]
     _, vecs = np.linalg.eigh(G)
@@ -106,7 +108,7 @@ def solve_weighted(A: np.ndarray, y: np.ndarray, w_sqrt: np.ndarray, *, names: t
         raise InputError(f"{context}: parameters {bad} cannot be identified separately from these data "
                          f"(scaled regressors collinear: condition number {1 / max(rel[-1], 1e-300):.3g})")
     cond = float(sv[0] / sv[-1])
-    g = An.T @ ys
+    g = (As.T @ ys) / col
     Gc = G
     if correction is not None:
         Cs = np.asarray(correction, dtype=float) / np.outer(col, col)
@@ -134,6 +136,7 @@ def solve_weighted(A: np.ndarray, y: np.ndarray, w_sqrt: np.ndarray, *, names: t
             raise InputError(f"{context}: the errors-in-variables correction applies to the squared loss only")
         if not huber_m > 0:
             raise InputError(f"{context}: huber_m = {huber_m!r} must be > 0")
+        An = As / col
         problem = cp.Problem(cp.Minimize(cp.sum(cp.huber(ys - An @ u, huber_m))), constraints)
     else:
         raise InputError(f"{context}: loss must be 'squared' or 'huber', got {loss!r}")
@@ -146,7 +149,7 @@ def solve_weighted(A: np.ndarray, y: np.ndarray, w_sqrt: np.ndarray, *, names: t
         u_pol = _polish_squared(Gc, g, lo, active)
         if u_pol is not None:
             u_val = u_pol
-        r_n = ys - An @ u_val
+        r_n = ys - As @ (u_val / col)
         Ginv = np.linalg.inv(G)
         cov_u = np.linalg.inv(Gc)
         objective = float(r_n @ r_n)
@@ -163,7 +166,8 @@ def solve_weighted(A: np.ndarray, y: np.ndarray, w_sqrt: np.ndarray, *, names: t
         Ginv = np.linalg.inv(G)
         objective = float(np.sum(np.where(inside, r_n ** 2, 2 * huber_m * np.abs(r_n) - huber_m ** 2)))
     p = u_val / col
-    lev = np.einsum("ij,jk,ik->i", An, Ginv, An)
+    # diagonal of the hat matrix, only when asked (bad-data tests): a pass over the rows
+    lev = np.sum((As @ (Ginv / np.outer(col, col))) * As, axis=1) if leverage else np.full(n, np.nan)
     return Fit(p=p, cov_unscaled=cov_u / np.outer(col, col), residuals=y - A @ p, normalised=r_n,
                leverage=lev, J=float(r_n @ r_n), objective=objective, status=status, solver=used,
                at_bound=active, condition_number=cond, singular_values=rel, null_vectors=null)

@@ -40,6 +40,7 @@ import pandas as pd
 from scipy import stats
 
 from ._lsq import RANK_TOL, Fit, solve_weighted
+from .cycles import grade_from_altitude
 from .drivetrain import _trip_arrays, simulate_arrays
 from .errors import InputError
 from .measurements import Measurements, check_measurements
@@ -229,7 +230,8 @@ def _states_and_trip(measurements: Measurements | pd.DataFrame, states: StateEst
         raise InputError(f"{context}: expected Measurements or a measurement DataFrame, got {type(measurements).__name__}")
     table = check_measurements(measurements.table, context)
     grade = wind = None
-    for col in ("grade", "wind_mps"):
+    cols = ["grade", "wind_mps"] + (["altitude_m"] if "grade" not in table.columns else [])
+    for col in cols:
         if col in table.columns:
             vals = pd.to_numeric(table[col], errors="coerce").to_numpy(dtype=float)
             if not np.isfinite(vals).all():
@@ -237,8 +239,12 @@ def _states_and_trip(measurements: Measurements | pd.DataFrame, states: StateEst
                 raise InputError(f"{context}: column {col!r} is NaN or not a number at row {table.index[k]}")
             if col == "grade":
                 grade = vals
-            else:
+            elif col == "wind_mps":
                 wind = vals
+            else:  # altitude: grade over the GPS distance (the states are not known yet)
+                t = table["time_s"].to_numpy(dtype=float)
+                v = np.clip(table["speed_mps"].to_numpy(dtype=float), 0.0, None)
+                grade = grade_from_altitude(t, v, vals)
     if states is None:
         states = estimate_states(measurements)
     elif len(states.states) != len(table):
@@ -275,7 +281,8 @@ def _robust_fit(A: np.ndarray, y: np.ndarray, var: np.ndarray, names: tuple[str,
         if col_var is not None and loss == "squared":
             correction = np.diag(np.sum(col_var[keep] / var[keep][:, None], axis=0))
         fit = solve_weighted(A[keep], y[keep], 1.0 / np.sqrt(var[keep]), names=names, lower=lower, loss=loss,
-                             huber_m=huber_m, solver=solver, context=context, correction=correction)
+                             huber_m=huber_m, solver=solver, context=context, correction=correction,
+                             leverage=bad_data and loss == "squared")
         dof = keep.sum() - len(names)
         threshold = float(stats.chi2.ppf(0.99, max(dof, 1)))
         if not bad_data or loss != "squared" or fit.J <= threshold or len(removed) >= max_removals:
@@ -357,7 +364,8 @@ def estimate_road_load(measurements: Measurements | pd.DataFrame, vehicle: Vehic
     """Stage A: sigma, f_rc and f_aero [kg/m] of one trip, with the vehicle's mass known.
 
     measurements : the trip's measurement table (or :class:`Measurements` with its sensor noise);
-        ``grade`` [rise/run] and ``wind_mps`` columns are used when present.
+        ``grade`` [rise/run] (or ``altitude_m``, turned into grade over the GPS distance) and
+        ``wind_mps`` columns are used when present.
     vehicle : supplies the known mass ``mass_kg`` [kg] (and sigma as the prior for row weights).
     states : a state estimate of these measurements (else :func:`estimate_states` is run).
     bounds : ``True`` for sigma >= 1, f_rc >= 0, f_aero >= 0; ``False``; or a dict of lower bounds.
