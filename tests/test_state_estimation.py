@@ -84,3 +84,26 @@ def test_bad_measurement_tables_are_named():
         estimate_states(table)
     with pytest.raises(evopt.InputError, match="power_abs_sd_w"):
         SensorNoise(power_abs_sd_w=-1.0)
+
+
+def test_huber_state_estimation_absorbs_a_gps_spike_without_removal():
+    # second formulation of the robust estimator: cvxpy Huber steps on the sparse linearised model
+    m = synthesize_measurements("bmw-i3-120ah", "wltc_3b", seed=3)
+    m.table.loc[500, "speed_mps"] += 3.0
+    robust = estimate_states(m, loss="huber")
+    # the same robust estimator on the clean trip (Huber also tempers the clean data's own tails)
+    clean = estimate_states(synthesize_measurements("bmw-i3-120ah", "wltc_3b", seed=3), loss="huber")
+    assert robust.converged and robust.flagged == []
+    # the spike's residual stays (it is not fitted); elsewhere the states are the clean trip's
+    assert robust.residuals.speed_mps[500] > 2.5
+    def shift(est):
+        return (np.abs(est.states.wheel_speed_radps - clean.states.wheel_speed_radps)
+                / clean.states.wheel_speed_sd_radps).to_numpy()
+
+    dw = shift(robust)
+    assert np.delete(dw, 500).max() < 0.5
+    # at the spike the Huber influence is bounded (~1.345 sd of GPS pulls w by about 1 sd);
+    # least squares without removal is dragged by ~25 sd
+    naive = shift(estimate_states(m, bad_data=False))
+    assert dw[500] < 2.0 and naive[500] > 10 * dw[500]
+    assert abs(robust.wheel_radius_m - m.vehicle.wheel_radius_m) < 3.5 * clean.wheel_radius_sd_m
