@@ -16,18 +16,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 import evopt  # noqa: E402
+from _timing import median_time  # noqa: E402
 from evopt._reference import simulate_loop  # noqa: E402
 
 TARGET_MS = 2.0
-
-
-def median_time(fn, repeats: int = 5) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return float(np.median(times))
 
 
 def main() -> int:

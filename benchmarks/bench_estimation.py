@@ -22,17 +22,9 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 import evopt  # noqa: E402
+from _timing import median_time  # noqa: E402
 from evopt._lsq import solve_weighted  # noqa: E402
 from evopt.parameters import road_load_rows  # noqa: E402
-
-
-def median_time(fn, repeats: int = 5) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return float(np.median(times))
 
 
 def repeated_wltc(times: int) -> pd.DataFrame:
