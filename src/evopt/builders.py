@@ -1,0 +1,401 @@
+"""Constraint builders: the station LP assembled from small, reusable units (SPEC 5, thesis 4.3).
+
+Each builder owns its variables, returns named cvxpy constraints, and contributes a flow to the
+site's net power [kW per step] and, if it has one, a cost term [$]. The station problem is
+
+    minimise  sum_t price[t] * net[t] * dt  +  sum of the builders' cost terms
+    net[t]  = sum of the builders' flows (load + EV + ESS - PV)                    (thesis 4.1)
+
+assembled from a list of builders by :class:`StationProblem`. A new builder is a class with a
+``name`` and a ``build(ctx)`` method that adds to ``ctx.flows``, ``ctx.constraints`` and
+``ctx.costs`` (and may read the flows of builders built before it); ``values(ctx)`` returns its
+part of the result. Nothing else has to change.
+
+Layout (measured in ``shared/reference/MEASUREMENTS.md``): EV power exists only for the steps a
+vehicle is plugged in, as one flat variable whose per-cell limits are variable *bounds*, not
+constraint rows (10x faster through cvxpy + HiGHS than rows); the V2G cumulative-energy limits
+are bounds on an auxiliary cumulative-energy variable tied to the power by a sparse bidiagonal
+equality, never a dense triangular matrix. No cvxpy expression is built per vehicle or per step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import cvxpy as cp
+import numpy as np
+import pandas as pd
+import scipy.sparse as sp
+
+from .errors import InputError
+from .station import Day, Storage
+
+
+@dataclass
+class Context:
+    """What the builders of one LP share: its window of the day and what they have built.
+
+    start, stop : the window's first and end step (exclusive) on the day's grid.
+    flows : name -> cvxpy expression or array of shape (steps,), kW, adding up to net power.
+    constraints : name -> cvxpy constraint (names must be unique).
+    costs : name -> scalar cvxpy expression [$], added to the energy cost.
+    """
+
+    day: Day
+    start: int
+    stop: int
+    flows: dict[str, Any] = field(default_factory=dict)
+    constraints: dict[str, Any] = field(default_factory=dict)
+    costs: dict[str, Any] = field(default_factory=dict)
+    penalties: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def steps(self) -> int:
+        return self.stop - self.start
+
+    @property
+    def dt(self) -> float:
+        return self.day.dt_h
+
+    @property
+    def price(self) -> np.ndarray:
+        return self.day.price[self.start:self.stop]
+
+    def add_constraint(self, name: str, constraint: Any) -> None:
+        if name in self.constraints:
+            raise InputError(f"two builders define the constraint {name!r}")
+        self.constraints[name] = constraint
+
+    def add_flow(self, name: str, expr: Any) -> None:
+        if name in self.flows:
+            raise InputError(f"two builders define the flow {name!r}")
+        self.flows[name] = expr
+
+    def net(self) -> Any:
+        return sum(self.flows.values())
+
+
+class Builder(Protocol):
+    name: str
+
+    def build(self, ctx: Context) -> None: ...
+
+    def values(self, ctx: Context) -> dict[str, Any]: ...
+
+
+def _value(expr: Any) -> np.ndarray:
+    return np.asarray(expr.value if hasattr(expr, "value") else expr, dtype=float)
+
+
+# Fixed site flows --------------------------------------------------------------------------
+@dataclass
+class FixedLoad:
+    """The site's own load [kW] (the mall), a fixed flow."""
+
+    name: str = "load"
+
+    def build(self, ctx: Context) -> None:
+        ctx.add_flow("load", ctx.day.load_kw[ctx.start:ctx.stop])
+
+    def values(self, ctx: Context) -> dict[str, Any]:
+        return {"load_kw": ctx.day.load_kw[ctx.start:ctx.stop]}
+
+
+@dataclass
+class PV:
+    """PV generation [kW]: a fixed negative flow, or curtailable (the LP may use less)."""
+
+    curtailable: bool = False
+    name: str = "pv"
+    _used: Any = None
+
+    def build(self, ctx: Context) -> None:
+        pv = ctx.day.pv_kw[ctx.start:ctx.stop]
+        if self.curtailable:
+            self._used = cp.Variable(ctx.steps, bounds=[np.zeros(ctx.steps), pv], name="pv_used_kw")
+        else:
+            self._used = pv
+        ctx.add_flow("pv", -self._used)
+
+    def values(self, ctx: Context) -> dict[str, Any]:
+        return {"pv_kw": _value(self._used)}
+
+
+# Storage -----------------------------------------------------------------------------------
+@dataclass
+class StorageUnit:
+    """A stationary battery: power within +-power_kw, energy within [min_kwh, max_kwh].
+
+    initial_kwh : energy at the window's start; final_kwh : lower bound on the energy at its end
+    (None: no end condition, as in the windows of a rolling horizon that are not the last).
+    With efficiencies below 1 the power is split into charge and discharge parts; at negative
+    prices the LP may then charge and discharge at once to burn energy through the losses, which
+    is reported (``ess_simultaneous_kwh``) rather than hidden.
+    """
+
+    storage: Storage
+    initial_kwh: float
+    final_kwh: float | None = None
+    name: str = "ess"
+    _vars: dict = field(default_factory=dict)
+
+    def build(self, ctx: Context) -> None:
+        s, T, dt = self.storage, ctx.steps, ctx.dt
+        lo = np.full(T + 1, s.min_kwh)
+        hi = np.full(T + 1, s.max_kwh)
+        lo[0] = hi[0] = self.initial_kwh
+        if self.final_kwh is not None:
+            lo[-1] = max(lo[-1], self.final_kwh)
+        energy = cp.Variable(T + 1, bounds=[lo, hi], name="ess_energy_kwh")
+        if s.lossless:
+            power = cp.Variable(T, bounds=[np.full(T, -s.power_kw), np.full(T, s.power_kw)], name="ess_kw")
+            ctx.add_constraint("ess.dynamics", energy[1:] == energy[:-1] + dt * power)
+            self._vars = {"energy": energy, "power": power}
+            ctx.add_flow("ess", power)
+        else:
+            bounds = [np.zeros(T), np.full(T, s.power_kw)]
+            charge = cp.Variable(T, bounds=bounds, name="ess_charge_kw")
+            discharge = cp.Variable(T, bounds=bounds, name="ess_discharge_kw")
+            ctx.add_constraint("ess.dynamics", energy[1:] == energy[:-1] + dt * (
+                s.charge_efficiency * charge - discharge / s.discharge_efficiency))
+            self._vars = {"energy": energy, "charge": charge, "discharge": discharge}
+            ctx.add_flow("ess", charge - discharge)
+
+    def values(self, ctx: Context) -> dict[str, Any]:
+        v = self._vars
+        energy = _value(v["energy"])
+        if "power" in v:
+            power = _value(v["power"])
+            both = np.zeros_like(power)
+        else:
+            c, d = _value(v["charge"]), _value(v["discharge"])
+            power, both = c - d, np.minimum(c, d)
+        return {"ess_kw": power, "ess_energy_kwh": energy[1:], "ess_simultaneous_kwh": float(both.sum() * ctx.dt)}
+
+
+# EV fleet ----------------------------------------------------------------------------------
+@dataclass
+class EVFleet:
+    """The vehicles scheduled in this window: power while plugged in, energy by departure.
+
+    vehicles : rows with ``first_step``, ``end_step`` (day grid), ``max_kw``, ``need_kwh`` (energy
+    still to deliver), ``delivered_kwh`` (delivered before this window), ``v2g`` (bool),
+    ``v2g_kwh`` (how far below its arrival energy the vehicle may be discharged) and
+    ``headroom_kwh`` (how far above it it may be charged at any time; default its demand).
+    A vehicle that leaves inside the window gets exactly its need (less a shortfall); one that
+    leaves after it must get at least what it could not receive later at full power (so the next
+    window can still serve it) and at most its need. Shortfalls are variables, so every window is
+    feasible by construction; the station problem minimises them first (see StationProblem).
+    """
+
+    vehicles: pd.DataFrame
+    v2g: bool = False
+    name: str = "ev"
+    _p: Any = None
+    _short: Any = None
+    _cells: tuple = ()
+
+    def build(self, ctx: Context) -> None:
+        v, dt = self.vehicles, ctx.dt
+        first = np.clip(v["first_step"].to_numpy(int), ctx.start, ctx.stop) - ctx.start
+        end = np.clip(v["end_step"].to_numpy(int), ctx.start, ctx.stop) - ctx.start
+        n_i = np.maximum(end - first, 0)
+        n = int(n_i.sum())
+        veh = np.repeat(np.arange(len(v)), n_i)
+        offsets = np.concatenate([[0], np.cumsum(n_i)[:-1]])
+        step = first[veh] + (np.arange(n) - offsets[veh])
+        max_kw = v["max_kw"].to_numpy(float)
+        v2g = (v["v2g"].to_numpy(bool) if "v2g" in v else np.zeros(len(v), bool)) & self.v2g
+        lower = np.where(v2g[veh], -max_kw[veh], 0.0)
+        self._cells = (veh, step, n_i)
+        need = v["need_kwh"].to_numpy(float)
+        if n == 0:
+            self._p = np.zeros(0)
+            self._short = need
+            ctx.add_flow("ev", np.zeros(ctx.steps))
+            return
+        p = cp.Variable(n, bounds=[lower, max_kw[veh]], name="ev_kw")
+        self._p = p
+        S = sp.csr_matrix((np.ones(n), (step, np.arange(n))), shape=(ctx.steps, n))
+        V = sp.csr_matrix((np.full(n, dt), (veh, np.arange(n))), shape=(len(v), n))
+        ctx.add_flow("ev", S @ p)
+        rest = np.maximum(v["end_step"].to_numpy(int) - ctx.stop, 0)  # steps after this window
+        leaves_inside = rest == 0
+        target = np.where(leaves_inside, need, np.maximum(need - max_kw * dt * rest, 0.0))
+        short = cp.Variable(len(v), bounds=[np.zeros(len(v)), np.maximum(target, 0.0)], name="shortfall_kwh")
+        self._short = short
+        energy = V @ p
+        inside, outside = np.flatnonzero(leaves_inside), np.flatnonzero(~leaves_inside)
+        if len(inside):
+            ctx.add_constraint("ev.energy_by_departure", energy[inside] + short[inside] == need[inside])
+        if len(outside):
+            ctx.add_constraint("ev.energy_deliverable_later", energy[outside] + short[outside] >= target[outside])
+            ctx.add_constraint("ev.energy_at_most_need", energy[outside] <= need[outside])
+        ctx.penalties["ev.shortfall"] = cp.sum(short)
+        if v2g.any():
+            self._build_v2g(ctx, p, veh, v2g, dt)
+
+    def _build_v2g(self, ctx: Context, p, veh, v2g, dt) -> None:
+        """Cumulative energy e_c = e_(c-1) + p_c dt within each V2G vehicle, bounded by floor and headroom."""
+        v = self.vehicles
+        cells = np.flatnonzero(v2g[veh])
+        m = len(cells)
+        owner = veh[cells]
+        delivered = v["delivered_kwh"].to_numpy(float) if "delivered_kwh" in v else np.zeros(len(v))
+        floor = -(v["v2g_kwh"].to_numpy(float) if "v2g_kwh" in v else np.zeros(len(v))) - delivered
+        demand = v["energy_kwh"].to_numpy(float)
+        headroom = v["headroom_kwh"].fillna(v["energy_kwh"]).to_numpy(float) if "headroom_kwh" in v else demand
+        headroom = np.maximum(headroom, demand) - delivered
+        e = cp.Variable(m, bounds=[floor[owner], headroom[owner]], name="ev_cumulative_kwh")
+        same = np.r_[False, owner[1:] == owner[:-1]]  # cells are grouped by vehicle, in step order
+        rows = np.concatenate([np.arange(m), np.flatnonzero(same)])
+        cols = np.concatenate([np.arange(m), np.flatnonzero(same) - 1])
+        vals = np.concatenate([np.ones(m), -np.ones(int(same.sum()))])
+        D = sp.csr_matrix((vals, (rows, cols)), shape=(m, m))
+        P = sp.csr_matrix((np.full(m, dt), (np.arange(m), cells)), shape=(m, len(veh)))
+        ctx.add_constraint("v2g.cumulative_energy", D @ e == P @ p)
+
+    def values(self, ctx: Context) -> dict[str, Any]:
+        veh, step, n_i = self._cells
+        power = np.zeros((len(self.vehicles), ctx.steps))
+        if len(veh):
+            power[veh, step] = _value(self._p)
+        return {"ev_power_kw": power, "shortfall_kwh": np.clip(_value(self._short), 0.0, None)}
+
+
+# Site limits -------------------------------------------------------------------------------
+@dataclass
+class StationCapacity:
+    """Total EV power (frozen schedules included) within +-capacity_kw (P_CS)."""
+
+    capacity_kw: float
+    base_ev_kw: np.ndarray | None = None
+    name: str = "capacity"
+
+    def build(self, ctx: Context) -> None:
+        if "ev" not in ctx.flows:
+            raise InputError("StationCapacity needs an EVFleet built before it")
+        ev = ctx.flows["ev"]
+        base = np.zeros(ctx.steps) if self.base_ev_kw is None else self.base_ev_kw
+        if isinstance(ev, np.ndarray):
+            return
+        ctx.add_constraint("station.capacity_max", ev + base <= self.capacity_kw)
+        ctx.add_constraint("station.capacity_min", ev + base >= -self.capacity_kw)
+
+    def values(self, ctx: Context) -> dict[str, Any]:
+        return {}
+
+
+@dataclass
+class FrozenEV:
+    """EV power already scheduled and frozen (the thesis's rolling policy), as a fixed flow."""
+
+    base_ev_kw: np.ndarray
+    name: str = "frozen_ev"
+
+    def build(self, ctx: Context) -> None:
+        ctx.add_flow("frozen_ev", self.base_ev_kw)
+
+    def values(self, ctx: Context) -> dict[str, Any]:
+        return {}
+
+
+@dataclass
+class Grid:
+    """The grid connection: net import <= import_kw, net export <= export_kw, export price.
+
+    With an export price below the import price, exported energy earns less: an extra cost
+    (price - export price) x export, with export >= -net, which is convex because the gap is >= 0.
+    """
+
+    import_kw: float | None = None
+    export_kw: float | None = None
+    export_price: np.ndarray | None = None
+    name: str = "grid"
+    _export: Any = None
+
+    def build(self, ctx: Context) -> None:
+        net = ctx.net()
+        if self.import_kw is not None:
+            ctx.add_constraint("grid.import_max", net <= self.import_kw)
+        if self.export_kw is not None:
+            ctx.add_constraint("grid.export_max", net >= -self.export_kw)
+        if self.export_price is not None:
+            gap = ctx.price - self.export_price[ctx.start:ctx.stop]
+            self._export = cp.Variable(ctx.steps, bounds=[np.zeros(ctx.steps), None], name="export_kw")
+            ctx.add_constraint("grid.export_part", self._export >= -net)
+            ctx.costs["export_adjustment"] = ctx.dt * (gap @ self._export)
+
+    def values(self, ctx: Context) -> dict[str, Any]:
+        if self._export is None:
+            return {}
+        return {"export_kw": _value(self._export)}
+
+
+# The problem -------------------------------------------------------------------------------
+class StationProblem:
+    """An LP assembled from builders over one window of the day; see the module docstring.
+
+    ``solve`` keeps every vehicle: if the penalised problem leaves any shortfall, it is solved
+    lexicographically: first the largest energy that can be served (min total shortfall), then
+    the cheapest schedule that serves it (min cost with the total shortfall held at its minimum).
+    """
+
+    def __init__(self, ctx: Context, builders: list[Builder]):
+        names = [b.name for b in builders]
+        dup = {n for n in names if names.count(n) > 1}
+        if dup:
+            raise InputError(f"builders with the same name: {sorted(dup)}")
+        self.ctx, self.builders = ctx, builders
+        for b in builders:
+            b.build(ctx)
+        net = ctx.net()
+        self.energy_cost = ctx.dt * (ctx.price @ net) if not isinstance(net, (int, float)) else 0.0
+        self.cost = self.energy_cost + sum(ctx.costs.values())
+        self.shortfall = sum(ctx.penalties.values()) if ctx.penalties else 0.0
+        self.solves: list[dict] = []
+
+    def _solve(self, objective, constraints, solver: str, options: dict) -> float:
+        problem = cp.Problem(cp.Minimize(objective), constraints)
+        if not problem.is_dcp():
+            raise InputError("the station problem is not DCP: a builder produced a non-convex term")
+        tried = []
+        for name in [solver] + [s for s in ("HIGHS", "CLARABEL") if s != solver]:
+            opts = options if name == solver else {}
+            try:
+                problem.solve(solver=name, **opts)
+            except cp.error.SolverError as exc:
+                tried.append(f"{name}: {exc}")
+                continue
+            status = problem.status
+            self.solves.append({"solver": name, "status": status, "seconds": problem.solver_stats.solve_time,
+                                "fallback_from": tried[:] if tried else None})
+            if status == cp.OPTIMAL:
+                return float(problem.value)
+            tried.append(f"{name}: {status}")
+        from .errors import SolverError
+
+        raise SolverError(f"station LP (steps {self.ctx.start}-{self.ctx.stop}) failed with every solver: {tried}")
+
+    def solve(self, solver: str = "HIGHS", options: dict | None = None, penalty: float | None = None) -> float:
+        """Solve; returns the energy cost [$] (without any shortfall penalty)."""
+        options = {} if options is None else dict(options)
+        constraints = list(self.ctx.constraints.values())
+        if isinstance(self.shortfall, (int, float)):
+            self._solve(self.cost, constraints, solver, options)
+            return float(_value(self.cost))
+        big = penalty if penalty is not None else 1e3 * (float(np.max(np.abs(self.ctx.price))) + 1.0)
+        self._solve(self.cost + big * self.shortfall, constraints, solver, options)
+        if float(_value(self.shortfall)) <= 1e-7:
+            return float(_value(self.cost))
+        # some demand cannot be met: serve the most energy, then at least cost
+        least = self._solve(self.shortfall, constraints, solver, options)
+        self._solve(self.cost, constraints + [self.shortfall <= least + 1e-7 * max(1.0, least)], solver, options)
+        return float(_value(self.cost))
+
+    def values(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for b in self.builders:
+            out.update(b.values(self.ctx))
+        return out

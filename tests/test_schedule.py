@@ -1,0 +1,119 @@
+"""Station schedules (issue 5): the LP against an independent formulation, invariants, policies."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import evopt
+from evopt.schedule import schedule_day, uncontrolled_day
+from evopt.station import Station, Storage, prepare_day
+
+from direct_lp import solve_direct
+
+T0 = pd.Timestamp("2025-01-31 09:00")
+
+
+def random_instance(seed, *, steps=60, n=12, storage=True, lossy=False, negative=False, export=False,
+                    curtail=False, tight=False):
+    rng = np.random.default_rng(seed)
+    idx = pd.date_range(T0, periods=steps // 5, freq="5min")  # 5-minute prices on a 1-minute grid
+    price = rng.uniform(0.02, 0.30, len(idx))
+    if negative:
+        price[rng.random(len(idx)) < 0.3] *= -1
+    series = pd.DataFrame({"price_per_kwh": price, "load_kw": rng.uniform(10, 40, len(idx)),
+                           "pv_kw": rng.uniform(0, 60, len(idx))}, index=idx)
+    arrival = T0 + pd.to_timedelta(rng.integers(0, steps - 10, n), "min")
+    departure = arrival + pd.to_timedelta(rng.integers(5, 50, n), "min")
+    demand = rng.uniform(0.2, 6.0 if tight else 3.0, n)
+    vehicles = pd.DataFrame({"vehicle_id": [f"ev{i}" for i in range(n)], "arrival": arrival, "departure": departure,
+                             "energy_kwh": demand, "v2g_kwh": rng.choice([0.0, 1.0], n),
+                             "label": rng.random(n) < 0.3})
+    st = Storage(40.0, 15.0, charge_efficiency=0.95 if lossy else 1.0,
+                 discharge_efficiency=0.95 if lossy else 1.0) if storage else None
+    station = Station(slots=10, slot_kw=7.0, capacity_kw=25.0 if tight else 50.0, storage=st,
+                      export_price_per_kwh=float(min(price.min(), 0.0) - 0.01) if export else None,
+                      pv_curtailable=curtail, grid_export_kw=30.0 if export else None)
+    return station, vehicles, series
+
+
+CASES = [dict(seed=s, v2g=bool(s % 2), storage=s % 3 != 0, lossy=s % 4 == 1, negative=s % 5 in (0, 3),
+              export=s % 6 == 2, curtail=s % 7 == 3, tight=s % 4 == 3) for s in range(20)]
+
+
+@pytest.mark.parametrize("case", CASES, ids=[f"seed{c['seed']}{'-v2g' if c['v2g'] else ''}" for c in CASES])
+def test_single_lp_equals_an_independent_formulation(case):
+    case = dict(case)
+    v2g = case.pop("v2g")
+    station, vehicles, series = random_instance(**case, steps=60)
+    res = schedule_day(station, vehicles, series, policy="single", v2g=v2g, end=T0 + pd.Timedelta("60min"))
+    day = prepare_day(station, vehicles, series, end=T0 + pd.Timedelta("60min"))
+    ref_cost, ref_short = solve_direct(day, v2g)
+    assert res.vehicles.shortfall_kwh.sum() == pytest.approx(ref_short, rel=1e-6, abs=1e-6)
+    assert res.cost == pytest.approx(ref_cost, rel=1e-6, abs=1e-6)
+    check_invariants(res, station, day, v2g)
+
+
+def check_invariants(res, station, day, v2g, tol=1e-6):
+    v = res.vehicles
+    ev = res.ev_power.to_numpy()
+    dt = day.dt_h
+    # every vehicle in comes out; delivered + shortfall = demand
+    assert len(v) == len(day.vehicles)
+    np.testing.assert_allclose(v.delivered_kwh + v.shortfall_kwh, v.energy_kwh, atol=1e-6)
+    assert set(v.status) <= {"served", "partly served", "rejected"}
+    assert (v.reason[v.status != "served"] != "").all()
+    # slot limits and presence windows
+    dv = day.vehicles
+    steps = np.arange(day.steps)
+    present = (steps[None, :] >= dv.first_step.to_numpy()[:, None]) & (steps[None, :] < dv.end_step.to_numpy()[:, None])
+    assert np.all(np.abs(ev[~present.T]) <= tol)
+    assert ev.max(initial=0) <= station.slot_kw + tol
+    assert ev.min(initial=0) >= (-station.slot_kw - tol if v2g else -tol)
+    # station limit
+    total = ev.sum(axis=1)
+    assert np.all(np.abs(total) <= station.capacity_kw + tol)
+    # storage bounds and dynamics
+    if station.storage is not None and res.policy != "uncontrolled":
+        s = station.storage
+        e = res.power.ess_energy_kwh.to_numpy()
+        assert e.min() >= s.min_kwh - tol and e.max() <= s.max_kwh + tol
+        assert np.all(np.abs(res.power.ess_kw) <= s.power_kw + tol)
+        if s.lossless:
+            np.testing.assert_allclose(np.diff(np.r_[s.initial_kwh, e]), res.power.ess_kw * dt, atol=1e-6)
+        assert e[-1] >= s.final_kwh - tol
+    # V2G floors: never below the allowed discharge
+    if v2g:
+        cum = np.cumsum(ev, axis=0) * dt
+        floor = -dv.v2g_kwh.to_numpy()
+        assert np.all(cum >= floor[None, :] - 1e-6)
+    # cost = itemised sum = price x net
+    assert res.cost == pytest.approx(res.costs.sum(), rel=1e-12)
+    p = res.power
+    net_cost = float((p.price_per_kwh * p.net_kw).sum() * dt)
+    extra = res.costs.get("export_adjustment", 0.0)
+    assert res.cost == pytest.approx(net_cost + extra, rel=1e-9, abs=1e-9)
+
+
+@pytest.mark.parametrize("policy", ["single", "mpc", "thesis"])
+def test_rolling_policies_keep_the_invariants_and_order(policy):
+    station, vehicles, series = random_instance(5, steps=120, n=25)
+    day = prepare_day(station, vehicles, series)
+    res = schedule_day(station, vehicles, series, policy=policy, horizon="40min", restart="10min")
+    check_invariants(res, station, day, False)
+
+
+def test_offline_optimum_bounds_the_online_policies():
+    # every vehicle servable: the offline LP is the cheapest, MPC and thesis can only cost more
+    station, vehicles, series = random_instance(11, steps=120, n=20)
+    station = Station(slots=30, slot_kw=7.0, capacity_kw=50.0, storage=station.storage)
+    vehicles = vehicles.assign(energy_kwh=0.5, departure=vehicles.arrival + pd.Timedelta("45min"))
+    vehicles = vehicles[vehicles.arrival < T0 + pd.Timedelta("60min")]  # every one sees a restart in time
+    costs = {}
+    for policy in ("single", "mpc", "thesis"):
+        res = schedule_day(station, vehicles, series, policy=policy, horizon="60min", restart="15min")
+        assert (res.vehicles.status == "served").all(), policy
+        costs[policy] = res.cost
+    assert costs["single"] <= costs["mpc"] + 1e-9 and costs["single"] <= costs["thesis"] + 1e-9
+    base = uncontrolled_day(station, vehicles, series)
+    assert (base.vehicles.status == "served").all()
+    assert costs["single"] <= base.cost + 1e-9
