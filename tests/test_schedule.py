@@ -117,3 +117,96 @@ def test_offline_optimum_bounds_the_online_policies():
     base = uncontrolled_day(station, vehicles, series)
     assert (base.vehicles.status == "served").all()
     assert costs["single"] <= base.cost + 1e-9
+
+
+def small_day():
+    idx = pd.date_range(T0, periods=6, freq="10min")
+    series = pd.DataFrame({"price_per_kwh": [0.3, 0.1, 0.2, 0.05, 0.4, 0.2], "load_kw": 0.0, "pv_kw": 0.0}, index=idx)
+    vehicles = pd.DataFrame({"vehicle_id": ["a", "b"], "arrival": [T0, T0 + pd.Timedelta("20min")],
+                             "departure": [T0 + pd.Timedelta("40min"), T0 + pd.Timedelta("60min")],
+                             "energy_kwh": [1.0, 2.0]})
+    return Station(slots=2, slot_kw=6.0), vehicles, series
+
+
+def test_hand_worked_two_vehicles():
+    # a: 09:00-09:40, 1 kWh at <= 6 kW (1 kWh per 10 min): its cheapest 10 min is 09:30 (0.05) -> 0.05 $
+    # b: 09:20-10:00, 2 kWh: 09:30 (0.05) gives 1 kWh, the next cheapest is 0.2 (09:20 or 09:50) -> 0.25 $
+    # (each has its own 6 kW slot; the station allows 12 kW)
+    station, vehicles, series = small_day()
+    res = schedule_day(station, vehicles, series, policy="single")
+    assert res.cost == pytest.approx(0.30, abs=1e-9)
+    assert res.ev_power.loc[T0 + pd.Timedelta("35min"), "a"] == pytest.approx(6.0, abs=1e-9)
+    assert (res.vehicles.status == "served").all()
+
+
+def test_infeasible_demand_is_served_as_far_as_it_can_be_and_reported():
+    station, vehicles, series = small_day()
+    vehicles.loc[0, "energy_kwh"] = 10.0  # 40 min x 6 kW = 4 kWh at most
+    res = schedule_day(station, vehicles, series, policy="single")
+    a = res.vehicles.set_index("vehicle_id").loc["a"]
+    assert a.status == "partly served" and a.delivered_kwh == pytest.approx(4.0, abs=1e-6)
+    assert a.shortfall_kwh == pytest.approx(6.0, abs=1e-6) and "dwell x power" in a.reason
+    # and b is still served at its own minimum cost
+    assert res.vehicles.set_index("vehicle_id").loc["b", "status"] == "served"
+    assert res.costs["ev"] == pytest.approx(0.3 + 0.1 + 0.2 + 0.05 + 0.25, abs=1e-6)
+
+
+def test_capacity_shortfall_is_lexicographic():
+    # capacity 6 kW for both: 09:20-09:40 is shared; max service first, then least cost
+    station, vehicles, series = small_day()
+    station = Station(slots=2, slot_kw=6.0, capacity_kw=6.0)
+    vehicles.loc[:, "energy_kwh"] = [4.0, 4.0]  # 8 kWh asked, 6 steps x 1 kWh = 6 kWh possible
+    res = schedule_day(station, vehicles, series, policy="single")
+    assert res.vehicles.delivered_kwh.sum() == pytest.approx(6.0, abs=1e-6)
+    assert res.cost == pytest.approx(0.3 + 0.1 + 0.2 + 0.05 + 0.4 + 0.2, abs=1e-6)  # every step used once
+    assert set(res.vehicles.reason[res.vehicles.status != "served"]) <= {
+        "station capacity (or grid limit) shared with other vehicles"}
+
+
+def test_a_failed_solve_falls_back_and_says_so():
+    station, vehicles, series = small_day()
+    res = schedule_day(station, vehicles, series, policy="single", solver_options={"time_limit": 0.0})
+    assert res.cost == pytest.approx(0.30, abs=1e-7)
+    assert res.solves.solver.iloc[-1] == "CLARABEL" and res.solves.fallback_from.iloc[-1]
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda v, s: v.assign(vehicle_id=["a", "a"]), "duplicate vehicle_id 'a'"),
+    (lambda v, s: v.assign(departure=v.arrival), "departure .* is not after arrival .* for vehicle 'a'"),
+    (lambda v, s: v.assign(energy_kwh=[1.0, -2.0]), "energy_kwh of vehicle 'b' is -2.0"),
+    (lambda v, s: v.assign(energy_kwh=[np.nan, 2.0]), "energy_kwh of vehicle 'a' is nan"),
+    (lambda v, s: v.assign(arrival=[T0 - pd.Timedelta("1h"), T0]), "arrival .* of vehicle 'a' is outside the time series"),
+    (lambda v, s: v.drop(columns="energy_kwh"), r"missing columns \['energy_kwh'\]"),
+])
+def test_bad_vehicles_are_named(change, message):
+    station, vehicles, series = small_day()
+    with pytest.raises(evopt.InputError, match=message):
+        schedule_day(station, change(vehicles, series), series)
+
+
+def test_bad_series_and_station_are_named():
+    station, vehicles, series = small_day()
+    bad = series.copy()
+    bad.iloc[2, 0] = np.nan
+    with pytest.raises(evopt.InputError, match="'price_per_kwh' is NaN .* 09:20"):
+        schedule_day(station, vehicles, bad)
+    with pytest.raises(evopt.InputError, match="gap of 0 days 00:30:00 between 2025-01-31 09:10:00"):
+        schedule_day(station, vehicles, series.drop(series.index[2:4]))
+    with pytest.raises(evopt.InputError, match=r"missing columns \['pv_kw'\]"):
+        schedule_day(station, vehicles, series.drop(columns="pv_kw"))
+    with pytest.raises(evopt.InputError, match="energy bounds contradict"):
+        Storage(100.0, 10.0, min_kwh=60.0, max_kwh=50.0)
+    with pytest.raises(evopt.InputError, match="initial_kwh = 95 is outside"):
+        Storage(100.0, 10.0, initial_kwh=95.0)
+    with pytest.raises(evopt.InputError, match="policy must be one of"):
+        schedule_day(station, vehicles, series, policy="greedy")
+
+
+def test_no_vehicle_is_dropped_when_slots_run_out():
+    station, vehicles, series = small_day()
+    station = Station(slots=1, slot_kw=6.0)
+    vehicles.loc[1, "arrival"] = T0 + pd.Timedelta("10min")  # arrives while a holds the only slot
+    res = schedule_day(station, vehicles, series, policy="single")
+    b = res.vehicles.set_index("vehicle_id").loc["b"]
+    assert b.status == "rejected" and "no free slot" in b.reason and b.shortfall_kwh == 2.0
+    assert len(res.vehicles) == 2

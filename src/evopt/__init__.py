@@ -10,6 +10,8 @@ The public API (the names that docs, the problem zoo and users call):
 - parameter estimation: :func:`estimate_road_load` (stage A), :func:`estimate_mass` (stage B),
   :func:`estimate_from_energy` (stage C), :func:`characterise` (the two-stage strategy)
 - energy requirement: :func:`predict_demand`, :func:`consumption_kwh_per_km`, :func:`mean_trip`
+- station schedule: :class:`Station`, :class:`Storage`, :func:`schedule_day`, :func:`uncontrolled_day`,
+  :func:`cost_analysis` (thesis Table 4.3), :func:`thesis_day`; builders in :mod:`evopt.builders`
 """
 
 from .cycles import as_trip, list_cycles, load_cycle, trip_from_gps
@@ -19,7 +21,10 @@ from .measurements import GrossError, Measurements, SensorNoise, synthesize_meas
 from .parameters import (Characterisation, IdentifiabilityWarning, ParameterEstimate, characterise,
                          estimate_from_energy, estimate_mass, estimate_road_load)
 from .prediction import consumption_kwh_per_km, mean_trip, predict_demand
+from .schedule import ScheduleResult, schedule_day, uncontrolled_day
+from .scenarios import Scenario, cost_analysis, thesis_day
 from .state_estimation import StateEstimate, estimate_states
+from .station import Station, Storage
 from .validation import cycle_consumption_table, validate_table
 from .vehicle import SHARED_DEFAULTS, Vehicle, list_vehicles, load_vehicle
 
@@ -35,5 +40,7 @@ __all__ = [
     "estimate_road_load", "estimate_mass", "estimate_from_energy", "characterise",
     "ParameterEstimate", "Characterisation", "IdentifiabilityWarning",
     "predict_demand", "consumption_kwh_per_km", "mean_trip",
+    "Station", "Storage", "schedule_day", "uncontrolled_day", "ScheduleResult", "cost_analysis", "thesis_day",
+    "Scenario",
     "EvoptError", "InputError", "SolverError",
 ]

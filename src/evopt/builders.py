@@ -20,6 +20,7 @@ equality, never a dense triangular matrix. No cvxpy expression is built per vehi
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -334,6 +335,31 @@ class Grid:
 
 
 # The problem -------------------------------------------------------------------------------
+_HIGHS_QUIET = False
+
+
+def _quiet_highs() -> None:
+    """Construct HiGHS once with stdout closed: its licence banner would corrupt ``--json`` output."""
+    global _HIGHS_QUIET
+    if _HIGHS_QUIET:
+        return
+    _HIGHS_QUIET = True
+    try:
+        import highspy
+    except ImportError:
+        return
+    import os
+    import sys
+
+    sys.stdout.flush()
+    saved, null = os.dup(1), os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 1)
+        highspy.Highs()
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(null)
 class StationProblem:
     """An LP assembled from builders over one window of the day; see the module docstring.
 
@@ -357,6 +383,7 @@ class StationProblem:
         self.solves: list[dict] = []
 
     def _solve(self, objective, constraints, solver: str, options: dict) -> float:
+        _quiet_highs()
         problem = cp.Problem(cp.Minimize(objective), constraints)
         if not problem.is_dcp():
             raise InputError("the station problem is not DCP: a builder produced a non-convex term")
@@ -364,7 +391,10 @@ class StationProblem:
         for name in [solver] + [s for s in ("HIGHS", "CLARABEL") if s != solver]:
             opts = options if name == solver else {}
             try:
-                problem.solve(solver=name, **opts)
+                with warnings.catch_warnings():
+                    # an inaccurate status is handled below (fallback), not left to a warning
+                    warnings.simplefilter("ignore", UserWarning)
+                    problem.solve(solver=name, **opts)
             except cp.error.SolverError as exc:
                 tried.append(f"{name}: {exc}")
                 continue

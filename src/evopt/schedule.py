@@ -203,8 +203,9 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
         elif policy == "thesis":
             pick = active & ~scheduled & (v["first_step"].to_numpy() <= w0) & (v["end_step"].to_numpy() > w0)
         else:
+            # a served vehicle stays in the LP while V2G can still use it (discharge, recharge)
             owed = v["energy_kwh"].to_numpy() - ev.sum(axis=1) * dt > SERVED_TOL_KWH
-            pick = active & owed & (v["first_step"].to_numpy() <= w0) & (v["end_step"].to_numpy() > w0)
+            pick = active & (owed | v2g) & (v["first_step"].to_numpy() <= w0) & (v["end_step"].to_numpy() > w0)
         idx = np.flatnonzero(pick)
         considered_from[idx] = np.maximum(considered_from[idx], w0) if policy != "single" else considered_from[idx]
         sub = v.iloc[idx].copy()

@@ -146,7 +146,7 @@ def _check_series(series: pd.DataFrame, resolution: pd.Timedelta, start, end) ->
     if series.index.has_duplicates:
         raise InputError(f"series: duplicate timestamp {series.index[series.index.duplicated()][0]}")
     if not series.index.is_monotonic_increasing:
-        k = int(np.flatnonzero(np.diff(series.index.asi8) < 0)[0]) + 1
+        k = int(np.flatnonzero((series.index[1:] - series.index[:-1]) < pd.Timedelta(0))[0]) + 1
         raise InputError(f"series: timestamps do not increase at row {k} ({series.index[k]})")
     for col in SERIES_COLUMNS:
         values = pd.to_numeric(series[col], errors="coerce")
@@ -163,11 +163,11 @@ def _check_series(series: pd.DataFrame, resolution: pd.Timedelta, start, end) ->
         if end is None else pd.Timestamp(end)
     if start < series.index[0]:
         raise InputError(f"series: starts at {series.index[0]}, after the schedule's start {start}")
-    gaps = np.diff(series.index.asi8)
-    if len(gaps) and gaps.max() > 2 * np.median(gaps):
+    gaps = series.index[1:] - series.index[:-1]
+    if len(gaps) and gaps.max() > 2 * gaps.median():
         k = int(np.argmax(gaps))
-        raise InputError(f"series: gap of {pd.Timedelta(int(gaps[k]), 'ns')} between {series.index[k]} and "
-                         f"{series.index[k + 1]} (median step {pd.Timedelta(int(np.median(gaps)), 'ns')})")
+        raise InputError(f"series: gap of {gaps[k]} between {series.index[k]} and "
+                         f"{series.index[k + 1]} (median step {gaps.median()})")
     times = pd.date_range(start, end, freq=resolution, inclusive="left")
     if len(times) == 0:
         raise InputError(f"series: no step of {resolution} between {start} and {end}")
