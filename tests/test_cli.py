@@ -84,3 +84,29 @@ def test_estimate_errors_are_one_line(capsys, tmp_path):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "missing sensor columns" in err
     assert main(["predict"]) == 2
+
+
+def test_day_json_and_plots(capsys, tmp_path):
+    assert main(["day", "--vehicles", "120", "--json", "--plots", str(tmp_path)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    rows = {r["test"]: r for r in out["table"]}
+    assert set(rows) == {"1.1", "1.2", "2.1", "3.1"}
+    # optimisation never costs more than charging on arrival for the same energy
+    assert rows["1.2"]["cost"] <= rows["1.1"]["cost"] and rows["2.1"]["cost"] <= rows["1.2"]["cost"] + 1e-9
+    assert all(abs(r["delivered_kwh"] - rows["1.1"]["delivered_kwh"]) < 1e-4 for r in rows.values())
+    assert len(list(tmp_path.glob("fig_4.1*_test_*.png"))) == 4
+
+
+def test_schedule_from_csv(capsys, tmp_path):
+    idx = pd.date_range("2025-01-31 09:00", periods=6, freq="10min")
+    pd.DataFrame({"price_per_kwh": [0.3, 0.1, 0.2, 0.05, 0.4, 0.2], "load_kw": 0.0, "pv_kw": 0.0},
+                 index=idx).to_csv(tmp_path / "series.csv", index_label="time")
+    pd.DataFrame({"vehicle_id": ["a", "b"], "arrival": ["2025-01-31 09:00", "2025-01-31 09:20"],
+                  "departure": ["2025-01-31 09:40", "2025-01-31 10:00"], "energy_kwh": [1.0, 2.0]}
+                 ).to_csv(tmp_path / "vehicles.csv", index=False)
+    args = ["schedule", str(tmp_path / "vehicles.csv"), str(tmp_path / "series.csv"), "--slots", "2",
+            "--slot-kw", "6", "--policy", "single", "--json", "--out-dir", str(tmp_path / "out")]
+    assert main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    close(out["summary"]["cost"], 0.30, atol=1e-9)  # hand-worked in tests/test_schedule.py
+    assert pd.read_csv(tmp_path / "out" / "vehicles.csv").status.tolist() == ["served", "served"]

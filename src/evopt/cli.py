@@ -7,6 +7,8 @@
     evopt synthesize VEHICLE CYCLE --seed N --out trip.csv [--gross-error]
     evopt estimate TRIP.csv --vehicle VEHICLE [--stage A|B] [--loss huber] [--json]
     evopt predict --range-km 100 [--vehicle V] [--station-trips CYCLE ...] [--history TRIP.csv ...]
+    evopt day [--policy thesis|mpc|single] [--plots DIR] [--json]       (thesis Table 4.3)
+    evopt schedule VEHICLES.csv SERIES.csv --slots N --slot-kw KW [--storage-kwh E --storage-kw P] [--v2g]
 """
 
 from __future__ import annotations
@@ -177,6 +179,68 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_day(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .scenarios import cost_analysis, thesis_day
+
+    sc = thesis_day(seed=args.seed, v2g_kwh=args.v2g_kwh, vehicles=args.vehicles)
+    table = cost_analysis(sc, policy=args.policy, solver=args.solver, progress=False if args.json else None)
+    if args.plots:
+        out = Path(args.plots)
+        out.mkdir(parents=True, exist_ok=True)
+        figures = {"1.1": "4.11", "1.2": "4.12", "2.1": "4.13", "3.1": "4.14"}
+        for test, res in table.attrs["results"].items():
+            res.plot(str(out / f"fig_{figures[test]}_test_{test}.png"),
+                     title=f"test {test}: {table.set_index('test').loc[test, 'description']} (thesis Fig. {figures[test]})")
+    if args.out:
+        table.to_csv(args.out, index=False)
+    if args.json:
+        print(json.dumps({"scenario": sc.notes, "policy": args.policy, "table": table.to_dict(orient="records")}, indent=2))
+        return 0
+    print(f"Thesis Table 4.3 on the documented Table 4.1 scenario (policy {args.policy!r}, seed {args.seed}):")
+    for note in sc.notes:
+        print(f"  - {note}")
+    _print_frame(table, "{:.3f}")
+    order = " > ".join(table.sort_values("cost", ascending=False)["test"])
+    print(f"order of costs: {order} (thesis: 1.1 > 1.2 > 3.1 > 2.1)")
+    if args.plots:
+        print(f"figures 4.11-4.14 written to {args.plots}/")
+    return 0
+
+
+def _cmd_schedule(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .schedule import schedule_day, uncontrolled_day
+    from .station import Station, Storage
+
+    try:
+        vehicles = pd.read_csv(args.vehicles)
+        series = pd.read_csv(args.series, index_col=0, parse_dates=True)
+    except (OSError, ValueError) as exc:
+        raise EvoptError(f"cannot read input: {exc}") from exc
+    storage = Storage(args.storage_kwh, args.storage_kw) if args.storage_kwh else None
+    station = Station(slots=args.slots, slot_kw=args.slot_kw, capacity_kw=args.capacity_kw, storage=storage)
+    if args.policy == "uncontrolled":
+        res = uncontrolled_day(station, vehicles, series, resolution=args.resolution)
+    else:
+        res = schedule_day(station, vehicles, series, v2g=args.v2g, policy=args.policy, horizon=args.horizon,
+                           restart=args.restart, resolution=args.resolution, progress=False if args.json else None)
+    if args.out_dir:
+        out = Path(args.out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        res.vehicles.to_csv(out / "vehicles.csv", index=False)
+        res.power.to_csv(out / "power.csv", index_label="time")
+        res.ev_power.to_csv(out / "ev_power_kw.csv", index_label="time")
+    if args.json:
+        print(json.dumps({"summary": res.summary(), "costs": res.costs.to_dict()}, indent=2, default=str))
+    else:
+        for key, value in res.summary().items():
+            print(f"{key:>22}: {value:.6g}" if isinstance(value, float) else f"{key:>22}: {value}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="evopt", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -233,6 +297,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="write the vehicles table to this CSV")
     _add_noise_options(p)
     p.set_defaults(func=_cmd_predict)
+
+    p = sub.add_parser("day", help="the thesis's four cost tests (Table 4.3) on the bundled Table 4.1 day")
+    p.add_argument("--policy", choices=["thesis", "mpc", "single"], default="thesis")
+    p.add_argument("--seed", type=int, default=2024)
+    p.add_argument("--vehicles", type=int, default=1000, help="arrivals over the day (Table 4.1: 1000)")
+    p.add_argument("--v2g-kwh", type=float, default=0.0, help="how far below arrival energy V2G may discharge")
+    p.add_argument("--solver", default="HIGHS")
+    p.add_argument("--plots", help="write thesis Figs. 4.11-4.14 (EV power per test) to this folder")
+    p.add_argument("--out", help="write the cost table to this CSV")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_day)
+
+    p = sub.add_parser("schedule", help="schedule a station day from a vehicles CSV and a time-series CSV")
+    p.add_argument("vehicles", help="CSV: vehicle_id, arrival, departure, energy_kwh [, max_kw, v2g_kwh, label]")
+    p.add_argument("series", help="CSV: time index, price_per_kwh, load_kw, pv_kw")
+    p.add_argument("--slots", type=int, required=True)
+    p.add_argument("--slot-kw", type=float, required=True)
+    p.add_argument("--capacity-kw", type=float)
+    p.add_argument("--storage-kwh", type=float)
+    p.add_argument("--storage-kw", type=float)
+    p.add_argument("--v2g", action="store_true")
+    p.add_argument("--policy", choices=["thesis", "mpc", "single", "uncontrolled"], default="mpc")
+    p.add_argument("--horizon", default="3h")
+    p.add_argument("--restart", default="30min")
+    p.add_argument("--resolution", default="1min")
+    p.add_argument("--out-dir", help="write vehicles.csv, power.csv and ev_power_kw.csv here")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_schedule)
 
     p = sub.add_parser("zoo", help="the problem zoo")
     zsub = p.add_subparsers(dest="zoo_command", required=True)
