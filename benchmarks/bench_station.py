@@ -1,0 +1,137 @@
+"""Station LP speed (issue 5): evopt's cvxpy + HiGHS LP against the same LP built directly for highspy.
+
+- one LP, 600 vehicles x 180 steps (1 minute), present cells only, limits as bounds: evopt
+  (cvxpy canonicalisation + HiGHS) vs a direct sparse model passed to highspy; the ratio is printed
+  and the optima must agree to 1e-6;
+- the same with V2G (cumulative-energy floors);
+- the thesis day (1000 vehicles, 780 steps): each policy, with and without V2G; HiGHS presolve on
+  and off for the rolling day (the default, off, is chosen by this measurement).
+
+Run: python benchmarks/bench_station.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+import scipy.sparse as sp  # noqa: E402
+
+import evopt  # noqa: E402
+from _timing import median_time  # noqa: E402
+from evopt.station import prepare_day  # noqa: E402
+
+
+def instance(n=600, steps=180, seed=0):
+    rng = np.random.default_rng(seed)
+    t0 = pd.Timestamp("2025-01-31 09:00")
+    idx = pd.date_range(t0, periods=steps // 5, freq="5min")
+    series = pd.DataFrame({"price_per_kwh": rng.uniform(-0.02, 0.2, len(idx)), "load_kw": 500.0, "pv_kw": 0.0},
+                          index=idx)
+    arrival = t0 + pd.to_timedelta(rng.integers(0, steps // 2, n), "min")
+    departure = arrival + pd.to_timedelta(rng.integers(30, steps // 2, n), "min")
+    vehicles = pd.DataFrame({"vehicle_id": [f"v{i}" for i in range(n)], "arrival": arrival, "departure": departure,
+                             "energy_kwh": rng.uniform(0.5, 3.0, n)})
+    station = evopt.Station(slots=n, slot_kw=7.0, capacity_kw=0.5 * n * 7.0)
+    return station, vehicles, series
+
+
+def direct_highspy(day, v2g: bool) -> float:
+    """The single-window LP as one sparse model for highspy (variables: cells, shortfalls, cumulative)."""
+    import highspy
+
+    v = day.vehicles
+    dt, T = day.dt_h, day.steps
+    first, end = v.first_step.to_numpy(), v.end_step.to_numpy()
+    n_i = end - first
+    veh = np.repeat(np.arange(len(v)), n_i)
+    offs = np.r_[0, np.cumsum(n_i)[:-1]]
+    step = first[veh] + np.arange(len(veh)) - offs[veh]
+    nc, nv = len(veh), len(v)
+    max_kw = v.max_kw.to_numpy()
+    demand = v.energy_kwh.to_numpy()
+    big = 1e3 * (np.abs(day.price).max() + 1)
+    cost = np.r_[dt * day.price[step], np.full(nv, big)]
+    lower = np.r_[np.where(v2g, -max_kw[veh], 0.0), np.zeros(nv)]
+    upper = np.r_[max_kw[veh], demand]
+    # rows: energy per vehicle (= demand), EV power per step (within +-capacity)
+    rows = [sp.hstack([sp.csr_matrix((np.full(nc, dt), (veh, np.arange(nc))), shape=(nv, nc)), sp.eye(nv)]),
+            sp.hstack([sp.csr_matrix((np.ones(nc), (step, np.arange(nc))), shape=(T, nc)), sp.csr_matrix((T, nv))])]
+    rl = [demand, np.full(T, -day.station.capacity_kw)]
+    ru = [demand, np.full(T, day.station.capacity_kw)]
+    if v2g:
+        # cumulative energy e (bounded below by 0), e_c - e_(c-1) - dt p_c = 0
+        same = np.r_[False, veh[1:] == veh[:-1]]
+        D = sp.csr_matrix((np.r_[np.ones(nc), -np.ones(same.sum())],
+                           (np.r_[np.arange(nc), np.flatnonzero(same)], np.r_[np.arange(nc), np.flatnonzero(same) - 1])),
+                          shape=(nc, nc))
+        rows = [sp.hstack([r, sp.csr_matrix((r.shape[0], nc))]) for r in rows]
+        rows.append(sp.hstack([-dt * sp.eye(nc), sp.csr_matrix((nc, nv)), D]))
+        rl.append(np.zeros(nc))
+        ru.append(np.zeros(nc))
+        cost = np.r_[cost, np.zeros(nc)]
+        lower = np.r_[lower, np.zeros(nc)]
+        upper = np.r_[upper, demand[veh]]
+    A = sp.vstack(rows).tocsc()
+    h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    lp = highspy.HighsLp()
+    lp.num_col_, lp.num_row_ = A.shape[1], A.shape[0]
+    lp.col_cost_, lp.col_lower_, lp.col_upper_ = cost, lower, upper
+    lp.row_lower_, lp.row_upper_ = np.concatenate(rl), np.concatenate(ru)
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+    lp.a_matrix_.start_, lp.a_matrix_.index_, lp.a_matrix_.value_ = A.indptr, A.indices, A.data
+    h.passModel(lp)
+    h.run()
+    assert h.getModelStatus() == highspy.HighsModelStatus.kOptimal
+    const = dt * float(day.price @ (day.load_kw - day.pv_kw))
+    return h.getInfo().objective_function_value + const
+
+
+def bench_single(v2g: bool) -> bool:
+    station, vehicles, series = instance()
+    day = prepare_day(station, vehicles, series, end=series.index[0] + pd.Timedelta("180min"))
+    kw = dict(policy="single", v2g=v2g, end=series.index[0] + pd.Timedelta("180min"))
+    t_direct = median_time(lambda: direct_highspy(day, v2g), 3)
+    t_ours = median_time(lambda: evopt.schedule_day(station, vehicles, series, **kw), 3)
+    ours = evopt.schedule_day(station, vehicles, series, **kw).cost
+    ref = direct_highspy(day, v2g)
+    ok = abs(ours - ref) <= 1e-6 * max(1.0, abs(ref))
+    print(f"600 vehicles x 180 steps{' with V2G' if v2g else ''}: evopt (cvxpy + HiGHS) {t_ours:.2f} s, "
+          f"direct highspy {t_direct:.2f} s -> ratio {t_ours / t_direct:.2f}; optima {ours:.6f} vs {ref:.6f} "
+          f"({'agree' if ok else 'DIFFER'})")
+    return ok
+
+
+def bench_day(quick: bool) -> None:
+    sc = evopt.thesis_day()
+    kw = dict(horizon=sc.horizon, restart=sc.restart, progress=False)
+    for policy in (("thesis",) if quick else ("thesis", "mpc", "single")):
+        for v2g in (False, True):
+            start = time.perf_counter()
+            res = evopt.schedule_day(sc.station, sc.vehicles, sc.series, policy=policy, v2g=v2g, **kw)
+            print(f"thesis day, policy {policy:6s}{' V2G' if v2g else '    '}: {time.perf_counter() - start:6.2f} s "
+                  f"({len(res.solves)} LPs, solver time {res.solves.seconds.sum():.2f} s), cost {res.cost:.3f} $")
+    for presolve in ("off", "on"):
+        start = time.perf_counter()
+        evopt.schedule_day(sc.station, sc.vehicles, sc.series, policy="mpc", v2g=True,
+                           solver_options={"presolve": presolve}, **kw)
+        print(f"thesis day, mpc V2G, HiGHS presolve {presolve:3s}: {time.perf_counter() - start:.2f} s")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--quick", action="store_true")
+    args = parser.parse_args()
+    ok = bench_single(False) & bench_single(True)
+    bench_day(args.quick)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
