@@ -89,6 +89,10 @@ def solve_direct(day, v2g: bool):
         cells = [index[("p", i, t)] for t in range(int(rowv.first_step), int(rowv.end_step))]
         A_eq.append(row([(k, dt) for k in cells] + [(index[("s", i, None)], 1.0)]))
         b_eq.append(rowv.energy_kwh)
+        if rowv.label and "deadline_step" in veh and rowv.deadline_step < rowv.end_step:
+            early = [index[("p", i, t)] for t in range(int(rowv.first_step), int(rowv.deadline_step))]
+            A_ub.append(row([(k, -dt) for k in early] + [(index[("s", i, None)], -1.0)]))
+            b_ub.append(-rowv.energy_kwh)
         if v2g:
             floor = -float(rowv.get("v2g_kwh", 0.0) or 0.0)
             head = max(float(rowv.get("headroom_kwh", np.nan)) if "headroom_kwh" in veh and np.isfinite(rowv.headroom_kwh) else rowv.energy_kwh, rowv.energy_kwh)

@@ -28,6 +28,9 @@ def random_instance(seed, *, steps=60, n=12, storage=True, lossy=False, negative
     vehicles = pd.DataFrame({"vehicle_id": [f"ev{i}" for i in range(n)], "arrival": arrival, "departure": departure,
                              "energy_kwh": demand, "v2g_kwh": rng.choice([0.0, 1.0], n),
                              "label": rng.random(n) < 0.3})
+    # a labelled driver wants the energy half-way through the stay
+    vehicles["deadline"] = (vehicles.arrival + (vehicles.departure - vehicles.arrival) / 2).dt.floor("min").where(
+        vehicles.label, pd.NaT)
     st = Storage(40.0, 15.0, charge_efficiency=0.95 if lossy else 1.0,
                  discharge_efficiency=0.95 if lossy else 1.0) if storage else None
     station = Station(slots=10, slot_kw=7.0, capacity_kw=25.0 if tight else 50.0, storage=st,
@@ -106,7 +109,7 @@ def test_offline_optimum_bounds_the_online_policies():
     # every vehicle servable: the offline LP is the cheapest, MPC and thesis can only cost more
     station, vehicles, series = random_instance(11, steps=120, n=20)
     station = Station(slots=30, slot_kw=7.0, capacity_kw=50.0, storage=station.storage)
-    vehicles = vehicles.assign(energy_kwh=0.5, departure=vehicles.arrival + pd.Timedelta("45min"))
+    vehicles = vehicles.assign(energy_kwh=0.5, departure=vehicles.arrival + pd.Timedelta("45min")).drop(columns="deadline")
     vehicles = vehicles[vehicles.arrival < T0 + pd.Timedelta("60min")]  # every one sees a restart in time
     costs = {}
     for policy in ("single", "mpc", "thesis"):
@@ -210,3 +213,20 @@ def test_no_vehicle_is_dropped_when_slots_run_out():
     b = res.vehicles.set_index("vehicle_id").loc["b"]
     assert b.status == "rejected" and "no free slot" in b.reason and b.shortfall_kwh == 2.0
     assert len(res.vehicles) == 2
+
+
+def test_a_labelled_deadline_moves_the_charging_earlier():
+    # b stays 09:20-10:00; cheapest blocks 09:30 (0.05) then 09:50 (0.2). With its 2 kWh due by 09:40
+    # (label + deadline) it must take 09:20 (0.2) and 09:30 (0.05): same cost here, so make 09:50 cheaper
+    station, vehicles, series = small_day()
+    series.iloc[5, 0] = 0.01
+    free = schedule_day(station, vehicles, series, policy="single")
+    labelled = vehicles.assign(label=[False, True], deadline=[pd.NaT, T0 + pd.Timedelta("40min")])
+    due = schedule_day(station, labelled, series, policy="single")
+    # free: b = 1 kWh at 0.01 (09:50) + 1 kWh at 0.05 (09:30); due: 0.05 + 0.2 (09:20)
+    assert free.cost == pytest.approx(0.05 + 0.01 + 0.05, abs=1e-9)
+    assert due.cost == pytest.approx(0.05 + 0.05 + 0.2, abs=1e-9)
+    late = due.ev_power.loc[T0 + pd.Timedelta("40min"):, "b"]
+    assert np.all(np.abs(late) <= 1e-9)
+    with pytest.raises(evopt.InputError, match="deadline .* of vehicle 'b' is not within"):
+        schedule_day(station, labelled.assign(deadline=[pd.NaT, T0 + pd.Timedelta("2h")]), series)

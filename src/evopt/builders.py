@@ -265,6 +265,41 @@ class EVFleet:
         return {"ev_power_kw": power, "shortfall_kwh": np.clip(_value(self._short), 0.0, None)}
 
 
+@dataclass
+class DeadlineLabels:
+    """Labelled vehicles' demand due at their ``deadline``, earlier than departure (thesis 4.3, test 3.1).
+
+    The fleet's own constraint already puts every demand at the vehicle's departure (the thesis
+    needed labels because its LP put every demand at the end of the optimisation period). A label
+    with a ``deadline`` says more: the driver wants the energy by then, though the car stays
+    plugged in (and may, with V2G, still be used after it). Uses the fleet's variables; its
+    shortfall is the fleet's, so a vehicle short at the deadline is short by as much at departure.
+    """
+
+    fleet: EVFleet
+    name: str = "deadline"
+
+    def build(self, ctx: Context) -> None:
+        v = self.fleet.vehicles
+        if "deadline_step" not in v or not isinstance(self.fleet._p, cp.Variable):
+            return
+        veh, step, _ = self.fleet._cells
+        due = v["deadline_step"].to_numpy(int) - ctx.start
+        labelled = v["label"].to_numpy(bool) & (v["deadline_step"].to_numpy(int) < v["end_step"].to_numpy(int))
+        before = labelled[veh] & (step < due[veh])
+        rows = np.flatnonzero(labelled)
+        if not len(rows):
+            return
+        cells = np.flatnonzero(before)
+        Vd = sp.csr_matrix((np.full(len(cells), ctx.dt), (veh[cells], cells)), shape=(len(v), len(veh)))
+        need = v["need_kwh"].to_numpy(float)
+        energy = Vd @ self.fleet._p
+        ctx.add_constraint("deadline.labelled", energy[rows] + self.fleet._short[rows] >= need[rows])
+
+    def values(self, ctx: Context) -> dict[str, Any]:
+        return {}
+
+
 # Site limits -------------------------------------------------------------------------------
 @dataclass
 class StationCapacity:

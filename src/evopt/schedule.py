@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from .builders import EVFleet, FixedLoad, FrozenEV, Grid, PV, StationCapacity, StationProblem, StorageUnit, Context
+from .builders import DeadlineLabels, EVFleet, FixedLoad, FrozenEV, Grid, PV, StationCapacity, StationProblem, StorageUnit, Context
 from .errors import InputError
 from .station import Day, Station, prepare_day
 
@@ -163,7 +163,8 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
     station : :class:`~evopt.station.Station` (slots, slot_kw, capacity_kw, storage, grid limits).
     vehicles : ``vehicle_id``, ``arrival``, ``departure``, ``energy_kwh``; optional ``max_kw``,
         ``v2g_kwh`` (how far below its arrival energy a vehicle may be discharged, default 0),
-        ``headroom_kwh`` (how far above it may be charged in between, default its demand), ``label``.
+        ``headroom_kwh`` (how far above it may be charged in between, default its demand), ``label``
+        and ``deadline`` (a labelled vehicle's demand is due then, though it stays until departure).
     series : time-indexed ``price_per_kwh`` [$/kWh], ``load_kw``, ``pv_kw`` at any resolution
         (forward-filled onto the ``resolution`` grid).
     v2g : allow vehicles to discharge (bidirectional power within their floors and headroom).
@@ -220,7 +221,10 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
         else:
             base = np.zeros(w1 - w0)  # mpc: nothing is committed beyond the current step
         ctx = Context(day=day, start=w0, stop=w1)
-        builders: list = [FixedLoad(), PV(curtailable=station.pv_curtailable), EVFleet(sub, v2g=v2g)]
+        fleet = EVFleet(sub, v2g=v2g)
+        builders: list = [FixedLoad(), PV(curtailable=station.pv_curtailable), fleet]
+        if "deadline_step" in sub and sub["label"].any():
+            builders.append(DeadlineLabels(fleet))
         if policy == "thesis" and base.any():
             builders.append(FrozenEV(base))
         if storage is not None:

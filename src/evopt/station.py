@@ -179,7 +179,11 @@ def check_vehicles(vehicles: pd.DataFrame) -> pd.DataFrame:
     """Validate a vehicles table; the error names the vehicle and the column."""
     if not isinstance(vehicles, pd.DataFrame):
         raise InputError(f"vehicles: expected a DataFrame, got {type(vehicles).__name__}")
-    missing = [c for c in ("vehicle_id", "arrival", "departure", "energy_kwh") if c not in vehicles.columns]
+    required = ("vehicle_id", "arrival", "departure", "energy_kwh")
+    if len(vehicles) == 0:  # a day without vehicles is a valid day
+        vehicles = pd.DataFrame({c: pd.Series(dtype="datetime64[ns]" if c in ("arrival", "departure") else
+                                              (float if c == "energy_kwh" else object)) for c in required})
+    missing = [c for c in required if c not in vehicles.columns]
     if missing:
         raise InputError(f"vehicles: missing columns {missing}; found {list(vehicles.columns)}")
     v = vehicles.copy().reset_index(drop=True)
@@ -200,6 +204,14 @@ def check_vehicles(vehicles: pd.DataFrame) -> pd.DataFrame:
         k = int(np.flatnonzero(late.to_numpy())[0])
         raise InputError(f"vehicles: departure ({v.departure[k]}) is not after arrival ({v.arrival[k]}) "
                          f"for vehicle {v.vehicle_id[k]!r}")
+    if "deadline" in v.columns:
+        v["deadline"] = pd.to_datetime(v["deadline"])
+        given = v["deadline"].notna()
+        wrong = given & ((v["deadline"] <= v["arrival"]) | (v["deadline"] > v["departure"]))
+        if wrong.any():
+            k = int(np.flatnonzero(wrong.to_numpy())[0])
+            raise InputError(f"vehicles: deadline ({v.deadline[k]}) of vehicle {v.vehicle_id[k]!r} is not within "
+                             f"(arrival, departure] = ({v.arrival[k]}, {v.departure[k]}]")
     numeric = {"energy_kwh": 0.0, "max_kw": None, "v2g_kwh": 0.0, "headroom_kwh": None}
     for col, default in numeric.items():
         if col not in v.columns:
@@ -240,9 +252,13 @@ def prepare_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame, 
         raise InputError(f"vehicles: arrival ({v.arrival[k]}) of vehicle {v.vehicle_id[k]!r} is outside the "
                          f"time series [{t0}, {horizon_end})")
     first = np.ceil(((v["arrival"] - t0) / res).to_numpy(dtype=float) - 1e-9).astype(int)
-    last = np.floor(((np.minimum(v["departure"], horizon_end) - t0) / res).to_numpy(dtype=float) + 1e-9).astype(int)
+    last = np.floor(((v["departure"].clip(upper=horizon_end) - t0) / res).to_numpy(dtype=float) + 1e-9).astype(int)
     v["first_step"] = first
     v["end_step"] = np.maximum(last, first)
+    if "deadline" in v.columns:
+        due = np.floor(((v["deadline"].fillna(v["departure"]).clip(upper=horizon_end) - t0) / res)
+                       .to_numpy(dtype=float) + 1e-9).astype(int)
+        v["deadline_step"] = np.clip(due, v["first_step"], v["end_step"])
     v["max_kw"] = v["max_kw"].fillna(station.slot_kw).clip(upper=station.slot_kw) if "max_kw" in v else station.slot_kw
     v["status"] = ""
     v["reason"] = ""

@@ -267,6 +267,79 @@ def run_demand(scenario: dict[str, Any], folder: Path) -> Metrics:
     return out
 
 
+def _station_inputs(inputs: dict[str, Any], folder: Path):
+    """Station, vehicles and series from inline tables or CSVs in the folder."""
+    from .station import Station, Storage
+
+    st = dict(inputs["station"])
+    storage = st.pop("storage", None)
+    station = Station(**st, storage=Storage(**storage) if storage else None)
+    veh = inputs["vehicles"]
+    vehicles = pd.read_csv(folder / veh) if isinstance(veh, str) else pd.DataFrame(veh)
+    ser = inputs["series"]
+    if isinstance(ser, str):
+        series = pd.read_csv(folder / ser, index_col=0, parse_dates=True)
+    else:
+        ser = dict(ser)
+        n = max(len(v) for v in ser.values() if isinstance(v, list))
+        index = pd.date_range(ser.pop("start"), periods=n, freq=ser.pop("freq"))
+        series = pd.DataFrame({k: (v if isinstance(v, list) else [v] * n) for k, v in ser.items()}, index=index)
+    return station, vehicles, series
+
+
+def run_station_lp(scenario: dict[str, Any], folder: Path) -> Metrics:
+    """Kind ``station_lp``: :func:`evopt.schedule_day` (or ``uncontrolled = true``) on a small day.
+
+    Metrics: ``cost``, ``cost.<part>``, ``delivered_kwh``, ``shortfall_kwh``, ``served``,
+    ``partly_served``, ``rejected``, ``delivered.<id>``, ``shortfall.<id>``, ``ess_final_kwh``, ``peak_ev_kw``.
+    """
+    from .schedule import schedule_day, uncontrolled_day
+
+    inputs = scenario["inputs"]
+    station, vehicles, series = _station_inputs(inputs, folder)
+    opts = dict(inputs.get("options", {}))
+    if opts.pop("uncontrolled", False):
+        res = uncontrolled_day(station, vehicles, series, **opts)
+    else:
+        res = schedule_day(station, vehicles, series, progress=False, **opts)
+    summary = res.summary()
+    out: Metrics = {"cost": res.cost, "delivered_kwh": summary["energy_delivered_kwh"],
+                    "shortfall_kwh": summary["shortfall_kwh"], "served": float(summary["served"]),
+                    "partly_served": float(summary["partly_served"]), "rejected": float(summary["rejected"]),
+                    "peak_ev_kw": summary["peak_ev_kw"], "ess_final_kwh": float(res.power.ess_energy_kwh.iloc[-1])}
+    for part, value in res.costs.items():
+        out[f"cost.{part}"] = float(value)
+    for row in res.vehicles.itertuples():
+        out[f"delivered.{row.vehicle_id}"] = float(row.delivered_kwh)
+        out[f"shortfall.{row.vehicle_id}"] = float(row.shortfall_kwh)
+    return out
+
+
+_ROLLING_CACHE: dict[str, pd.DataFrame] = {}
+
+
+def run_rolling_day(scenario: dict[str, Any], folder: Path) -> Metrics:
+    """Kind ``rolling_day``: the thesis's four tests (:func:`evopt.cost_analysis`) on :func:`evopt.thesis_day`.
+
+    Metrics ``cost.T``, ``ratio.T`` (T = 1.1, 1.2, 2.1, 3.1), ``delivered.T``, ``shortfall.T``.
+    """
+    from .scenarios import cost_analysis, thesis_day
+
+    inputs = scenario.get("inputs", {})
+    key = repr(sorted(inputs.get("scenario", {}).items())) + inputs.get("policy", "thesis")
+    if key not in _ROLLING_CACHE:  # several instances check the same day: solve it once per process
+        _ROLLING_CACHE[key] = cost_analysis(thesis_day(**inputs.get("scenario", {})),
+                                            policy=inputs.get("policy", "thesis"), progress=False)
+    table = _ROLLING_CACHE[key]
+    out: Metrics = {}
+    for row in table.itertuples():
+        out[f"cost.{row.test}"] = float(row.cost)
+        out[f"ratio.{row.test}"] = float(row.ratio)
+        out[f"delivered.{row.test}"] = float(row.delivered_kwh)
+        out[f"shortfall.{row.test}"] = float(row.shortfall_kwh)
+    return out
+
+
 #: problem kind -> function(scenario, folder) -> metrics
 KINDS: dict[str, Callable[[dict[str, Any], Path], Metrics]] = {
     "drivetrain": run_drivetrain,
@@ -275,6 +348,8 @@ KINDS: dict[str, Callable[[dict[str, Any], Path], Metrics]] = {
     "parameter_estimation": run_parameter_estimation,
     "least_squares": run_least_squares,
     "demand": run_demand,
+    "station_lp": run_station_lp,
+    "rolling_day": run_rolling_day,
 }
 
 
