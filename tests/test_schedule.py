@@ -230,3 +230,11 @@ def test_a_labelled_deadline_moves_the_charging_earlier():
     assert np.all(np.abs(late) <= 1e-9)
     with pytest.raises(evopt.InputError, match="deadline .* of vehicle 'b' is not within"):
         schedule_day(station, labelled.assign(deadline=[pd.NaT, T0 + pd.Timedelta("2h")]), series)
+
+
+def test_clarabel_gives_the_same_optimum():
+    station, vehicles, series = random_instance(3, steps=60, storage=True)
+    a = schedule_day(station, vehicles, series, policy="single", v2g=True)
+    b = schedule_day(station, vehicles, series, policy="single", v2g=True, solver="CLARABEL")
+    assert b.solves.solver.iloc[0] == "CLARABEL"
+    assert b.cost == pytest.approx(a.cost, rel=1e-6, abs=1e-6)

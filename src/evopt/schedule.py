@@ -157,7 +157,7 @@ class _Progress:
 def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame, *, v2g: bool = False,
                  policy: str = "mpc", horizon: str | pd.Timedelta = "3h", restart: str | pd.Timedelta = "30min",
                  solver: str = "HIGHS", solver_options: dict | None = None, resolution: str | pd.Timedelta = "1min",
-                 start=None, end=None, progress: bool | None = None) -> ScheduleResult:
+                 start=None, end=None, progress: bool | None = None, builders: list | None = None) -> ScheduleResult:
     """Minimum-cost schedule of a station day (thesis 4.3; SPEC 5).
 
     station : :class:`~evopt.station.Station` (slots, slot_kw, capacity_kw, storage, grid limits).
@@ -174,6 +174,8 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
         automatically if the first solver fails or is not optimal, which ``result.solves`` records).
     solver_options : passed to the solver (default for HiGHS: presolve off, measured 2-9x faster
         on this layout).
+    builders : extra constraint builders (see :mod:`evopt.builders`), built after the standard
+        ones in every LP, e.g. a demand charge; their cost terms are minimised with the energy cost.
     """
     if policy not in POLICIES:
         raise InputError(f"policy must be one of {POLICIES}, got {policy!r}")
@@ -197,6 +199,8 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
         H, R = _steps(horizon, day, "horizon"), _steps(restart, day, "restart")
         windows = [(r, min(r + H, T), min(r + R, T)) for r in range(0, T, R)]
     scheduled = np.zeros(nv, dtype=bool)
+    extra = list(builders or [])
+    extra_costs: dict[str, float] = {}
     bar = _Progress(len(windows), progress)
     for k, (w0, w1, commit) in enumerate(windows):
         if policy == "single":
@@ -222,21 +226,25 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
             base = np.zeros(w1 - w0)  # mpc: nothing is committed beyond the current step
         ctx = Context(day=day, start=w0, stop=w1)
         fleet = EVFleet(sub, v2g=v2g)
-        builders: list = [FixedLoad(), PV(curtailable=station.pv_curtailable), fleet]
+        parts = [FixedLoad(), PV(curtailable=station.pv_curtailable), fleet]
         if "deadline_step" in sub and sub["label"].any():
-            builders.append(DeadlineLabels(fleet))
+            parts.append(DeadlineLabels(fleet))
         if policy == "thesis" and base.any():
-            builders.append(FrozenEV(base))
+            parts.append(FrozenEV(base))
         if storage is not None:
             # the day's final energy must stay reachable: charging at full power after this window
             reachable = storage.final_kwh - storage.power_kw * storage.charge_efficiency * dt * (T - w1)
-            builders.append(StorageUnit(storage, initial_kwh=ess_state, final_kwh=max(reachable, storage.min_kwh)))
-        builders.append(StationCapacity(station.capacity_kw, base_ev_kw=base if policy == "thesis" else None))
+            parts.append(StorageUnit(storage, initial_kwh=ess_state, final_kwh=max(reachable, storage.min_kwh)))
+        parts.append(StationCapacity(station.capacity_kw, base_ev_kw=base if policy == "thesis" else None))
         if station.grid_import_kw is not None or station.grid_export_kw is not None or day.export_price is not None:
-            builders.append(Grid(station.grid_import_kw, station.grid_export_kw, day.export_price))
-        problem = StationProblem(ctx, builders)
+            parts.append(Grid(station.grid_import_kw, station.grid_export_kw, day.export_price))
+        parts.extend(extra)
+        problem = StationProblem(ctx, parts)
         problem.solve(solver=solver, options=solver_options)
         vals = problem.values()
+        for name, term in ctx.costs.items():
+            if name != "export_adjustment":  # recomputed from the committed flows in _finish
+                extra_costs[name] = extra_costs.get(name, 0.0) + float(term.value)
         keep = (w1 if policy == "thesis" else commit) - w0
         if policy == "thesis":
             ev[idx, w0:w1] = vals["ev_power_kw"]
@@ -252,8 +260,16 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
         for s in problem.solves:
             solves.append({"window_start": day.times[w0], "window_steps": w1 - w0, "vehicles": len(idx), **s})
         bar.update(k + 1)
-    return _finish(day, policy, ev, ess_kw, ess_energy, pv_used, solves, v2g,
-                   considered_from if policy != "single" else None)
+    result = _finish(day, policy, ev, ess_kw, ess_energy, pv_used, solves, v2g,
+                     considered_from if policy != "single" else None)
+    if extra_costs:
+        # cost terms of extra builders: exact for "single"; for rolling policies the sum over the
+        # windows' plans, which is what the windows minimised, not a committed-day figure
+        result.costs = pd.concat([result.costs, pd.Series(extra_costs, name="cost")])
+        result.cost = float(result.costs.sum())
+        if policy != "single":
+            result.notes.append(f"extra builder costs {sorted(extra_costs)} are summed over the windows' plans")
+    return result
 
 
 def uncontrolled_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame, *,
