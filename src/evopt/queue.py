@@ -1,0 +1,288 @@
+"""Rule-based charging queue with waiting-time priority (thesis 2.5, 4.4, 4.6.3, Fig. 4.1; SPEC 6).
+
+When the plugged-in vehicles together ask for more power than the station's capacity P_CS, the
+queue decides who charges. The rule, exactly, at every step k (length dt):
+
+1. Each vehicle plugged in (arrived, not departed) with energy still owed *requests* power:
+   r_i = min(max_kw_i, remaining_i / dt) standing alone, or, beside an LP schedule, its scheduled
+   power plus any backlog it was denied earlier, within the same limits.
+2. The *charging list* keeps its members from the previous step (a vehicle admitted charges until
+   it is served or leaves: the thesis's "after a vehicle is charged at the desired amount, it is
+   removed from the charging list"). Should their requests together exceed P_CS (a capacity that
+   drops, or an LP schedule that rises), members are returned to the queue, lowest priority first,
+   until they fit.
+3. The *queue* is every other requesting vehicle, ordered by its priority key, lowest first:
+       key_i = base_i - aging x waited_i
+   with base_i the remaining energy [kWh] (``order="energy"``, the thesis's: small demands first),
+   the arrival time [min] (``"fifo"``) or the departure time [min] (``"deadline"``), waited_i the
+   minutes it has spent queued so far, and ``aging`` the rate [kWh/min for "energy", min/min
+   otherwise] at which waiting lifts a vehicle (the thesis's waiting counter). Ties go to the
+   earlier arrival, then the vehicle id.
+4. Queued vehicles are admitted in that order while their request fits in the power left; the
+   first that does not fit stops admission (``backfill=False``, strict order: no vehicle is
+   overtaken by a later one in the order), or is skipped (``backfill=True``, first fit).
+5. Admitted vehicles receive their request; queued ones wait (waited_i += dt); a vehicle that
+   departs leaves with what it has, its shortfall reported.
+
+Promise of the aging rule (``order="energy"``, strict order): a vehicle whose key has fallen below
+every newcomer's (after waiting remaining / aging minutes, since a newcomer's key is at least 0)
+is overtaken by no vehicle arriving later. The tests check it.
+
+A vehicle whose request alone exceeds P_CS (max_kw > P_CS) is treated as asking P_CS: it is named
+in ``result.notes``. Vehicles that find every slot taken are rejected, as in the LP.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from .errors import InputError
+from .station import Station, check_vehicles
+
+ORDERS = ("energy", "fifo", "deadline")
+
+
+@dataclass
+class QueueResult:
+    """A simulated queue day.
+
+    steps : per step: time, queue_length, charging_count, power_kw, capacity_kw.
+    vehicles : per vehicle: arrival, departure, energy_kwh, start (first step charging), finish
+        (served), waiting_min (minutes queued), delivered_kwh, shortfall_kwh, status, reason.
+    summary : mean / P95 / max waiting [min], served share, energy owed [kWh].
+    power, states : time x vehicle_id power [kW] and state (``keep_power=True``).
+    """
+
+    steps: pd.DataFrame
+    vehicles: pd.DataFrame
+    summary: dict
+    power: pd.DataFrame | None = None
+    states: pd.DataFrame | None = None  #: time x vehicle_id: 0 idle, 1 queued, 2 charging (keep_power=True)
+    notes: list[str] = field(default_factory=list)
+
+    def plot(self, path: str | None = None):
+        """Queue length over the day (thesis Fig. 4.15) and the distribution of waiting times."""
+        import matplotlib.pyplot as plt
+
+        fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4), width_ratios=[2, 1])
+        ax1.step(self.steps.time, self.steps.queue_length, where="post", label="queued")
+        ax1.step(self.steps.time, self.steps.charging_count, where="post", label="charging", lw=0.8)
+        ax1.set_ylabel("vehicles")
+        ax1.set_title("vehicles in the queue (thesis Fig. 4.15)")
+        ax1.legend()
+        waited = self.vehicles.loc[self.vehicles.status != "rejected", "waiting_min"]
+        ax2.hist(waited, bins=30)
+        ax2.set_xlabel("waiting time [min]")
+        ax2.set_title(f"mean {self.summary['mean_wait_min']:.1f}, P95 {self.summary['p95_wait_min']:.1f} min")
+        fig.tight_layout()
+        if path:
+            fig.savefig(path, dpi=120)
+        return fig
+
+
+def _grid(vehicles: pd.DataFrame, resolution, start, end, capacity_kw):
+    res = pd.Timedelta(resolution)
+    if res <= pd.Timedelta(0):
+        raise InputError(f"resolution = {resolution!r} must be positive")
+    start = vehicles["arrival"].min().floor(res) if start is None else pd.Timestamp(start)
+    end = vehicles["departure"].max().ceil(res) if end is None else pd.Timestamp(end)
+    times = pd.date_range(start, end, freq=res, inclusive="left")
+    if isinstance(capacity_kw, pd.Series):
+        cap = capacity_kw.reindex(capacity_kw.index.union(times)).ffill().loc[times].to_numpy(float)
+        if not np.isfinite(cap).all() or (cap < 0).any():
+            k = int(np.flatnonzero(~(np.isfinite(cap) & (cap >= 0)))[0])
+            raise InputError(f"capacity_kw is missing or negative at {times[k]}")
+    else:
+        if not (np.isfinite(capacity_kw) and capacity_kw > 0):
+            raise InputError(f"capacity_kw = {capacity_kw!r} must be a positive number")
+        cap = np.full(len(times), float(capacity_kw))
+    return times, res, cap
+
+
+def run_queue(station: Station | float, vehicles: pd.DataFrame, *, order: str = "energy", aging: float = 0.1,
+              backfill: bool = False, schedule: pd.DataFrame | None = None, capacity_kw: float | pd.Series | None = None,
+              resolution: str | pd.Timedelta = "1min", start=None, end=None, keep_power: bool = False) -> QueueResult:
+    """Simulate the rule-based queue over a day (module docstring states the rule).
+
+    station : a :class:`~evopt.station.Station` (its slots, slot_kw and capacity_kw = P_CS) or
+        just P_CS [kW] (then slots are unlimited and max_kw must be in the table).
+    vehicles : ``vehicle_id``, ``arrival``, ``departure``, ``energy_kwh`` [, ``max_kw``].
+    order, aging, backfill : the priority rule. schedule : an LP's ``ev_power`` (time x vehicle_id,
+        kW) for the combined mode: vehicles request their scheduled power (plus backlog) and the
+        queue decides who charges where the capacity binds. capacity_kw : P_CS, or a time series
+        of it (e.g. less PV than forecast); default the station's.
+    """
+    if order not in ORDERS:
+        raise InputError(f"order must be one of {ORDERS}, got {order!r}")
+    if not (np.isfinite(aging) and aging >= 0):
+        raise InputError(f"aging = {aging!r} must be a number >= 0")
+    v = check_vehicles(vehicles)
+    if isinstance(station, Station):
+        slots, slot_kw, cap0 = station.slots, station.slot_kw, station.capacity_kw
+    else:
+        slots, slot_kw, cap0 = None, None, float(station)
+    if "max_kw" not in v or v["max_kw"].isna().any():
+        if slot_kw is None:
+            missing = v.vehicle_id[v.get("max_kw", pd.Series(np.nan, index=v.index)).isna()].iloc[0]
+            raise InputError(f"vehicles: max_kw of vehicle {missing!r} is missing and no station gives slot_kw")
+        v["max_kw"] = v["max_kw"].fillna(slot_kw) if "max_kw" in v else slot_kw
+    if slot_kw is not None:
+        v["max_kw"] = v["max_kw"].clip(upper=slot_kw)
+    times, res, cap = _grid(v, resolution, start, end, cap0 if capacity_kw is None else capacity_kw)
+    dt = res / pd.Timedelta(hours=1)
+    T, n = len(times), len(v)
+    t0 = times[0]
+    first = np.ceil(((v["arrival"] - t0) / res).to_numpy(float) - 1e-9).astype(int)
+    last = np.floor(((v["departure"] - t0) / res).to_numpy(float) + 1e-9).astype(int)
+    outside = (first < 0) | (first >= T)
+    if outside.any():
+        k = int(np.flatnonzero(outside)[0])
+        raise InputError(f"vehicles: arrival ({v.arrival[k]}) of vehicle {v.vehicle_id[k]!r} is outside [{t0}, {times[-1] + res})")
+    last = np.clip(last, first, T)
+    notes = []
+    max_kw = v["max_kw"].to_numpy(float)
+    too_big = max_kw > cap.min()
+    if too_big.any():
+        ids = v.vehicle_id[too_big].tolist()
+        notes.append(f"vehicles {ids[:5]}{'...' if len(ids) > 5 else ''} ask more than P_CS alone: they are given at most P_CS")
+    status = np.array([""] * n, dtype=object)
+    reason = np.array([""] * n, dtype=object)
+    status[last <= first] = "rejected"
+    reason[last <= first] = "plugged in for less than one step"
+    if slots is not None:
+        _reject_without_slot(first, last, slots, status, reason)
+
+    sched = None
+    if schedule is not None:
+        if not isinstance(schedule, pd.DataFrame):
+            raise InputError("schedule: expected a DataFrame (time x vehicle_id, kW), e.g. ScheduleResult.ev_power")
+        unknown = sorted(set(map(str, schedule.columns)) - set(v.vehicle_id))
+        if unknown:
+            raise InputError(f"schedule: vehicles {unknown[:5]} are not in the vehicles table")
+        sched = schedule.rename(columns=str).reindex(columns=v.vehicle_id).reindex(times).fillna(0.0).to_numpy(float).T
+        sched = np.clip(sched, 0.0, None)  # discharging (V2G) is never queued
+
+    energy = v["energy_kwh"].to_numpy(float)
+    remaining = np.where(status == "rejected", 0.0, energy)
+    base_rank = {"energy": None, "fifo": first * dt * 60.0, "deadline": last * dt * 60.0}[order]
+    tiebreak = np.lexsort((v.vehicle_id.to_numpy(), first))  # arrival, then id
+    tie_pos = np.empty(n, dtype=float)
+    tie_pos[tiebreak] = np.arange(n)
+    waited = np.zeros(n)
+    start_step = np.full(n, -1)
+    finish_step = np.full(n, -1)
+    scheduled_so_far = np.zeros(n)
+    delivered = np.zeros(n)
+    charging = np.zeros(n, dtype=bool)
+    power = np.zeros((n, T)) if keep_power else None
+    state = np.zeros((n, T), dtype=np.int8) if keep_power else None  # 0 idle, 1 queued, 2 charging
+    q_len, c_cnt, p_tot = np.zeros(T, int), np.zeros(T, int), np.zeros(T)
+    by_arrival = np.argsort(first, kind="stable")
+    ptr = 0
+    active = np.zeros(0, dtype=int)
+    for k in range(T):
+        while ptr < n and first[by_arrival[ptr]] <= k:
+            i = by_arrival[ptr]
+            if status[i] != "rejected":
+                active = np.append(active, i)
+            ptr += 1
+        if len(active):
+            active = active[(last[active] > k) & (remaining[active] > 1e-12)]
+        if not len(active):
+            continue
+        a = active
+        ask = np.minimum(np.minimum(max_kw[a], cap[k]), remaining[a] / dt)
+        if sched is not None:
+            backlog = np.clip(scheduled_so_far[a] - delivered[a], 0.0, None) / dt
+            ask = np.minimum(ask, sched[a, k] + backlog)
+        wants = ask > 1e-12
+        base = remaining[a] if order == "energy" else base_rank[a]
+        key = base - aging * waited[a]
+        prio = np.lexsort((tie_pos[a], key))  # positions in a, highest priority first
+        rank = np.empty(len(a), dtype=int)
+        rank[prio] = np.arange(len(a))
+        member = charging[a] & wants
+        # step 2: incumbents that no longer fit go back to the queue, lowest priority first
+        used = float(ask[member].sum())
+        if used > cap[k] + 1e-9:
+            for j in prio[::-1]:
+                if member[j]:
+                    member[j] = False
+                    used -= ask[j]
+                    if used <= cap[k] + 1e-9:
+                        break
+        free = cap[k] - used
+        # steps 3-4: admit in priority order while the request fits
+        for j in prio:
+            if member[j] or not wants[j]:
+                continue
+            if ask[j] <= free + 1e-9:
+                member[j] = True
+                free -= ask[j]
+            elif not backfill:
+                break
+        given = np.where(member, ask, 0.0)
+        queued = wants & ~member
+        idx = a
+        charging[idx] = member | (charging[idx] & ~wants)  # a member asking 0 (LP pause) keeps its place
+        delivered[idx] += given * dt
+        remaining[idx] -= given * dt
+        if sched is not None:
+            scheduled_so_far[idx] += sched[idx, k] * dt
+        waited[idx[queued]] += dt * 60.0
+        newly = member & (start_step[idx] < 0)
+        start_step[idx[newly]] = k
+        done = member & (remaining[idx] <= 1e-9)
+        finish_step[idx[done]] = k + 1
+        charging[idx[done]] = False
+        if power is not None:
+            power[idx, k] = given
+            state[idx, k] = np.where(member, 2, np.where(queued, 1, 0))
+        q_len[k], c_cnt[k], p_tot[k] = int(queued.sum()), int(member.sum()), float(given.sum())
+
+    short = np.clip(energy - delivered, 0.0, None)
+    short[short < 1e-9] = 0.0
+    rejected = status == "rejected"
+    status = np.where(rejected, "rejected", np.where(short == 0.0, "served", "partly served"))
+    for i in np.flatnonzero(status == "partly served"):
+        own = max_kw[i] * (last[i] - first[i]) * dt
+        reason[i] = ("dwell x power below demand" if own + 1e-9 < energy[i]
+                     else f"left after {waited[i]:.0f} min in the queue")
+    table = pd.DataFrame({
+        "vehicle_id": v.vehicle_id, "arrival": v.arrival, "departure": v.departure, "energy_kwh": energy,
+        "start": [times[s] if s >= 0 else pd.NaT for s in start_step],
+        "finish": [times[f - 1] + res if f > 0 else pd.NaT for f in finish_step],
+        "waiting_min": waited, "delivered_kwh": delivered, "shortfall_kwh": np.where(rejected, energy, short),
+        "status": status, "reason": np.where(status == "served", "", reason)})
+    w = table.loc[~rejected, "waiting_min"]
+    summary = {"vehicles": n, "served": int((status == "served").sum()), "served_share": float(np.mean(status == "served")),
+               "rejected": int(rejected.sum()), "mean_wait_min": float(w.mean()) if len(w) else 0.0,
+               "p95_wait_min": float(np.percentile(w, 95)) if len(w) else 0.0,
+               "max_wait_min": float(w.max()) if len(w) else 0.0, "energy_delivered_kwh": float(delivered.sum()),
+               "energy_owed_kwh": float(table.shortfall_kwh.sum()), "max_queue": int(q_len.max(initial=0)),
+               "peak_power_kw": float(p_tot.max(initial=0))}
+    steps = pd.DataFrame({"time": times, "queue_length": q_len, "charging_count": c_cnt, "power_kw": p_tot,
+                          "capacity_kw": cap})
+    cols = v.vehicle_id.to_list()
+    pw = pd.DataFrame(power.T, index=times, columns=cols) if power is not None else None
+    st = pd.DataFrame(state.T, index=times, columns=cols) if state is not None else None
+    return QueueResult(steps=steps, vehicles=table, summary=summary, power=pw, states=st, notes=notes)
+
+
+def _reject_without_slot(first, last, slots, status, reason) -> None:
+    import heapq
+
+    ends: list[int] = []
+    for i in np.argsort(first, kind="stable"):
+        if status[i] == "rejected":
+            continue
+        while ends and ends[0] <= first[i]:
+            heapq.heappop(ends)
+        if len(ends) >= slots:
+            status[i] = "rejected"
+            reason[i] = f"no free slot at arrival (all {slots} taken)"
+            continue
+        heapq.heappush(ends, int(last[i]))
