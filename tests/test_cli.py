@@ -110,3 +110,14 @@ def test_schedule_from_csv(capsys, tmp_path):
     out = json.loads(capsys.readouterr().out)
     close(out["summary"]["cost"], 0.30, atol=1e-9)  # hand-worked in tests/test_schedule.py
     assert pd.read_csv(tmp_path / "out" / "vehicles.csv").status.tolist() == ["served", "served"]
+
+
+def test_queue_json_and_plot(capsys, tmp_path):
+    png = tmp_path / "queue.png"
+    assert main(["queue", "thesis", "--json", "--plot", str(png), "--out", str(tmp_path / "v.csv")]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["summary"]["vehicles"] == 1000 and out["summary"]["max_queue"] > 0
+    assert png.stat().st_size > 10_000
+    v = pd.read_csv(tmp_path / "v.csv")
+    close(float(v.delivered_kwh.sum()), out["summary"]["energy_delivered_kwh"], rtol=1e-12)
+    assert main(["queue", str(tmp_path / "missing.csv")]) == 2

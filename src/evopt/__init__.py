@@ -12,6 +12,7 @@ The public API (the names that docs, the problem zoo and users call):
 - energy requirement: :func:`predict_demand`, :func:`consumption_kwh_per_km`, :func:`mean_trip`
 - station schedule: :class:`Station`, :class:`Storage`, :func:`schedule_day`, :func:`uncontrolled_day`,
   :func:`cost_analysis` (thesis Table 4.3), :func:`thesis_day`; builders in :mod:`evopt.builders`
+- charging queue: :func:`run_queue`, :func:`compare_queue_with_lp`
 """
 
 from .cycles import as_trip, list_cycles, load_cycle, trip_from_gps
@@ -21,8 +22,9 @@ from .measurements import GrossError, Measurements, SensorNoise, synthesize_meas
 from .parameters import (Characterisation, IdentifiabilityWarning, ParameterEstimate, characterise,
                          estimate_from_energy, estimate_mass, estimate_road_load)
 from .prediction import consumption_kwh_per_km, mean_trip, predict_demand
+from .queue import QueueResult, run_queue
 from .schedule import ScheduleResult, schedule_day, uncontrolled_day
-from .scenarios import Scenario, cost_analysis, thesis_day
+from .scenarios import Scenario, compare_queue_with_lp, cost_analysis, thesis_day
 from .state_estimation import StateEstimate, estimate_states
 from .station import Station, Storage
 from .validation import cycle_consumption_table, validate_table
@@ -41,6 +43,6 @@ __all__ = [
     "ParameterEstimate", "Characterisation", "IdentifiabilityWarning",
     "predict_demand", "consumption_kwh_per_km", "mean_trip",
     "Station", "Storage", "schedule_day", "uncontrolled_day", "ScheduleResult", "cost_analysis", "thesis_day",
-    "Scenario",
+    "Scenario", "run_queue", "QueueResult", "compare_queue_with_lp",
     "EvoptError", "InputError", "SolverError",
 ]

@@ -454,8 +454,14 @@ class StationProblem:
         self._solve(self.cost + big * self.shortfall, constraints, solver, options)
         if float(_value(self.shortfall)) <= 1e-7:
             return float(_value(self.cost))
-        # some demand cannot be met: serve the most energy, then at least cost
-        least = self._solve(self.shortfall, constraints, solver, options)
+        # some demand cannot be met: serve the most energy, then at least cost. The min-shortfall LP
+        # is highly degenerate (many schedules serve the same energy): HiGHS's interior point solves
+        # the thesis day's in 1.2-1.7 s against 45 s for its simplex; the cost phase is faster by
+        # simplex (2.5 s against 6.9 s). Measured on the thesis day at P_CS = 700 kW.
+        lex = options
+        if solver.upper() == "HIGHS":
+            lex = {**options, "highs_options": {**options.get("highs_options", {}), "solver": "ipm"}}
+        least = self._solve(self.shortfall, constraints, solver, lex)
         self._solve(self.cost, constraints + [self.shortfall <= least + 1e-7 * max(1.0, least)], solver, options)
         return float(_value(self.cost))
 

@@ -9,6 +9,7 @@
     evopt predict --range-km 100 [--vehicle V] [--station-trips CYCLE ...] [--history TRIP.csv ...]
     evopt day [--policy thesis|mpc|single] [--plots DIR] [--json]       (thesis Table 4.3)
     evopt schedule VEHICLES.csv SERIES.csv --slots N --slot-kw KW [--storage-kwh E --storage-kw P] [--v2g]
+    evopt queue thesis|VEHICLES.csv [--capacity-kw 700] [--order energy] [--aging 0.1] [--compare-lp] [--plot F]
 """
 
 from __future__ import annotations
@@ -241,6 +242,48 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_queue(args: argparse.Namespace) -> int:
+    from .queue import run_queue
+    from .scenarios import compare_queue_with_lp, thesis_day
+    from .station import Station
+
+    if args.scenario == "thesis":
+        sc = thesis_day(seed=args.seed)
+        vehicles = sc.vehicles
+    else:
+        sc = None
+        try:
+            vehicles = pd.read_csv(args.scenario)
+        except (OSError, ValueError) as exc:
+            raise EvoptError(f"cannot read vehicles {args.scenario!r}: {exc}") from exc
+    station = Station(slots=args.slots, slot_kw=args.slot_kw, capacity_kw=args.capacity_kw)
+    res = run_queue(station, vehicles, order=args.order, aging=args.aging, backfill=args.backfill)
+    if args.plot:
+        res.plot(args.plot)
+    if args.out:
+        res.vehicles.to_csv(args.out, index=False)
+    comparison = None
+    if args.compare_lp:
+        if sc is None:
+            raise EvoptError("--compare-lp needs the thesis scenario (prices, load and PV)")
+        comparison = compare_queue_with_lp(sc, capacity_kw=args.capacity_kw, order=args.order, aging=args.aging)
+    if args.json:
+        out = {"summary": res.summary, "notes": res.notes}
+        if comparison is not None:
+            out["comparison"] = comparison.to_dict(orient="records")
+        print(json.dumps(out, indent=2, default=str))
+        return 0
+    print(f"queue at P_CS = {args.capacity_kw:g} kW, order {args.order!r}, aging {args.aging:g}:")
+    for key, value in res.summary.items():
+        print(f"{key:>22}: {value:.4g}" if isinstance(value, float) else f"{key:>22}: {value}")
+    for note in res.notes:
+        print(f"note: {note}")
+    if comparison is not None:
+        print()
+        _print_frame(comparison, "{:.3f}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="evopt", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -325,6 +368,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out-dir", help="write vehicles.csv, power.csv and ev_power_kw.csv here")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_schedule)
+
+    p = sub.add_parser("queue", help="the rule-based charging queue over a day (thesis 4.4, Fig. 4.15)")
+    p.add_argument("scenario", help="'thesis' (the bundled Table 4.1 day) or a vehicles CSV")
+    p.add_argument("--capacity-kw", type=float, default=700.0, help="P_CS [kW] (default 700: binds on the thesis day)")
+    p.add_argument("--slots", type=int, default=600)
+    p.add_argument("--slot-kw", type=float, default=7.0)
+    p.add_argument("--order", choices=["energy", "fifo", "deadline"], default="energy")
+    p.add_argument("--aging", type=float, default=0.1, help="priority gained per minute waited (kWh/min for energy order)")
+    p.add_argument("--backfill", action="store_true", help="admit later vehicles that fit when the next does not")
+    p.add_argument("--seed", type=int, default=2024)
+    p.add_argument("--compare-lp", action="store_true", help="beside the LP optimum at the same P_CS (about 10 s)")
+    p.add_argument("--plot", help="save queue length over the day and the waiting-time histogram to this PNG")
+    p.add_argument("--out", help="write the per-vehicle record to this CSV")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_queue)
 
     p = sub.add_parser("zoo", help="the problem zoo")
     zsub = p.add_subparsers(dest="zoo_command", required=True)

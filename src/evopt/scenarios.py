@@ -157,3 +157,39 @@ def cost_analysis(scenario: Scenario | None = None, *, policy: str = "thesis", s
     table.attrs["results"] = results
     table.attrs["policy"] = policy
     return table
+
+
+def compare_queue_with_lp(scenario: Scenario | None = None, *, capacity_kw: float = 700.0, order: str = "energy",
+                          aging: float = 0.1) -> pd.DataFrame:
+    """The rule-based queue against the LP optimum on the same day at a binding capacity P_CS.
+
+    Rows: charging on arrival with the queue deciding at P_CS (``run_queue``), and the offline LP
+    (``schedule_day(policy="single")``, maximum service first, then least cost) at the same P_CS,
+    storage idle in both so that only the EV decisions differ. Columns: delivered and owed energy
+    [kWh], served share, site cost [$] and EV cost per delivered kWh, mean and P95 wait [min].
+    """
+    from .queue import run_queue
+    from .schedule import schedule_day
+
+    sc = thesis_day() if scenario is None else scenario
+    station = Station(slots=sc.station.slots, slot_kw=sc.station.slot_kw, capacity_kw=capacity_kw)
+    q = run_queue(station, sc.vehicles, order=order, aging=aging, keep_power=True)
+    lp = schedule_day(station, sc.vehicles, sc.series, policy="single", progress=False)
+    power = q.power.reindex(lp.power.index).fillna(0.0).sum(axis=1).to_numpy()
+    dt = 1 / 60
+    price = lp.power.price_per_kwh.to_numpy()
+    base = dt * float(price @ (lp.power.load_kw - lp.power.pv_kw))
+    q_ev = dt * float(price @ power)
+    rows = [
+        {"method": f"rule-based queue ({order}, aging {aging:g})", "delivered_kwh": q.summary["energy_delivered_kwh"],
+         "owed_kwh": q.summary["energy_owed_kwh"], "served_share": q.summary["served_share"], "cost": base + q_ev,
+         "ev_cost_per_kwh": q_ev / q.summary["energy_delivered_kwh"], "mean_wait_min": q.summary["mean_wait_min"],
+         "p95_wait_min": q.summary["p95_wait_min"]},
+        {"method": "LP optimum (single, max service then least cost)", "delivered_kwh": float(lp.vehicles.delivered_kwh.sum()),
+         "owed_kwh": float(lp.vehicles.shortfall_kwh.sum()), "served_share": float((lp.vehicles.status == "served").mean()),
+         "cost": lp.cost, "ev_cost_per_kwh": lp.costs["ev"] / float(lp.vehicles.delivered_kwh.sum()),
+         "mean_wait_min": float("nan"), "p95_wait_min": float("nan")},
+    ]
+    table = pd.DataFrame(rows)
+    table.attrs["queue"], table.attrs["lp"] = q, lp
+    return table
