@@ -315,6 +315,32 @@ def run_station_lp(scenario: dict[str, Any], folder: Path) -> Metrics:
     return out
 
 
+def run_queue_kind(scenario: dict[str, Any], folder: Path) -> Metrics:
+    """Kind ``queue``: :func:`evopt.run_queue` on ``vehicles`` (inline or CSV) at ``capacity_kw``.
+
+    Metrics: the summary's numbers, ``queue_length@K`` for every step K, and per vehicle
+    ``start.ID``/``finish.ID`` (minutes from the first step, -1 if never), ``waiting.ID``, ``delivered.ID``.
+    """
+    from .queue import run_queue
+
+    inputs = scenario["inputs"]
+    veh = inputs["vehicles"]
+    vehicles = pd.read_csv(folder / veh) if isinstance(veh, str) else pd.DataFrame(veh)
+    if "max_kw" in inputs:  # every vehicle's charger, when the table does not say
+        vehicles["max_kw"] = vehicles["max_kw"].fillna(inputs["max_kw"]) if "max_kw" in vehicles else inputs["max_kw"]
+    res = run_queue(float(inputs["capacity_kw"]), vehicles, **inputs.get("options", {}))
+    t0 = res.steps.time.iloc[0]
+    out: Metrics = {k: float(v) for k, v in res.summary.items()}
+    for k, q in enumerate(res.steps.queue_length):
+        out[f"queue_length@{k}"] = float(q)
+    for row in res.vehicles.itertuples():
+        out[f"start.{row.vehicle_id}"] = (row.start - t0) / pd.Timedelta("1min") if pd.notna(row.start) else -1.0
+        out[f"finish.{row.vehicle_id}"] = (row.finish - t0) / pd.Timedelta("1min") if pd.notna(row.finish) else -1.0
+        out[f"waiting.{row.vehicle_id}"] = float(row.waiting_min)
+        out[f"delivered.{row.vehicle_id}"] = float(row.delivered_kwh)
+    return out
+
+
 _ROLLING_CACHE: dict[str, pd.DataFrame] = {}
 
 
@@ -350,6 +376,7 @@ KINDS: dict[str, Callable[[dict[str, Any], Path], Metrics]] = {
     "demand": run_demand,
     "station_lp": run_station_lp,
     "rolling_day": run_rolling_day,
+    "queue": run_queue_kind,
 }
 
 
