@@ -40,7 +40,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import InputError
-from .station import Station, check_vehicles
+from .station import Station, check_vehicles, reject_without_slot
 
 ORDERS = ("energy", "fifo", "deadline")
 
@@ -153,7 +153,7 @@ def run_queue(station: Station | float, vehicles: pd.DataFrame, *, order: str = 
     status[last <= first] = "rejected"
     reason[last <= first] = "plugged in for less than one step"
     if slots is not None:
-        _reject_without_slot(first, last, slots, status, reason)
+        reject_without_slot(first, last, slots, status, reason)
 
     sched = None
     if schedule is not None:
@@ -270,19 +270,3 @@ def run_queue(station: Station | float, vehicles: pd.DataFrame, *, order: str = 
     pw = pd.DataFrame(power.T, index=times, columns=cols) if power is not None else None
     st = pd.DataFrame(state.T, index=times, columns=cols) if state is not None else None
     return QueueResult(steps=steps, vehicles=table, summary=summary, power=pw, states=st, notes=notes)
-
-
-def _reject_without_slot(first, last, slots, status, reason) -> None:
-    import heapq
-
-    ends: list[int] = []
-    for i in np.argsort(first, kind="stable"):
-        if status[i] == "rejected":
-            continue
-        while ends and ends[0] <= first[i]:
-            heapq.heappop(ends)
-        if len(ends) >= slots:
-            status[i] = "rejected"
-            reason[i] = f"no free slot at arrival (all {slots} taken)"
-            continue
-        heapq.heappush(ends, int(last[i]))

@@ -278,18 +278,27 @@ def prepare_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame, 
 
 def _assign_slots(v: pd.DataFrame, slots: int) -> None:
     """Reject, in arrival order, vehicles that find every slot taken (they never plug in)."""
-    order = np.argsort(v["first_step"].to_numpy(), kind="stable")
-    ends: list[int] = []
+    status, reason = v["status"].to_numpy(dtype=object), v["reason"].to_numpy(dtype=object)
+    reject_without_slot(v["first_step"].to_numpy(int), v["end_step"].to_numpy(int), slots, status, reason)
+    v["status"], v["reason"] = status, reason
+
+
+def reject_without_slot(first: np.ndarray, end: np.ndarray, slots: int, status: np.ndarray, reason: np.ndarray) -> None:
+    """In arrival order, mark ``rejected`` the vehicles that arrive when all ``slots`` are taken.
+
+    first, end : plug-in step and end step (exclusive) per vehicle; status, reason : updated in place
+    (vehicles already rejected hold no slot).
+    """
     import heapq
 
-    for i in order:
-        if v.at[i, "status"] == "rejected":
+    ends: list[int] = []
+    for i in np.argsort(first, kind="stable"):
+        if status[i] == "rejected":
             continue
-        start = int(v.at[i, "first_step"])
-        while ends and ends[0] <= start:
+        while ends and ends[0] <= first[i]:
             heapq.heappop(ends)
         if len(ends) >= slots:
-            v.at[i, "status"] = "rejected"
-            v.at[i, "reason"] = f"no free slot at arrival (all {slots} taken)"
+            status[i] = "rejected"
+            reason[i] = f"no free slot at arrival (all {slots} taken)"
             continue
-        heapq.heappush(ends, int(v.at[i, "end_step"]))
+        heapq.heappush(ends, int(end[i]))
