@@ -181,9 +181,9 @@ class EVFleet:
     """The vehicles scheduled in this window: power while plugged in, energy by departure.
 
     vehicles : rows with ``first_step``, ``end_step`` (day grid), ``max_kw``, ``need_kwh`` (energy
-    still to deliver), ``delivered_kwh`` (delivered before this window), ``v2g`` (bool),
-    ``v2g_kwh`` (how far below its arrival energy the vehicle may be discharged) and
-    ``headroom_kwh`` (how far above it it may be charged at any time; default its demand).
+    still to deliver), ``delivered_kwh`` (delivered before this window) and ``v2g`` (bool).
+    v2g : let the vehicles marked ``v2g`` discharge (power down to -max_kw); their energy limits
+    are the :class:`V2GLimits` builder's, which must then be built too (the problem checks).
     A vehicle that leaves inside the window gets exactly its need (less a shortfall); one that
     leaves after it must get at least what it could not receive later at full power (so the next
     window can still serve it) and at most its need. Shortfalls are variables, so every window is
@@ -196,6 +196,8 @@ class EVFleet:
     _p: Any = None
     _short: Any = None
     _cells: tuple = ()
+    _v2g_cells: Any = None
+    _limited: bool = True
 
     def build(self, ctx: Context) -> None:
         v, dt = self.vehicles, ctx.dt
@@ -234,13 +236,34 @@ class EVFleet:
             ctx.add_constraint("ev.energy_deliverable_later", energy[outside] + short[outside] >= target[outside])
             ctx.add_constraint("ev.energy_at_most_need", energy[outside] <= need[outside])
         ctx.penalties["ev.shortfall"] = cp.sum(short)
-        if v2g.any():
-            self._build_v2g(ctx, p, veh, v2g, dt)
+        self._v2g_cells = v2g[veh]
+        self._limited = not v2g.any()  # a V2GLimits builder must bound what discharges
 
-    def _build_v2g(self, ctx: Context, p, veh, v2g, dt) -> None:
-        """Cumulative energy e_c = e_(c-1) + p_c dt within each V2G vehicle, bounded by floor and headroom."""
-        v = self.vehicles
-        cells = np.flatnonzero(v2g[veh])
+    def values(self, ctx: Context) -> dict[str, Any]:
+        veh, step, n_i = self._cells
+        power = np.zeros((len(self.vehicles), ctx.steps))
+        if len(veh):
+            power[veh, step] = _value(self._p)
+        return {"ev_power_kw": power, "shortfall_kwh": np.clip(_value(self._short), 0.0, None)}
+
+
+@dataclass
+class V2GLimits:
+    """V2G energy limits of a fleet: cumulative energy e_c = e_(c-1) + p_c dt of each discharging
+    vehicle, bounded below by its floor (``v2g_kwh`` below its arrival energy) and above by its
+    headroom (``headroom_kwh`` above it, default its demand). Uses the fleet's power variables."""
+
+    fleet: EVFleet
+    name: str = "v2g"
+
+    def build(self, ctx: Context) -> None:
+        fl = self.fleet
+        fl._limited = True
+        if fl._v2g_cells is None or not np.any(fl._v2g_cells):
+            return
+        v, dt, p = fl.vehicles, ctx.dt, fl._p
+        veh = fl._cells[0]
+        cells = np.flatnonzero(fl._v2g_cells)
         m = len(cells)
         owner = veh[cells]
         delivered = v["delivered_kwh"].to_numpy(float) if "delivered_kwh" in v else np.zeros(len(v))
@@ -258,11 +281,7 @@ class EVFleet:
         ctx.add_constraint("v2g.cumulative_energy", D @ e == P @ p)
 
     def values(self, ctx: Context) -> dict[str, Any]:
-        veh, step, n_i = self._cells
-        power = np.zeros((len(self.vehicles), ctx.steps))
-        if len(veh):
-            power[veh, step] = _value(self._p)
-        return {"ev_power_kw": power, "shortfall_kwh": np.clip(_value(self._short), 0.0, None)}
+        return {}
 
 
 @dataclass
@@ -411,6 +430,10 @@ class StationProblem:
         self.ctx, self.builders = ctx, builders
         for b in builders:
             b.build(ctx)
+        for b in builders:
+            if isinstance(b, EVFleet) and not b._limited:
+                raise InputError("EVFleet(v2g=True) needs a V2GLimits builder: without it a vehicle could be "
+                                 "discharged below what its driver allows")
         net = ctx.net()
         self.energy_cost = ctx.dt * (ctx.price @ net) if not isinstance(net, (int, float)) else 0.0
         self.cost = self.energy_cost + sum(ctx.costs.values())

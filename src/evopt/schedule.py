@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from .builders import DeadlineLabels, EVFleet, FixedLoad, FrozenEV, Grid, PV, StationCapacity, StationProblem, StorageUnit, Context
+from .builders import DeadlineLabels, EVFleet, FixedLoad, FrozenEV, Grid, PV, StationCapacity, StationProblem, StorageUnit, Context, V2GLimits
 from .errors import InputError
 from .station import Day, Station, prepare_day
 
@@ -227,6 +227,8 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
         ctx = Context(day=day, start=w0, stop=w1)
         fleet = EVFleet(sub, v2g=v2g)
         parts = [FixedLoad(), PV(curtailable=station.pv_curtailable), fleet]
+        if v2g:
+            parts.append(V2GLimits(fleet))
         if "deadline_step" in sub and sub["label"].any():
             parts.append(DeadlineLabels(fleet))
         if policy == "thesis" and base.any():
