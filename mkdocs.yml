@@ -1,0 +1,15 @@
+site_name: evopt
+site_description: Energy requirement prediction and charging-station scheduling for electric vehicles
+docs_dir: docs
+nav:
+  - Home: index.md
+  - Drivetrain: drivetrain.md
+  - Estimation: estimation.md
+  - Station schedule: station.md
+  - Charging queue: queue.md
+  - Nomenclature: nomenclature.md
+  - Dependencies: dependencies.md
+markdown_extensions:
+  - tables
+  - toc:
+      permalink: true
