@@ -238,3 +238,17 @@ def test_clarabel_gives_the_same_optimum():
     b = schedule_day(station, vehicles, series, policy="single", v2g=True, solver="CLARABEL")
     assert b.solves.solver.iloc[0] == "CLARABEL"
     assert b.cost == pytest.approx(a.cost, rel=1e-6, abs=1e-6)
+
+
+def test_the_capacity_shadow_price_is_the_displacement_cost():
+    # capacity 6 kW: a and b both want 09:30 (0.05 $/kWh). b keeps it (its next option costs 0.2),
+    # a moves to 09:10 (0.1): one kWh more capacity at 09:30 would save 0.1 - 0.05 = 0.05 $
+    station, vehicles, series = small_day()
+    station = Station(slots=2, slot_kw=6.0, capacity_kw=6.0)
+    res = schedule_day(station, vehicles, series, policy="single")
+    assert res.cost == pytest.approx(0.1 + 0.05 + 0.2, abs=1e-9)
+    shadow = res.power.capacity_shadow_per_kwh
+    at = (shadow.index >= T0 + pd.Timedelta("30min")) & (shadow.index < T0 + pd.Timedelta("40min"))
+    np.testing.assert_allclose(shadow[at], 0.05, atol=1e-9)
+    # 09:10 is full too (a at its 6 kW slot limit), but more capacity there would buy nothing
+    np.testing.assert_allclose(shadow[~at], 0.0, atol=1e-9)

@@ -322,7 +322,12 @@ class DeadlineLabels:
 # Site limits -------------------------------------------------------------------------------
 @dataclass
 class StationCapacity:
-    """Total EV power (frozen schedules included) within +-capacity_kw (P_CS)."""
+    """Total EV power (frozen schedules included) within +-capacity_kw (P_CS).
+
+    ``values`` reports the capacity's shadow price per step [$/kWh]: what one more kWh of
+    station capacity in that step would save (the constraint's dual / dt); zero where it does
+    not bind. Where it binds, the marginal price of charging is the energy price plus it.
+    """
 
     capacity_kw: float
     base_ev_kw: np.ndarray | None = None
@@ -339,7 +344,11 @@ class StationCapacity:
         ctx.add_constraint("station.capacity_min", ev + base >= -self.capacity_kw)
 
     def values(self, ctx: Context) -> dict[str, Any]:
-        return {}
+        con = ctx.constraints.get("station.capacity_max")
+        dual = None if con is None else con.dual_value
+        if dual is None:
+            return {"capacity_shadow_per_kwh": np.zeros(ctx.steps)}
+        return {"capacity_shadow_per_kwh": np.asarray(dual, dtype=float).reshape(-1) / ctx.dt}
 
 
 @dataclass

@@ -44,7 +44,8 @@ class ScheduleResult:
     vehicles : per vehicle: arrival, departure, energy_kwh (demand), delivered_kwh, shortfall_kwh,
         status (served / partly served / rejected) and reason.
     power : time-indexed flows [kW]: price_per_kwh, load_kw, pv_kw (used), ev_kw, ess_kw
-        (+ charging), net_kw (grid import, - export), ess_energy_kwh.
+        (+ charging), net_kw (grid import, - export), ess_energy_kwh, and for optimised days
+        capacity_shadow_per_kwh (what a kWh more of station capacity would save, where P_CS binds).
     ev_power : time x vehicle_id power [kW]. solves : one row per LP solved.
     """
 
@@ -188,6 +189,7 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
     v = v.assign(v2g=v2g, need_kwh=v["energy_kwh"].to_numpy(float), delivered_kwh=0.0)
     ev = np.zeros((nv, T))
     ess_kw, ess_energy, pv_used = np.zeros(T), np.zeros(T), day.pv_kw.copy()
+    shadow = np.zeros(T)
     storage = station.storage
     ess_state = storage.initial_kwh if storage is not None else 0.0
     solves: list[dict] = []
@@ -259,11 +261,13 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
             ess_energy[w0:commit] = vals["ess_energy_kwh"][:span]
             ess_state = float(vals["ess_energy_kwh"][span - 1])
         pv_used[w0:commit] = vals["pv_kw"][:commit - w0]
+        shadow[w0:commit] = vals.get("capacity_shadow_per_kwh", np.zeros(w1 - w0))[:commit - w0]
         for s in problem.solves:
             solves.append({"window_start": day.times[w0], "window_steps": w1 - w0, "vehicles": len(idx), **s})
         bar.update(k + 1)
     result = _finish(day, policy, ev, ess_kw, ess_energy, pv_used, solves, v2g,
                      considered_from if policy != "single" else None)
+    result.power["capacity_shadow_per_kwh"] = shadow
     if extra_costs:
         # cost terms of extra builders: exact for "single"; for rolling policies the sum over the
         # windows' plans, which is what the windows minimised, not a committed-day figure
