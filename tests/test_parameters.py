@@ -306,3 +306,23 @@ def test_grade_from_altitude_and_the_solver_choice_do_not_change_the_answer():
     np.testing.assert_allclose(osqp.estimates.to_numpy(), by_grade.estimates.to_numpy(), rtol=1e-9)
     # the altitude route re-derives grade from noisy GPS distance: same answer within a tenth of an sd
     assert (np.abs(by_alt.estimates - by_grade.estimates) < 0.1 * by_grade.std_errors).all()
+
+
+def test_noise_the_estimator_was_not_tuned_to():
+    # data with twice the assumed sensor noise, and Laplace (heavy-tailed) errors on power, while the
+    # estimator assumes the logger defaults: the chi-square statistic says the noise model is wrong,
+    # and with the scale estimated from J/dof the intervals still hold the truth
+    veh = truth_vehicle(0.010)
+    truth = np.array([1.10, 0.010, 0.7389])
+    z = []
+    for seed in range(5):
+        m = synthesize_measurements(veh, "wltc_3b", seed=900 + seed, noise=SensorNoise(0.2, 0.01, 0.02, 200.0))
+        rng = np.random.default_rng(seed)
+        table = m.table.copy()
+        table["power_w"] += rng.laplace(0.0, 300.0, len(table))
+        est = evopt.estimate_road_load(evopt.Measurements(table=table), veh)  # default (wrong) noise model
+        assert est.J / est.dof > 1.5  # mis-specification is visible
+        z.append((est.estimates.to_numpy() - truth) / est.std_errors.to_numpy())
+    z = np.array(z)
+    assert np.abs(z).max() < 3.5
+    assert 0.5 < np.sqrt(np.mean(z ** 2)) < 1.6
