@@ -26,7 +26,6 @@ def solve_direct(day, v2g: bool):
             cols.append(("p", i, t))
             lb.append(-row.max_kw if v2g else 0.0)
             ub.append(row.max_kw)
-    n_p = len(cols)
     for i, row in veh.iterrows():
         cols.append(("s", i, None))
         lb.append(0.0)

@@ -4,8 +4,6 @@ Written from the rule in the module docstring of evopt.queue, one vehicle at a t
 lists and no numpy arrays of state; it shares no code with evopt.queue.
 """
 
-import math
-
 
 def reference_queue(rows, capacity_kw, dt_h, steps, order="energy", aging=0.1, backfill=False):
     """rows: dicts with id, first, last (steps), energy_kwh, max_kw. Returns id -> record."""

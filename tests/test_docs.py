@@ -1,6 +1,5 @@
 """Execute the tutorials: every ```python block of a docs page runs, in order, in one namespace."""
 
-import os
 import re
 from pathlib import Path
 

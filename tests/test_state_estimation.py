@@ -1,9 +1,7 @@
 """State estimator on synthetic trips with known truth (issue 4, first part)."""
 
 import numpy as np
-import pandas as pd
 import pytest
-from scipy import stats
 
 import evopt
 from evopt.measurements import GrossError, SensorNoise, synthesize_measurements

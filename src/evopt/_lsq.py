@@ -70,6 +70,60 @@ def _solve_cvxpy(problem: cp.Problem, solver: str | None) -> tuple[str, str]:
     return str(problem.status), name
 
 
+@dataclass(frozen=True)
+class NormalMatrix:
+    """The column-scaled normal matrix of weighted rows A_s = W^1/2 A, and what it says.
+
+    col : column norms (the scaling); G : A_s^T A_s with unit diagonal; Gc : G less the scaled
+    errors-in-variables correction; cov_scaled : Gc^-1 in scaled units (divide by col col^T);
+    singular_values : of the scaled A_s, relative to the largest; null_vectors : near-null directions.
+    """
+
+    col: np.ndarray
+    G: np.ndarray
+    Gc: np.ndarray
+    cov_scaled: np.ndarray
+    condition_number: float
+    singular_values: np.ndarray
+    null_vectors: np.ndarray
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """(A^T W A - C)^-1 in the parameters' units."""
+        return self.cov_scaled / np.outer(self.col, self.col)
+
+
+def normal_matrix(As: np.ndarray, names: tuple[str, ...], context: str,
+                  correction: np.ndarray | None = None) -> NormalMatrix:
+    """Form and check the normal matrix of weighted rows; an unidentifiable parameter is an error naming it."""
+    G_raw = As.T @ As  # one BLAS pass over the rows; everything after is k x k
+    col = np.sqrt(np.diag(G_raw))
+    for j in np.flatnonzero(~(col > 0)):
+        raise InputError(f"{context}: parameter {names[j]!r} cannot be identified: its regressor is zero "
+                         "over the data (e.g. no accelerations for sigma, no motion for f_rc)")
+    G = G_raw / np.outer(col, col)
+    eig, vecs = np.linalg.eigh(G)
+    sv = np.sqrt(np.clip(eig, 0.0, None))[::-1]
+    rel = sv / sv[0]
+    if rel[-1] < RANK_TOL:
+        bad = [names[j] for j in np.flatnonzero(np.abs(vecs[:, 0]) > 0.3)]
+        raise InputError(f"{context}: parameters {bad} cannot be identified separately from these data "
+                         f"(scaled regressors collinear: condition number {1 / max(rel[-1], 1e-300):.3g})")
+    Gc = G
+    if correction is not None:
+        Cs = np.asarray(correction, dtype=float) / np.outer(col, col)
+        Gc = G - Cs
+        # a regressor whose noise is half its total variation or more carries no signal
+        for j in np.flatnonzero(np.diag(Cs) > 0.5 * np.diag(G)):
+            raise InputError(f"{context}: parameter {names[j]!r} cannot be identified: the noise in its "
+                             "regressor is as large as its signal over these data (e.g. no accelerations for sigma)")
+        if np.linalg.eigvalsh(Gc)[0] <= 1e-6 * eig[0]:
+            raise InputError(f"{context}: parameters {list(names)} cannot be identified separately: "
+                             "the noise in the regressors is as large as their signal")
+    return NormalMatrix(col=col, G=G, Gc=Gc, cov_scaled=np.linalg.inv(Gc), condition_number=float(sv[0] / sv[-1]),
+                        singular_values=rel, null_vectors=vecs[:, :int(np.sum(rel < RANK_TOL))])
+
+
 def solve_weighted(A: np.ndarray, y: np.ndarray, w_sqrt: np.ndarray, *, names: tuple[str, ...],
                    lower: np.ndarray | None = None, loss: str = "squared", huber_m: float = 1.345,
                    solver: str | None = None, context: str = "estimation",
@@ -93,35 +147,11 @@ def solve_weighted(A: np.ndarray, y: np.ndarray, w_sqrt: np.ndarray, *, names: t
         raise InputError(f"{context}: {n} usable rows for {k} parameters {list(names)}: not enough data")
     As = A * w_sqrt[:, None]
     ys = y * w_sqrt
-    G_raw = As.T @ As  # one BLAS pass over the rows; everything after is k x k
-    col = np.sqrt(np.diag(G_raw))
-    for j in np.flatnonzero(~(col > 0)):
-        raise InputError(f"{context}: parameter {names[j]!r} cannot be identified: its regressor is zero "
-                         "over the data (e.g. no accelerations for sigma, no motion for f_rc)")
-    G = G_raw / np.outer(col, col)
-    sv = np.sqrt(np.clip(np.linalg.eigvalsh(G), 0.0, None))[::-1]
-    rel = sv / sv[0]
-    _, vecs = np.linalg.eigh(G)
-    null = vecs[:, :int(np.sum(rel < RANK_TOL))]
-    if rel[-1] < RANK_TOL:
-        bad = [names[j] for j in np.flatnonzero(np.abs(vecs[:, 0]) > 0.3)]
-        raise InputError(f"{context}: parameters {bad} cannot be identified separately from these data "
-                         f"(scaled regressors collinear: condition number {1 / max(rel[-1], 1e-300):.3g})")
-    cond = float(sv[0] / sv[-1])
+    nm = normal_matrix(As, names, context, correction)
+    col, G, Gc, cond, rel, null = nm.col, nm.G, nm.Gc, nm.condition_number, nm.singular_values, nm.null_vectors
     g = (As.T @ ys) / col
-    Gc = G
-    if correction is not None:
-        Cs = np.asarray(correction, dtype=float) / np.outer(col, col)
-        Gc = G - Cs
-        if center is not None:
-            g = g + (np.asarray(correction, dtype=float) @ np.asarray(center, dtype=float)) / col
-        # a regressor whose noise is half its total variation or more carries no signal
-        for j in np.flatnonzero(np.diag(Cs) > 0.5 * np.diag(G)):
-            raise InputError(f"{context}: parameter {names[j]!r} cannot be identified: the noise in its "
-                             "regressor is as large as its signal over these data (e.g. no accelerations for sigma)")
-        if np.linalg.eigvalsh(Gc)[0] <= 1e-6 * np.linalg.eigvalsh(G)[0]:
-            raise InputError(f"{context}: parameters {list(names)} cannot be identified separately: "
-                             "the noise in the regressors is as large as their signal")
+    if correction is not None and center is not None:
+        g = g + (np.asarray(correction, dtype=float) @ np.asarray(center, dtype=float)) / col
     L = np.linalg.cholesky(Gc)
     c = linalg.solve_triangular(L, g, lower=True)
     lo = np.full(k, -np.inf) if lower is None else np.asarray(lower, dtype=float) * col
@@ -150,8 +180,7 @@ def solve_weighted(A: np.ndarray, y: np.ndarray, w_sqrt: np.ndarray, *, names: t
         if u_pol is not None:
             u_val = u_pol
         r_n = ys - As @ (u_val / col)
-        Ginv = np.linalg.inv(G)
-        cov_u = np.linalg.inv(Gc)
+        cov_u = nm.cov_scaled
         objective = float(r_n @ r_n)
     else:
         u_val = _polish_huber(An, ys, u_val, huber_m, lo, active)
@@ -163,11 +192,10 @@ def solve_weighted(A: np.ndarray, y: np.ndarray, w_sqrt: np.ndarray, *, names: t
             Hh = G  # almost every row beyond the Huber knee: fall back to the LS curvature
         Hinv = np.linalg.inv(Hh)
         cov_u = Hinv @ (An.T @ (An * (psi ** 2)[:, None])) @ Hinv * n / max(n - k, 1)
-        Ginv = np.linalg.inv(G)
         objective = float(np.sum(np.where(inside, r_n ** 2, 2 * huber_m * np.abs(r_n) - huber_m ** 2)))
     p = u_val / col
     # diagonal of the hat matrix, only when asked (bad-data tests): a pass over the rows
-    lev = np.sum((As @ (Ginv / np.outer(col, col))) * As, axis=1) if leverage else np.full(n, np.nan)
+    lev = np.sum((As @ (np.linalg.inv(G) / np.outer(col, col))) * As, axis=1) if leverage else np.full(n, np.nan)
     return Fit(p=p, cov_unscaled=cov_u / np.outer(col, col), residuals=y - A @ p, normalised=r_n,
                leverage=lev, J=float(r_n @ r_n), objective=objective, status=status, solver=used,
                at_bound=active, condition_number=cond, singular_values=rel, null_vectors=null)

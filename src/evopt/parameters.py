@@ -32,20 +32,20 @@ intervals, residual statistics, the solver status and flags for what the data ca
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Sequence
 
 import numpy as np
 import pandas as pd
 from scipy import stats
 
-from ._lsq import RANK_TOL, Fit, solve_weighted
+from ._lsq import RANK_TOL, Fit, normal_matrix, solve_weighted
 from .cycles import grade_from_altitude
 from .drivetrain import _trip_arrays, simulate_arrays
 from .errors import InputError
 from .measurements import Measurements, check_measurements
 from .state_estimation import StateEstimate, estimate_states
-from .units import G_MPS2, J_PER_KWH
+from .units import G_MPS2
 from .vehicle import Vehicle, load_vehicle
 
 #: a step whose estimated mean speed is below this is treated as standstill [m/s]
@@ -347,11 +347,12 @@ def _lower(names: Sequence[str], bounds: bool | dict) -> np.ndarray | None:
     return np.array([table.get(k, -np.inf) for k in names], dtype=float)
 
 
-def _scale(fit: Fit, dof: float, scale: str) -> float:
+def _scale(J: float, dof: float, scale: str) -> float:
+    """Factor on the covariance: 1 (the sensor sds are trusted) or J/dof (estimated)."""
     if scale == "known":
         return 1.0
     if scale == "estimated":
-        return fit.J / dof if dof > 0 else np.inf
+        return J / dof if dof > 0 else np.inf
     raise InputError(f"scale must be 'estimated' or 'known', got {scale!r}")
 
 
@@ -388,7 +389,7 @@ def estimate_road_load(measurements: Measurements | pd.DataFrame, vehicle: Vehic
                                      solver=solver, bad_data=bad_data, lnr_threshold=lnr_threshold,
                                      context="stage A (sigma, f_rc, f_aero)", rows=rows, col_var=col_var)
     dof = keep.sum() - len(names)
-    cov = fit.cov_unscaled * (_scale(fit, dof, scale) if loss == "squared" else 1.0)
+    cov = fit.cov_unscaled * (_scale(fit.J, dof, scale) if loss == "squared" else 1.0)
     return _result("A", names, fit.p, cov, fit, keep, rows, removed, veh, loss=loss, confidence=confidence,
                    iterations=1, max_rel_se=max_rel_se, details={"known": {"mass_kg": m}})
 
@@ -427,7 +428,7 @@ def estimate_mass(measurements: Measurements | pd.DataFrame, vehicle: Vehicle | 
                                      loss="squared", huber_m=1.345, solver=solver, bad_data=bad_data,
                                      lnr_threshold=lnr_threshold, context=context, rows=rows, col_var=col_var)
     dof = keep.sum() - 2
-    s2 = _scale(fit, dof, scale)
+    s2 = _scale(fit.J, dof, scale)
     if method == "linear":
         m_hat, q_hat = fit.p
         jac = np.array([[1.0, 0.0], [-q_hat / m_hat ** 2, 1.0 / m_hat]])  # d(m, f_rc)/d(m, q)
@@ -454,11 +455,10 @@ def estimate_mass(measurements: Measurements | pd.DataFrame, vehicle: Vehicle | 
             raise InputError(f"{context}: sequential LS did not converge in {max_iter} iterations "
                              "(use method='linear', the exact reformulation)")
         at_bound_fit = step
+        # the covariance at the converged point needs the normal matrix only, not another solve
         jac_rows = np.column_stack([xa + p[1] * xb, p[0] * xb])
-        final = solve_weighted(jac_rows, yk - p[0] * xa - p[0] * p[1] * xb, wk, names=names, solver=solver,
-                               context=context, correction=corr, center=p)
-        cov = final.cov_unscaled * s2
-        fit = Fit(**{**fit.__dict__, "p": p, "at_bound": step.at_bound})
+        cov = normal_matrix(jac_rows * wk[:, None], names, context, corr).covariance * s2
+        fit = replace(fit, p=p, at_bound=step.at_bound)
     else:
         raise InputError(f"method must be 'sequential' or 'linear', got {method!r}")
     return _result("B", names, p, cov, at_bound_fit if method == "linear" else fit, keep, rows, removed, veh,
@@ -561,20 +561,22 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
             converged = True
             break
     H = jacobian(p)
-    final = solve_weighted(H, e - e_hat, w, names=names, solver=solver, context=context)
-    rank = int(np.sum(final.singular_values >= RANK_TOL))
+    nm = normal_matrix(H * w[:, None], names, context)  # identifiability and covariance at the solution
+    rank = int(np.sum(nm.singular_values >= RANK_TOL))
     dof = len(e) - len(names)
-    cov = final.cov_unscaled * (_scale(Fit(**{**final.__dict__, "J": cost}), dof, scale) if dof > 0 else 1.0)
-    fit = Fit(**{**final.__dict__, "p": p, "residuals": e - e_hat, "normalised": w * (e - e_hat),
-                 "J": cost, "at_bound": step.at_bound if lower is not None else np.zeros(len(names), bool)})
+    cov = nm.covariance * (_scale(cost, dof, scale) if dof > 0 else 1.0)
+    fit = Fit(p=p, cov_unscaled=nm.covariance, residuals=e - e_hat, normalised=w * (e - e_hat),
+              leverage=np.full(len(e), np.nan), J=cost, objective=cost, status=step.status, solver=step.solver,
+              at_bound=step.at_bound if lower is not None else np.zeros(len(names), bool),
+              condition_number=nm.condition_number, singular_values=nm.singular_values, null_vectors=nm.null_vectors)
     rows = pd.DataFrame({"start_s": [a[0][0] for a in arrays], "end_s": [a[0][-1] for a in arrays]})
     res = _result("C", names, p, cov, fit, np.ones(len(e), bool), rows, pd.DataFrame(columns=["start_s", "end_s"]),
                   veh, loss="squared", confidence=confidence, iterations=it, max_rel_se=max_rel_se,
                   details={"converged": converged, "energies_kwh": e_hat, "jacobian": H,
-                           "singular_values": final.singular_values})
+                           "singular_values": nm.singular_values})
     res.rows["energy_kwh"] = e
     res.rows["model_kwh"] = e_hat
-    return ParameterEstimate(**{**res.__dict__, "rank": rank})
+    return replace(res, rank=rank)
 
 
 # The two-stage strategy (thesis Fig. 4.3) ---------------------------------------------------

@@ -14,7 +14,7 @@ import pandas as pd
 
 from .cycles import load_cycle
 from .drivetrain import simulate_many
-from .vehicle import Vehicle, list_vehicles, load_vehicle
+from .vehicle import Vehicle, load_vehicle
 
 #: Thesis Table 3.2: manufacturer usable kWh, thesis computed kWh, thesis difference %.
 THESIS_TABLE_3_2: dict[str, tuple[float, float, float]] = {
