@@ -24,6 +24,7 @@ def random_instance(seed, *, steps=60, n=12, storage=True, lossy=False, negative
                            "pv_kw": rng.uniform(0, 60, len(idx))}, index=idx)
     arrival = T0 + pd.to_timedelta(rng.integers(0, steps - 10, n), "min")
     departure = arrival + pd.to_timedelta(rng.integers(5, 50, n), "min")
+    departure = departure.where(departure <= T0 + pd.Timedelta(minutes=steps), T0 + pd.Timedelta(minutes=steps))
     demand = rng.uniform(0.2, 6.0 if tight else 3.0, n)
     vehicles = pd.DataFrame({"vehicle_id": [f"ev{i}" for i in range(n)], "arrival": arrival, "departure": departure,
                              "energy_kwh": demand, "v2g_kwh": rng.choice([0.0, 1.0], n),
@@ -167,10 +168,18 @@ def test_capacity_shortfall_is_lexicographic():
 
 
 def test_a_failed_solve_falls_back_and_says_so():
+    # HiGHS refuses an unknown option with a ValueError (not a cvxpy SolverError): a failed try
     station, vehicles, series = small_day()
-    res = schedule_day(station, vehicles, series, policy="single", solver_options={"time_limit": 0.0})
+    res = schedule_day(station, vehicles, series, policy="single", solver_options={"no_such_option": 1})
     assert res.cost == pytest.approx(0.30, abs=1e-7)
-    assert res.solves.solver.iloc[-1] == "CLARABEL" and res.solves.fallback_from.iloc[-1]
+    assert res.solves.solver.iloc[-1] == "CLARABEL"
+    assert "HIGHS: ValueError" in res.solves.fallback_from.iloc[-1]
+
+
+def test_a_time_limit_holds_for_the_whole_solve_fallback_included():
+    station, vehicles, series = small_day()
+    with pytest.raises(evopt.SolverError, match="time limit of 1e-09 s is spent"):
+        schedule_day(station, vehicles, series, policy="single", solver_options={"time_limit": 1e-9})
 
 
 @pytest.mark.parametrize("change, message", [

@@ -20,6 +20,7 @@ equality, never a dense triangular matrix. No cvxpy expression is built per vehi
 
 from __future__ import annotations
 
+import time
 import warnings
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -198,6 +199,7 @@ class EVFleet:
     _cells: tuple = ()
     _v2g_cells: Any = None
     _limited: bool = True
+    structural_kwh: Any = None  #: per vehicle: demand beyond dwell x power, short before any LP [kWh]
 
     def build(self, ctx: Context) -> None:
         v, dt = self.vehicles, ctx.dt
@@ -213,6 +215,7 @@ class EVFleet:
         lower = np.where(v2g[veh], -max_kw[veh], 0.0)
         self._cells = (veh, step, n_i)
         need = v["need_kwh"].to_numpy(float)
+        self.structural_kwh = np.zeros(len(v))
         if n == 0:
             self._p = np.zeros(0)
             self._short = need
@@ -225,6 +228,10 @@ class EVFleet:
         ctx.add_flow("ev", S @ p)
         rest = np.maximum(v["end_step"].to_numpy(int) - ctx.stop, 0)  # steps after this window
         leaves_inside = rest == 0
+        # what no schedule can deliver (dwell x power) is shortfall before any LP: kept out of the
+        # LP, it cannot skew its scaling or its tolerances for the other vehicles
+        self.structural_kwh = np.maximum(need - max_kw * dt * (n_i + rest), 0.0)
+        need = need - self.structural_kwh
         target = np.where(leaves_inside, need, np.maximum(need - max_kw * dt * rest, 0.0))
         short = cp.Variable(len(v), bounds=[np.zeros(len(v)), np.maximum(target, 0.0)], name="shortfall_kwh")
         self._short = short
@@ -244,7 +251,10 @@ class EVFleet:
         power = np.zeros((len(self.vehicles), ctx.steps))
         if len(veh):
             power[veh, step] = _value(self._p)
-        return {"ev_power_kw": power, "shortfall_kwh": np.clip(_value(self._short), 0.0, None)}
+        short = np.clip(_value(self._short), 0.0, None)
+        if len(veh):
+            short = short + self.structural_kwh
+        return {"ev_power_kw": power, "shortfall_kwh": short}
 
 
 @dataclass
@@ -311,7 +321,7 @@ class DeadlineLabels:
             return
         cells = np.flatnonzero(before)
         Vd = sp.csr_matrix((np.full(len(cells), ctx.dt), (veh[cells], cells)), shape=(len(v), len(veh)))
-        need = v["need_kwh"].to_numpy(float)
+        need = v["need_kwh"].to_numpy(float) - self.fleet.structural_kwh
         energy = Vd @ self.fleet._p
         ctx.add_constraint("deadline.labelled", energy[rows] + self.fleet._short[rows] >= need[rows])
 
@@ -399,6 +409,39 @@ class Grid:
 
 # The problem -------------------------------------------------------------------------------
 _HIGHS_QUIET = False
+#: slack on the least total shortfall in the cost phase of the lexicographic solve [kWh]
+LEX_TOL_KWH = 1e-7
+
+
+def check_solver(name: Any) -> str:
+    """The cvxpy name of an installed solver; an unknown or missing one is an error, never a silent fallback."""
+    installed = cp.installed_solvers()
+    if not isinstance(name, str) or name.upper() not in installed:
+        raise InputError(f"unknown solver {name!r}: installed solvers are {sorted(installed)}")
+    return name.upper()
+
+
+def _time_limit(options: dict) -> float | None:
+    for key in ("time_limit", "time_limit_s"):
+        if key in options:
+            value = options[key]
+            if not (isinstance(value, (int, float)) and value > 0):
+                raise InputError(f"solver option {key} = {value!r} must be a number of seconds > 0")
+            return float(value)
+    inner = options.get("highs_options", {})
+    if "time_limit" in inner:
+        return float(inner["time_limit"])
+    return None
+
+
+def _with_time_limit(name: str, opts: dict, seconds: float) -> dict:
+    opts = {k: v for k, v in opts.items() if k != "time_limit_s"}
+    if name == "HIGHS":
+        opts["time_limit"] = seconds
+    elif name == "CLARABEL":
+        opts = {k: v for k, v in opts.items() if k != "time_limit"}
+        opts["time_limit"] = seconds
+    return opts
 
 
 def _quiet_highs() -> None:
@@ -455,28 +498,41 @@ class StationProblem:
         if not problem.is_dcp():
             raise InputError("the station problem is not DCP: a builder produced a non-convex term")
         tried = []
+        limit = _time_limit(options)
+        began = time.perf_counter()
         for name in [solver] + [s for s in ("HIGHS", "CLARABEL") if s != solver]:
-            opts = options if name == solver else {}
+            opts = dict(options) if name == solver else {}
+            if limit is not None:
+                left = limit - (time.perf_counter() - began)
+                if left <= 0:
+                    tried.append(f"{name}: not tried, the time limit of {limit:g} s is spent")
+                    break
+                # the limit holds for the whole solve, fallback included
+                opts = _with_time_limit(name, opts, left)
             try:
                 with warnings.catch_warnings():
                     # an inaccurate status is handled below (fallback), not left to a warning
                     warnings.simplefilter("ignore", UserWarning)
                     problem.solve(solver=name, **opts)
-            except cp.error.SolverError as exc:
-                tried.append(f"{name}: {exc}")
+            except (KeyboardInterrupt, MemoryError):
+                raise
+            except Exception as exc:  # a solver's own exception (ValueError on a bad option, ...) is a failed try
+                tried.append(f"{name}: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}")
                 continue
             status = problem.status
             self.solves.append({"solver": name, "status": status, "seconds": problem.solver_stats.solve_time,
-                                "fallback_from": tried[:] if tried else None})
+                                "fallback_from": "; ".join(tried) if tried else None})
             if status == cp.OPTIMAL:
                 return float(problem.value)
             tried.append(f"{name}: {status}")
         from .errors import SolverError
 
-        raise SolverError(f"station LP (steps {self.ctx.start}-{self.ctx.stop}) failed with every solver: {tried}")
+        raise SolverError(f"station LP (steps {self.ctx.start}-{self.ctx.stop}) failed with every solver: "
+                          + "; ".join(tried))
 
     def solve(self, solver: str = "HIGHS", options: dict | None = None, penalty: float | None = None) -> float:
         """Solve; returns the energy cost [$] (without any shortfall penalty)."""
+        solver = check_solver(solver)
         options = {} if options is None else dict(options)
         constraints = list(self.ctx.constraints.values())
         if isinstance(self.shortfall, (int, float)):
@@ -494,7 +550,11 @@ class StationProblem:
         if solver.upper() == "HIGHS":
             lex = {**options, "highs_options": {**options.get("highs_options", {}), "solver": "ipm"}}
         least = self._solve(self.shortfall, constraints, solver, lex)
-        self._solve(self.cost, constraints + [self.shortfall <= least + 1e-7 * max(1.0, least)], solver, options)
+        # the slack is the solver's precision on the LP's own energies: the least shortfall is at
+        # most what dwell x power could deliver (demand beyond that is outside the LP, see EVFleet),
+        # so it cannot grow with one vehicle's absurd demand and let others go short
+        self._solve(self.cost, constraints + [self.shortfall <= least + LEX_TOL_KWH + 1e-9 * abs(least)],
+                    solver, options)
         return float(_value(self.cost))
 
     def values(self) -> dict[str, Any]:

@@ -28,6 +28,8 @@ CYCLES: dict[str, str] = {
 _ALIASES = {"wltc": "wltc_3b", "wltp": "wltc_3b", "wltc3b": "wltc_3b", "ftp72": "udds"}
 _RENAME = {"cycSecs": "time_s", "cycMps": "speed_mps", "cycGrade": "grade", "mps": "speed_mps"}
 
+#: Faster than any road vehicle (540 km/h): a unit error (km/h named m/s) or a bad fix.
+MAX_PLAUSIBLE_SPEED_MPS = 150.0
 #: A trace that asks for more than 2 g is a logging error, not driving.
 MAX_PLAUSIBLE_ACCEL_MPS2 = 2.0 * G_MPS2
 
@@ -115,16 +117,32 @@ def as_trip(
             f"{origin}: implausible acceleration {accel[k]:.1f} m/s^2 between rows {df.index[k]} and "
             f"{df.index[k + 1]} (limit {max_accel_mps2:.1f} m/s^2); is speed in km/h but named speed_mps?"
         )
+    fast = v > MAX_PLAUSIBLE_SPEED_MPS
+    if fast.any():
+        raise _row_error(origin, "speed_mps", fast, f"is above {MAX_PLAUSIBLE_SPEED_MPS:g} m/s, faster than any road "
+                         "vehicle (is it km/h? name the column speed_kph)", df.index)
     if "grade" in df.columns:
         grade = column("grade")
     elif "altitude_m" in df.columns:
-        grade = grade_from_altitude(t, v, column("altitude_m"))
+        alt = column("altitude_m")
+        _check_altitude(origin, alt, 0.5 * (v[1:] + v[:-1]) * dt, df.index)
+        grade = grade_from_altitude(t, v, alt)
     else:
         grade = np.zeros_like(t)
     if (np.abs(grade) > 1.0).any():
         raise _row_error(origin, "grade", np.abs(grade) > 1.0, "is steeper than 100 % (rise/run)", df.index)
     wind = column("wind_mps") if "wind_mps" in df.columns else np.zeros_like(t)
     return pd.DataFrame({"time_s": t, "speed_mps": v, "grade": grade, "wind_mps": wind})
+
+
+def _check_altitude(origin: str, altitude_m: np.ndarray, step_m: np.ndarray, index: pd.Index) -> None:
+    """Refuse an altitude step no road has: more than 10 m and steeper than 50 % over its distance."""
+    rise = np.abs(np.diff(altitude_m))
+    spike = (rise > 10.0) & (rise > 0.5 * step_m)
+    if spike.any():
+        k = int(np.flatnonzero(spike)[0]) + 1
+        raise InputError(f"{origin}: column 'altitude_m' jumps {altitude_m[k] - altitude_m[k - 1]:+.0f} m at row "
+                         f"{index[k]} over {step_m[k - 1]:.0f} m travelled: a spike, not a road; remove or correct it")
 
 
 def grade_from_altitude(time_s: np.ndarray, speed_mps: np.ndarray, altitude_m: np.ndarray,
@@ -174,8 +192,18 @@ def trip_from_gps(frame: pd.DataFrame, *, smooth_s: float = 5.0, origin: str = "
         raise _row_error(origin, "time_s", np.r_[False, np.diff(t) <= 0], "does not increase", frame.index)
     if (np.abs(cols["lat"]) > 90).any():
         raise _row_error(origin, "lat", np.abs(cols["lat"]) > 90, "is outside [-90, 90] degrees", frame.index)
+    if (np.abs(cols["lon"]) > 180).any():
+        raise _row_error(origin, "lon", np.abs(cols["lon"]) > 180, "is outside [-180, 180] degrees", frame.index)
     step = haversine_m(cols["lat"][:-1], cols["lon"][:-1], cols["lat"][1:], cols["lon"][1:])
     step_speed = step / np.diff(t)
+    jump = step_speed > MAX_PLAUSIBLE_SPEED_MPS
+    if jump.any():
+        k = int(np.flatnonzero(jump)[0]) + 1
+        raise InputError(f"{origin}: GPS fix at row {frame.index[k]} (columns 'lat', 'lon') jumps {step[k - 1]:.0f} m "
+                         f"from the previous one in {np.diff(t)[k - 1]:g} s ({step_speed[k - 1]:.0f} m/s, above "
+                         f"{MAX_PLAUSIBLE_SPEED_MPS:g} m/s): a bad fix; remove or correct it")
+    if "altitude_m" in cols:
+        _check_altitude(origin, cols["altitude_m"], np.r_[step, 0.0][:-1], frame.index)
     # a step's speed belongs to its midpoint; sample speeds are the mean of the two adjacent steps
     speed = np.concatenate([[step_speed[0]], 0.5 * (step_speed[1:] + step_speed[:-1]), [step_speed[-1]]])
     window = max(1, int(round(smooth_s / float(np.median(np.diff(t))))))

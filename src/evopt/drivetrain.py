@@ -251,6 +251,10 @@ class SimulationResult:
 
 
 # The model ---------------------------------------------------------------------------------
+#: a reference speed above this multiple of the top speed is a unit error, not a trace miss
+TRACE_TOP_SPEED_FACTOR = 2.0
+
+
 def simulate_arrays(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, grade: np.ndarray,
                     wind_mps: np.ndarray) -> SimulationResult:
     """:func:`simulate` on already checked float arrays (no validation; for batch use)."""
@@ -370,7 +374,30 @@ def simulate(vehicle: Vehicle | str, trip: pd.DataFrame | str) -> SimulationResu
     SimulationResult : totals (``energy_kwh``, ``distance_km``, ``kwh_per_km``, trace-miss count
     and max shortfall) and the per-step table ``.steps``.
     """
-    return simulate_arrays(load_vehicle(vehicle), *_trip_arrays(trip))
+    veh = load_vehicle(vehicle)
+    arrays = _trip_arrays(trip)
+    check_trip_for(veh, arrays[1], origin=trip if isinstance(trip, str) else "trip")
+    result = simulate_arrays(veh, *arrays)
+    ref_m = float(np.dot(0.5 * (arrays[1][1:] + arrays[1][:-1]), np.diff(arrays[0])))
+    if ref_m > 1.0 and result.distance_m < 0.01 * ref_m:
+        # the envelope cannot overcome the road load: the result would be NaN kWh/km
+        start = np.flatnonzero(arrays[1] > 0)[0]
+        raise InputError(f"vehicle {veh.name!r} cannot follow the trip: it drives {result.distance_m:.1f} m of "
+                         f"{ref_m:.0f} m, its motor (at most {tractive_force_limit(veh, 0.0):.0f} N at the wheels) does "
+                         f"not overcome its road load and grade from row {start}; check mass_kg ({veh.mass_kg:g} kg), "
+                         "the motor limits and the grade")
+    return result
+
+
+def check_trip_for(veh: Vehicle, speed_mps: np.ndarray, origin: str = "trip") -> None:
+    """Refuse a trace far above the vehicle's top speed: almost always km/h written as m/s."""
+    limit = TRACE_TOP_SPEED_FACTOR * veh.top_speed_mps
+    fast = np.flatnonzero(speed_mps > limit)
+    if len(fast):
+        k = int(fast[0])
+        raise InputError(f"{origin}: column 'speed_mps' is {speed_mps[k]:.1f} m/s at row {k}, "
+                         f"{speed_mps[k] / veh.top_speed_mps:.1f} x the top speed of {veh.name} "
+                         f"({veh.top_speed_mps:.1f} m/s): is the speed in km/h? name the column speed_kph")
 
 
 def simulate_many(pairs: Iterable[tuple[Vehicle | str, pd.DataFrame | str]]) -> list[SimulationResult]:

@@ -26,7 +26,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from .builders import DeadlineLabels, EVFleet, FixedLoad, FrozenEV, Grid, PV, StationCapacity, StationProblem, StorageUnit, Context, V2GLimits
+from .builders import (DeadlineLabels, EVFleet, FixedLoad, FrozenEV, Grid, PV, StationCapacity, StationProblem,
+                       StorageUnit, Context, V2GLimits, check_solver)
+from .checks import parse_timedelta
 from .errors import InputError
 from .station import Day, Station, prepare_day
 
@@ -104,8 +106,12 @@ def _finish(day: Day, policy: str, ev: np.ndarray, ess_kw: np.ndarray, ess_energ
     status = np.where(rejected, "rejected", status)
     reason = v["reason"].to_numpy(dtype=object).copy()
     own_max = v["max_kw"].to_numpy() * (v["end_step"] - v["first_step"]).to_numpy() * dt
+    cut = v["cut_at_end"].to_numpy(bool) if "cut_at_end" in v else np.zeros(len(v), bool)
     for i in np.flatnonzero(status == "partly served"):
-        if own_max[i] + 1e-9 < v["energy_kwh"].iat[i]:
+        if cut[i] and own_max[i] + 1e-9 < v["energy_kwh"].iat[i]:
+            reason[i] = (f"departs after the day's end ({v['departure'].iat[i]}): at most {own_max[i]:.3f} kWh fit in "
+                         "its stay inside the day")
+        elif own_max[i] + 1e-9 < v["energy_kwh"].iat[i]:
             reason[i] = f"dwell x power below demand: at most {own_max[i]:.3f} kWh in {int(v['end_step'].iat[i] - v['first_step'].iat[i])} steps"
         elif considered_from is not None and v["max_kw"].iat[i] * (v["end_step"].iat[i] - considered_from[i]) * dt + 1e-9 < v["energy_kwh"].iat[i]:
             reason[i] = "waited for the next restart: too little time left after it"
@@ -132,7 +138,7 @@ def _finish(day: Day, policy: str, ev: np.ndarray, ess_kw: np.ndarray, ess_energ
 
 
 def _steps(value, day: Day, name: str) -> int:
-    steps = pd.Timedelta(value) / pd.Timedelta(hours=day.dt_h)
+    steps = parse_timedelta(value, name) / pd.Timedelta(hours=day.dt_h)
     if steps < 1 or abs(steps - round(steps)) > 1e-9:
         raise InputError(f"{name} = {value!r} must be a positive multiple of the resolution ({pd.Timedelta(hours=day.dt_h)})")
     return int(round(steps))
@@ -158,7 +164,8 @@ class _Progress:
 def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame, *, v2g: bool = False,
                  policy: str = "mpc", horizon: str | pd.Timedelta = "3h", restart: str | pd.Timedelta = "30min",
                  solver: str = "HIGHS", solver_options: dict | None = None, resolution: str | pd.Timedelta = "1min",
-                 start=None, end=None, progress: bool | None = None, builders: list | None = None) -> ScheduleResult:
+                 start=None, end=None, progress: bool | None = None, builders: list | None = None,
+                 past_end: str = "error", dayfirst: bool = False, date_format: str | None = None) -> ScheduleResult:
     """Minimum-cost schedule of a station day (thesis 4.3; SPEC 5).
 
     station : :class:`~evopt.station.Station` (slots, slot_kw, capacity_kw, storage, grid limits).
@@ -177,10 +184,16 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
         on this layout).
     builders : extra constraint builders (see :mod:`evopt.builders`), built after the standard
         ones in every LP, e.g. a demand charge; their cost terms are minimised with the energy cost.
+    past_end, dayfirst, date_format : how vehicles departing after the day and their time
+        strings are read (:func:`evopt.station.prepare_day`, :mod:`evopt.checks`).
     """
     if policy not in POLICIES:
         raise InputError(f"policy must be one of {POLICIES}, got {policy!r}")
-    day = prepare_day(station, vehicles, series, resolution=resolution, start=start, end=end)
+    solver = check_solver(solver)
+    if solver_options is not None and not isinstance(solver_options, dict):
+        raise InputError(f"solver_options must be a dict, got {type(solver_options).__name__}")
+    day = prepare_day(station, vehicles, series, resolution=resolution, start=start, end=end, past_end=past_end,
+                      dayfirst=dayfirst, date_format=date_format)
     if solver_options is None:
         solver_options = {"presolve": "off"} if solver.upper() == "HIGHS" else {}
     v = day.vehicles
@@ -279,14 +292,16 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
 
 
 def uncontrolled_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame, *,
-                     resolution: str | pd.Timedelta = "1min", start=None, end=None) -> ScheduleResult:
+                     resolution: str | pd.Timedelta = "1min", start=None, end=None, past_end: str = "error",
+                     dayfirst: bool = False, date_format: str | None = None) -> ScheduleResult:
     """The baseline (thesis test 1.1): every vehicle charges at full power from arrival until served.
 
     If the plugged-in vehicles together ask for more than the station's capacity at a step, each
     gets the same share of what it asks (the rule-based queue of :func:`evopt.run_queue` is the
     alternative). The storage stays idle and PV is used as it comes.
     """
-    day = prepare_day(station, vehicles, series, resolution=resolution, start=start, end=end)
+    day = prepare_day(station, vehicles, series, resolution=resolution, start=start, end=end, past_end=past_end,
+                      dayfirst=dayfirst, date_format=date_format)
     v = day.vehicles
     dt = day.dt_h
     active = (v["status"] != "rejected").to_numpy()

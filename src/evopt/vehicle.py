@@ -17,6 +17,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
+
+from .checks import is_number
 from .errors import InputError
 from .units import G_MPS2, J_PER_KWH, M_PER_KM, key_to_si
 
@@ -54,6 +57,45 @@ SHARED_DEFAULTS: dict[str, float] = {
     # the 25 kg allowance); the 15 % payload share is left out because GVWs are not all published
     "test_mass_allowance_kg": 100.0,
 }
+
+
+#: field -> (low, high, unit) of what road vehicles, cars to heavy trucks, have (SI units)
+PLAUSIBLE: dict[str, tuple[float, float, str]] = {
+    "mass_kg": (300.0, 60_000.0, "kg"),
+    "drag_coef": (0.1, 1.5, ""),
+    "frontal_area_m2": (0.8, 12.0, "m^2"),
+    "wheel_radius_m": (0.15, 0.8, "m"),
+    "gear_ratio": (1.0, 40.0, ""),
+    "motor_max_torque_nm": (20.0, 50_000.0, "N m"),
+    "motor_max_power_w": (2e3, 2e6, "W"),
+    "top_speed_mps": (5.0, 125.0, "m/s"),
+    "wheelbase_m": (1.0, 10.0, "m"),
+    "air_density_kgpm3": (0.6, 1.6, "kg/m^3"),
+    "cg_height_m": (0.2, 3.0, "m"),
+    "aux_power_w": (0.0, 30e3, "W"),
+    "regen_min_speed_mps": (0.0, 10.0, "m/s"),
+    "battery_usable_j": (1.0 * J_PER_KWH, 2000.0 * J_PER_KWH, "J"),
+    "wltp_range_m": (10e3, 2000e3, "m"),
+}
+
+
+def _unit_hint(name: str, value: float) -> str:
+    """The likely slip behind an implausible value, as a fix to apply."""
+    lo, hi, _ = PLAUSIBLE[name]
+    base = name.rsplit("_", 1)[0]
+    if name.endswith("_w") and 1e-3 * lo <= value < lo:
+        return f": is it kW? write {base}_kw = {value:g}"
+    if name.endswith("_w") and hi < value <= 1e3 * hi:
+        return f": is it W given as kW? write {base}_w = {value / 1e3:g} or {base}_kw = {value / 1e6:g}"
+    if name.endswith("_m") and 1e3 * lo <= value <= 1e3 * hi:
+        return f": is it mm? write {name} = {value / 1e3:g}"
+    if name.endswith("_j") and value < lo:
+        return f": is it kWh? write {base}_kwh = {value:g}"
+    if name.endswith("_mps") and hi < value <= 3.6 * hi:
+        return f": is it km/h? write {base}_kph = {value:g}"
+    if name.endswith("_kg") and value > hi:
+        return ": is it grams?"
+    return ""
 
 
 @dataclass(frozen=True)
@@ -124,34 +166,55 @@ class Vehicle:
                 f"vehicle {self.name!r}: {name} = {getattr(self, name)!r} {why}"
             )
 
+        def number(name: str) -> float:
+            value = getattr(self, name)
+            if not is_number(value) or not math.isfinite(float(value)):
+                raise bad(name, "must be a finite number" + (" (a bool is not a number)"
+                                                             if isinstance(value, (bool, np.bool_)) else ""))
+            object.__setattr__(self, name, float(value))  # numpy scalars are numbers too
+            return float(value)
+
+        if not isinstance(self.name, str) or not self.name:
+            raise InputError(f"vehicle: name = {self.name!r} must be a non-empty string")
         for name in ("mass_kg", "drag_coef", "frontal_area_m2", "wheel_radius_m", "gear_ratio",
                      "motor_max_torque_nm", "motor_max_power_w", "top_speed_mps", "wheelbase_m",
                      "air_density_kgpm3"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+            if number(name) <= 0:
                 raise bad(name, "must be a positive finite number")
         for name in ("f_rc", "cg_height_m", "aux_power_w", "regen_min_speed_mps"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+            if number(name) < 0:
                 raise bad(name, "must be a finite number >= 0")
-        if not (isinstance(self.sigma, (int, float)) and 1.0 <= self.sigma < 3.0):
+        if not 1.0 <= number("sigma") < 3.0:
             raise bad("sigma", "must be in [1, 3): the rotational-inertia factor adds to the mass")
         for name in ("eta_motor", "eta_mech", "eta_batt"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and 0.0 < value <= 1.0):
+            if not 0.0 < number(name) <= 1.0:
                 raise bad(name, "must be an efficiency in (0, 1]")
-        if not (isinstance(self.front_static_share, (int, float)) and 0.0 <= self.front_static_share <= 1.0):
+        if not 0.0 <= number("front_static_share") <= 1.0:
             raise bad("front_static_share", "must be in [0, 1]")
         if self.traction not in TRACTIONS:
             raise bad("traction", f"must be one of {TRACTIONS}")
         if self.brake_blending not in BRAKE_BLENDINGS:
             raise bad("brake_blending", f"must be one of {BRAKE_BLENDINGS}")
-        if not (isinstance(self.tyre_road_mu, (int, float)) and 0.0 < self.tyre_road_mu <= 2.0):
+        if not 0.0 < number("tyre_road_mu") <= 2.0:
             raise bad("tyre_road_mu", "must be in (0, 2]")
         for name in ("battery_usable_j", "wltp_range_m"):
-            value = getattr(self, name)
-            if value is not None and not (isinstance(value, (int, float)) and value > 0):
+            if getattr(self, name) is not None and not number(name) > 0:
                 raise bad(name, "must be positive or None")
+
+    def check_plausible(self, origin: str | None = None) -> "Vehicle":
+        """Refuse values no road vehicle has, with the likely unit mistake (used for every vehicle file).
+
+        The ranges (:data:`PLAUSIBLE`) span cars to heavy trucks; a value outside one is almost
+        always a unit slip: a motor of 125 W (kW meant), a wheel radius of 350 m (mm meant).
+        """
+        where = origin or f"vehicle {self.name!r}"
+        for name, (lo, hi, unit) in PLAUSIBLE.items():
+            value = getattr(self, name)
+            if value is None or lo <= value <= hi:
+                continue
+            raise InputError(f"{where}: {name} = {value:g} is outside what road vehicles have "
+                             f"[{lo:g}, {hi:g}] {unit}{_unit_hint(name, value)}")
+        return self
 
     # Derived quantities -------------------------------------------------------------------
     @property
@@ -217,18 +280,34 @@ class Vehicle:
         """Build a vehicle from a mapping whose keys may carry units (``motor_max_power_kw``).
 
         ``kerb_mass_kg`` is accepted instead of ``mass_kg``: the test mass is then kerb mass plus
-        the WLTP allowance of :data:`SHARED_DEFAULTS`.
+        the WLTP allowance of :data:`SHARED_DEFAULTS`. Values are checked against what road
+        vehicles have (:meth:`check_plausible`), so a unit slip is refused with its likely fix.
         """
+        if not isinstance(data, dict):
+            raise InputError(f"vehicle file {origin}: expected a table of keys and values, got a "
+                             f"{type(data).__name__}")
         fields = {f.name for f in dataclasses.fields(cls)}
         si: dict[str, Any] = {}
+        given: dict[str, str] = {}
         for key, value in data.items():
-            if isinstance(value, (int, float)) and not isinstance(value, bool):
-                key, value = key_to_si(key, value)
-            si[key] = value
+            key = str(key)
+            if is_number(value):
+                si_key, value = key_to_si(key, value)
+            else:
+                si_key = key_to_si(key, 0.0)[0]
+                if si_key != key and value is not None:
+                    raise InputError(f"vehicle file {origin}: {key} = {value!r} must be a number")
+            if si_key in given:
+                raise InputError(f"vehicle file {origin}: {given[si_key]} and {key} both give {si_key}; keep one")
+            given[si_key] = key
+            si[si_key] = value
         if "kerb_mass_kg" in si:
             kerb = si.pop("kerb_mass_kg")
-            if "mass_kg" not in si:
-                si["mass_kg"] = float(kerb) + SHARED_DEFAULTS["test_mass_allowance_kg"]
+            if "mass_kg" in si:
+                raise InputError(f"vehicle file {origin}: kerb_mass_kg and mass_kg both give the mass; keep one")
+            if not is_number(kerb):
+                raise InputError(f"vehicle file {origin}: kerb_mass_kg = {kerb!r} must be a number")
+            si["mass_kg"] = float(kerb) + SHARED_DEFAULTS["test_mass_allowance_kg"]
         unknown = sorted(set(si) - fields)
         if unknown:
             raise InputError(f"vehicle file {origin}: unknown keys {unknown}; known keys: {sorted(fields)}")
@@ -237,28 +316,55 @@ class Vehicle:
         missing = [name for name in required if name not in si]
         if missing:
             raise InputError(f"vehicle file {origin}: missing keys {missing}")
-        return cls(**si)
+        if "sources" in si and not isinstance(si["sources"], dict):
+            raise InputError(f"vehicle file {origin}: sources must be a table of key = citation")
+        for text_key in ("name", "description"):
+            if text_key in si and not isinstance(si[text_key], str):
+                raise InputError(f"vehicle file {origin}: {text_key} = {si[text_key]!r} must be a string")
+        try:
+            vehicle = cls(**si)
+        except InputError as exc:
+            raise InputError(f"vehicle file {origin}: {exc}") from None
+        return vehicle.check_plausible(f"vehicle file {origin}")
 
     @classmethod
     def from_file(cls, path: str | Path) -> "Vehicle":
         """Read a vehicle from a ``.toml``, ``.json`` or ``.yaml`` file."""
         path = Path(path)
+        if path.is_dir():
+            raise InputError(f"vehicle file {path} is a directory, not a file")
         if not path.is_file():
             raise InputError(f"vehicle file {path} does not exist")
-        text = path.read_text()
+        if path.suffix not in (".toml", ".json", ".yaml", ".yml"):
+            raise InputError(f"vehicle file {path}: suffix must be .toml, .json or .yaml")
+        raw = path.read_bytes()
+        if not raw.strip():
+            raise InputError(f"vehicle file {path} is empty")
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise InputError(f"vehicle file {path} is not UTF-8 text (byte {exc.start}: binary, or another "
+                             "encoding); save it as UTF-8") from None
+        if "\x00" in text:
+            raise InputError(f"vehicle file {path} is binary, not text")
         try:
             if path.suffix == ".toml":
                 data = tomllib.loads(text)
             elif path.suffix == ".json":
                 data = json.loads(text)
-            elif path.suffix in (".yaml", ".yml"):
-                import yaml
-
-                data = yaml.safe_load(text)
             else:
-                raise InputError(f"vehicle file {path}: suffix must be .toml, .json or .yaml")
-        except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
-            raise InputError(f"vehicle file {path} is not valid: {exc}") from None
+                try:
+                    import yaml
+                except ImportError:
+                    raise InputError(f"vehicle file {path}: reading YAML needs PyYAML (pip install pyyaml)") from None
+                try:
+                    data = yaml.safe_load(text)
+                except yaml.YAMLError as exc:
+                    raise InputError(f"vehicle file {path} is not valid YAML: {' '.join(str(exc).split())}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise InputError(f"vehicle file {path} is not valid TOML: {exc}") from None
+        except json.JSONDecodeError as exc:
+            raise InputError(f"vehicle file {path} is not valid JSON: {exc}") from None
         return cls.from_dict(data, origin=str(path))
 
 

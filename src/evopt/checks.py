@@ -1,0 +1,266 @@
+"""Input checks shared by every edge of evopt: numbers, times, flags, output paths and strict JSON.
+
+Each check raises :class:`~evopt.errors.InputError` with one line that names the culprit (the
+file, column, row, key or vehicle) and, where it can, the likely fix. Nothing here guesses:
+
+- times are ISO 8601 unless a ``date_format`` or ``dayfirst=True`` is given (``01/02/2025`` is
+  never silently read as either 1 February or 2 January);
+- a column whose offsets change (a DST day written with ``+01:00`` and ``+02:00``) is converted to
+  UTC, then to the time zone of the series it is compared with: the documented conversion;
+- naive and time-zone-aware times are never compared: that is an error;
+- booleans are ``True``/``False``, ``1``/``0``, ``yes``/``no``, ``y``/``n``, ``true``/``false``
+  (any case); a blank is False; anything else is an error, never ``bool("no") == True``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+import pandas as pd
+
+from .errors import InputError
+
+_TRUE = {"true", "1", "yes", "y", "t", "1.0"}
+_FALSE = {"false", "0", "no", "n", "f", "0.0", ""}
+
+
+def is_number(value: Any) -> bool:
+    """Whether ``value`` is a real number (Python or numpy), not a bool and not a string."""
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+
+
+def as_float(value: Any, what: str, *, positive: bool = False, nonnegative: bool = False,
+             allow_none: bool = False) -> float | None:
+    """``value`` as a finite float; ``what`` names it in the error ("Station: slot_kw")."""
+    if value is None and allow_none:
+        return None
+    if not is_number(value) or not math.isfinite(float(value)):
+        raise InputError(f"{what} = {value!r} must be a finite number"
+                         + (" (a bool is not a number)" if isinstance(value, (bool, np.bool_)) else ""))
+    x = float(value)
+    if positive and not x > 0:
+        raise InputError(f"{what} = {value!r} must be > 0")
+    if nonnegative and not x >= 0:
+        raise InputError(f"{what} = {value!r} must be >= 0")
+    return x
+
+
+def parse_bool(values: pd.Series, what: str, ids: Sequence[str] | None = None) -> np.ndarray:
+    """A column of flags as bools (see the module docstring); the error names the vehicle."""
+    out = np.zeros(len(values), dtype=bool)
+    for k, x in enumerate(values.tolist()):
+        if x is None or (isinstance(x, float) and math.isnan(x)):
+            continue
+        if isinstance(x, (bool, np.bool_)):
+            out[k] = bool(x)
+            continue
+        text = str(x).strip().lower()
+        if text in _TRUE:
+            out[k] = True
+        elif text not in _FALSE:
+            who = f"vehicle {ids[k]!r}" if ids is not None else f"row {k}"
+            raise InputError(f"{what} of {who} is {x!r}: not a boolean (use true/false, yes/no or 1/0)")
+    return out
+
+
+def parse_times(values: pd.Series | pd.Index | Sequence, what: str, ids: Sequence[str] | None = None, *,
+                dayfirst: bool = False, date_format: str | None = None) -> pd.Series:
+    """Timestamps from strings or datetimes (see the module docstring for the rules).
+
+    Returns a datetime64 Series (naive, or time-zone-aware: UTC when the offsets differ).
+    """
+    s = pd.Series(values).reset_index(drop=True)
+    if pd.api.types.is_datetime64_any_dtype(s):
+        return s
+    given = s.notna() & (s.astype(str).str.strip() != "")
+    if s.map(lambda x: isinstance(x, pd.Timestamp)).where(given, True).all():
+        return _unify(pd.Series([pd.Timestamp(x) if g else pd.NaT for x, g in zip(s, given)], dtype=object), what)
+    text = s.where(given, None).astype(object)
+    kwargs: dict[str, Any]
+    if date_format is not None:
+        kwargs = {"format": date_format}
+    elif dayfirst:
+        kwargs = {"dayfirst": True, "format": "mixed"}
+    else:
+        kwargs = {"format": "ISO8601"}
+    parsed = []
+    for k, x in enumerate(text.tolist()):
+        if x is None:
+            parsed.append(pd.NaT)
+            continue
+        try:
+            parsed.append(pd.to_datetime(str(x).strip(), **kwargs))
+        except (ValueError, TypeError, OverflowError):
+            who = f"vehicle {ids[k]!r}" if ids is not None else f"row {k}"
+            hint = (f"pass date_format (e.g. '%d/%m/%Y %H:%M') or dayfirst=True" if date_format is None and not dayfirst
+                    else f"it does not match {date_format or 'a day-first date'}")
+            raise InputError(f"{what} of {who} is {x!r}: not an ISO 8601 time such as '2025-01-31 09:00'; {hint}") from None
+    return _unify(pd.Series(parsed, dtype=object), what)
+
+
+def _unify(s: pd.Series, what: str) -> pd.Series:
+    """One dtype for a column of Timestamps: naive, one zone, or UTC when offsets differ."""
+    stamps = [x for x in s if not pd.isna(x)]
+    if not stamps:
+        return pd.Series(pd.NaT, index=s.index, dtype="datetime64[ns]")
+    aware = [x.tzinfo is not None for x in stamps]
+    if any(aware) and not all(aware):
+        k = aware.index(not aware[0])
+        raise InputError(f"{what}: mixes times with and without a time zone ({stamps[0]} and {stamps[k]}); "
+                         "give every time an offset, or none")
+    if not any(aware):
+        return pd.to_datetime(s)
+    zones = {str(x.tzinfo) for x in stamps}
+    if len(zones) == 1:
+        return pd.to_datetime(s)
+    return pd.to_datetime(s, utc=True)  # offsets change (a DST day): one instant scale
+
+
+def align_zone(times: pd.Series, zone, what: str, series_what: str = "the time series") -> pd.Series:
+    """``times`` in the time zone ``zone`` of the series (None: naive); mixing is an error."""
+    tz = getattr(times.dt, "tz", None)
+    if (tz is None) != (zone is None):
+        has, lacks = (what, series_what) if tz is not None else (series_what, what)
+        raise InputError(f"{has} has a time zone and {lacks} does not: give both time zones (or neither)")
+    return times if tz is None else times.dt.tz_convert(zone)
+
+
+def parse_timedelta(value: Any, what: str) -> pd.Timedelta:
+    """A duration ("30min", "3h", a Timedelta); the error names the option."""
+    try:
+        td = pd.Timedelta(value)
+    except (ValueError, TypeError):
+        raise InputError(f"{what} = {value!r} is not a duration (e.g. '1min', '15min', '3h')") from None
+    if pd.isna(td):
+        raise InputError(f"{what} = {value!r} is not a duration (e.g. '1min', '15min', '3h')")
+    return td
+
+
+def parse_timestamp(value: Any, what: str) -> pd.Timestamp:
+    """One time (ISO 8601); the error names the option."""
+    if isinstance(value, pd.Timestamp):
+        return value
+    try:
+        ts = pd.Timestamp(value)
+    except (ValueError, TypeError):
+        raise InputError(f"{what} = {value!r} is not a time (ISO 8601, e.g. '2025-01-31 09:00')") from None
+    if pd.isna(ts):
+        raise InputError(f"{what} = {value!r} is not a time (ISO 8601, e.g. '2025-01-31 09:00')")
+    return ts
+
+
+# Files -----------------------------------------------------------------------------------
+def read_csv(path: str | Path, what: str, **kwargs) -> pd.DataFrame:
+    """A CSV file, with one clear error for a missing, empty, binary, ragged or mis-encoded file."""
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{what} {p} is a directory, not a CSV file")
+    if not p.exists():
+        raise InputError(f"{what} {p} does not exist")
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise InputError(f"{what} {p} cannot be read: {exc.strerror or exc}") from None
+    if not raw.strip():
+        raise InputError(f"{what} {p} is empty")
+    if b"\x00" in raw[:4096]:
+        raise InputError(f"{what} {p} is not a text CSV (it has NUL bytes: binary, or UTF-16; save it as UTF-8)")
+    try:
+        raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{what} {p} is not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
+    try:
+        frame = pd.read_csv(p, **kwargs)
+    except pd.errors.ParserError as exc:
+        raise InputError(f"{what} {p} is not a regular CSV: {str(exc).strip().splitlines()[-1]}") from None
+    except (ValueError, pd.errors.EmptyDataError) as exc:
+        raise InputError(f"{what} {p} cannot be read as CSV: {exc}") from None
+    unnamed = [c for c in frame.columns if str(c).startswith("Unnamed: ")]
+    if unnamed and frame[unnamed].notna().any().any():
+        raise InputError(f"{what} {p} is ragged: some rows have more fields than the header ({len(frame.columns) - len(unnamed)} columns)")
+    return frame
+
+
+def check_output_file(path: str | Path | None, option: str, inputs: Iterable[str | Path | None] = ()) -> Path | None:
+    """Check, before any work, that ``path`` can be written and is not one of the inputs."""
+    if path is None:
+        return None
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{option} {p} is an existing directory; give a file name")
+    for inp in inputs:
+        if inp is not None and Path(inp).exists() and p.exists() and os.path.samefile(p, inp):
+            raise InputError(f"{option} {p} would overwrite the input {inp}")
+        if inp is not None and p.resolve() == Path(inp).resolve():
+            raise InputError(f"{option} {p} would overwrite the input {inp}")
+    if not p.parent.exists():
+        raise InputError(f"{option} {p}: folder {p.parent} does not exist")
+    existed = p.exists()
+    try:
+        with open(p, "a"):
+            pass
+    except OSError as exc:
+        raise InputError(f"{option} {p} cannot be written: {exc.strerror or exc}") from None
+    if not existed:
+        p.unlink()
+    return p
+
+
+def check_output_dir(path: str | Path | None, option: str) -> Path | None:
+    """Check, before any work, that ``path`` is (or can become) a writable folder."""
+    if path is None:
+        return None
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise InputError(f"{option} {p} is an existing file; give a folder")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        probe = p / ".evopt-write-check"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise InputError(f"{option} {p} cannot be written: {exc.strerror or exc}") from None
+    return p
+
+
+# JSON ------------------------------------------------------------------------------------
+def _plain(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return [_plain(v) for v in obj.tolist()]
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        x = float(obj)
+        return x if math.isfinite(x) else None
+    if obj is None or isinstance(obj, (int, str)):
+        return obj
+    if obj is pd.NaT:
+        return None
+    if isinstance(obj, (pd.Timestamp, pd.Timedelta)):
+        return obj.isoformat()
+    if isinstance(obj, pd.DataFrame):
+        return _plain(obj.to_dict(orient="records"))
+    if isinstance(obj, pd.Series):
+        return _plain(obj.to_dict())
+    try:
+        if pd.isna(obj):
+            return None
+    except (TypeError, ValueError):
+        pass
+    return str(obj)
+
+
+def strict_json(obj: Any, **kwargs) -> str:
+    """JSON text that a strict parser accepts: NaN and infinities become ``null``."""
+    return json.dumps(_plain(obj), allow_nan=False, **kwargs)
