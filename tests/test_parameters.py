@@ -178,7 +178,7 @@ def test_one_speed_flags_rolling_and_drag_but_not_sigma():
 def test_a_trip_at_standstill_is_an_error_naming_the_problem():
     veh = truth_vehicle()
     m = synthesize_measurements(veh, pd.DataFrame({"time_s": np.arange(100.0), "speed_mps": np.zeros(100)}), seed=0)
-    with pytest.raises(evopt.InputError, match="0 usable rows for 3 parameters"):
+    with pytest.raises(evopt.InputError, match="0 moving windows"):
         evopt.estimate_road_load(m, veh)
 
 

@@ -54,16 +54,31 @@ class Fit:
     null_vectors: np.ndarray  # columns: near-null directions in scaled parameter space
 
 
+def check_lsq_solver(name: str | None) -> str:
+    """An installed cvxpy solver's name (default Clarabel); an unknown one is an error, not a fallback."""
+    if name is None:
+        return DEFAULT_SOLVER
+    installed = cp.installed_solvers()
+    if not isinstance(name, str) or name.upper() not in installed:
+        raise InputError(f"unknown solver {name!r}: installed solvers are {sorted(installed)}")
+    return name.upper()
+
+
 def _solve_cvxpy(problem: cp.Problem, solver: str | None) -> tuple[str, str]:
-    name = solver or DEFAULT_SOLVER
+    name = check_lsq_solver(solver)
     try:
         problem.solve(solver=name)
-    except cp.error.SolverError as exc:  # the fallback says so in the status
+    except (KeyboardInterrupt, MemoryError):
+        raise
+    except Exception as exc:  # the fallback says so in the status (a solver's own exception included)
         fallback = "SCS" if name != "SCS" else "CLARABEL"
         try:
             problem.solve(solver=fallback)
-        except cp.error.SolverError:
-            raise SolverError(f"{name} failed ({exc}) and so did {fallback}") from exc
+        except (KeyboardInterrupt, MemoryError):
+            raise
+        except Exception as exc2:
+            raise SolverError(f"{name} failed ({type(exc).__name__}: {exc}) and so did {fallback} "
+                              f"({type(exc2).__name__}: {exc2})") from None
         name = f"{fallback} (fallback from {name})"
     if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
         raise SolverError(f"least-squares problem: solver {name} returned status {problem.status!r}")

@@ -15,13 +15,48 @@
 from __future__ import annotations
 
 import argparse
-import json
+import os
 import sys
 from typing import Sequence
 
 import pandas as pd
 
-from .errors import EvoptError
+from .checks import check_output_dir, check_output_file, read_csv, strict_json
+from .errors import EvoptError, InputError
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (exit 2), like every other input error of evopt."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _json(obj) -> None:
+    print(strict_json(obj, indent=2))
+
+
+def _need_matplotlib(*paths) -> None:
+    """Before any work: plotting needs matplotlib, say so in one line rather than after the solve."""
+    if any(p for p in paths):
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise InputError("plotting needs matplotlib: pip install matplotlib (or pip install 'evopt[plot]')") from None
+
+
+def _read_series(path: str, args: argparse.Namespace) -> pd.DataFrame:
+    from .checks import parse_times
+
+    frame = read_csv(path, "series file")
+    if len(frame.columns) < 2:
+        raise InputError(f"series file {path}: expected a time column and price_per_kwh, load_kw, pv_kw")
+    times = parse_times(frame.iloc[:, 0], f"series file {path}: column {frame.columns[0]!r}",
+                        dayfirst=getattr(args, "dayfirst", False), date_format=getattr(args, "date_format", None))
+    if times.isna().any():
+        raise InputError(f"series file {path}: column {frame.columns[0]!r} is empty at row "
+                         f"{int(times.isna().to_numpy().argmax())}")
+    return frame.iloc[:, 1:].set_axis(pd.DatetimeIndex(times))
 
 
 def _print_frame(frame: pd.DataFrame, floatfmt: str = "{:.4f}") -> None:
@@ -34,22 +69,28 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from .drivetrain import simulate
     from .vehicle import load_vehicle
 
+    check_output_file(args.out, "--out", [args.cycle, args.vehicle])
+    check_output_file(args.plot, "--plot", [args.cycle, args.vehicle])
+    _need_matplotlib(args.plot)
     vehicle = load_vehicle(args.vehicle)
     if args.brake_blending:
         vehicle = vehicle.replace(brake_blending=args.brake_blending)
     result = simulate(vehicle, args.cycle)
     if args.out:
         result.steps.to_csv(args.out, index=False)
-    if args.plot:
-        result.plot(args.plot)
     totals = result.totals()
     if args.json:
-        print(json.dumps(totals, indent=2))
+        _json(totals)
     else:
         for key, value in totals.items():
-            print(f"{key:>20}: {value:.6g}" if isinstance(value, float) else f"{key:>20}: {value}")
+            if isinstance(value, float) and value != value:
+                print(f"{key:>20}: n/a (the trip covers no distance)")
+            else:
+                print(f"{key:>20}: {value:.6g}" if isinstance(value, float) else f"{key:>20}: {value}")
         if args.out:
             print(f"{'steps written to':>20}: {args.out}")
+    if args.plot:
+        result.plot(args.plot)
     return 0
 
 
@@ -60,8 +101,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     table = validate_table(**overrides)
     cycles = cycle_consumption_table(**overrides)
     if args.json:
-        print(json.dumps({"table_3_2": table.to_dict(orient="records"),
-                          "cycles": cycles.to_dict(orient="records")}, indent=2))
+        _json({"table_3_2": table, "cycles": cycles})
         return 0
     blending = args.brake_blending or "axle_load"
     print(f"Thesis Table 3.2: WLTC class 3b battery kWh/km x WLTP range vs usable battery "
@@ -95,7 +135,7 @@ def _cmd_zoo(args: argparse.Namespace) -> int:
     statuses = table.groupby("instance", sort=False)["status"].first()
     failed = [name for name, status in statuses.items() if not zoo.status_ok(status)]
     if args.json:
-        print(json.dumps({"results": table.to_dict(orient="records"), "failed": failed}, indent=2))
+        _json({"results": table, "failed": failed})
     else:
         _print_frame(table[["instance", "kind", "status", "metric", "value", "reference", "error", "time_s"]], "{:.6g}")
         counts = statuses.value_counts().to_dict()
@@ -121,6 +161,7 @@ def _add_noise_options(p: argparse.ArgumentParser) -> None:
 def _cmd_synthesize(args: argparse.Namespace) -> int:
     from .measurements import GrossError, synthesize_measurements
 
+    check_output_file(args.out, "--out", [args.cycle, args.vehicle])
     errors = [GrossError()] if args.gross_error else None
     m = synthesize_measurements(args.vehicle, args.cycle, seed=args.seed, noise=_noise(args), gross_errors=errors)
     m.table.to_csv(args.out, index=False)
@@ -133,6 +174,10 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     from .parameters import estimate_mass, estimate_road_load
     from .state_estimation import estimate_states
 
+    if args.solver:
+        from ._lsq import check_lsq_solver
+
+        args.solver = check_lsq_solver(args.solver)
     m = read_measurements(args.trip, _noise(args))
     states = estimate_states(m)
     options = dict(states=states, bad_data=not args.no_bad_data, solver=args.solver, confidence=args.confidence)
@@ -141,10 +186,10 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     else:
         result = estimate_mass(m, args.vehicle, **options)
     if args.json:
-        print(json.dumps({"states": {"iterations": states.iterations, "converged": states.converged,
-                                     "J": states.J, "dof": states.dof, "flagged": states.flagged,
-                                     "wheel_radius_m": states.wheel_radius_m},
-                          "parameters": result.to_dict()}, indent=2))
+        _json({"states": {"iterations": states.iterations, "converged": states.converged,
+                          "J": states.J, "dof": states.dof, "flagged": states.flagged,
+                          "wheel_radius_m": states.wheel_radius_m, "flags": states.flags},
+               "parameters": result.to_dict()})
         return 0
     print(f"state estimate: {states.status} in {states.iterations} iterations, J/dof = {states.J:.0f}/"
           f"{states.dof:.0f}, r_d = {states.wheel_radius_m:.4f} m, {len(states.flagged)} measurements removed")
@@ -159,86 +204,109 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     from .measurements import read_measurements
     from .prediction import predict_demand
 
+    check_output_file(args.out, "--out", [args.demand] + list(args.history or []))
     if args.demand:
-        try:
-            ranges = pd.read_csv(args.demand)
-        except (OSError, ValueError) as exc:
-            raise EvoptError(f"cannot read demand table {args.demand!r}: {exc}") from exc
+        ranges = read_csv(args.demand, "demand table")
     elif args.range_km:
         ranges = args.range_km
     else:
-        raise EvoptError("give --range-km or --demand")
+        raise InputError("give --range-km or --demand")
     history = [read_measurements(p, _noise(args)) for p in args.history] if args.history else None
     table = predict_demand(ranges, args.vehicle, history=history, station_trips=args.station_trips,
                            kwh_per_km=args.kwh_per_km, method=args.method, uncertainty=args.uncertainty)
     if args.out:
         table.to_csv(args.out, index=False)
     if args.json:
-        print(json.dumps(table.to_dict(orient="records"), indent=2))
+        _json(table)
     else:
         _print_frame(table)
     return 0
 
 
 def _cmd_day(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from .scenarios import cost_analysis, thesis_day
 
+    check_output_file(args.out, "--out")
+    out = check_output_dir(args.plots, "--plots")
+    _need_matplotlib(args.plots)
     sc = thesis_day(seed=args.seed, v2g_kwh=args.v2g_kwh, vehicles=args.vehicles)
     table = cost_analysis(sc, policy=args.policy, solver=args.solver, progress=False if args.json else None)
-    if args.plots:
-        out = Path(args.plots)
-        out.mkdir(parents=True, exist_ok=True)
+    if args.out:
+        table.to_csv(args.out, index=False)
+    fallbacks = _fallbacks(table.attrs["results"].values())
+    if args.json:
+        _json({"scenario": sc.notes, "policy": args.policy, "table": table, "solver_fallbacks": fallbacks})
+    else:
+        print(f"Thesis Table 4.3 on the documented Table 4.1 scenario (policy {args.policy!r}, seed {args.seed}):")
+        for note in sc.notes:
+            print(f"  - {note}")
+        _print_frame(table, "{:.3f}")
+        order = " > ".join(table.sort_values("cost", ascending=False)["test"])
+        print(f"order of costs: {order} (thesis: 1.1 > 1.2 > 3.1 > 2.1)")
+        for line in fallbacks:
+            print(f"note: solver fallback: {line}")
+    if out is not None:
+        # drawn after the table is out: a failed plot never costs the user the computation
         figures = {"1.1": "4.11", "1.2": "4.12", "2.1": "4.13", "3.1": "4.14"}
         for test, res in table.attrs["results"].items():
             res.plot(str(out / f"fig_{figures[test]}_test_{test}.png"),
                      title=f"test {test}: {table.set_index('test').loc[test, 'description']} (thesis Fig. {figures[test]})")
-    if args.out:
-        table.to_csv(args.out, index=False)
-    if args.json:
-        print(json.dumps({"scenario": sc.notes, "policy": args.policy, "table": table.to_dict(orient="records")}, indent=2))
-        return 0
-    print(f"Thesis Table 4.3 on the documented Table 4.1 scenario (policy {args.policy!r}, seed {args.seed}):")
-    for note in sc.notes:
-        print(f"  - {note}")
-    _print_frame(table, "{:.3f}")
-    order = " > ".join(table.sort_values("cost", ascending=False)["test"])
-    print(f"order of costs: {order} (thesis: 1.1 > 1.2 > 3.1 > 2.1)")
-    if args.plots:
-        print(f"figures 4.11-4.14 written to {args.plots}/")
+        if not args.json:
+            print(f"figures 4.11-4.14 written to {args.plots}/")
     return 0
 
 
-def _cmd_schedule(args: argparse.Namespace) -> int:
-    from pathlib import Path
+def _fallbacks(results) -> list[str]:
+    """One line per LP that needed a solver other than the first (the CLI reports them)."""
+    lines = []
+    for res in results:
+        solves = getattr(res, "solves", None)
+        if solves is None or not len(solves) or "fallback_from" not in solves:
+            continue
+        for _, row in solves[solves.fallback_from.notna()].iterrows():
+            lines.append(f"{res.policy}: window at {row.get('window_start')}: solved by {row['solver']} after "
+                         f"{row['fallback_from']}")
+    return lines
 
+
+def _cmd_schedule(args: argparse.Namespace) -> int:
     from .schedule import schedule_day, uncontrolled_day
     from .station import Station, Storage
 
-    try:
-        vehicles = pd.read_csv(args.vehicles)
-        series = pd.read_csv(args.series, index_col=0, parse_dates=True)
-    except (OSError, ValueError) as exc:
-        raise EvoptError(f"cannot read input: {exc}") from exc
+    out = check_output_dir(args.out_dir, "--out-dir")
+    for p in (args.vehicles, args.series):
+        if out is not None and os.path.abspath(os.path.dirname(p) or ".") == os.path.abspath(out) and \
+                os.path.basename(p) in ("vehicles.csv", "power.csv", "ev_power_kw.csv"):
+            raise InputError(f"--out-dir {out} would overwrite the input {p}")
+    vehicles = read_csv(args.vehicles, "vehicles file")
+    series = _read_series(args.series, args)
+    if (args.storage_kwh is None) != (args.storage_kw is None):
+        raise InputError("--storage-kwh and --storage-kw go together: give both, or neither")
     storage = Storage(args.storage_kwh, args.storage_kw) if args.storage_kwh else None
-    station = Station(slots=args.slots, slot_kw=args.slot_kw, capacity_kw=args.capacity_kw, storage=storage)
+    station = Station(slots=args.slots, slot_kw=args.slot_kw, capacity_kw=args.capacity_kw, storage=storage,
+                      grid_import_kw=args.grid_import_kw)
+    time_opts = dict(past_end=args.past_end, dayfirst=args.dayfirst, date_format=args.date_format)
     if args.policy == "uncontrolled":
-        res = uncontrolled_day(station, vehicles, series, resolution=args.resolution)
+        res = uncontrolled_day(station, vehicles, series, resolution=args.resolution, **time_opts)
     else:
         res = schedule_day(station, vehicles, series, v2g=args.v2g, policy=args.policy, horizon=args.horizon,
-                           restart=args.restart, resolution=args.resolution, progress=False if args.json else None)
-    if args.out_dir:
-        out = Path(args.out_dir)
-        out.mkdir(parents=True, exist_ok=True)
+                           restart=args.restart, resolution=args.resolution, solver=args.solver,
+                           progress=False if args.json else None, **time_opts)
+    if out is not None:
         res.vehicles.to_csv(out / "vehicles.csv", index=False)
         res.power.to_csv(out / "power.csv", index_label="time")
         res.ev_power.to_csv(out / "ev_power_kw.csv", index_label="time")
+    fallbacks = _fallbacks([res])
     if args.json:
-        print(json.dumps({"summary": res.summary(), "costs": res.costs.to_dict()}, indent=2, default=str))
+        _json({"summary": res.summary(), "costs": res.costs.to_dict(), "vehicles": res.vehicles,
+               "notes": res.notes, "solver_fallbacks": fallbacks})
     else:
         for key, value in res.summary().items():
             print(f"{key:>22}: {value:.6g}" if isinstance(value, float) else f"{key:>22}: {value}")
+        for note in res.notes:
+            print(f"note: {note}")
+        for line in fallbacks:
+            print(f"note: solver fallback: {line}")
     return 0
 
 
@@ -247,31 +315,32 @@ def _cmd_queue(args: argparse.Namespace) -> int:
     from .scenarios import compare_queue_with_lp, thesis_day
     from .station import Station
 
+    inputs = [] if args.scenario == "thesis" else [args.scenario]
+    check_output_file(args.out, "--out", inputs)
+    check_output_file(args.plot, "--plot", inputs)
+    _need_matplotlib(args.plot)
+    if args.compare_lp and args.scenario != "thesis":
+        raise InputError("--compare-lp needs the thesis scenario (prices, load and PV)")
     if args.scenario == "thesis":
         sc = thesis_day(seed=args.seed)
         vehicles = sc.vehicles
     else:
         sc = None
-        try:
-            vehicles = pd.read_csv(args.scenario)
-        except (OSError, ValueError) as exc:
-            raise EvoptError(f"cannot read vehicles {args.scenario!r}: {exc}") from exc
+        vehicles = read_csv(args.scenario, "vehicles file")
     station = Station(slots=args.slots, slot_kw=args.slot_kw, capacity_kw=args.capacity_kw)
     res = run_queue(station, vehicles, order=args.order, aging=args.aging, backfill=args.backfill)
-    if args.plot:
-        res.plot(args.plot)
     if args.out:
         res.vehicles.to_csv(args.out, index=False)
     comparison = None
     if args.compare_lp:
-        if sc is None:
-            raise EvoptError("--compare-lp needs the thesis scenario (prices, load and PV)")
         comparison = compare_queue_with_lp(sc, capacity_kw=args.capacity_kw, order=args.order, aging=args.aging)
     if args.json:
         out = {"summary": res.summary, "notes": res.notes}
         if comparison is not None:
-            out["comparison"] = comparison.to_dict(orient="records")
-        print(json.dumps(out, indent=2, default=str))
+            out["comparison"] = comparison
+        _json(out)
+        if args.plot:
+            res.plot(args.plot)
         return 0
     print(f"queue at P_CS = {args.capacity_kw:g} kW, order {args.order!r}, aging {args.aging:g}:")
     for key, value in res.summary.items():
@@ -281,12 +350,16 @@ def _cmd_queue(args: argparse.Namespace) -> int:
     if comparison is not None:
         print()
         _print_frame(comparison, "{:.3f}")
+    if args.plot:
+        res.plot(args.plot)
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="evopt", description=__doc__.split("\n")[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = _Parser(prog="evopt", description=__doc__.split("\n")[0])
+    parser.add_argument("--debug", action="store_true", help="show Python tracebacks (for bug reports)")
+    parser.add_argument("--version", action="version", version=f"evopt {_version()}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("simulate", help="simulate a vehicle on a cycle or trip CSV")
     p.add_argument("vehicle", help="bundled vehicle name (evopt vehicles) or a .toml/.json/.yaml file")
@@ -365,6 +438,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--horizon", default="3h")
     p.add_argument("--restart", default="30min")
     p.add_argument("--resolution", default="1min")
+    p.add_argument("--grid-import-kw", type=float, help="limit on the site's net grid import [kW] (default: none)")
+    p.add_argument("--solver", default="HIGHS", help="cvxpy LP solver (default HIGHS; Clarabel is the fallback)")
+    p.add_argument("--past-end", choices=["error", "cut"], default="error",
+                   help="a vehicle departing after the series' end: error (default) or cut its stay at the end")
+    p.add_argument("--dayfirst", action="store_true", help="times are day-first (31/01/2025 09:00), not ISO 8601")
+    p.add_argument("--date-format", help="strftime format of the times, e.g. '%%d/%%m/%%Y %%H:%%M' (default ISO 8601)")
     p.add_argument("--out-dir", help="write vehicles.csv, power.csv and ev_power_kw.csv here")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_schedule)
@@ -396,14 +475,44 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _version() -> str:
+    from . import __version__
+
+    return __version__
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``evopt`` console script."""
+    """Entry point of the ``evopt`` console script.
+
+    Exit codes: 0 done, 2 bad input (one line on stderr naming the culprit), 1 an internal
+    failure (one line; ``--debug`` shows the traceback), 130 interrupted (Ctrl-C).
+    """
     args = build_parser().parse_args(argv)
+    debug = bool(getattr(args, "debug", False))
     try:
         return int(args.func(args))
     except EvoptError as exc:
-        print(f"evopt: error: {exc}", file=sys.stderr)
+        if debug:
+            raise
+        print(f"evopt: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("evopt: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        # the reader went away (evopt ... | head): stop quietly; stdout is closed for the exit flush
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
+        return 0
+    except Exception as exc:  # a bug, not bad input: one line, the traceback only with --debug
+        if debug:
+            raise
+        print(f"evopt: internal error: {type(exc).__name__}: {' '.join(str(exc).split())[:500]} "
+              "(run with --debug for the traceback)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -249,21 +249,57 @@ def _states_and_trip(measurements: Measurements | pd.DataFrame, states: StateEst
         states = estimate_states(measurements)
     elif len(states.states) != len(table):
         raise InputError(f"{context}: states have {len(states.states)} samples, measurements {len(table)}")
+    if "wheel_radius_m" in states.flags:
+        raise InputError(f"{context}: the state estimate is unusable: wheel radius {states.flags['wheel_radius_m']}")
     return states, grade, wind
 
 
 def _interval_flags(names: Sequence[str], p: np.ndarray, se: np.ndarray, fit: Fit | None,
-                    max_rel_se: float) -> dict[str, str]:
+                    max_rel_se: float, prior: Vehicle | None = None, lower: np.ndarray | None = None) -> dict[str, str]:
     flags: dict[str, str] = {}
     for j, name in enumerate(names):
         if fit is not None and fit.at_bound[j]:
-            flags[name] = f"at its lower bound {LOWER_BOUNDS.get(name, 0.0):g}: the standard error is not valid"
+            lo = float(lower[j]) if lower is not None else LOWER_BOUNDS.get(name, 0.0)
+            flags[name] = f"at its lower bound {lo:g}: the standard error is not valid"
         elif not np.isfinite(se[j]) or se[j] > max_rel_se * abs(p[j]):
             flags[name] = (f"not identified by these data: standard error {se[j]:.3g} is more than "
                            f"{max_rel_se:.0%} of the estimate {p[j]:.3g}")
+        else:
+            why = implausible(name, float(p[j]), prior)
+            if why:
+                flags[name] = why
     for name, why in flags.items():
         warnings.warn(f"{name}: {why}", IdentifiabilityWarning, stacklevel=4)
     return flags
+
+
+#: what cars have: sigma (absolute), f_rc (absolute), f_aero and mass (relative to the vehicle's nominal)
+PLAUSIBLE_ESTIMATES = {"sigma": (1.0, 1.2), "f_rc": (0.0005, 0.03), "f_aero_ratio": (1 / 3, 3.0),
+                       "mass_ratio": (0.5, 2.0)}
+
+
+def implausible(name: str, value: float, prior: Vehicle | None) -> str:
+    """Why an estimate is physically implausible ('' if it is not); see :data:`PLAUSIBLE_ESTIMATES`."""
+    hint = "(the wrong vehicle's log, a wrong mass, or a speed or power channel in the wrong unit or sign?)"
+    if name == "sigma":
+        lo, hi = PLAUSIBLE_ESTIMATES["sigma"]
+        if not lo <= value <= hi:
+            return f"implausible: sigma {value:.3g} is outside [{lo:g}, {hi:g}], the range of cars {hint}"
+    elif name == "f_rc":
+        lo, hi = PLAUSIBLE_ESTIMATES["f_rc"]
+        if not lo <= value <= hi:
+            return f"implausible: f_rc {value:.3g} is outside [{lo:g}, {hi:g}], the range of road tyres {hint}"
+    elif name == "f_aero" and prior is not None:
+        lo, hi = PLAUSIBLE_ESTIMATES["f_aero_ratio"]
+        if not lo <= value / prior.f_aero <= hi:
+            return (f"implausible: f_aero {value:.3g} kg/m is {value / prior.f_aero:.2g} x the vehicle's nominal "
+                    f"{prior.f_aero:.3g} (allowed {lo:.2g}-{hi:g} x) {hint}")
+    elif name == "mass_kg" and prior is not None:
+        lo, hi = PLAUSIBLE_ESTIMATES["mass_ratio"]
+        if not lo <= value / prior.mass_kg <= hi:
+            return (f"implausible: mass {value:.0f} kg is {value / prior.mass_kg:.2g} x the vehicle's nominal "
+                    f"{prior.mass_kg:.0f} kg (allowed {lo:g}-{hi:g} x) {hint}")
+    return ""
 
 
 def _robust_fit(A: np.ndarray, y: np.ndarray, var: np.ndarray, names: tuple[str, ...], *, lower, loss, huber_m,
@@ -300,7 +336,8 @@ def _robust_fit(A: np.ndarray, y: np.ndarray, var: np.ndarray, names: tuple[str,
 
 def _result(stage: str, names: tuple[str, ...], p: np.ndarray, cov: np.ndarray, fit: Fit, keep: np.ndarray,
             rows: pd.DataFrame, removed: pd.DataFrame, vehicle: Vehicle, *, loss: str, confidence: float,
-            iterations: int, max_rel_se: float, details: dict | None = None) -> ParameterEstimate:
+            iterations: int, max_rel_se: float, details: dict | None = None,
+            lower: np.ndarray | None = None) -> ParameterEstimate:
     if not 0 < confidence < 1:
         raise InputError(f"confidence = {confidence!r} must be in (0, 1)")
     se = np.sqrt(np.clip(np.diag(cov), 0, None))
@@ -311,7 +348,7 @@ def _result(stage: str, names: tuple[str, ...], p: np.ndarray, cov: np.ndarray, 
     out_rows.loc[keep, "residual"] = fit.residuals
     out_rows.loc[keep, "normalised_residual"] = fit.normalised
     out_rows["used"] = keep
-    flags = _interval_flags(names, p, se, fit, max_rel_se)
+    flags = _interval_flags(names, p, se, fit, max_rel_se, prior=vehicle, lower=lower)
     est = pd.Series(p, index=list(names), name="estimate")
     return ParameterEstimate(
         stage=stage, estimates=est, std_errors=pd.Series(se, index=list(names), name="std_error"),
@@ -379,6 +416,7 @@ def estimate_road_load(measurements: Measurements | pd.DataFrame, vehicle: Vehic
     states, grade, wind = _states_and_trip(measurements, states, "estimate_road_load")
     rows = road_load_rows(states, grade, wind, window_steps=window_steps).frame
     names = ("sigma", "f_rc", "f_aero")
+    _check_rows(rows, names, "stage A (sigma, f_rc, f_aero)")
     m = veh.mass_kg
     A = np.column_stack([m * rows["dv_mps"], m * rows["rolling_s"], rows["aero_m"]])
     y = (rows["force_ns"] - m * rows["grade_mps"]).to_numpy()
@@ -391,7 +429,7 @@ def estimate_road_load(measurements: Measurements | pd.DataFrame, vehicle: Vehic
     dof = keep.sum() - len(names)
     cov = fit.cov_unscaled * (_scale(fit.J, dof, scale) if loss == "squared" else 1.0)
     return _result("A", names, fit.p, cov, fit, keep, rows, removed, veh, loss=loss, confidence=confidence,
-                   iterations=1, max_rel_se=max_rel_se, details={"known": {"mass_kg": m}})
+                   iterations=1, max_rel_se=max_rel_se, details={"known": {"mass_kg": m}}, lower=_lower(names, bounds))
 
 
 # Stage B ----------------------------------------------------------------------------------
@@ -412,6 +450,7 @@ def estimate_mass(measurements: Measurements | pd.DataFrame, vehicle: Vehicle | 
     veh = load_vehicle(vehicle)
     states, grade, wind = _states_and_trip(measurements, states, "estimate_mass")
     rows = road_load_rows(states, grade, wind, window_steps=window_steps).frame
+    _check_rows(rows, ("mass_kg", "f_rc"), "stage B (mass, f_rc)")
     x1 = (veh.sigma * rows["dv_mps"] + rows["grade_mps"]).to_numpy()
     x2 = rows["rolling_s"].to_numpy()
     y = (rows["force_ns"] - veh.f_aero * rows["aero_m"]).to_numpy()
@@ -420,11 +459,13 @@ def estimate_mass(measurements: Measurements | pd.DataFrame, vehicle: Vehicle | 
     names = ("mass_kg", "f_rc")
     lower = _lower(names, bounds)
     context = "stage B (mass, f_rc)"
-    # the linear form in (m, q) also gives the rows kept after bad-data removal
+    # the linear form in (m, q = m (f_rc - f_lo)), exact: the bound f_rc >= f_lo is q >= 0 (SPEC 3:
+    # q >= f_lo m), and y = m (x1 + f_lo x2) + q x2. It also gives the rows kept after bad-data removal.
+    f_lo = float(lower[1]) if lower is not None and np.isfinite(lower[1]) else 0.0
     lin_lower = None if lower is None else np.array([lower[0], 0.0 if np.isfinite(lower[1]) else -np.inf])
     col_var = np.zeros((len(y), 2))
     col_var[:, 0] = veh.sigma ** 2 * rows["dv_var"].to_numpy()
-    fit, keep, removed = _robust_fit(np.column_stack([x1, x2]), y, var, ("mass_kg", "q"), lower=lin_lower,
+    fit, keep, removed = _robust_fit(np.column_stack([x1 + f_lo * x2, x2]), y, var, ("mass_kg", "q"), lower=lin_lower,
                                      loss="squared", huber_m=1.345, solver=solver, bad_data=bad_data,
                                      lnr_threshold=lnr_threshold, context=context, rows=rows, col_var=col_var)
     dof = keep.sum() - 2
@@ -432,7 +473,7 @@ def estimate_mass(measurements: Measurements | pd.DataFrame, vehicle: Vehicle | 
     if method == "linear":
         m_hat, q_hat = fit.p
         jac = np.array([[1.0, 0.0], [-q_hat / m_hat ** 2, 1.0 / m_hat]])  # d(m, f_rc)/d(m, q)
-        p = np.array([m_hat, q_hat / m_hat])
+        p = np.array([m_hat, q_hat / m_hat + f_lo])
         cov = jac @ (fit.cov_unscaled * s2) @ jac.T
         iterations = 1
         at_bound_fit = fit
@@ -464,7 +505,15 @@ def estimate_mass(measurements: Measurements | pd.DataFrame, vehicle: Vehicle | 
     return _result("B", names, p, cov, at_bound_fit if method == "linear" else fit, keep, rows, removed, veh,
                    loss="squared", confidence=confidence, iterations=iterations, max_rel_se=max_rel_se,
                    details={"known": {"sigma": veh.sigma, "f_aero": veh.f_aero}, "method": method,
-                            "q": float(p[0] * p[1])})
+                            "q": float(p[0] * p[1])}, lower=lower)
+
+
+def _check_rows(rows: pd.DataFrame, names: Sequence[str], context: str) -> None:
+    """Enough moving windows to fit ``names``: a trip that never moves has none."""
+    if len(rows) <= len(names):
+        raise InputError(f"{context}: the trip has {len(rows)} moving windows (estimated speed above {MOVING_MPS:g} m/s "
+                         f"for 2 or more samples); {len(names) + 1} or more are needed. Does the vehicle move in this "
+                         "log, and is speed in the speed_mps column?")
 
 
 # Stage C ----------------------------------------------------------------------------------
@@ -573,7 +622,7 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
     res = _result("C", names, p, cov, fit, np.ones(len(e), bool), rows, pd.DataFrame(columns=["start_s", "end_s"]),
                   veh, loss="squared", confidence=confidence, iterations=it, max_rel_se=max_rel_se,
                   details={"converged": converged, "energies_kwh": e_hat, "jacobian": H,
-                           "singular_values": nm.singular_values})
+                           "singular_values": nm.singular_values}, lower=lower)
     res.rows["energy_kwh"] = e
     res.rows["model_kwh"] = e_hat
     return replace(res, rank=rank)
@@ -631,7 +680,14 @@ def characterise(vehicle: Vehicle | str, trips: Sequence, *, road_load_known: bo
             res = estimate_road_load(trip, veh, **options)
             cov = res.covariance.to_numpy()
             if res.flags:
-                fused = res.estimates.to_numpy()  # a flagged trip is reported, not fused
+                # a flagged trip is reported, not fused: the vehicle keeps what earlier trips gave,
+                # or (first trip) takes only the estimates that are not flagged
+                if info is not None:
+                    fused = np.linalg.solve(info[0], info[1])
+                else:
+                    current = {"sigma": veh.sigma, "f_rc": veh.f_rc, "f_aero": veh.f_aero}
+                    fused = np.array([current[n] if n in res.flags else float(res.estimates[n])
+                                      for n in res.estimates.index])
             else:
                 inv = np.linalg.inv(cov)
                 info = (inv, inv @ res.estimates.to_numpy()) if info is None else (
@@ -641,7 +697,7 @@ def characterise(vehicle: Vehicle | str, trips: Sequence, *, road_load_known: bo
             road_load_known, since_a, stage = True, 1, "A"
         else:
             res = estimate_mass(trip, veh, **{k_: v for k_, v in options.items() if k_ not in ("loss", "huber_m")})
-            veh = apply_estimates(veh, res.estimates)
+            veh = apply_estimates(veh, res.estimates.drop([n for n in res.flags if n in res.estimates.index]))
             since_a += 1
             stage = "B"
         results.append(res)

@@ -48,6 +48,8 @@ class StateEstimate:
     J, dof, chi2_threshold : weighted sum of squared residuals, its degrees of freedom, and the
         chi-square bound at the test's confidence.
     flagged : measurements removed as bad data, as (row, sensor) pairs.
+    flags : name -> reason for what is physically implausible (a wheel radius no car has, a
+        reversed wheel-speed sign) or unfinished (the bad-data loop stopped at its limit).
     """
 
     states: pd.DataFrame
@@ -61,6 +63,7 @@ class StateEstimate:
     iterations: int
     converged: bool
     flagged: list[tuple[int, str]] = field(default_factory=list)
+    flags: dict[str, str] = field(default_factory=dict)  #: what makes the estimate implausible, and why
     _x: tuple[np.ndarray, np.ndarray, float] = field(default=None, repr=False)  # type: ignore[assignment]
 
     @property
@@ -174,6 +177,10 @@ def _huber_steps(p, v, wm, sd, prior, torque, w, r, huber_m, solver, max_iter, t
     return torque, w, r, max_iter, False
 
 
+#: dynamic wheel radii of road vehicles [m]
+WHEEL_RADIUS_RANGE_M = (0.15, 0.8)
+
+
 def estimate_states(measurements: Measurements | pd.DataFrame, *, tol: float = 1e-6, max_iter: int = 50,
                     bad_data: bool = True, confidence: float = 0.99, lnr_threshold: float = 3.0,
                     max_removals: int = 100, torque_prior_sd_nm: float = TORQUE_PRIOR_SD_NM,
@@ -259,6 +266,18 @@ def estimate_states(measurements: Measurements | pd.DataFrame, *, tol: float = 1
         active[worst_sensor][worst_row] = False
         flagged.append((int(table.index[worst_row]), worst_sensor))
 
+    flags: dict[str, str] = {}
+    if np.count_nonzero(np.abs(v) > 0.5) < 10:
+        flags["motion"] = "the vehicle barely moves (GPS speed above 0.5 m/s in fewer than 10 samples): r_d is not observable"
+    elif r <= 0:
+        flags["wheel_radius_m"] = (f"negative ({r:.3f} m): GPS speed and wheel speed have opposite signs; is "
+                                   "wheel_speed_radps reversed (multiply it by -1)?")
+    elif not WHEEL_RADIUS_RANGE_M[0] <= r <= WHEEL_RADIUS_RANGE_M[1]:
+        flags["wheel_radius_m"] = (f"implausible ({r:.3f} m, cars have {WHEEL_RADIUS_RANGE_M[0]:g}-"
+                                   f"{WHEEL_RADIUS_RANGE_M[1]:g} m): is wheel speed in rpm, or GPS speed in km/h?")
+    if loss == "squared" and bad_data and len(flagged) >= max_removals and J > threshold:
+        flags["bad_data"] = (f"stopped at max_removals = {max_removals} with J = {J:.0f} still above its bound "
+                             f"{threshold:.0f}: the noise model or the log is wrong")
     states = pd.DataFrame({
         "time_s": table["time_s"].to_numpy(dtype=float),
         "torque_nm": torque, "torque_sd_nm": np.sqrt(c_tt),
@@ -269,6 +288,6 @@ def estimate_states(measurements: Measurements | pd.DataFrame, *, tol: float = 1
         states=states, wheel_radius_m=float(r), wheel_radius_sd_m=float(np.sqrt(c_rr)),
         residuals=pd.DataFrame(res, index=table.index),
         normalised_residuals=pd.DataFrame(normalised, index=table.index),
-        J=J, dof=dof, chi2_threshold=threshold, iterations=iters, converged=converged, flagged=flagged,
+        J=J, dof=dof, chi2_threshold=threshold, iterations=iters, converged=converged, flagged=flagged, flags=flags,
         _x=(torque, w, float(r)),
     )

@@ -284,7 +284,7 @@ def check_vehicles(vehicles: pd.DataFrame, *, dayfirst: bool = False, date_forma
                 v[col] = default
             continue
         raw = v[col]
-        is_bool = raw.map(lambda x: isinstance(x, (bool, np.bool_))).to_numpy()
+        is_bool = raw.map(lambda x: isinstance(x, (bool, np.bool_))).to_numpy(dtype=bool)
         values = pd.to_numeric(raw.where(~is_bool, np.nan), errors="coerce")
         arr = values.to_numpy(dtype=float)
         bad = ~np.isfinite(arr) | (arr < 0) | is_bool
