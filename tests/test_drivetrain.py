@@ -74,13 +74,24 @@ CYCLES = ["wltc_3b", "udds", "hwfet", "us06", "tsdc_42648"]
 
 
 @pytest.mark.parametrize("cycle", CYCLES)
-def test_energy_balance_all_cars(cars, cycle):
+def test_work_energy_balance_all_cars(cars, cycle):
+    # Work-energy theorem on the driven trace, integrated here from the trip and the car's constants
+    # (not from the model's force columns): sum F_wheel vbar dt = sigma m (v_N^2 - v_0^2) / 2 + road-load
+    # and grade work. A wrong mean speed, a missing sigma or a force law on the wrong speed breaks it.
     trip_ = evopt.load_cycle(cycle)
+    dt = np.diff(trip_.time_s.to_numpy())
+    theta = np.arctan(0.5 * (trip_.grade.to_numpy()[1:] + trip_.grade.to_numpy()[:-1]))
     for veh in cars:
         res = evopt.simulate(veh, trip_)
-        e = eta(veh)
-        balance = res.traction_j / e - res.regen_j * e + veh.aux_power_w * res.duration_s
-        close(res.energy_j / J_PER_KWH, balance / J_PER_KWH, atol=1e-9)
+        steps = res.steps
+        v = steps.speed_mps.to_numpy()
+        vbar = 0.5 * (v[1:] + v[:-1])
+        on = vbar > 0
+        resist = on * veh.mass_kg * G * (np.cos(theta) * veh.f_rc * (1 + 3.6 * vbar / 100) + np.sin(theta)) \
+            + on * 0.5 * veh.air_density_kgpm3 * veh.drag_coef * veh.frontal_area_m2 * vbar ** 2
+        expected = 0.5 * veh.sigma * veh.mass_kg * (v[-1] ** 2 - v[0] ** 2) + np.sum(resist * vbar * dt)
+        wheel = np.sum(steps.wheel_force_n.to_numpy()[1:] * vbar * dt)
+        close(wheel / J_PER_KWH, expected / J_PER_KWH, atol=1e-9)
         steps = res.steps
         # every braking joule is either regenerated or burnt in the friction brakes
         braking = -np.minimum(steps.wheel_power_w, 0) * steps.dt_s

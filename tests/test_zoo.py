@@ -24,6 +24,45 @@ def test_instance(inst):
         assert inst.reference.get("reason"), f"{inst.name}: a known miss must give its reason"
 
 
+MISSES = [i for i in INSTANCES if any(c.get("expect") == "miss" for c in i.reference.get("check", []))]
+
+
+def test_every_known_miss_has_a_band():
+    assert len(MISSES) >= 5
+    for inst in MISSES:
+        zoo.validate_reference(inst)  # raises without a band
+
+
+@pytest.mark.parametrize("inst", MISSES, ids=[i.name for i in MISSES])
+def test_a_known_miss_outside_its_band_fails(inst):
+    metrics = zoo.KINDS[inst.kind](inst.scenario, inst.folder)
+    assert zoo.evaluate(inst, metrics)[0] == "known-miss"
+    for check in (c for c in inst.reference["check"] if c.get("expect") == "miss"):
+        lo, hi = check["band"]
+        name = check["metric"]
+        if "/" in name:
+            continue
+        for wrong in (hi + 0.5 * (hi - lo) + 1e-9, lo - 0.5 * (hi - lo) - 1e-9, float("nan")):
+            status, _ = zoo.evaluate(inst, {**metrics, name: wrong})
+            # below the band can be inside the reference's tolerance: then it passes, unexpectedly
+            assert status in ("FAIL", "unexpected-pass") and not zoo.status_ok(status), (name, wrong, status)
+
+
+def test_the_runner_refuses_checks_that_cannot_fail(tmp_path):
+    src = next(i for i in INSTANCES if i.name == "table_3_2_bmw_i3").folder
+    bad = tmp_path / "noband"
+    shutil.copytree(src, bad)
+    text = (bad / "reference.toml").read_text()
+    (bad / "reference.toml").write_text("\n".join(l for l in text.splitlines() if not l.startswith("band")))
+    (inst,) = zoo.discover(tmp_path)
+    with pytest.raises(InputError, match="needs band"):
+        zoo.run_instance(inst)
+    (bad / "reference.toml").write_text(text.replace('how = "published table"', 'how = "synthetic truth"'))
+    (inst,) = zoo.discover(tmp_path)
+    with pytest.raises(InputError, match="how = 'synthetic truth' must be one of"):
+        zoo.run_instance(inst)
+
+
 def test_runner_reports_a_failure_and_an_unexpected_pass(tmp_path):
     src = next(i for i in INSTANCES if i.name == "drivetrain_cruise_80kph").folder
     bad = tmp_path / "broken"
@@ -33,7 +72,8 @@ def test_runner_reports_a_failure_and_an_unexpected_pass(tmp_path):
     (inst,) = zoo.discover(tmp_path)
     status, results = zoo.run_instance(inst)
     assert status == "FAIL" and not results[0].passed
-    (bad / "reference.toml").write_text('expect = "miss"\nreason = "x"\n' + text.replace("1.5", "1.4656833152204929"))
+    passing = text.replace("1.5", "1.4656833152204929").replace("rtol = 1e-9", 'rtol = 1e-9\nexpect = "miss"\nband = [1.4, 1.6]')
+    (bad / "reference.toml").write_text('reason = "x"\n' + passing)
     (inst,) = zoo.discover(tmp_path)
     assert zoo.run_instance(inst)[0] == "unexpected-pass"
     assert not zoo.status_ok("unexpected-pass")

@@ -6,7 +6,9 @@ public data (``data/day/SOURCES.md``): AEMO NSW1 5-minute prices and rooftop-PV 
 2025-01-31, the BDEW G4 retail load shape (summer workday), ElaadNL public-charging arrival times
 and energies. Choices the thesis does not state, and this scenario fixes (all parameters):
 
-- site load: the G4 shape scaled to a ``load_peak_kw`` of 800 kW; PV: the AEMO shape scaled to a
+- site load: the G4 shape scaled to a ``load_peak_kw`` of 800 kW (a choice: the thesis's load is a
+  figure only; the ratio 1.2/1.1 moves from 0.753 at 400 kW to 0.857 at 1200 kW, the EV-only ratio
+  stays 0.749: :func:`load_peak_sensitivity`); PV: the AEMO shape scaled to a
   ``pv_peak_kw`` of 400 kWp ("scaled up to be comparable to the system load");
 - arrivals: 1000, drawn (seeded) from the ElaadNL public arrival density between 09:00 and
   21:00 (none in the last hour, which leaves every vehicle a restart period and a minimum stay);
@@ -157,6 +159,32 @@ def cost_analysis(scenario: Scenario | None = None, *, policy: str = "thesis", s
     table.attrs["results"] = results
     table.attrs["policy"] = policy
     return table
+
+
+#: site-load peaks over which :func:`load_peak_sensitivity` reports the Table 4.3 ratio [kW]
+LOAD_PEAKS_KW = (400.0, 600.0, 800.0, 1000.0, 1200.0)
+
+
+def load_peak_sensitivity(peaks_kw=LOAD_PEAKS_KW, *, seed: int = 2024, policy: str = "thesis") -> pd.DataFrame:
+    """Test 1.2 / test 1.1 of thesis Table 4.3 as a function of the site-load peak ``load_peak_kw``.
+
+    The thesis shows its mall load only as a figure, so :func:`thesis_day` scales the BDEW G4 shape
+    to a peak of 800 kW: a choice, not a measurement. The ratio includes the site's own load cost
+    in both tests, so it moves with that choice; this table reports by how much (columns
+    load_peak_kw, cost_1_1, cost_1_2, ratio, ev_cost_1_1, ev_cost_1_2, ev_ratio: the EV cost alone).
+    """
+    from .schedule import schedule_day, uncontrolled_day
+
+    rows = []
+    for peak in peaks_kw:
+        sc = thesis_day(seed, load_peak_kw=float(peak))
+        base = uncontrolled_day(sc.station, sc.vehicles, sc.series)
+        opt = schedule_day(sc.station, sc.vehicles, sc.series, policy=policy, horizon=sc.horizon, restart=sc.restart,
+                           progress=False)
+        rows.append({"load_peak_kw": float(peak), "cost_1_1": base.cost, "cost_1_2": opt.cost,
+                     "ratio": opt.cost / base.cost, "ev_cost_1_1": base.costs["ev"], "ev_cost_1_2": opt.costs["ev"],
+                     "ev_ratio": opt.costs["ev"] / base.costs["ev"]})
+    return pd.DataFrame(rows)
 
 
 def compare_queue_with_lp(scenario: Scenario | None = None, *, capacity_kw: float = 700.0, order: str = "energy",

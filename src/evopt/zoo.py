@@ -5,8 +5,12 @@ its inputs; ``reference.toml`` says how the reference was obtained (``how``, ``s
 ``[[check]]`` entries, each a metric with its expected ``value`` and tolerance (``rtol``/``atol``)
 or bounds (``min``/``max``). A metric may be a ratio of two metrics, ``"a/b"``. An instance
 whose honest result is known to leave its reference sets ``expect = "miss"`` with a ``reason``:
-it then reports ``known-miss`` and, should it ever pass, ``unexpected-pass`` (a failure, so that
-the reference is revisited).
+each check expected to miss carries ``expect = "miss"`` and the ``band = [low, high]`` it is
+expected in. It then reports ``known-miss``; a value outside its band (or NaN) is ``FAIL``, and
+should it ever pass its reference, ``unexpected-pass`` (a failure too, so that the reason is
+revisited). ``how`` is one of :data:`HOW`, and says truthfully how the reference was obtained.
+An instance with ``seeds = {first, count}`` runs once per seed and checks ``mean.M``, ``min.M``
+and ``max.M`` of every metric M (a flag's mean is its rate).
 
 Kinds are the functions in :data:`KINDS`; adding an instance of an existing kind is adding a
 folder, nothing else.
@@ -86,18 +90,49 @@ def _trip(spec: Any, folder: Path) -> pd.DataFrame:
 
 
 # Kinds -------------------------------------------------------------------------------------
+def wheel_work_balance(vehicle: Vehicle, trip: pd.DataFrame, steps: dict[str, np.ndarray]) -> dict[str, float]:
+    """The work-energy balance of a simulated trip, integrated independently from the driven trace [J].
+
+    Over the speeds actually driven v_k (mean step speed vbar = (v_k + v_(k+1)) / 2), Newton's law
+    with sigma gives exactly: sum F_wheel vbar dt = sigma m (v_N^2 - v_0^2) / 2 + sum (F_roll + F_aero
+    + F_grade) vbar dt, because sigma m a vbar dt telescopes. The right-hand side is computed here
+    from the trip's grade and wind and the vehicle's constants alone (the force laws of SPEC 1),
+    not from the model's force columns; only the wheel force is the model's. A wrong vbar, a missing
+    sigma or a force term on the wrong speed breaks it.
+    """
+    v = steps["speed_mps"]
+    dt = np.diff(trip["time_s"].to_numpy(float))
+    vbar = 0.5 * (v[1:] + v[:-1])
+    g = trip["grade"].to_numpy(float)
+    theta = np.arctan(0.5 * (g[1:] + g[:-1]))
+    air = vbar + 0.5 * (trip["wind_mps"].to_numpy(float)[1:] + trip["wind_mps"].to_numpy(float)[:-1])
+    m, grav = vehicle.mass_kg, 9.80665
+    moving = vbar > 0
+    roll = np.where(moving, m * grav * np.cos(theta) * vehicle.f_rc * (1 + 3.6 * vbar / 100), 0.0)
+    aero = np.where(moving, 0.5 * vehicle.f_aero * air * np.abs(air), 0.0)
+    grade = m * grav * np.sin(theta)
+    kinetic = 0.5 * vehicle.sigma * m * (v[-1] ** 2 - v[0] ** 2)
+    road = float(np.sum((roll + aero + grade) * vbar * dt))
+    wheel = float(np.sum(steps["wheel_force_n"][1:] * vbar * dt))
+    return {"wheel_work_j": wheel, "kinetic_j": kinetic, "road_load_work_j": road,
+            "residual_j": wheel - kinetic - road}
+
+
 def _drivetrain_metrics(vehicle: Vehicle, trip: pd.DataFrame, report_speed_at_s: list[float]) -> Metrics:
     res = simulate(vehicle, trip)
     steps = res.arrays
-    eta = vehicle.eta_motor * vehicle.eta_mech * vehicle.eta_batt
-    balance = (res.traction_j / eta - res.regen_j * eta + vehicle.aux_power_w * res.duration_s - res.energy_j)
+    work = wheel_work_balance(vehicle, trip, steps)
+    # the wheel work is split, step by step, into traction, regeneration and friction braking
+    partition = (res.traction_j - res.regen_j - res.friction_brake_j - work["wheel_work_j"])
     traction = steps["motor_torque_nm"] > 0
     ratio = np.divide(steps["motor_torque_nm"], steps["motor_torque_limit_nm"],
                       out=np.zeros_like(steps["motor_torque_nm"]), where=traction)
     excess = np.where(traction, ratio - 1.0, -1.0)
     metrics: Metrics = {
         **{k: float(v) for k, v in res.totals().items() if isinstance(v, (int, float))},
-        "balance_residual_kwh": balance / J_PER_KWH,
+        "work_balance_residual_kwh": work["residual_j"] / J_PER_KWH,
+        "wheel_work_kwh": work["wheel_work_j"] / J_PER_KWH,
+        "brake_partition_residual_kwh": partition / J_PER_KWH,
         "envelope_excess_max": float(excess.max()),
         "max_abs_wheel_force_n": float(np.abs(steps["wheel_force_n"]).max()),
         "max_road_load_n": float((steps["force_rolling_n"] + steps["force_aero_n"]).max()),
@@ -113,7 +148,7 @@ def run_drivetrain(scenario: dict[str, Any], folder: Path) -> Metrics:
     (vehicle overrides), metrics prefixed ``"<variant>."``."""
     inputs = scenario.get("inputs", {})
     vehicle = _vehicle(inputs["vehicle"], folder)
-    trip = _trip(inputs["trip"], folder)
+    trip = as_trip(_trip(inputs["trip"], folder))
     at = [float(x) for x in inputs.get("report_speed_at_s", [])]
     variants = inputs.get("variants")
     if not variants:
@@ -366,6 +401,27 @@ def run_rolling_day(scenario: dict[str, Any], folder: Path) -> Metrics:
     return out
 
 
+def run_load_sensitivity(scenario: dict[str, Any], folder: Path) -> Metrics:
+    """Kind ``load_sensitivity``: :func:`evopt.scenarios.load_peak_sensitivity` over ``peaks_kw``.
+
+    Metrics per peak P: ``ratio@P`` (test 1.2 / 1.1, site costs), ``ev_ratio@P`` (EV costs only);
+    ``ratio_min``, ``ratio_max``, ``ratio_increases`` (1 if the ratio rises with every step of the
+    peak), ``ev_ratio_spread`` (max - min of the EV ratio over the peaks).
+    """
+    from .scenarios import load_peak_sensitivity
+
+    inputs = scenario.get("inputs", {})
+    table = load_peak_sensitivity(inputs.get("peaks_kw", [400.0, 800.0, 1200.0]), seed=int(inputs.get("seed", 2024)))
+    out: Metrics = {}
+    for row in table.itertuples():
+        out[f"ratio@{row.load_peak_kw:g}"] = float(row.ratio)
+        out[f"ev_ratio@{row.load_peak_kw:g}"] = float(row.ev_ratio)
+    out["ratio_min"], out["ratio_max"] = float(table.ratio.min()), float(table.ratio.max())
+    out["ratio_increases"] = float(bool((np.diff(table.ratio.to_numpy()) > 0).all()))
+    out["ev_ratio_spread"] = float(table.ev_ratio.max() - table.ev_ratio.min())
+    return out
+
+
 #: problem kind -> function(scenario, folder) -> metrics
 KINDS: dict[str, Callable[[dict[str, Any], Path], Metrics]] = {
     "drivetrain": run_drivetrain,
@@ -377,6 +433,7 @@ KINDS: dict[str, Callable[[dict[str, Any], Path], Metrics]] = {
     "station_lp": run_station_lp,
     "rolling_day": run_rolling_day,
     "queue": run_queue_kind,
+    "load_sensitivity": run_load_sensitivity,
 }
 
 
@@ -435,6 +492,11 @@ def discover(root: Path | None = None) -> list[Instance]:
             out.append(Instance(folder.name, folder, tomllib.loads(scen.read_text()), tomllib.loads(ref.read_text())))
         except tomllib.TOMLDecodeError as exc:
             raise InputError(f"zoo instance {folder.name}: invalid TOML: {exc}") from None
+    names = {i.name for i in out}
+    for inst in out:
+        partner = inst.reference.get("paired_with")
+        if partner is not None and partner not in names:
+            raise InputError(f"zoo instance {inst.name}: paired_with = {partner!r} is not an instance")
     return out
 
 
@@ -445,6 +507,20 @@ def _metric(metrics: Metrics, name: str, instance: str) -> float:
         num, den = name.split("/", 1)
         return _metric(metrics, num, instance) / _metric(metrics, den, instance)
     raise InputError(f"zoo instance {instance}: metric {name!r} not produced; available: {sorted(metrics)}")
+
+
+#: how a reference may be obtained; ``how`` in reference.toml must be one of these
+HOW = {
+    "closed form": "worked by hand from the model's equations (a derivation is given)",
+    "hand-worked": "a small case worked by hand, step by step",
+    "second formulation": "the same problem formulated and solved separately (numpy, scipy, another solver)",
+    "independent re-implementation": "a plain re-implementation of the rule that does not import evopt",
+    "independent model": "another program's result on the same inputs (NREL FASTSim)",
+    "published table": "a figure printed in the thesis or a public source",
+    "statistical": "synthetic data with a known truth, over stated seeds, against a stated bound",
+    "consistency check": "evopt's own model inverted on exact data it produced: a check of the "
+                         "implementation, not of the model",
+}
 
 
 def _check(check: dict[str, Any], value: float) -> tuple[str, float, bool]:
@@ -458,14 +534,99 @@ def _check(check: dict[str, Any], value: float) -> tuple[str, float, bool]:
         return f"{ref:.6g} ({tol})", rel, ok
     lo, hi = float(check.get("min", -math.inf)), float(check.get("max", math.inf))
     ok = math.isfinite(value) and lo <= value <= hi
-    err = max(lo - value, value - hi, 0.0)
+    err = max(lo - value, value - hi, 0.0) if math.isfinite(value) else math.inf
     return f"[{lo:g}, {hi:g}]", err, ok
+
+
+def validate_reference(inst: "Instance") -> None:
+    """Refuse a reference.toml whose checks could not fail or whose label is not one of :data:`HOW`."""
+    ref = inst.reference
+    how = ref.get("how")
+    if how not in HOW:
+        raise InputError(f"zoo instance {inst.name}: how = {how!r} must be one of {sorted(HOW)}")
+    if how == "statistical" and "seeds" not in inst.scenario and "seed" not in inst.scenario.get("inputs", {}):
+        raise InputError(f"zoo instance {inst.name}: a statistical reference must state its seeds "
+                         "(inputs.seed, or seeds = {{first, count}})")
+    scale = inst.scenario.get("inputs", {}).get("noise_scale")
+    if scale is not None and float(scale) != 1.0:
+        reason = inst.scenario.get("noise_scale_reason") or inst.scenario.get("inputs", {}).get("noise_scale_reason")
+        if not reason or not ref.get("paired_with"):
+            raise InputError(f"zoo instance {inst.name}: noise_scale = {scale} is chosen freely: state "
+                             "noise_scale_reason in scenario.toml and paired_with (the realistic-noise instance "
+                             "held to the thesis's own figure) in reference.toml")
+    if "expect_error" in ref:
+        return
+    checks = ref.get("check", [])
+    if not checks:
+        raise InputError(f"zoo instance {inst.name}: reference.toml has no [[check]]")
+    misses = [c for c in checks if c.get("expect") == "miss"]
+    if ref.get("expect") == "miss" or misses:
+        if not ref.get("reason"):
+            raise InputError(f"zoo instance {inst.name}: a known miss must give its reason")
+        if not misses:
+            raise InputError(f"zoo instance {inst.name}: expect = 'miss' needs at least one check with "
+                             "expect = 'miss' and its band = [low, high]")
+    for c in misses:
+        band = c.get("band")
+        if not (isinstance(band, list) and len(band) == 2 and float(band[0]) < float(band[1])):
+            raise InputError(f"zoo instance {inst.name}: check {c.get('metric')!r} is a known miss and needs "
+                             "band = [low, high], the range it is expected in")
+
+
+def evaluate(inst: "Instance", metrics: Metrics, seconds: float = 0.0) -> tuple[str, list["CheckResult"]]:
+    """The status of an instance from its metrics (see the module docstring for the rules).
+
+    A check marked ``expect = "miss"`` must leave its reference *and* stay inside its ``band``:
+    outside the band (or NaN) is ``FAIL``, passing the reference is ``unexpected-pass``.
+    """
+    validate_reference(inst)
+    results, status = [], "pass"
+    misses = 0
+    for check in inst.reference["check"]:
+        value = _metric(metrics, check["metric"], inst.name)
+        ref, err, ok = _check(check, value)
+        if check.get("expect") == "miss":
+            lo, hi = (float(x) for x in check["band"])
+            in_band = math.isfinite(value) and lo <= value <= hi
+            ref = f"{ref}; known miss, band [{lo:g}, {hi:g}]"
+            if ok:
+                status = "FAIL" if status == "FAIL" else "unexpected-pass"
+            elif not in_band:
+                status = "FAIL"
+            else:
+                misses += 1
+            ok = in_band and not ok
+        elif not ok:
+            status = "FAIL"
+        results.append(CheckResult(inst.name, inst.kind, check["metric"], value, ref, err, ok, seconds))
+    if status == "pass" and misses:
+        status = "known-miss"
+    return status, results
+
+
+def _seeded_metrics(inst: "Instance") -> Metrics:
+    """Run an instance once per seed of ``seeds = {first, count}``: metrics ``mean.M``, ``min.M``, ``max.M``."""
+    spec = inst.scenario["seeds"]
+    if not (isinstance(spec, dict) and {"first", "count"} <= set(spec)):
+        raise InputError(f"zoo instance {inst.name}: seeds must be {{first = N, count = K}}")
+    runs = []
+    for seed in range(int(spec["first"]), int(spec["first"]) + int(spec["count"])):
+        scenario = {**inst.scenario, "inputs": {**inst.scenario.get("inputs", {}), "seed": seed}}
+        runs.append(KINDS[inst.kind](scenario, inst.folder))
+    common = set.intersection(*(set(r) for r in runs))
+    out: Metrics = {"seeds": float(len(runs))}
+    for name in sorted(common):
+        values = np.array([r[name] for r in runs], dtype=float)
+        out[f"mean.{name}"], out[f"min.{name}"], out[f"max.{name}"] = (float(values.mean()), float(values.min()),
+                                                                       float(values.max()))
+    return out
 
 
 def run_instance(inst: Instance) -> tuple[str, list[CheckResult]]:
     """Run one instance; returns its status and one result per check."""
     if inst.kind not in KINDS:
         raise InputError(f"zoo instance {inst.name}: unknown kind {inst.kind!r}; known: {sorted(KINDS)}")
+    validate_reference(inst)
     start = time.perf_counter()
     expected_error = inst.reference.get("expect_error")
     if expected_error is not None:
@@ -479,22 +640,8 @@ def run_instance(inst: Instance) -> tuple[str, list[CheckResult]]:
             return ("pass" if ok else "FAIL"), [result]
         return "FAIL", [CheckResult(inst.name, inst.kind, "raises InputError", 0.0, f"contains {expected_error!r}",
                                     1.0, False, time.perf_counter() - start)]
-    metrics = KINDS[inst.kind](inst.scenario, inst.folder)
-    seconds = time.perf_counter() - start
-    checks = inst.reference.get("check", [])
-    if not checks:
-        raise InputError(f"zoo instance {inst.name}: reference.toml has no [[check]]")
-    results = []
-    for check in checks:
-        value = _metric(metrics, check["metric"], inst.name)
-        ref, err, ok = _check(check, value)
-        results.append(CheckResult(inst.name, inst.kind, check["metric"], value, ref, err, ok, seconds))
-    all_ok = all(r.passed for r in results)
-    if inst.reference.get("expect") == "miss":
-        status = "unexpected-pass" if all_ok else "known-miss"
-    else:
-        status = "pass" if all_ok else "FAIL"
-    return status, results
+    metrics = _seeded_metrics(inst) if "seeds" in inst.scenario else KINDS[inst.kind](inst.scenario, inst.folder)
+    return evaluate(inst, metrics, time.perf_counter() - start)
 
 
 def status_ok(status: str) -> bool:
