@@ -38,8 +38,13 @@ def main() -> int:
 
     # a trace-miss trip: the Python stepping runs only over the missed stretch
     hard = evopt.as_trip(evopt.load_cycle("wltc_3b").assign(speed_mps=lambda f: f.speed_mps * 1.6), max_accel_mps2=30)
-    miss = evopt.simulate(cars[0], hard)
-    miss_ms = median_time(lambda: evopt.simulate(cars[0], hard), 20) * 1e3
+    # simulate() refuses a trace 1.4x the i3's top speed as a likely unit error; the batch path
+    # (no validation) still times the trace-miss stepping on it
+    from evopt.drivetrain import simulate_arrays
+
+    hard_arrays = [hard[c].to_numpy(float) for c in ("time_s", "speed_mps", "grade", "wind_mps")]
+    miss = simulate_arrays(cars[0], *hard_arrays)
+    miss_ms = median_time(lambda: simulate_arrays(cars[0], *hard_arrays), 20) * 1e3
 
     print(f"WLTC 3b ({len(trip) - 1} steps), {len(cars)} cars, batch of {args.runs} runs")
     print(f"  simulate_many          : {per_run_ms:8.3f} ms/run  ({1e3 / per_run_ms:8.0f} runs/s)")

@@ -118,10 +118,10 @@ def test_trace_miss_stays_inside_the_envelope(cars):
 def test_top_speed_is_never_exceeded():
     i3 = evopt.load_vehicle("bmw-i3-120ah")
     t = np.arange(0, 200.0)
-    v = np.minimum(t * 1.5, 200 / 3.6)
+    v = np.minimum(t * 1.5, 180 / 3.6)
     res = evopt.simulate(i3, trip(t, v))
     assert res.steps.speed_mps.max() <= i3.top_speed_mps * (1 + 1e-12)
-    close(res.max_shortfall_mps, 200 / 3.6 - i3.top_speed_mps, rtol=1e-9)
+    close(res.max_shortfall_mps, 180 / 3.6 - i3.top_speed_mps, rtol=1e-9)
 
 
 def test_a_climb_beyond_the_motor_stalls(car):

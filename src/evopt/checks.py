@@ -171,18 +171,26 @@ def read_csv(path: str | Path, what: str, **kwargs) -> pd.DataFrame:
     if b"\x00" in raw[:4096]:
         raise InputError(f"{what} {p} is not a text CSV (it has NUL bytes: binary, or UTF-16; save it as UTF-8)")
     try:
-        raw.decode("utf-8")
+        text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise InputError(f"{what} {p} is not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
+    import csv
+
+    # pandas silently turns extra leading fields into an index: count the fields ourselves
+    width = None
+    for line_no, row in enumerate(csv.reader(text.splitlines()), start=1):
+        if not row or all(not f.strip() for f in row):
+            continue
+        if width is None:
+            width = len(row)
+        elif len(row) != width:
+            raise InputError(f"{what} {p} is ragged: line {line_no} has {len(row)} fields, the header has {width}")
     try:
         frame = pd.read_csv(p, **kwargs)
     except pd.errors.ParserError as exc:
         raise InputError(f"{what} {p} is not a regular CSV: {str(exc).strip().splitlines()[-1]}") from None
     except (ValueError, pd.errors.EmptyDataError) as exc:
         raise InputError(f"{what} {p} cannot be read as CSV: {exc}") from None
-    unnamed = [c for c in frame.columns if str(c).startswith("Unnamed: ")]
-    if unnamed and frame[unnamed].notna().any().any():
-        raise InputError(f"{what} {p} is ragged: some rows have more fields than the header ({len(frame.columns) - len(unnamed)} columns)")
     return frame
 
 

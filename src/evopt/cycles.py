@@ -50,9 +50,13 @@ def load_cycle(name_or_path: str | Path | pd.DataFrame) -> pd.DataFrame:
             frame = pd.read_csv(path)
         return as_trip(frame, origin=f"cycle {key!r}")
     path = Path(text)
+    if path.is_dir():
+        raise InputError(f"trip file {path} is a directory, not a CSV file")
     if not path.is_file():
         raise InputError(f"unknown cycle {text!r}: not a bundled cycle {list_cycles()} nor a CSV file")
-    frame = pd.read_csv(path)
+    from .checks import read_csv
+
+    frame = read_csv(path, "trip file")
     if {"lat", "lon"} <= set(frame.columns):
         return trip_from_gps(frame, origin=str(path))
     return as_trip(frame, origin=str(path))

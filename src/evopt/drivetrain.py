@@ -252,7 +252,7 @@ class SimulationResult:
 
 # The model ---------------------------------------------------------------------------------
 #: a reference speed above this multiple of the top speed is a unit error, not a trace miss
-TRACE_TOP_SPEED_FACTOR = 2.0
+TRACE_TOP_SPEED_FACTOR = 1.25
 
 
 def simulate_arrays(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, grade: np.ndarray,

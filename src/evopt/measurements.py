@@ -151,10 +151,9 @@ def synthesize_measurements(vehicle: Vehicle | str, trip: pd.DataFrame | str, *,
 def read_measurements(path: str, noise: SensorNoise | None = None) -> Measurements:
     """Read a measurement CSV (``time_s``, ``speed_mps`` or ``speed_kph``, ``wheel_speed_radps``,
     ``power_w`` or ``power_kw``, optional ``grade``) into :class:`Measurements`."""
-    try:
-        table = pd.read_csv(path)
-    except (OSError, ValueError) as exc:
-        raise InputError(f"cannot read measurements {path!r}: {exc}") from exc
+    from .checks import read_csv
+
+    table = read_csv(path, "measurement file")
     if "speed_mps" not in table.columns and "speed_kph" in table.columns:
         table["speed_mps"] = pd.to_numeric(table.pop("speed_kph"), errors="coerce") / 3.6
     if "power_w" not in table.columns and "power_kw" in table.columns:

@@ -40,6 +40,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import InputError
+from .checks import as_float, parse_timedelta, parse_timestamp
 from .station import Station, check_vehicles, reject_without_slot
 
 ORDERS = ("energy", "fifo", "deadline")
@@ -84,12 +85,15 @@ class QueueResult:
 
 
 def _grid(vehicles: pd.DataFrame, resolution, start, end, capacity_kw):
-    res = pd.Timedelta(resolution)
+    res = parse_timedelta(resolution, "resolution")
     if res <= pd.Timedelta(0):
         raise InputError(f"resolution = {resolution!r} must be positive")
-    start = vehicles["arrival"].min().floor(res) if start is None else pd.Timestamp(start)
-    end = vehicles["departure"].max().ceil(res) if end is None else pd.Timestamp(end)
-    times = pd.date_range(start, end, freq=res, inclusive="left")
+    if len(vehicles) == 0 and (start is None or end is None):
+        times = pd.DatetimeIndex([])  # an empty fleet is an empty day, not an error
+    else:
+        start = vehicles["arrival"].min().floor(res) if start is None else parse_timestamp(start, "start")
+        end = vehicles["departure"].max().ceil(res) if end is None else parse_timestamp(end, "end")
+        times = pd.date_range(start, end, freq=res, inclusive="left")
     if isinstance(capacity_kw, pd.Series):
         cap = capacity_kw.reindex(capacity_kw.index.union(times)).ffill().loc[times].to_numpy(float)
         if not np.isfinite(cap).all() or (cap < 0).any():
@@ -123,8 +127,10 @@ def run_queue(station: Station | float, vehicles: pd.DataFrame, *, order: str = 
     if isinstance(station, Station):
         slots, slot_kw, cap0 = station.slots, station.slot_kw, station.capacity_kw
     else:
-        slots, slot_kw, cap0 = None, None, float(station)
-    if "max_kw" not in v or v["max_kw"].isna().any():
+        slots, slot_kw, cap0 = None, None, as_float(station, "capacity_kw (the station)", positive=True)
+    if "max_kw" not in v:
+        v["max_kw"] = np.nan
+    if len(v) and v["max_kw"].isna().any():
         if slot_kw is None:
             missing = v.vehicle_id[v.get("max_kw", pd.Series(np.nan, index=v.index)).isna()].iloc[0]
             raise InputError(f"vehicles: max_kw of vehicle {missing!r} is missing and no station gives slot_kw")
@@ -134,7 +140,7 @@ def run_queue(station: Station | float, vehicles: pd.DataFrame, *, order: str = 
     times, res, cap = _grid(v, resolution, start, end, cap0 if capacity_kw is None else capacity_kw)
     dt = res / pd.Timedelta(hours=1)
     T, n = len(times), len(v)
-    t0 = times[0]
+    t0 = times[0] if T else pd.Timestamp(0)
     first = np.ceil(((v["arrival"] - t0) / res).to_numpy(float) - 1e-9).astype(int)
     last = np.floor(((v["departure"] - t0) / res).to_numpy(float) + 1e-9).astype(int)
     outside = (first < 0) | (first >= T)
@@ -144,7 +150,7 @@ def run_queue(station: Station | float, vehicles: pd.DataFrame, *, order: str = 
     last = np.clip(last, first, T)
     notes = []
     max_kw = v["max_kw"].to_numpy(float)
-    too_big = max_kw > cap.min()
+    too_big = max_kw > cap.min(initial=np.inf)
     if too_big.any():
         ids = v.vehicle_id[too_big].tolist()
         notes.append(f"vehicles {ids[:5]}{'...' if len(ids) > 5 else ''} ask more than P_CS alone: they are given at most P_CS")
@@ -258,7 +264,7 @@ def run_queue(station: Station | float, vehicles: pd.DataFrame, *, order: str = 
         "waiting_min": waited, "delivered_kwh": delivered, "shortfall_kwh": np.where(rejected, energy, short),
         "status": status, "reason": np.where(status == "served", "", reason)})
     w = table.loc[~rejected, "waiting_min"]
-    summary = {"vehicles": n, "served": int((status == "served").sum()), "served_share": float(np.mean(status == "served")),
+    summary = {"vehicles": n, "served": int((status == "served").sum()), "served_share": float(np.mean(status == "served")) if n else float("nan"),
                "rejected": int(rejected.sum()), "mean_wait_min": float(w.mean()) if len(w) else 0.0,
                "p95_wait_min": float(np.percentile(w, 95)) if len(w) else 0.0,
                "max_wait_min": float(w.max()) if len(w) else 0.0, "energy_delivered_kwh": float(delivered.sum()),
