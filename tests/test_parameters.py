@@ -326,3 +326,42 @@ def test_noise_the_estimator_was_not_tuned_to():
     z = np.array(z)
     assert np.abs(z).max() < 3.5
     assert 0.5 < np.sqrt(np.mean(z ** 2)) < 1.6
+
+
+def test_stage_b_methods_agree_with_a_custom_f_rc_bound(logger_trip):
+    # SPEC 3: f_rc >= f_lo is q >= f_lo m in the exact form; both methods must honour it
+    veh, m, states = logger_trip
+    seq = evopt.estimate_mass(m, veh, states=states, method="sequential", bounds={"f_rc": 0.012})
+    lin = evopt.estimate_mass(m, veh, states=states, method="linear", bounds={"f_rc": 0.012})
+    assert seq["f_rc"] == pytest.approx(0.012, abs=1e-12) and lin["f_rc"] == pytest.approx(0.012, abs=1e-12)
+    assert lin["mass_kg"] == pytest.approx(seq["mass_kg"], rel=1e-6)
+    assert "at its lower bound 0.012" in lin.flags["f_rc"]
+    # the bound binds: the unbounded estimate is below it
+    assert evopt.estimate_mass(m, veh, states=states, method="linear")["f_rc"] < 0.012
+
+
+def test_characterise_does_not_fuse_a_flagged_trip():
+    # a good WLTC, then a one-speed trip (f_rc and f_aero not identified): the vehicle keeps the WLTC's
+    # road load, which is what the fused estimate reports
+    veh = truth_vehicle(0.010)
+    t = np.arange(0, 600.0)
+    ramp = pd.DataFrame({"time_s": t, "speed_mps": np.minimum(t / 10, 1.0) * 20.0})
+    trips = [synthesize_measurements(veh, "wltc_3b", seed=5), synthesize_measurements(veh, ramp, seed=5)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", evopt.IdentifiabilityWarning)
+        char = evopt.characterise(veh.replace(sigma=1.05), trips, redo_every=1)
+        first = evopt.estimate_road_load(trips[0], veh.replace(sigma=1.05))
+    assert char.results[1].flags  # the second trip is flagged...
+    assert char.vehicle.f_aero == pytest.approx(first["f_aero"], rel=1e-9)  # ...and not fused
+    assert char.road_load.loc["f_aero", "estimate"] == pytest.approx(char.vehicle.f_aero, rel=1e-9)
+
+
+def test_implausible_estimates_are_flagged_with_a_reason():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", evopt.IdentifiabilityWarning)
+        est = evopt.estimate_road_load(synthesize_measurements("tesla-model3-lr-awd", "wltc_3b", seed=1),
+                                       "bmw-i3-120ah")
+        mass = evopt.estimate_mass(synthesize_measurements(truth_vehicle(0.010).replace(mass_kg=3500.0), "wltc_3b",
+                                                           seed=1), truth_vehicle(0.010))
+    assert est["sigma"] > 1.2 and est.flags["sigma"].startswith("implausible: sigma")
+    assert mass.flags["mass_kg"].startswith("implausible: mass")

@@ -84,3 +84,19 @@ def test_bad_demand_input_is_named():
         evopt.predict_demand(100.0, history={"x": []}, kwh_per_km=0.1)
     with pytest.raises(evopt.InputError, match="method must be one of"):
         evopt.predict_demand(100.0, kwh_per_km=0.1, method="mean")
+
+
+def test_history_prediction_is_unbiased_to_well_under_one_percent():
+    # kWh/km of the estimated vehicle on the estimated speed trace, against the true car on the true
+    # trip, over 8 seeds at logger noise: measured mean +0.05 % (standard error of the mean 0.12 %).
+    # Simulating the raw GPS trace instead gave +0.52 % here (+1.1 % with the parameters known: its
+    # noise adds acceleration work); the 0.3 % bound sees that.
+    truth = evopt.load_vehicle("bmw-i3-120ah").replace(sigma=1.10, f_rc=0.010)
+    true_rate = evopt.consumption_kwh_per_km(truth, ["wltc_3b"])
+    errors = []
+    for seed in range(8):
+        m = synthesize_measurements(truth, "wltc_3b", seed=seed)
+        out = evopt.predict_demand(100.0, truth.replace(sigma=1.05), history=[m])
+        errors.append(out.kwh_per_km.iloc[0] / true_rate - 1)
+    assert abs(np.mean(errors)) < 0.003, errors
+    assert np.std(errors) < 0.005, errors

@@ -261,3 +261,33 @@ def test_the_capacity_shadow_price_is_the_displacement_cost():
     np.testing.assert_allclose(shadow[at], 0.05, atol=1e-9)
     # 09:10 is full too (a at its 6 kW slot limit), but more capacity there would buy nothing
     np.testing.assert_allclose(shadow[~at], 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_one_absurd_demand_leaves_the_others_as_they_were(seed):
+    # random fleets, the capacity binding on half of them: a vehicle asking 1e8 kWh (a unit slip) is
+    # rejected with its reason, and every other vehicle gets what it gets without it
+    station, vehicles, series = random_instance(seed, tight=seed % 2 == 1)
+    absurd = vehicles.iloc[[0]].assign(vehicle_id="absurd", energy_kwh=1e8, label=False, deadline=pd.NaT)
+    without = schedule_day(station, vehicles, series, policy="single").vehicles.set_index("vehicle_id")
+    res = schedule_day(station, pd.concat([vehicles, absurd], ignore_index=True), series, policy="single")
+    out = res.vehicles.set_index("vehicle_id")
+    assert out.loc["absurd", "status"] == "rejected" and "more than any EV battery" in out.loc["absurd", "reason"]
+    np.testing.assert_allclose(out.delivered_kwh.drop("absurd"), without.delivered_kwh, atol=1e-6)
+    assert res.cost == pytest.approx(schedule_day(station, vehicles, series, policy="single").cost, abs=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_demand_beyond_dwell_x_power_is_short_outside_the_lp(seed):
+    # plausible but undeliverable (900 kWh at a 7 kW slot for under an hour): the vehicle gets its full
+    # dwell x power, its shortfall is the rest with the true reason, the others are as without it
+    station, vehicles, series = random_instance(seed)
+    station = Station(slots=20, slot_kw=7.0, storage=station.storage)  # capacity not binding
+    big = vehicles.iloc[[0]].assign(vehicle_id="big", energy_kwh=900.0, label=False, deadline=pd.NaT)
+    without = schedule_day(station, vehicles, series, policy="single").vehicles.set_index("vehicle_id")
+    out = schedule_day(station, pd.concat([vehicles, big], ignore_index=True), series,
+                       policy="single").vehicles.set_index("vehicle_id")
+    dwell_h = (big.departure.iloc[0] - big.arrival.iloc[0]) / pd.Timedelta("1h")
+    assert out.loc["big", "delivered_kwh"] == pytest.approx(7.0 * dwell_h, abs=1e-6)
+    assert out.loc["big", "reason"].startswith("dwell x power below demand")
+    np.testing.assert_allclose(out.delivered_kwh.drop("big"), without.delivered_kwh, atol=1e-6)
