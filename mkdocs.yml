@@ -7,6 +7,7 @@ nav:
   - Estimation: estimation.md
   - Station schedule: station.md
   - Charging queue: queue.md
+  - Inputs and errors: inputs.md
   - Nomenclature: nomenclature.md
   - Dependencies: dependencies.md
 markdown_extensions:

@@ -11,7 +11,7 @@ assembled from a list of builders by :class:`StationProblem`. A new builder is a
 ``ctx.costs`` (and may read the flows of builders built before it); ``values(ctx)`` returns its
 part of the result. Nothing else has to change.
 
-Layout (measured in ``shared/reference/MEASUREMENTS.md``): EV power exists only for the steps a
+Layout (measured before evopt existed on a 2-core machine, see docs/station.md "Speed"): EV power exists only for the steps a
 vehicle is plugged in, as one flat variable whose per-cell limits are variable *bounds*, not
 constraint rows (10x faster through cvxpy + HiGHS than rows); the V2G cumulative-energy limits
 are bounds on an auxiliary cumulative-energy variable tied to the power by a sparse bidiagonal
@@ -491,6 +491,7 @@ class StationProblem:
         self.cost = self.energy_cost + sum(ctx.costs.values())
         self.shortfall = sum(ctx.penalties.values()) if ctx.penalties else 0.0
         self.solves: list[dict] = []
+        self._deadline: float | None = None
 
     def _solve(self, objective, constraints, solver: str, options: dict) -> float:
         _quiet_highs()
@@ -499,11 +500,12 @@ class StationProblem:
             raise InputError("the station problem is not DCP: a builder produced a non-convex term")
         tried = []
         limit = _time_limit(options)
-        began = time.perf_counter()
+        if limit is not None and self._deadline is None:
+            self._deadline = time.perf_counter() + limit
         for name in [solver] + [s for s in ("HIGHS", "CLARABEL") if s != solver]:
             opts = dict(options) if name == solver else {}
             if limit is not None:
-                left = limit - (time.perf_counter() - began)
+                left = self._deadline - time.perf_counter()
                 if left <= 0:
                     tried.append(f"{name}: not tried, the time limit of {limit:g} s is spent")
                     break
@@ -531,8 +533,13 @@ class StationProblem:
                           + "; ".join(tried))
 
     def solve(self, solver: str = "HIGHS", options: dict | None = None, penalty: float | None = None) -> float:
-        """Solve; returns the energy cost [$] (without any shortfall penalty)."""
+        """Solve; returns the energy cost [$] (without any shortfall penalty).
+
+        A ``time_limit`` [s] in ``options`` holds for the whole solve: every phase of the
+        lexicographic solve and every fallback solver share it.
+        """
         solver = check_solver(solver)
+        self._deadline = None
         options = {} if options is None else dict(options)
         constraints = list(self.ctx.constraints.values())
         if isinstance(self.shortfall, (int, float)):
