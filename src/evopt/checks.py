@@ -130,28 +130,26 @@ def align_zone(times: pd.Series, zone, what: str, series_what: str = "the time s
     return times if tz is None else times.dt.tz_convert(zone)
 
 
+def _parse_one(value: Any, what: str, kind: type, example: str):
+    try:
+        out = kind(value)
+    except (ValueError, TypeError, OverflowError):
+        out = None
+    if out is None or pd.isna(out):
+        raise InputError(f"{what} = {value!r} is not a {example}")
+    return out
+
+
 def parse_timedelta(value: Any, what: str) -> pd.Timedelta:
     """A duration ("30min", "3h", a Timedelta); the error names the option."""
-    try:
-        td = pd.Timedelta(value)
-    except (ValueError, TypeError):
-        raise InputError(f"{what} = {value!r} is not a duration (e.g. '1min', '15min', '3h')") from None
-    if pd.isna(td):
-        raise InputError(f"{what} = {value!r} is not a duration (e.g. '1min', '15min', '3h')")
-    return td
+    return _parse_one(value, what, pd.Timedelta, "duration (e.g. '1min', '15min', '3h')")
 
 
 def parse_timestamp(value: Any, what: str) -> pd.Timestamp:
     """One time (ISO 8601); the error names the option."""
     if isinstance(value, pd.Timestamp):
         return value
-    try:
-        ts = pd.Timestamp(value)
-    except (ValueError, TypeError):
-        raise InputError(f"{what} = {value!r} is not a time (ISO 8601, e.g. '2025-01-31 09:00')") from None
-    if pd.isna(ts):
-        raise InputError(f"{what} = {value!r} is not a time (ISO 8601, e.g. '2025-01-31 09:00')")
-    return ts
+    return _parse_one(value, what, pd.Timestamp, "time (ISO 8601, e.g. '2025-01-31 09:00')")
 
 
 # Files -----------------------------------------------------------------------------------
