@@ -253,7 +253,7 @@ def _(tmp):
     return schedule(fleet(1, arrival=["01/31/2025 09:00"], departure=["01/31/2025 10:00"]), date_format="%m/%d/%Y %H:%M")
 
 
-@api("time", "date_format_mismatch", Err("does not match %d/%m/%Y"))
+@api("time", "date_format_mismatch", Err("arrival of vehicle 'v0' is '2025-01-31 09:00': it does not match date_format '%d/%m/%Y'"))
 def _(tmp):
     return schedule(fleet(1, arrival=["2025-01-31 09:00"], departure=["2025-01-31 10:00"]), date_format="%d/%m/%Y")
 

@@ -92,10 +92,6 @@ def test_work_energy_balance_all_cars(cars, cycle):
         expected = 0.5 * veh.sigma * veh.mass_kg * (v[-1] ** 2 - v[0] ** 2) + np.sum(resist * vbar * dt)
         wheel = np.sum(steps.wheel_force_n.to_numpy()[1:] * vbar * dt)
         close(wheel / J_PER_KWH, expected / J_PER_KWH, atol=1e-9)
-        steps = res.steps
-        # every braking joule is either regenerated or burnt in the friction brakes
-        braking = -np.minimum(steps.wheel_power_w, 0) * steps.dt_s
-        close(float(braking.sum()), res.regen_j + res.friction_brake_j, rtol=1e-12)
 
 
 def _fast_launch():

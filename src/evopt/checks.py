@@ -97,9 +97,14 @@ def parse_times(values: pd.Series | pd.Index | Sequence, what: str, ids: Sequenc
             parsed.append(pd.to_datetime(str(x).strip(), **kwargs))
         except (ValueError, TypeError, OverflowError):
             who = f"vehicle {ids[k]!r}" if ids is not None else f"row {k}"
-            hint = (f"pass date_format (e.g. '%d/%m/%Y %H:%M') or dayfirst=True" if date_format is None and not dayfirst
-                    else f"it does not match {date_format or 'a day-first date'}")
-            raise InputError(f"{what} of {who} is {x!r}: not an ISO 8601 time such as '2025-01-31 09:00'; {hint}") from None
+            if date_format is not None:
+                why = f"it does not match date_format {date_format!r}"
+            elif dayfirst:
+                why = "not a day-first date such as '31/01/2025 09:00'"
+            else:
+                why = ("not an ISO 8601 time such as '2025-01-31 09:00'; pass date_format (e.g. '%d/%m/%Y %H:%M') "
+                       "or dayfirst=True")
+            raise InputError(f"{what} of {who} is {x!r}: {why}") from None
     return _unify(pd.Series(parsed, dtype=object), what)
 
 

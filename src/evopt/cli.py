@@ -39,10 +39,10 @@ def _json(obj) -> None:
 def _need_matplotlib(*paths) -> None:
     """Before any work: plotting needs matplotlib, say so in one line rather than after the solve."""
     if any(p for p in paths):
-        try:
-            import matplotlib  # noqa: F401
-        except ImportError:
-            raise InputError("plotting needs matplotlib: pip install matplotlib (or pip install 'evopt[plot]')") from None
+        import importlib.util
+
+        if importlib.util.find_spec("matplotlib") is None:
+            raise InputError("plotting needs matplotlib: pip install matplotlib (or pip install 'evopt[plot]')")
 
 
 def _read_series(path: str, args: argparse.Namespace) -> pd.DataFrame:

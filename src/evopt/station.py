@@ -12,7 +12,6 @@ Step grid: steps of ``resolution`` from the series' first timestamp (or ``start`
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np

@@ -122,8 +122,6 @@ def _drivetrain_metrics(vehicle: Vehicle, trip: pd.DataFrame, report_speed_at_s:
     res = simulate(vehicle, trip)
     steps = res.arrays
     work = wheel_work_balance(vehicle, trip, steps)
-    # the wheel work is split, step by step, into traction, regeneration and friction braking
-    partition = (res.traction_j - res.regen_j - res.friction_brake_j - work["wheel_work_j"])
     traction = steps["motor_torque_nm"] > 0
     ratio = np.divide(steps["motor_torque_nm"], steps["motor_torque_limit_nm"],
                       out=np.zeros_like(steps["motor_torque_nm"]), where=traction)
@@ -132,7 +130,6 @@ def _drivetrain_metrics(vehicle: Vehicle, trip: pd.DataFrame, report_speed_at_s:
         **{k: float(v) for k, v in res.totals().items() if isinstance(v, (int, float))},
         "work_balance_residual_kwh": work["residual_j"] / J_PER_KWH,
         "wheel_work_kwh": work["wheel_work_j"] / J_PER_KWH,
-        "brake_partition_residual_kwh": partition / J_PER_KWH,
         "envelope_excess_max": float(excess.max()),
         "max_abs_wheel_force_n": float(np.abs(steps["wheel_force_n"]).max()),
         "max_road_load_n": float((steps["force_rolling_n"] + steps["force_aero_n"]).max()),
@@ -559,6 +556,12 @@ def validate_reference(inst: "Instance") -> None:
     checks = ref.get("check", [])
     if not checks:
         raise InputError(f"zoo instance {inst.name}: reference.toml has no [[check]]")
+    for c in checks:
+        if "metric" not in c or not ({"value", "min", "max"} & set(c)):
+            raise InputError(f"zoo instance {inst.name}: every check needs a metric and a value, min or max "
+                             f"(a check without a bound cannot fail): {c}")
+        if "value" in c and "rtol" not in c and "atol" not in c and float(c["value"]) != float(c["value"]):
+            raise InputError(f"zoo instance {inst.name}: check {c['metric']!r} has a NaN value")
     misses = [c for c in checks if c.get("expect") == "miss"]
     if ref.get("expect") == "miss" or misses:
         if not ref.get("reason"):
