@@ -858,12 +858,17 @@ def _script() -> list[str]:
 
 
 def test_ctrl_c_ends_with_one_line_and_exit_130():
-    proc = subprocess.Popen(_script() + ["day"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    time.sleep(4.0)  # inside the day's solves
+    # wait until evopt is imported and main() runs (a slow machine must not interrupt the import)
+    script = ("import sys; from evopt.cli import main; sys.stderr.write('ready\\n'); sys.stderr.flush(); "
+              "sys.exit(main())")
+    proc = subprocess.Popen([sys.executable, "-c", script, "day"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)
+    assert proc.stderr.readline().strip() == "ready"
+    time.sleep(2.0)  # inside the day's work (about 10 s)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
-    assert err.strip().splitlines()[-1] == "evopt: interrupted" and "Traceback" not in err
+    assert err.strip().splitlines() == ["evopt: interrupted"], err
 
 
 @pytest.mark.parametrize("argv", [["vehicles"], ["validate", "--json"]])
