@@ -173,15 +173,16 @@ def read_csv(path: str | Path, what: str, **kwargs) -> pd.DataFrame:
         raise InputError(f"{what} {p} is empty")
     if b"\x00" in raw[:4096]:
         raise InputError(f"{what} {p} is not a text CSV (it has NUL bytes: binary, or UTF-16; save it as UTF-8)")
+    encoding = kwargs.get("encoding", "utf-8")
     try:
-        text = raw.decode("utf-8")
+        text = raw.decode(encoding)
     except UnicodeDecodeError as exc:
-        raise InputError(f"{what} {p} is not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
+        raise InputError(f"{what} {p} is not {encoding} text (byte {exc.start}); save it as {encoding}") from None
     import csv
 
     # pandas silently turns extra leading fields into an index: count the fields ourselves
     width = None
-    for line_no, row in enumerate(csv.reader(text.splitlines()), start=1):
+    for line_no, row in enumerate(csv.reader(text.splitlines(), delimiter=kwargs.get("sep", ",")), start=1):
         if not row or all(not f.strip() for f in row):
             continue
         if width is None:

@@ -10,9 +10,10 @@ from __future__ import annotations
 
 from typing import Iterable
 
+import numpy as np
 import pandas as pd
 
-from .cycles import load_cycle
+from .cycles import as_trip, load_cycle
 from .drivetrain import simulate_many
 from .vehicle import Vehicle, load_vehicle
 
@@ -117,3 +118,68 @@ def cycle_consumption_table(vehicles: Iterable[str | Vehicle] | None = None,
                 "epa_battery_estimate_kwh_per_100km": label * EPA_LABEL_TO_BATTERY,
             })
     return pd.DataFrame(rows)
+
+
+# Real trips -------------------------------------------------------------------------------
+#: the TUM logging car: a BMW i3 60 Ah, kerb mass 1195 kg (BMW i3 2013 technical data, DIN) + a 75 kg driver
+TUM_I3_MASS_KG = 1195.0 + 75.0
+
+
+def real_trip_table(*, seed: int = 2024, confidence: float = 0.95, vehicle: str = "bmw-i3-120ah") -> pd.DataFrame:
+    """Battery energy of the 60 bundled real BMW i3 trips, predicted from speed, altitude and ambient only.
+
+    Two-fold cross-validation on a seeded split: the trips are shuffled (``seed``) into two halves;
+    each half is predicted by the battery-side model (:func:`evopt.battery_model.estimate_battery_model`)
+    estimated on the other, whose trip-level error comes from leaving each of its own trips out.
+    No power signal of a predicted trip is used. Beside it, the unfitted default model: the bundled
+    ``vehicle`` at the logging car's mass, simulated on the same trace (750 W auxiliary load).
+    Columns: trip, fold, ambient_c, mean_speed_kph, distance_km, energy_kwh (measured), predicted_kwh,
+    low_kwh, high_kwh, covered, rel_error, default_kwh, default_rel_error.
+    """
+    from .battery_model import estimate_battery_model, trip_steps
+    from .drivetrain import simulate_arrays
+    from .io import list_trip_logs, load_trip_log
+
+    logs = [load_trip_log(n) for n in list_trip_logs()]
+    veh = load_vehicle(vehicle).replace(mass_kg=TUM_I3_MASS_KG)
+    order = np.random.default_rng(seed).permutation(len(logs))
+    folds = [order[: len(logs) // 2], order[len(logs) // 2:]]
+    rows = []
+    for k, test in enumerate(folds):
+        train = folds[1 - k]
+        model = estimate_battery_model([logs[i] for i in train], veh, confidence=confidence)
+        for i in test:
+            log = logs[i]
+            pred = model.predict(log, confidence=confidence)
+            # the default model sees the same grade as the battery-side model (smoothed altitude, clipped
+            # at 30 %: TripB02 has a 25 m altitude step at a standstill, a logger splice)
+            sin = trip_steps(log).sin
+            grade = np.tan(np.arcsin(np.r_[sin[0], 0.5 * (sin[1:] + sin[:-1]), sin[-1]]))
+            tt = log.table
+            default = simulate_arrays(veh, tt.time_s.to_numpy(float), tt.speed_mps.to_numpy(float), grade,
+                                      np.zeros(len(tt)))
+            dur_h = (log.table.time_s.iloc[-1] - log.table.time_s.iloc[0]) / 3600
+            rows.append({"trip": log.name, "fold": k, "ambient_c": log.mean_ambient_c,
+                         "mean_speed_kph": log.distance_km / dur_h, "distance_km": log.distance_km,
+                         "energy_kwh": log.energy_kwh, "predicted_kwh": pred["energy_kwh"], "low_kwh": pred["low_kwh"],
+                         "high_kwh": pred["high_kwh"], "default_kwh": default.energy_kwh})
+    table = pd.DataFrame(rows).sort_values("trip").reset_index(drop=True)
+    table["covered"] = (table.low_kwh <= table.energy_kwh) & (table.energy_kwh <= table.high_kwh)
+    table["rel_error"] = table.predicted_kwh / table.energy_kwh - 1
+    table["default_rel_error"] = table.default_kwh / table.energy_kwh - 1
+    return table
+
+
+def real_trip_summary(table: pd.DataFrame) -> pd.DataFrame:
+    """Mean absolute and mean error, interval coverage, by ambient-temperature and mean-speed bins and overall."""
+    t = table.assign(ambient_bin=pd.cut(table.ambient_c, [-40, 5, 15, 25, 50], labels=["< 5 C", "5-15 C", "15-25 C", "> 25 C"]),
+                     speed_bin=pd.cut(table.mean_speed_kph, [0, 30, 45, 300], labels=["< 30 km/h", "30-45 km/h", "> 45 km/h"]))
+    out = []
+    for by, groups in (("all", [("all", t)]), ("ambient", t.groupby("ambient_bin", observed=True)),
+                       ("mean speed", t.groupby("speed_bin", observed=True))):
+        for name, g in groups:
+            out.append({"by": by, "bin": str(name), "trips": len(g), "mae_pct": 100 * g.rel_error.abs().mean(),
+                        "mean_error_pct": 100 * g.rel_error.mean(), "coverage_pct": 100 * g.covered.mean(),
+                        "default_mae_pct": 100 * g.default_rel_error.abs().mean(),
+                        "default_mean_error_pct": 100 * g.default_rel_error.mean()})
+    return pd.DataFrame(out)

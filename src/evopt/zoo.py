@@ -419,6 +419,30 @@ def run_load_sensitivity(scenario: dict[str, Any], folder: Path) -> Metrics:
     return out
 
 
+def run_real_trips(scenario: dict[str, Any], folder: Path) -> Metrics:
+    """Kind ``real_trips``: :func:`evopt.validation.real_trip_table` on the bundled BMW i3 logs.
+
+    Metrics: ``mae``, ``mean_error``, ``coverage`` (of the prediction intervals), ``default_mae``,
+    ``default_mean_error`` (the unfitted default model), ``mae.BIN`` and ``coverage.BIN`` per
+    ambient and mean-speed bin of :func:`evopt.validation.real_trip_summary`, ``trips``.
+    """
+    from .validation import real_trip_summary, real_trip_table
+
+    inputs = scenario.get("inputs", {})
+    table = real_trip_table(seed=int(inputs.get("seed", 2024)), confidence=float(inputs.get("confidence", 0.95)))
+    summary = real_trip_summary(table)
+    out: Metrics = {"trips": float(len(table))}
+    for row in summary.itertuples():
+        key = "" if row.by == "all" else f".{row.bin}"
+        out[f"mae{key}"] = row.mae_pct / 100
+        out[f"coverage{key}"] = row.coverage_pct / 100
+        out[f"mean_error{key}"] = row.mean_error_pct / 100
+        out[f"default_mae{key}"] = row.default_mae_pct / 100
+        out[f"default_mean_error{key}"] = row.default_mean_error_pct / 100
+    out["improvement"] = out["default_mae"] - out["mae"]
+    return out
+
+
 #: problem kind -> function(scenario, folder) -> metrics
 KINDS: dict[str, Callable[[dict[str, Any], Path], Metrics]] = {
     "drivetrain": run_drivetrain,
@@ -431,6 +455,7 @@ KINDS: dict[str, Callable[[dict[str, Any], Path], Metrics]] = {
     "rolling_day": run_rolling_day,
     "queue": run_queue_kind,
     "load_sensitivity": run_load_sensitivity,
+    "real_trips": run_real_trips,
 }
 
 
@@ -517,6 +542,7 @@ HOW = {
     "statistical": "synthetic data with a known truth, over stated seeds, against a stated bound",
     "consistency check": "evopt's own model inverted on exact data it produced: a check of the "
                          "implementation, not of the model",
+    "measured": "real measurements (logged battery energy of real trips), never fitted to the instance's data",
 }
 
 

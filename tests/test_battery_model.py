@@ -1,0 +1,150 @@
+"""Battery-side logs: the reader (sign convention, energy-conserving reduction, errors) and the
+battery-side estimator (synthetic truth, noise it was not tuned to, the real BMW i3 logs)."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import evopt
+from evopt.battery_model import PARAMETERS, BatteryModel, _columns, estimate_battery_model, trip_steps
+from evopt.io import LogColumns, TripLog, list_trip_logs, load_trip_log, read_trip_log, reduce_log
+from evopt.units import G_MPS2
+
+RNG = np.random.default_rng(7)
+
+
+def tum_like_file(tmp_path, n=600, name="TripX01.csv"):
+    """A 10 Hz log in the TUM format: ';', latin-1, current negative when discharging."""
+    t = np.arange(n) * 0.1
+    speed_kph = 50 + 20 * np.sin(t / 5)
+    volt = np.full(n, 380.0)
+    amps = -(20 + 10 * np.sin(t / 3))  # discharging
+    frame = pd.DataFrame({"Time [s]": t, "Velocity [km/h]": speed_kph, "Elevation [m]": 500 + t * 0.01,
+                          "Battery Voltage [V]": volt, "Battery Current [A]": amps,
+                          "Heating Power CAN [kW]": 0.5, "AirCon Power [kW]": 0.0, "Ambient Temperature [°C]": 5.0,
+                          "Motor Torque [Nm]": 40.0})
+    path = tmp_path / name
+    frame.to_csv(path, sep=";", encoding="latin-1", index=False)
+    return path, frame
+
+
+def test_the_reader_states_the_sign_and_the_reduction_keeps_energy_and_distance(tmp_path):
+    path, frame = tum_like_file(tmp_path)
+    raw = read_trip_log(path, dt_s=None)
+    assert (raw.table.battery_power_w > 0).all()  # -U I with I < 0: the battery discharges
+    t = frame["Time [s]"].to_numpy()
+    p = -(frame["Battery Voltage [V]"] * frame["Battery Current [A]"]).to_numpy()
+    v = frame["Velocity [km/h]"].to_numpy() / 3.6
+    # the rectangle rule on the steps (each row closes its step), and the trapezoid for distance
+    energy = np.sum(p[1:] * np.diff(t)) / 3.6e6
+    distance = np.sum(0.5 * (v[1:] + v[:-1]) * np.diff(t)) / 1e3
+    log = read_trip_log(path, dt_s=1.0)
+    assert len(log.table) == 61  # the first sample, then 60 block ends (the last block is 0.9 s)
+    assert log.energy_kwh == pytest.approx(energy, rel=1e-12)
+    assert log.distance_km == pytest.approx(distance, rel=1e-12)
+    assert log.table.hvac_power_w.iloc[5] == pytest.approx(500.0)
+    assert reduce_log(log, 1.0) is log  # already at 1 s
+
+
+def test_the_bundled_logs_keep_the_original_energies():
+    # per_trip_summary.csv of the original 10 Hz data (trapezoid of -U I): A02 2.9346, B38 3.507 kWh
+    assert len(list_trip_logs()) == 60
+    assert load_trip_log("TripA02").energy_kwh == pytest.approx(2.9346, abs=5e-4)
+    assert load_trip_log("TripB38").energy_kwh == pytest.approx(3.5070, abs=5e-4)
+    assert load_trip_log("TripA02").distance_km == pytest.approx(23.5124, abs=1e-3)
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda f: f.drop(columns="Battery Current [A]"), "missing column 'Battery Current \\[A\\]'"),
+    (lambda f: f.assign(**{"Velocity [km/h]": np.where(np.arange(len(f)) == 77, np.nan, f["Velocity [km/h]"])}),
+     "speed_mps is missing or not a number at row 77"),
+    (lambda f: f.assign(**{"Time [s]": np.where(np.arange(len(f)) == 40, 0.0, f["Time [s]"])}), "does not increase at row 40"),
+])
+def test_bad_logs_name_the_column_and_row(tmp_path, change, message):
+    path, frame = tum_like_file(tmp_path)
+    change(frame).to_csv(path, sep=";", encoding="latin-1", index=False)
+    with pytest.raises(evopt.InputError, match=message):
+        read_trip_log(path)
+
+
+def test_a_log_that_stops_column_by_column_loses_only_its_tail(tmp_path):
+    path, frame = tum_like_file(tmp_path)
+    frame.loc[len(frame) - 3:, "Battery Voltage [V]"] = np.nan
+    frame.to_csv(path, sep=";", encoding="latin-1", index=False)
+    log = read_trip_log(path, dt_s=None)
+    assert len(log.table) == len(frame) - 3 and "3 trailing rows" in log.notes[0]
+
+
+def test_log_columns_are_checked():
+    with pytest.raises(evopt.InputError, match="give voltage and current together"):
+        LogColumns(voltage="U")
+    with pytest.raises(evopt.InputError, match="current_sign"):
+        LogColumns(current_sign=0)
+
+
+# The estimator on synthetic truth ------------------------------------------------------------
+TRUTH = pd.Series({"sigma": 1.08, "road_load_a_n": 140.0, "road_load_b_n_per_mps": 2.5, "road_load_c_n_per_mps2": 0.40,
+                   "copper_w_per_nm2": 0.15, "conversion_loss": 0.05, "base_w": 350.0, "heating_w_per_k": 150.0,
+                   "cooling_w_per_k": 120.0})
+VEH = evopt.load_vehicle("bmw-i3-120ah").replace(mass_kg=1300.0)
+
+
+def synthetic_logs(noise, seed=3):
+    """Logs whose battery power is the model's own with known parameters, plus noise: the estimator
+    must invert them (a consistency check of the implementation, not of the model)."""
+    rng = np.random.default_rng(seed)
+    logs = []
+    for k, (cycle, ambient) in enumerate([("wltc_3b", 2.0), ("udds", 10.0), ("hwfet", 20.0), ("us06", 30.0),
+                                          ("nedc", 5.0), ("wltc_3b", 28.0), ("udds", 35.0), ("hwfet", -3.0)]):
+        trip = evopt.load_cycle(cycle)
+        table = trip[["time_s", "speed_mps"]].assign(altitude_m=200 + 20 * np.sin(trip.time_s / 200), ambient_c=ambient)
+        s = trip_steps(table)
+        power = _columns(s, VEH, TRUTH) @ TRUTH.to_numpy() + VEH.mass_kg * G_MPS2 * s.sin * s.v
+        power = np.maximum(power, -60e3) + noise(rng, len(power))
+        logs.append(TripLog(table.assign(battery_power_w=np.r_[power[0], power]), name=f"{cycle}-{k}"))
+    return logs
+
+
+def test_the_estimator_recovers_the_truth():
+    model = estimate_battery_model(synthetic_logs(lambda rng, n: rng.normal(0, 500.0, n)), VEH, regen_cap_w=60e3,
+                                   friction_decel_mps2=9.0)
+    z = (model.params - TRUTH) / np.sqrt(np.diag(model.covariance))
+    assert (z.abs() < 3.5).all(), z
+    assert abs(model.params["sigma"] / TRUTH["sigma"] - 1) < 0.01
+    assert not model.flags, model.flags
+
+
+def test_noise_it_was_not_tuned_to():
+    # heavy-tailed (Laplace) noise at twice the scale: the estimated scale keeps the intervals honest
+    model = estimate_battery_model(synthetic_logs(lambda rng, n: rng.laplace(0, 700.0, n), seed=11), VEH,
+                                   regen_cap_w=60e3, friction_decel_mps2=9.0)
+    z = (model.params - TRUTH) / np.sqrt(np.diag(model.covariance))
+    assert (z.abs() < 4.0).all(), z
+
+
+def test_a_prediction_interval_and_the_energy_are_consistent():
+    logs = synthetic_logs(lambda rng, n: rng.normal(0, 500.0, n))
+    model = estimate_battery_model(logs, VEH, regen_cap_w=60e3, friction_decel_mps2=9.0)
+    pred = model.predict(logs[0])
+    assert pred["low_kwh"] < logs[0].energy_kwh < pred["high_kwh"]
+    assert pred["energy_kwh"] == pytest.approx(logs[0].energy_kwh, rel=0.01)
+    assert model.loo is not None and len(model.loo) == len(logs)
+
+
+def test_too_few_logs_or_no_power_are_refused():
+    logs = synthetic_logs(lambda rng, n: rng.normal(0, 500.0, n))
+    with pytest.raises(evopt.InputError, match="at least 2"):
+        estimate_battery_model(logs[:1], VEH)
+    bare = TripLog(logs[0].table.drop(columns="battery_power_w"), name="bare")
+    with pytest.raises(evopt.InputError, match="bare: no battery_power_w"):
+        estimate_battery_model([bare, logs[1]], VEH)
+
+
+def test_on_the_real_logs_the_estimates_say_what_the_model_cannot_separate():
+    # the real BMW i3 logs: the fit is usable (see the zoo's real_trips instance) but flags sigma,
+    # the sign that this model form confounds inertia and driveline losses on them
+    model = estimate_battery_model([load_trip_log(n) for n in list_trip_logs()[::3]],
+                                   VEH.replace(mass_kg=1270.0), leave_one_out=False)
+    assert set(model.params.index) == set(PARAMETERS)
+    assert "sigma" in model.flags and model.flags["sigma"].startswith("implausible")
+    assert isinstance(model, BatteryModel) and model.regen_cap_w > 20e3
