@@ -34,8 +34,13 @@ def simulate_loop(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, grade
         if vb <= 0.0:
             return 0.0, vb
         air = vb + wind
-        f = (veh.sigma * m * (v1 - v0) / dt + m * g * veh.f_rc * (1 + 3.6 * vb / 100) * cos_t
-             + 0.5 * veh.f_aero * air * abs(air) + m * g * sin_t)
+        if veh.has_coastdown:  # F = A + B v + C v^2, written out separately
+            rolling = (veh.road_load_a_n + veh.road_load_b_n_per_mps * vb) * cos_t
+            aero = veh.road_load_c_n_per_mps2 * air * abs(air)
+        else:
+            rolling = m * g * veh.f_rc * (1 + 3.6 * vb / 100) * cos_t
+            aero = 0.5 * veh.f_aero * air * abs(air)
+        f = veh.sigma * m * (v1 - v0) / dt + rolling + aero + m * g * sin_t
         return f, vb
 
     def torque_limit(w_m: float) -> float:

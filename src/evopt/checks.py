@@ -177,7 +177,8 @@ def read_csv(path: str | Path, what: str, **kwargs) -> pd.DataFrame:
     try:
         text = raw.decode(encoding)
     except UnicodeDecodeError as exc:
-        raise InputError(f"{what} {p} is not {encoding} text (byte {exc.start}); save it as {encoding}") from None
+        name = "UTF-8" if encoding.lower().replace("-", "") == "utf8" else encoding
+        raise InputError(f"{what} {p} is not {name} text (byte {exc.start}); save it as {name}") from None
     import csv
 
     # pandas silently turns extra leading fields into an index: count the fields ourselves

@@ -103,7 +103,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     if args.json:
         _json({"table_3_2": table, "cycles": cycles})
         return 0
-    blending = args.brake_blending or "axle_load"
+    blending = args.brake_blending or "regen_first"
     print(f"Thesis Table 3.2: WLTC class 3b battery kWh/km x WLTP range vs usable battery "
           f"(brake blending: {blending}; bar {TABLE_3_2_TOLERANCE_PCT:g} %)")
     _print_frame(table)

@@ -44,14 +44,18 @@ def wheel_force_terms(veh: Vehicle, v_bar: np.ndarray, accel: np.ndarray, cos_t:
                       sin_t: np.ndarray, wind: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Inertial, rolling, aerodynamic and grade forces at the wheels [N] (thesis 2.2-2.5, 2.7).
 
+    The road load is the vehicle's F = A + B v + C v^2 (:attr:`Vehicle.road_load`): with the thesis
+    form, A + B v = m g f_rc (1 + 3.6 v / 100) and C = f_aero / 2 exactly. The "rolling" term is
+    the part on the normal load, (A + B v) cos(theta); the "aero" term C (v + v_wind)|v + v_wind|.
     Rolling resistance acts only while the vehicle moves (v_bar > 0); the air-speed term keeps
     the sign of (v + v_wind), so a tail wind faster than the vehicle pushes it.
     """
     moving = v_bar > 0.0
     inertia = veh.sigma * veh.mass_kg * accel
-    rolling = np.where(moving, veh.weight_n * rolling_coefficient(veh.f_rc, v_bar) * cos_t, 0.0)
+    a, b, c = veh.road_load  # F = A + B v + C v^2 (the thesis form maps onto it exactly)
+    rolling = np.where(moving, (a + b * v_bar) * cos_t, 0.0)
     air = v_bar + wind
-    aero = np.where(moving, 0.5 * veh.f_aero * air * np.abs(air), 0.0)
+    aero = np.where(moving, c * air * np.abs(air), 0.0)
     grade = np.where(moving, veh.weight_n * sin_t, 0.0)
     return inertia, rolling, aero, grade
 
@@ -76,7 +80,7 @@ class _StepModel:
         self.veh = veh
         self.sm = veh.sigma * veh.mass_kg
         self.mg = veh.weight_n
-        self.half_faero = 0.5 * veh.f_aero
+        self.rl_a, self.rl_b, self.rl_c = veh.road_load
         self.v_max = veh.top_speed_mps
         self.f_ct = veh.motor_max_torque_nm * veh.gear_ratio * veh.eta_mech / veh.wheel_radius_m
         self.p_eff = veh.motor_max_power_w * veh.eta_mech
@@ -97,8 +101,8 @@ class _StepModel:
         if vb <= 0.0:
             return -np.inf
         air = vb + wind
-        force = (self.sm * (v1 - v0) / dt + self.mg * self.veh.f_rc * (1.0 + 0.036 * vb) * cos_t
-                 + self.half_faero * air * abs(air) + self.mg * sin_t)
+        force = (self.sm * (v1 - v0) / dt + (self.rl_a + self.rl_b * vb) * cos_t
+                 + self.rl_c * air * abs(air) + self.mg * sin_t)
         if force <= 0.0:
             return force - 1.0  # braking or coasting: always within the envelope
         limit = self.f_ct if vb <= self.v_base else self.p_eff / vb

@@ -368,7 +368,14 @@ def apply_estimates(vehicle: Vehicle, estimates: pd.Series | dict) -> Vehicle:
         changes["sigma"] = max(changes["sigma"], 1.0)  # an estimate a hair below 1 is rounding
     if "f_rc" in changes:
         changes["f_rc"] = max(changes["f_rc"], 0.0)
+    if veh_has_abc := vehicle.has_coastdown and ({"f_rc", "f_aero"} & set(est)):
+        # estimates in the thesis form replace a coast-down road load: it would override them
+        changes.update(road_load_a_n=None, road_load_b_n_per_mps=None, road_load_c_n_per_mps2=None)
     veh = vehicle.replace(**changes) if changes else vehicle
+    if veh_has_abc and "f_rc" not in est:
+        veh = veh.replace(f_rc=vehicle.thesis_form()["f_rc"])
+    if veh_has_abc and "f_aero" not in est:
+        veh = veh.with_f_aero(vehicle.thesis_form()["f_aero"])
     if "f_aero" in est:
         veh = veh.with_f_aero(max(float(est["f_aero"]), 1e-9))
     return veh

@@ -13,7 +13,7 @@ from typing import Iterable
 import numpy as np
 import pandas as pd
 
-from .cycles import as_trip, load_cycle
+from .cycles import load_cycle
 from .drivetrain import simulate_many
 from .vehicle import Vehicle, load_vehicle
 
@@ -183,3 +183,57 @@ def real_trip_summary(table: pd.DataFrame) -> pd.DataFrame:
                         "default_mae_pct": 100 * g.default_rel_error.abs().mean(),
                         "default_mean_error_pct": 100 * g.default_rel_error.mean()})
     return pd.DataFrame(out)
+
+
+# US EPA dynamometer ------------------------------------------------------------------------
+#: the EPA rows' test vehicles -> the bundled car whose drivetrain stands in for them
+EPA_BASE = {"BMW": "bmw-i3-120ah", "Nissan": "nissan-leaf-40kwh", "Tesla": "tesla-model3-lr-awd"}
+#: kWh per US gallon of gasoline equivalent (the EPA's MPGe definition)
+KWH_PER_GALLON_E = 33.705
+M_PER_MILE = 1609.344
+
+
+def epa_road_load_table() -> pd.DataFrame:
+    """The bundled US EPA Test Car List rows (coast-down A, B, C; test mass; unadjusted dyno results).
+
+    Columns: vehicle, model_year, a_n, b_n_per_mps, c_n_per_mps2, test_mass_kg, udds_mpge, hwfet_mpge
+    (the unadjusted charge-depleting results at the wall, mean over the configurations a row lists),
+    source, notes. Provenance: ``data/vehicles/SOURCES.md``.
+    """
+    import re
+    from importlib import resources
+
+    with resources.files("evopt").joinpath("data", "vehicles", "epa_test_car_road_load.csv").open("r") as fh:
+        table = pd.read_csv(fh)
+
+    def mean_of(pattern: str, text: str) -> float:
+        found = re.search(pattern + r" ([\d.]+)(?:/([\d.]+))?", text)
+        return float(np.mean([float(x) for x in found.groups() if x])) if found else float("nan")
+
+    table["udds_mpge"] = [mean_of("CD-UDDS", n) for n in table.notes]
+    table["hwfet_mpge"] = [mean_of("CD-HWY", n) for n in table.notes]
+    return table
+
+
+def epa_dyno_table(**overrides) -> pd.DataFrame:
+    """Each EPA row simulated on UDDS and HWFET with its own road load and test mass, at the wall.
+
+    The bundled car gives the drivetrain (efficiencies, envelope, traction); the road load and
+    mass are the EPA's; the battery energy is divided by the charger efficiency. Columns: vehicle,
+    model_year, cycle, wall_kwh_per_100km, epa_kwh_per_100km, difference_pct. ``overrides`` are
+    vehicle fields applied to every car alike.
+    """
+    from .drivetrain import simulate
+
+    rows = []
+    for r in epa_road_load_table().itertuples():
+        base = load_vehicle(EPA_BASE[r.vehicle.split()[0]])
+        veh = Vehicle.from_coastdown(base, r.a_n, r.b_n_per_mps, r.c_n_per_mps2, test_mass_kg=r.test_mass_kg)
+        veh = veh.replace(**overrides) if overrides else veh
+        for cycle, mpge in (("udds", r.udds_mpge), ("hwfet", r.hwfet_mpge)):
+            res = simulate(veh, cycle)
+            wall = res.energy_kwh / veh.charger_efficiency / res.distance_km * 100
+            epa = KWH_PER_GALLON_E / mpge / (M_PER_MILE / 1000) * 100
+            rows.append({"vehicle": r.vehicle.split(";")[0], "model_year": r.model_year.split(" (")[0], "cycle": cycle,
+                         "wall_kwh_per_100km": wall, "epa_kwh_per_100km": epa, "difference_pct": 100 * (wall / epa - 1)})
+    return pd.DataFrame(rows)

@@ -53,6 +53,10 @@ SHARED_DEFAULTS: dict[str, float] = {
     "regen_min_speed_mps": 5.0 / 3.6,
     # dry asphalt tyre-road friction, bounds what one axle can brake under "regen_first"
     "tyre_road_mu": 0.9,
+    # AC wall to battery, charging losses included: 88 %, the middle of the 85-90 % measured for
+    # Level 2 charging (Apostolaki-Iosifidou, Codani, Kempton, "Measurement of power loss during
+    # electric vehicle charging and discharging", Energy 127, 2017)
+    "charger_efficiency": 0.88,
     # WLTP test mass = kerb mass + 75 kg driver + 25 kg (UN GTR 15 "mass in running order" plus
     # the 25 kg allowance); the 15 % payload share is left out because GVWs are not all published
     "test_mass_allowance_kg": 100.0,
@@ -76,6 +80,10 @@ PLAUSIBLE: dict[str, tuple[float, float, str]] = {
     "regen_min_speed_mps": (0.0, 10.0, "m/s"),
     "battery_usable_j": (1.0 * J_PER_KWH, 2000.0 * J_PER_KWH, "J"),
     "wltp_range_m": (10e3, 2000e3, "m"),
+    "road_load_a_n": (20.0, 5000.0, "N"),
+    "road_load_b_n_per_mps": (0.0, 200.0, "N/(m/s)"),
+    "road_load_c_n_per_mps2": (0.1, 20.0, "N/(m/s)^2"),
+    "charger_efficiency": (0.5, 1.0, ""),
 }
 
 
@@ -122,11 +130,21 @@ class Vehicle:
     front_static_share : share of the weight on the front axle at rest [-].
     aux_power_w : auxiliary electrical load, drawn at every step [W].
     regen_min_speed_mps : below this mean step speed no energy is regenerated [m/s].
-    brake_blending : how braking is shared: ``"axle_load"`` (SPEC 1: by the axles' normal loads
-        with weight transfer, only the driven axles regenerate) or ``"regen_first"`` (series
-        blending as in most production EVs: the driven axles brake first, up to tyre grip
-        mu N and the motor envelope, friction brakes take the rest).
+    brake_blending : how braking is shared: ``"regen_first"`` (the default: series blending as in
+        production EVs, the driven axles brake first, up to tyre grip mu N and the motor envelope,
+        friction brakes take the rest) or ``"axle_load"`` (the thesis, SPEC 1: by the axles' normal
+        loads with weight transfer, only the driven axles regenerate). Measured on the 60 real BMW
+        i3 drives bundled with evopt: the car recuperated 33.1 kWh at its battery; the model with
+        ``"regen_first"`` recovers 28.7 kWh of it (median trip 0.89 of the measured), with
+        ``"axle_load"`` 14.5 kWh (0.45).
     tyre_road_mu : tyre-road friction coefficient for ``"regen_first"`` [-].
+    road_load_a_n, road_load_b_n_per_mps, road_load_c_n_per_mps2 : coast-down road load
+        F = A + B v + C v^2 [N, N/(m/s), N/(m/s)^2] (optional, all three together): the form
+        the industry publishes (US EPA Test Car List), which then replaces the thesis's
+        f_rc (1 + 3.6 v/100) and f_aero terms; A and B act on the grade's normal load (cos theta),
+        C on the air speed. Without them the thesis form is used, which maps exactly onto A, B, C
+        (:attr:`road_load`).
+    charger_efficiency : AC wall to battery energy, charging losses included (0, 1].
     battery_usable_j : usable battery energy [J] (optional; for range checks).
     wltp_range_m : published WLTP range [m] (optional; for validation).
     description, sources : free text and per-value citations.
@@ -153,10 +171,14 @@ class Vehicle:
     cg_height_m: float = SHARED_DEFAULTS["cg_height_m"]
     aux_power_w: float = SHARED_DEFAULTS["aux_power_w"]
     regen_min_speed_mps: float = SHARED_DEFAULTS["regen_min_speed_mps"]
-    brake_blending: BrakeBlending = "axle_load"
+    brake_blending: BrakeBlending = "regen_first"
     tyre_road_mu: float = SHARED_DEFAULTS["tyre_road_mu"]
     battery_usable_j: float | None = None
     wltp_range_m: float | None = None
+    road_load_a_n: float | None = None
+    road_load_b_n_per_mps: float | None = None
+    road_load_c_n_per_mps2: float | None = None
+    charger_efficiency: float = SHARED_DEFAULTS["charger_efficiency"]
     description: str = ""
     sources: dict[str, str] = field(default_factory=dict, compare=False)
 
@@ -200,6 +222,19 @@ class Vehicle:
         for name in ("battery_usable_j", "wltp_range_m"):
             if getattr(self, name) is not None and not number(name) > 0:
                 raise bad(name, "must be positive or None")
+        abc = ("road_load_a_n", "road_load_b_n_per_mps", "road_load_c_n_per_mps2")
+        given = [getattr(self, n) is not None for n in abc]
+        if any(given) and not all(given):
+            missing = [n for n, g in zip(abc, given) if not g]
+            raise InputError(f"vehicle {self.name!r}: a coast-down road load needs A, B and C; missing {missing}")
+        if all(given):
+            for name in abc:
+                if number(name) < 0:
+                    raise bad(name, "must be >= 0")
+            if self.road_load_a_n <= 0 or self.road_load_c_n_per_mps2 <= 0:
+                raise InputError(f"vehicle {self.name!r}: road load A and C must be > 0 (rolling and air resistance)")
+        if not 0.0 < number("charger_efficiency") <= 1.0:
+            raise bad("charger_efficiency", "must be an efficiency in (0, 1]")
 
     def check_plausible(self, origin: str | None = None) -> "Vehicle":
         """Refuse values no road vehicle has, with the likely unit mistake (used for every vehicle file).
@@ -221,6 +256,52 @@ class Vehicle:
     def f_aero(self) -> float:
         """Aerodynamic coefficient f_aero = rho C_d A_f [kg/m] (thesis 3.15)."""
         return self.air_density_kgpm3 * self.drag_coef * self.frontal_area_m2
+
+    @property
+    def road_load(self) -> tuple[float, float, float]:
+        """(A [N], B [N/(m/s)], C [N/(m/s)^2]) of F = A + B v + C v^2 on level road in still air.
+
+        The coast-down coefficients when given, else the thesis form's exact image:
+        A = m g f_rc, B = m g f_rc x 0.036 (f_r = f_rc (1 + 3.6 v / 100)), C = f_aero / 2.
+        """
+        if self.road_load_a_n is not None:
+            return (self.road_load_a_n, self.road_load_b_n_per_mps, self.road_load_c_n_per_mps2)
+        mgf = self.mass_kg * G_MPS2 * self.f_rc
+        return (mgf, 0.036 * mgf, 0.5 * self.f_aero)
+
+    @property
+    def has_coastdown(self) -> bool:
+        """Whether the road load is given as coast-down coefficients A, B, C."""
+        return self.road_load_a_n is not None
+
+    def thesis_form(self, max_speed_mps: float = 36.0) -> dict[str, float]:
+        """Project the road load onto the thesis form: f_rc, f_aero and the residual of the projection.
+
+        The thesis form has two parameters for three coefficients (B is tied to A: B = 0.036 A),
+        so a coast-down road load is projected by least squares over 0..``max_speed_mps``;
+        ``rms_residual_n`` says what the projection cannot represent.
+        """
+        a, b, c = self.road_load
+        v = np.linspace(0.0, max_speed_mps, 200)
+        mg = self.mass_kg * G_MPS2
+        X = np.column_stack([mg * (1 + 0.036 * v), 0.5 * v ** 2])
+        target = a + b * v + c * v ** 2
+        (f_rc, f_aero), *_ = np.linalg.lstsq(X, target, rcond=None)
+        resid = target - X @ np.array([f_rc, f_aero])
+        return {"f_rc": float(f_rc), "f_aero": float(f_aero), "rms_residual_n": float(np.sqrt(np.mean(resid ** 2)))}
+
+    @classmethod
+    def from_coastdown(cls, base: "Vehicle | str", a_n: float, b_n_per_mps: float, c_n_per_mps2: float, *,
+                       test_mass_kg: float | None = None, name: str | None = None) -> "Vehicle":
+        """``base`` with a published coast-down road load (and optionally its test mass) [SI]."""
+        veh = load_vehicle(base)
+        changes: dict[str, Any] = {"road_load_a_n": a_n, "road_load_b_n_per_mps": b_n_per_mps,
+                                   "road_load_c_n_per_mps2": c_n_per_mps2}
+        if test_mass_kg is not None:
+            changes["mass_kg"] = test_mass_kg
+        if name is not None:
+            changes["name"] = name
+        return veh.replace(**changes)
 
     @property
     def motor_base_speed_radps(self) -> float:

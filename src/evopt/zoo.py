@@ -443,6 +443,24 @@ def run_real_trips(scenario: dict[str, Any], folder: Path) -> Metrics:
     return out
 
 
+def run_epa_dyno(scenario: dict[str, Any], folder: Path) -> Metrics:
+    """Kind ``epa_dyno``: one row of :func:`evopt.validation.epa_dyno_table` (``vehicle`` prefix and
+    ``model_year``), with ``overrides`` of vehicle fields. Metrics: ``difference_pct.CYCLE``,
+    ``wall_kwh_per_100km.CYCLE``, ``epa_kwh_per_100km.CYCLE`` for udds and hwfet."""
+    from .validation import epa_dyno_table
+
+    inputs = scenario["inputs"]
+    table = epa_dyno_table(**inputs.get("overrides", {}))
+    rows = table[table.vehicle.str.startswith(inputs["vehicle"]) & (table.model_year == inputs["model_year"])]
+    if len(rows) != 2:
+        raise InputError(f"{folder.name}: no single EPA row for {inputs['vehicle']!r} {inputs['model_year']!r}")
+    out: Metrics = {}
+    for row in rows.itertuples():
+        for col in ("difference_pct", "wall_kwh_per_100km", "epa_kwh_per_100km"):
+            out[f"{col}.{row.cycle}"] = float(getattr(row, col))
+    return out
+
+
 #: problem kind -> function(scenario, folder) -> metrics
 KINDS: dict[str, Callable[[dict[str, Any], Path], Metrics]] = {
     "drivetrain": run_drivetrain,
@@ -456,6 +474,7 @@ KINDS: dict[str, Callable[[dict[str, Any], Path], Metrics]] = {
     "queue": run_queue_kind,
     "load_sensitivity": run_load_sensitivity,
     "real_trips": run_real_trips,
+    "epa_dyno": run_epa_dyno,
 }
 
 
