@@ -4,6 +4,7 @@ docs_dir: docs
 nav:
   - Home: index.md
   - Drivetrain: drivetrain.md
+  - Real cars and real trips: real-data.md
   - Estimation: estimation.md
   - Station schedule: station.md
   - Charging queue: queue.md

@@ -37,7 +37,7 @@ def car() -> evopt.Vehicle:
         eta_motor=0.91, eta_mech=0.96, eta_batt=0.95, motor_max_torque_nm=280.0,
         motor_max_power_w=110e3, top_speed_mps=45.0, traction="FWD", wheelbase_m=2.6,
         cg_height_m=0.5, front_static_share=0.55, aux_power_w=500.0, regen_min_speed_mps=1.0,
-        brake_blending="axle_load",
+        brake_blending="axle_load", drivetrain_losses="constant",
     )
 
 

@@ -148,3 +148,28 @@ def test_on_the_real_logs_the_estimates_say_what_the_model_cannot_separate():
     assert set(model.params.index) == set(PARAMETERS)
     assert "sigma" in model.flags and model.flags["sigma"].startswith("implausible")
     assert isinstance(model, BatteryModel) and model.regen_cap_w > 20e3
+
+
+def test_the_ambient_temperature_adds_the_hvac_load_in_closed_form():
+    # HVAC at 5 degC: 637 W + 94.5 W/K x 13 K, drawn for the whole trip
+    veh = evopt.load_vehicle("bmw-i3-120ah")
+    cold, off = evopt.simulate(veh, "udds", ambient_c=5.0), evopt.simulate(veh, "udds")
+    hvac_w = veh.hvac_base_w + veh.hvac_heating_w_per_k * (veh.hvac_heat_below_c - 5.0)
+    assert cold.energy_j - off.energy_j == pytest.approx(hvac_w * off.duration_s, rel=1e-12)
+    out = evopt.predict_demand(100.0, veh, station_trips=["udds"], ambient_c=5.0)
+    assert out.kwh_per_km.iloc[0] == pytest.approx(cold.kwh_per_km, rel=1e-12)
+    with pytest.raises(evopt.InputError, match="ambient_c = 500"):
+        evopt.simulate(veh, "udds", ambient_c=500)
+
+
+def test_predict_demand_with_a_battery_model_gives_the_interval_of_one_drive():
+    logs = synthetic_logs(lambda rng, n: rng.normal(0, 500.0, n))
+    model = estimate_battery_model(logs, VEH, regen_cap_w=60e3, friction_decel_mps2=9.0)
+    out = evopt.predict_demand([50.0, 100.0], battery_model=model, station_trips=["udds", "hwfet"], ambient_c=10.0)
+    parts = [model.predict(evopt.load_cycle(c)[["time_s", "speed_mps"]], ambient_c=10.0) for c in ("udds", "hwfet")]
+    rate = sum(p["energy_kwh"] for p in parts) / sum(p["distance_km"] for p in parts)
+    assert out.kwh_per_km.iloc[0] == pytest.approx(rate, rel=1e-12)
+    assert out.energy_kwh.iloc[1] == pytest.approx(2 * out.energy_kwh.iloc[0], rel=1e-12)
+    assert (out.energy_low_kwh < out.energy_kwh).all() and (out.energy_kwh < out.energy_high_kwh).all()
+    with pytest.raises(evopt.InputError, match="needs ambient_c"):
+        evopt.predict_demand(50.0, battery_model=model, station_trips=["udds"])

@@ -6,6 +6,7 @@ matplotlib.use("Agg")
 
 import pandas as pd
 
+import evopt
 from evopt.cli import main
 
 from conftest import close
@@ -63,8 +64,8 @@ def test_synthesize_estimate_and_predict(capsys, tmp_path):
     out = json.loads(capsys.readouterr().out)
     par = out["parameters"]
     assert par["stage"] == "A" and par["status"] == "optimal" and out["states"]["converged"]
-    # the bundled i3 (sigma 1.05, f_rc 0.004): inside the 95 % intervals; the gross error removed
-    for name, truth in (("sigma", 1.05), ("f_rc", 0.004), ("f_aero", 1.2 * 0.29 * 2.38)):
+    # the bundled i3 (sigma 1.05, the shared f_rc): inside the 95 % intervals; the gross error removed
+    for name, truth in (("sigma", 1.05), ("f_rc", evopt.SHARED_DEFAULTS["f_rc"]), ("f_aero", 1.2 * 0.29 * 2.38)):
         lo, hi = par["ci"][name]
         assert lo <= truth <= hi, name
     assert len(par["removed"]) == 1 and par["removed"][0]["start_s"] <= 44 <= 50 <= par["removed"][0]["end_s"]

@@ -215,3 +215,37 @@ def test_simulate_many_equals_simulate(cars, wltc):
     assert many[-1].energy_j == evopt.simulate("bmw-i3-120ah", "udds").energy_j
     table = evopt.totals_table(many)
     assert len(table) == len(cars) + 1 and "kwh_per_km" in table
+
+
+def test_operating_point_losses_in_closed_form(car):
+    # cruise at 60 km/h on level road: battery = shaft power + standby + copper (T^2) + iron (w^2) + aux,
+    # each written out here from the motor's rating and the loss shares
+    veh = car.replace(drivetrain_losses="operating_point", loss_copper_share=0.08, loss_iron_share=0.02,
+                      loss_standby_share=0.001)
+    t = np.arange(0, 301.0)
+    v = 60 / 3.6
+    res = evopt.simulate(veh, trip(t, np.full_like(t, v)))
+    force = road_load(veh, v, 0.0)
+    torque = force * veh.wheel_radius_m / (veh.gear_ratio * veh.eta_mech)
+    w = v / veh.wheel_radius_m * veh.gear_ratio
+    w_max = veh.top_speed_mps / veh.wheel_radius_m * veh.gear_ratio
+    loss = veh.motor_max_power_w * (0.001 + 0.08 * (torque / veh.motor_max_torque_nm) ** 2 + 0.02 * (w / w_max) ** 2)
+    expected = (torque * w + loss + veh.aux_power_w) * 300.0
+    close(res.energy_j, expected, rtol=1e-12)
+    # in regeneration the losses are drawn too: the battery gets the shaft power less them
+    down = evopt.simulate(veh, trip(t, np.full_like(t, v), grade=-0.06))
+    assert down.energy_j < 0 and down.regen_j > 0
+
+
+def test_losses_are_positive_at_every_operating_point():
+    from evopt.drivetrain import motor_loss_w
+
+    i3 = evopt.load_vehicle("bmw-i3-120ah")
+    torque = np.linspace(-250, 250, 41)[:, None]
+    w = np.linspace(0, i3.motor_max_speed_radps, 30)[None, :]
+    loss = motor_loss_w(i3, torque, w)
+    assert (loss >= 0).all()
+    # efficiency at a mid-load cruise point of the i3 (60 N m at 70 km/h) is that of a PM drive: 0.93-0.97
+    w70 = 70 / 3.6 / i3.wheel_radius_m * i3.gear_ratio
+    eff = 60 * w70 / (60 * w70 + float(motor_loss_w(i3, np.array(60.0), np.array(w70))))
+    assert 0.93 < eff < 0.97

@@ -85,8 +85,10 @@ def simulate_loop(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, grade
         distance += vb * dt
         p_wheel = f * vb
         w_m = vb / r * ig
+        constant = veh.drivetrain_losses == "constant"
         if f > 0.0:
-            p_batt = p_wheel / eta
+            t_m = f * r / (ig * veh.eta_mech)
+            p_batt = p_wheel / eta if constant else t_m * w_m + _loss(veh, t_m, w_m)
             traction_work += p_wheel * dt
         elif f < 0.0:
             a = (v1 - v0) / dt
@@ -100,12 +102,22 @@ def simulate_loop(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, grade
             p_regen = min(driven, torque_limit(w_m) * w_m / veh.eta_mech) if vb >= veh.regen_min_speed_mps else 0.0
             regen += p_regen * dt
             friction += (braking - p_regen) * dt
-            p_batt = -p_regen * eta
+            t_m = -p_regen * veh.eta_mech / w_m if w_m > 0 else 0.0
+            p_batt = -p_regen * eta if constant else -p_regen * veh.eta_mech + _loss(veh, t_m, w_m)
         else:
-            p_batt = 0.0
+            p_batt = 0.0 if constant else _loss(veh, 0.0, w_m)
         energy += (p_batt + veh.aux_power_w) * dt
     return {
         "energy_j": energy, "distance_m": distance, "regen_j": regen, "friction_brake_j": friction,
         "traction_j": traction_work, "trace_miss_count": misses, "max_shortfall_mps": shortfall_max,
         "speed_mps": np.array(v),
     }
+
+
+def _loss(veh, torque: float, w: float) -> float:
+    """Motor and inverter losses at one operating point, written out (evopt.drivetrain.motor_loss_w)."""
+    if w <= 0.0:
+        return veh.loss_copper_share * veh.motor_max_power_w * (torque / veh.motor_max_torque_nm) ** 2
+    w_max = veh.top_speed_mps / veh.wheel_radius_m * veh.gear_ratio
+    return veh.motor_max_power_w * (veh.loss_standby_share + veh.loss_copper_share * (torque / veh.motor_max_torque_nm) ** 2
+                                    + veh.loss_iron_share * (w / w_max) ** 2)

@@ -95,13 +95,19 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
-    from .validation import TABLE_3_2_TOLERANCE_PCT, cycle_consumption_table, validate_table
+    from .validation import (TABLE_3_2_TOLERANCE_PCT, cycle_consumption_table, epa_dyno_table, real_trip_summary,
+                             real_trip_table, validate_table)
 
     overrides = {"brake_blending": args.brake_blending} if args.brake_blending else {}
     table = validate_table(**overrides)
     cycles = cycle_consumption_table(**overrides)
+    dyno = epa_dyno_table(**overrides)
+    trips = real_trip_summary(real_trip_table()) if args.real_trips else None
     if args.json:
-        _json({"table_3_2": table, "cycles": cycles})
+        out = {"table_3_2": table, "cycles": cycles, "epa_dyno": dyno}
+        if trips is not None:
+            out["real_trips"] = trips
+        _json(out)
         return 0
     blending = args.brake_blending or "regen_first"
     print(f"Thesis Table 3.2: WLTC class 3b battery kWh/km x WLTP range vs usable battery "
@@ -110,8 +116,16 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     inside = int(table["within_5pct"].sum())
     print(f"{inside} of {len(table)} cars within {TABLE_3_2_TOLERANCE_PCT:g} %; "
           f"worst {table['difference_pct'].abs().max():.2f} % (thesis worst 4.44 %)\n")
+    print("US EPA dynamometer: UDDS and HWFET with the EPA's own road load and test mass, at the wall, "
+          "against the EPA's unadjusted results (bar 5 %)")
+    _print_frame(dyno, "{:.2f}")
+    print()
     print("kWh/100 km on UDDS and HWFET (battery side) beside US EPA label figures (wall, derated)")
     _print_frame(cycles.pivot(index="vehicle", columns="cycle").reset_index(), "{:.2f}")
+    if trips is not None:
+        print("\n60 real BMW i3 drives: battery energy from speed, altitude and ambient temperature only "
+              "(battery-side model estimated on the other half of the trips; bar 4 %, coverage 92-98 %)")
+        _print_frame(trips, "{:.2f}")
     return 0
 
 
@@ -370,8 +384,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--brake-blending", choices=["axle_load", "regen_first"])
     p.set_defaults(func=_cmd_simulate)
 
-    p = sub.add_parser("validate", help="reproduce thesis Table 3.2 and UDDS/HWFET consumption")
+    p = sub.add_parser("validate", help="thesis Table 3.2, the US EPA dynamometer results and (--real-trips) 60 real drives")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--real-trips", action="store_true",
+                   help="also predict the 60 bundled real BMW i3 drives (two-fold, about 5 s)")
     p.add_argument("--brake-blending", choices=["axle_load", "regen_first"])
     p.set_defaults(func=_cmd_validate)
 

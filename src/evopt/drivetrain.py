@@ -66,6 +66,31 @@ def motor_torque_limit(veh: Vehicle, motor_speed_radps: np.ndarray | float) -> n
     return np.minimum(veh.motor_max_torque_nm, veh.motor_max_power_w / w)
 
 
+def motor_loss_w(veh: Vehicle, torque_nm: np.ndarray, speed_radps: np.ndarray) -> np.ndarray:
+    """Motor and inverter losses at an operating point [W] (``drivetrain_losses="operating_point"``).
+
+    P_loss = c_sb P_max [w > 0] + k_cu T^2 + k_fe w^2, the copper (T^2) and iron and switching (w^2)
+    losses of a permanent-magnet drive, with the coefficients scaled to the motor's rating:
+    k_cu = c_cu P_max / T_max^2 (copper loss at full torque as a share of P_max) and
+    k_fe = c_fe P_max / w_max^2 (speed losses at top speed as a share of P_max). The shares are
+    :data:`evopt.vehicle.SHARED_DEFAULTS` (``loss_*_share``), measured on the BMW i3 logs bundled
+    with evopt (motor torque, motor speed and battery power at 10 Hz; docs/real-data.md).
+    """
+    p_max = veh.motor_max_power_w
+    k_cu = veh.loss_copper_share * p_max / veh.motor_max_torque_nm ** 2
+    k_fe = veh.loss_iron_share * p_max / veh.motor_max_speed_radps ** 2
+    spinning = speed_radps > 0
+    return np.where(spinning, veh.loss_standby_share * p_max, 0.0) + k_cu * torque_nm ** 2 + k_fe * speed_radps ** 2
+
+
+def hvac_power_w(veh: Vehicle, ambient_c: np.ndarray | float) -> np.ndarray | float:
+    """Heating and air conditioning power at an ambient temperature [W] (a base load plus heating
+    below ``hvac_heat_below_c`` and cooling above ``hvac_cool_above_c``, linear in the degrees)."""
+    t = np.asarray(ambient_c, dtype=float)
+    return (veh.hvac_base_w + veh.hvac_heating_w_per_k * np.maximum(veh.hvac_heat_below_c - t, 0.0)
+            + veh.hvac_cooling_w_per_k * np.maximum(t - veh.hvac_cool_above_c, 0.0))
+
+
 def tractive_force_limit(veh: Vehicle, v_bar: np.ndarray | float) -> np.ndarray | float:
     """Largest wheel force the motor can give at mean step speed v_bar [N] (envelope x gear / r)."""
     w_m = v_bar / veh.wheel_radius_m * veh.gear_ratio
@@ -260,8 +285,11 @@ TRACE_TOP_SPEED_FACTOR = 1.25
 
 
 def simulate_arrays(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, grade: np.ndarray,
-                    wind_mps: np.ndarray) -> SimulationResult:
-    """:func:`simulate` on already checked float arrays (no validation; for batch use)."""
+                    wind_mps: np.ndarray, ambient_c: np.ndarray | float | None = None) -> SimulationResult:
+    """:func:`simulate` on already checked float arrays (no validation; for batch use).
+
+    ``ambient_c`` [degC] (per sample, or one value) adds the HVAC load (:func:`hvac_power_w`);
+    None leaves HVAC off, as on a test bench."""
     t = time_s
     dt = np.diff(t)
     theta = np.arctan(0.5 * (grade[:-1] + grade[1:]))
@@ -309,12 +337,20 @@ def simulate_arrays(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, gra
     p_regen = np.where(v_bar >= veh.regen_min_speed_mps, np.minimum(p_driven, regen_cap), 0.0)
     p_friction = p_brake - p_regen
 
-    eta_total = veh.eta_motor * veh.eta_mech * veh.eta_batt
     p_trac = np.where(traction, p_wheel, 0.0)
-    p_batt = p_trac / eta_total - p_regen * eta_total + veh.aux_power_w
     motor_torque = np.where(traction, force * veh.wheel_radius_m / (veh.gear_ratio * veh.eta_mech),
                             -np.divide(p_regen * veh.eta_mech, w_motor, out=np.zeros_like(w_motor),
                                        where=w_motor > 0))
+    if veh.drivetrain_losses == "operating_point":
+        # battery terminals = motor shaft power + motor and inverter losses at the operating point
+        shaft = p_trac / veh.eta_mech - p_regen * veh.eta_mech
+        p_batt = shaft + motor_loss_w(veh, motor_torque, w_motor) + veh.aux_power_w
+    else:  # the thesis's constant efficiencies (SPEC 1)
+        eta_total = veh.eta_motor * veh.eta_mech * veh.eta_batt
+        p_batt = p_trac / eta_total - p_regen * eta_total + veh.aux_power_w
+    if ambient_c is not None:
+        amb = np.broadcast_to(np.asarray(ambient_c, dtype=float), time_s.shape)
+        p_batt = p_batt + hvac_power_w(veh, 0.5 * (amb[1:] + amb[:-1]))
     region = np.where(traction, np.where(w_motor <= veh.motor_base_speed_radps, 1, 2),
                       np.where(p_regen > 0, 3, np.where(braking, 4, 0)))
 
@@ -365,7 +401,7 @@ def _trip_arrays(trip: pd.DataFrame | str, origin: str = "trip") -> tuple[np.nda
     return tuple(frame[c].to_numpy(dtype=float) for c in ("time_s", "speed_mps", "grade", "wind_mps"))  # type: ignore[return-value]
 
 
-def simulate(vehicle: Vehicle | str, trip: pd.DataFrame | str) -> SimulationResult:
+def simulate(vehicle: Vehicle | str, trip: pd.DataFrame | str, *, ambient_c: float | None = None) -> SimulationResult:
     """Simulate one trip with one vehicle.
 
     Parameters
@@ -381,7 +417,9 @@ def simulate(vehicle: Vehicle | str, trip: pd.DataFrame | str) -> SimulationResu
     veh = load_vehicle(vehicle)
     arrays = _trip_arrays(trip)
     check_trip_for(veh, arrays[1], origin=trip if isinstance(trip, str) else "trip")
-    result = simulate_arrays(veh, *arrays)
+    if ambient_c is not None and not (isinstance(ambient_c, (int, float, np.floating)) and -60 < ambient_c < 60):
+        raise InputError(f"ambient_c = {ambient_c!r} must be a temperature in degC within (-60, 60)")
+    result = simulate_arrays(veh, *arrays, ambient_c=ambient_c)
     ref_m = float(np.dot(0.5 * (arrays[1][1:] + arrays[1][:-1]), np.diff(arrays[0])))
     if ref_m > 1.0 and result.distance_m < 0.01 * ref_m:
         # the envelope cannot overcome the road load: the result would be NaN kWh/km

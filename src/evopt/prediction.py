@@ -68,17 +68,22 @@ def mean_trip(trips: Sequence[pd.DataFrame | str], dt_s: float = 1.0) -> pd.Data
 
 
 def consumption_kwh_per_km(vehicle: Vehicle | str, trips: Sequence[pd.DataFrame | str], *,
-                           method: str = "per_trip") -> float:
-    """Battery energy per distance [kWh/km] of ``vehicle`` over ``trips`` (see module docstring)."""
+                           method: str = "per_trip", ambient_c: float | None = None) -> float:
+    """Battery energy per distance [kWh/km] of ``vehicle`` over ``trips`` (see module docstring).
+
+    ``ambient_c`` [degC]: the expected ambient temperature, which adds the vehicle's HVAC load;
+    None leaves HVAC off."""
     veh = load_vehicle(vehicle)
     if method not in METHODS:
         raise InputError(f"method must be one of {METHODS}, got {method!r}")
+    if ambient_c is not None and not (isinstance(ambient_c, (int, float, np.floating)) and -60 < ambient_c < 60):
+        raise InputError(f"ambient_c = {ambient_c!r} must be a temperature in degC within (-60, 60)")
     if method == "profile":
-        res = simulate_arrays(veh, *_trip_arrays(mean_trip(trips)))
+        res = simulate_arrays(veh, *_trip_arrays(mean_trip(trips)), ambient_c=ambient_c)
         if res.distance_m <= 0:
             raise InputError("the mean trip covers no distance")
         return res.kwh_per_km
-    runs = [simulate_arrays(veh, *_trip_arrays(t, origin=f"trip {i}")) for i, t in enumerate(trips)]
+    runs = [simulate_arrays(veh, *_trip_arrays(t, origin=f"trip {i}"), ambient_c=ambient_c) for i, t in enumerate(trips)]
     distance = sum(r.distance_m for r in runs)
     if not len(runs) or distance <= 0:
         raise InputError("the trips cover no distance")
@@ -122,6 +127,7 @@ def predict_demand(range_km: float | Sequence[float] | pd.DataFrame, vehicle: Ve
                    history: Sequence | Mapping[str, Sequence] | None = None,
                    station_trips: Sequence[pd.DataFrame | str] | None = None,
                    kwh_per_km: float | None = None, method: str = "per_trip", uncertainty: bool = False,
+                   ambient_c: float | None = None, battery_model=None, confidence: float = 0.95,
                    vehicle_ids: Sequence[str] | None = None, **estimation) -> pd.DataFrame:
     """Energy each driver needs for their range demand [kWh], as a vehicles table.
 
@@ -137,7 +143,14 @@ def predict_demand(range_km: float | Sequence[float] | pd.DataFrame, vehicle: Ve
     method : ``"per_trip"`` or ``"profile"`` (see the module docstring).
     uncertainty : add ``energy_sd_kwh`` and ``kwh_per_km_sd`` (parameter covariance and
         trip-to-trip spread, combined in quadrature).
+    ambient_c : the expected ambient temperature [degC]: adds the vehicle's HVAC load.
+    battery_model : a :class:`evopt.battery_model.BatteryModel` estimated from the vehicle's own
+        battery-side logs: the energy of ``station_trips`` (at ``ambient_c``) is predicted by it and
+        the table gets ``energy_low_kwh`` / ``energy_high_kwh``, the prediction interval at
+        ``confidence`` for one drive of that range (parameters and the trip-level model error).
     """
+    if battery_model is not None:
+        return _predict_with_battery_model(range_km, battery_model, station_trips, ambient_c, confidence, vehicle_ids)
     if method not in METHODS:
         raise InputError(f"method must be one of {METHODS}, got {method!r}")
     table = _demand_table(range_km, vehicle_ids)
@@ -169,7 +182,7 @@ def predict_demand(range_km: float | Sequence[float] | pd.DataFrame, vehicle: Ve
             char: Characterisation = characterise(veh, list(trips_hist), **estimation)
             veh = char.vehicle
             trips = [_trip_of(t) for t in trips_hist]
-            rate, source = consumption_kwh_per_km(veh, trips, method=method), "history"
+            rate, source = consumption_kwh_per_km(veh, trips, method=method, ambient_c=ambient_c), "history"
             if uncertainty:
                 cov = _fused_covariance(char)
         else:
@@ -179,7 +192,7 @@ def predict_demand(range_km: float | Sequence[float] | pd.DataFrame, vehicle: Ve
             trips, source = list(station_trips), "station_trips"
             key = (row["vehicle"] if isinstance(row["vehicle"], str) else id(row["vehicle"]), method)
             if key not in cache:
-                cache[key] = consumption_kwh_per_km(veh, trips, method=method)
+                cache[key] = consumption_kwh_per_km(veh, trips, method=method, ambient_c=ambient_c)
             rate = cache[key]
         rec = {"vehicle_id": vid, "range_km": float(row["range_km"]), "kwh_per_km": rate,
                "energy_kwh": rate * float(row["range_km"]), "source": source,
@@ -191,6 +204,47 @@ def predict_demand(range_km: float | Sequence[float] | pd.DataFrame, vehicle: Ve
             rec["energy_sd_kwh"] = rec["kwh_per_km_sd"] * rec["range_km"]
         out.append(rec)
     return pd.DataFrame(out)
+
+
+def _predict_with_battery_model(range_km, model, station_trips, ambient_c, confidence, vehicle_ids) -> pd.DataFrame:
+    if not station_trips:
+        raise InputError("battery_model needs station_trips: the typical trips whose energy it predicts")
+    if ambient_c is None:
+        raise InputError("battery_model needs ambient_c: the expected ambient temperature [degC]")
+    table = _demand_table(range_km, vehicle_ids)
+    preds = []
+    for i, trip in enumerate(station_trips):
+        frame = _trip_table(trip, i)
+        preds.append(model.predict(frame, ambient_c=float(ambient_c), confidence=confidence))
+    energy = sum(p["energy_kwh"] for p in preds)
+    distance = sum(p["distance_km"] for p in preds)
+    if distance <= 0:
+        raise InputError("the station trips cover no distance")
+    rate = energy / distance
+    # one drive of the range: the trip-level error is relative, the parameters' error scales with it
+    rel_sd = float(np.sqrt(sum(p["energy_sd_kwh"] ** 2 for p in preds)) / energy)
+    from scipy import stats
+
+    z = float(stats.norm.ppf(0.5 + confidence / 2))
+    out = table[["vehicle_id", "range_km"]].copy()
+    out["kwh_per_km"] = rate
+    out["energy_kwh"] = rate * out["range_km"]
+    out["energy_sd_kwh"] = out["energy_kwh"] * rel_sd
+    out["energy_low_kwh"] = out["energy_kwh"] - z * out["energy_sd_kwh"]
+    out["energy_high_kwh"] = out["energy_kwh"] + z * out["energy_sd_kwh"]
+    out["source"] = "battery_model"
+    out["method"] = "per_trip"
+    return out
+
+
+def _trip_table(trip, i: int) -> pd.DataFrame:
+    from .cycles import as_trip, load_cycle
+
+    frame = load_cycle(trip) if isinstance(trip, str) else as_trip(trip, origin=f"trip {i}")
+    out = frame[["time_s", "speed_mps"]].copy()
+    if "altitude_m" in (trip.columns if isinstance(trip, pd.DataFrame) else []):
+        out["altitude_m"] = trip["altitude_m"].to_numpy()
+    return out
 
 
 def _fused_covariance(char: Characterisation) -> pd.DataFrame | None:

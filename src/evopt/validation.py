@@ -132,7 +132,8 @@ def real_trip_table(*, seed: int = 2024, confidence: float = 0.95, vehicle: str 
     each half is predicted by the battery-side model (:func:`evopt.battery_model.estimate_battery_model`)
     estimated on the other, whose trip-level error comes from leaving each of its own trips out.
     No power signal of a predicted trip is used. Beside it, the unfitted default model: the bundled
-    ``vehicle`` at the logging car's mass, simulated on the same trace (750 W auxiliary load).
+    ``vehicle`` at the logging car's mass, simulated on the same trace at the logged ambient
+    temperature (evopt's defaults: HVAC from the ambient temperature, operating-point losses).
     Columns: trip, fold, ambient_c, mean_speed_kph, distance_km, energy_kwh (measured), predicted_kwh,
     low_kwh, high_kwh, covered, rel_error, default_kwh, default_rel_error.
     """
@@ -157,7 +158,7 @@ def real_trip_table(*, seed: int = 2024, confidence: float = 0.95, vehicle: str 
             grade = np.tan(np.arcsin(np.r_[sin[0], 0.5 * (sin[1:] + sin[:-1]), sin[-1]]))
             tt = log.table
             default = simulate_arrays(veh, tt.time_s.to_numpy(float), tt.speed_mps.to_numpy(float), grade,
-                                      np.zeros(len(tt)))
+                                      np.zeros(len(tt)), ambient_c=tt.ambient_c.to_numpy(float))
             dur_h = (log.table.time_s.iloc[-1] - log.table.time_s.iloc[0]) / 3600
             rows.append({"trip": log.name, "fold": k, "ambient_c": log.mean_ambient_c,
                          "mean_speed_kph": log.distance_km / dur_h, "distance_km": log.distance_km,

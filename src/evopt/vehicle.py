@@ -26,6 +26,8 @@ from .units import G_MPS2, J_PER_KWH, M_PER_KM, key_to_si
 Traction = Literal["FWD", "RWD", "4WD"]
 TRACTIONS: tuple[str, ...] = ("FWD", "RWD", "4WD")
 BrakeBlending = Literal["axle_load", "regen_first"]
+DrivetrainLosses = Literal["operating_point", "constant"]
+DRIVETRAIN_LOSSES: tuple[str, ...] = ("operating_point", "constant")
 BRAKE_BLENDINGS: tuple[str, ...] = ("axle_load", "regen_first")
 
 #: Values no public source gives for a particular car, shared by every bundled car.
@@ -35,24 +37,48 @@ SHARED_DEFAULTS: dict[str, float] = {
     # Electric and Fuel Cell Vehicles", 1.04 + 0.0025 i_g^2 for the ICE case is far too high for a
     # single-speed motor drive; 1.05 is the usual single-reduction figure)
     "sigma": 1.05,
-    # rolling-resistance constant of the f_r = f_rc (1 + v[km/h]/100) law (thesis 2.3), set so
-    # that the law gives 7.2 N/kN at 80 km/h, the speed of the ISO 28580 tyre test: the middle of
-    # EU tyre-label class B (6.6-7.7 N/kN, Regulation (EU) 2020/740), where OEM EV tyres sit
-    "f_rc": 0.004,
+    # rolling-resistance constant of the f_r = f_rc (1 + v[km/h]/100) law, from measured coast-downs:
+    # the median of the thesis-form projections (Vehicle.thesis_form) of the 10 US EPA Test Car
+    # List road loads bundled with evopt (BMW i3, Nissan Leaf, Tesla Model 3; 0.0064-0.0085). A
+    # coast-down includes the tyres and the driveline's own drag, which the model has nowhere else;
+    # the tyre alone (EU label class B at the ISO 28580 speed) would give 0.004
+    "f_rc": 0.0071,
     # air density at the WLTP test temperature (23 degC, 1 atm): 1.19 kg/m^3, rounded
     "air_density_kgpm3": 1.2,
     # cycle-average efficiencies: motor + inverter, single reduction gear, battery one-way
     "eta_motor": 0.90,
     "eta_mech": 0.97,
     "eta_batt": 0.97,
-    # auxiliary load, as in the thesis (section 3.5.1)
-    "aux_power_w": 750.0,
+    # auxiliary base load with HVAC off: the median battery power of the bundled BMW i3 logs at
+    # standstill with HVAC below 50 W, 378 W (1140 samples, interquartile range 336-487 W); the
+    # thesis's 750 W (section 3.5.1) is the reproduction value
+    "aux_power_w": 380.0,
     # CG height of a passenger car (no car publishes it)
     "cg_height_m": 0.55,
     # regenerative braking fades out below walking pace; below this speed friction brakes only
     "regen_min_speed_mps": 5.0 / 3.6,
     # dry asphalt tyre-road friction, bounds what one axle can brake under "regen_first"
     "tyre_road_mu": 0.9,
+    # motor + inverter losses by operating point (drivetrain_losses = "operating_point"), as shares
+    # of the motor's rated power: copper loss at full torque, iron and switching loss at top speed,
+    # standby while spinning. Measured on the 60 BMW i3 drives bundled with evopt: a non-negative
+    # least-squares fit of battery power - logged HVAC power - motor torque x motor speed on
+    # 1, T^2, w, w^2 over 755,484 samples at 10 Hz (tools/derive_motor_losses.py): 491 W + 0.151 T^2
+    # + 0 w + 0.00210 w^2 [W, N m, rad/s]; the 491 W are the 380 W base load measured at standstill
+    # (aux_power_w) and 111 W while the drive runs. Scaled to the i3's 125 kW, 250 N m, 1150 rad/s.
+    "loss_copper_share": 0.0755,
+    "loss_iron_share": 0.0222,
+    "loss_standby_share": 0.00089,
+    # HVAC when the ambient temperature is known (simulate(..., ambient_c=...)): a base load plus
+    # heating below 18 degC and cooling above 24 degC, from the logged heating + air-conditioning
+    # power of the bundled BMW i3 drives (59 trip means weighted by duration, TripA06's implausible
+    # heating left out; non-negative least squares): 637 W + 94.5 W/K below + 68.4 W/K above; the
+    # trips scatter about it by 593 W rms (drivers choose)
+    "hvac_base_w": 637.0,
+    "hvac_heating_w_per_k": 94.5,
+    "hvac_cooling_w_per_k": 68.4,
+    "hvac_heat_below_c": 18.0,
+    "hvac_cool_above_c": 24.0,
     # AC wall to battery, charging losses included: 88 %, the middle of the 85-90 % measured for
     # Level 2 charging (Apostolaki-Iosifidou, Codani, Kempton, "Measurement of power loss during
     # electric vehicle charging and discharging", Energy 127, 2017)
@@ -145,6 +171,14 @@ class Vehicle:
         C on the air speed. Without them the thesis form is used, which maps exactly onto A, B, C
         (:attr:`road_load`).
     charger_efficiency : AC wall to battery energy, charging losses included (0, 1].
+    hvac_base_w, hvac_heating_w_per_k, hvac_cooling_w_per_k, hvac_heat_below_c, hvac_cool_above_c :
+        the HVAC load at an ambient temperature T [W, W/K, degC]: base + heating (below - T)+ +
+        cooling (T - above)+, added when the simulation is given an ambient temperature.
+    drivetrain_losses : ``"operating_point"`` (default: battery power = motor shaft power + motor
+        and inverter losses by torque and speed, :func:`evopt.drivetrain.motor_loss_w`; the gear
+        keeps ``eta_mech``) or ``"constant"`` (the thesis: eta_motor eta_mech eta_batt both ways).
+    loss_copper_share, loss_iron_share, loss_standby_share : the loss model's coefficients as
+        shares of the motor's rated power (see :data:`SHARED_DEFAULTS`).
     battery_usable_j : usable battery energy [J] (optional; for range checks).
     wltp_range_m : published WLTP range [m] (optional; for validation).
     description, sources : free text and per-value citations.
@@ -179,6 +213,15 @@ class Vehicle:
     road_load_b_n_per_mps: float | None = None
     road_load_c_n_per_mps2: float | None = None
     charger_efficiency: float = SHARED_DEFAULTS["charger_efficiency"]
+    drivetrain_losses: DrivetrainLosses = "operating_point"
+    loss_copper_share: float = SHARED_DEFAULTS["loss_copper_share"]
+    loss_iron_share: float = SHARED_DEFAULTS["loss_iron_share"]
+    loss_standby_share: float = SHARED_DEFAULTS["loss_standby_share"]
+    hvac_base_w: float = SHARED_DEFAULTS["hvac_base_w"]
+    hvac_heating_w_per_k: float = SHARED_DEFAULTS["hvac_heating_w_per_k"]
+    hvac_cooling_w_per_k: float = SHARED_DEFAULTS["hvac_cooling_w_per_k"]
+    hvac_heat_below_c: float = SHARED_DEFAULTS["hvac_heat_below_c"]
+    hvac_cool_above_c: float = SHARED_DEFAULTS["hvac_cool_above_c"]
     description: str = ""
     sources: dict[str, str] = field(default_factory=dict, compare=False)
 
@@ -233,6 +276,16 @@ class Vehicle:
                     raise bad(name, "must be >= 0")
             if self.road_load_a_n <= 0 or self.road_load_c_n_per_mps2 <= 0:
                 raise InputError(f"vehicle {self.name!r}: road load A and C must be > 0 (rolling and air resistance)")
+        if self.drivetrain_losses not in DRIVETRAIN_LOSSES:
+            raise bad("drivetrain_losses", f"must be one of {DRIVETRAIN_LOSSES}")
+        for name in ("loss_copper_share", "loss_iron_share", "loss_standby_share"):
+            if not 0.0 <= number(name) < 0.5:
+                raise bad(name, "must be a share of the motor's power in [0, 0.5)")
+        for name in ("hvac_base_w", "hvac_heating_w_per_k", "hvac_cooling_w_per_k"):
+            if number(name) < 0:
+                raise bad(name, "must be >= 0")
+        if number("hvac_heat_below_c") > number("hvac_cool_above_c"):
+            raise bad("hvac_heat_below_c", "must not be above hvac_cool_above_c")
         if not 0.0 < number("charger_efficiency") <= 1.0:
             raise bad("charger_efficiency", "must be an efficiency in (0, 1]")
 
