@@ -85,7 +85,7 @@ def test_log_columns_are_checked():
 # The estimator on synthetic truth ------------------------------------------------------------
 TRUTH = pd.Series({"sigma": 1.08, "road_load_a_n": 140.0, "road_load_b_n_per_mps": 2.5, "road_load_c_n_per_mps2": 0.40,
                    "copper_w_per_nm2": 0.15, "conversion_loss": 0.05, "base_w": 350.0, "heating_w_per_k": 150.0,
-                   "cooling_w_per_k": 120.0})
+                   "cooling_w_per_k": 120.0, "warmup_j_per_k": 4.0e4})
 VEH = evopt.load_vehicle("bmw-i3-120ah").replace(mass_kg=1300.0)
 
 

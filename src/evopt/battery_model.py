@@ -6,8 +6,10 @@ wheel power. The battery power of a step (mean speed v, acceleration a, grade th
     P_batt = v (sigma m a + A + B v + C v^2 + m g sin(theta))       wheel power, traction and regeneration
              + k1 T_m^2                                            copper losses (motor torque T_m)
              + p0 + h_heat max(T_heat - T, 0) + h_cool max(T - T_cool, 0)   auxiliaries and HVAC
+             + w_up max(T_heat - T, 0) / 600 s in a trip's first 600 s         the cabin's warm-up [J/K]
 
-with m known. It is linear in p = (sigma, A, B, C, k1, p0, h_heat, h_cool), so the estimator is one
+with m known. It is linear in p = (sigma, A, B, C, k1, c_conv, p0, h_heat, h_cool, w_up) (c_conv: a
+conversion loss proportional to |wheel power|), so the estimator is one
 weighted linear least-squares problem (a cvxpy problem, :func:`evopt._lsq.solve_weighted`) over
 windows of consecutive steps (sums of the balance over ``window_s``, so that the time alignment of
 power and speed does not matter inside a window). Losses linear in motor speed (k2 w, k3 w^2: bearing
@@ -40,7 +42,9 @@ from .units import G_MPS2, J_PER_KWH
 from .vehicle import Vehicle, load_vehicle
 
 PARAMETERS = ("sigma", "road_load_a_n", "road_load_b_n_per_mps", "road_load_c_n_per_mps2", "copper_w_per_nm2",
-              "conversion_loss", "base_w", "heating_w_per_k", "cooling_w_per_k")
+              "conversion_loss", "base_w", "heating_w_per_k", "cooling_w_per_k", "warmup_j_per_k")
+#: the cabin's warm-up (heating degrees x J/K) is spread over the first WARMUP_S of a trip
+WARMUP_S = 600.0
 #: heating below, cooling above these ambient temperatures [degC] (cabin comfort band)
 HEAT_BELOW_C, COOL_ABOVE_C = 18.0, 24.0
 
@@ -160,10 +164,12 @@ def _columns(s: Steps, veh: Vehicle, params: pd.Series) -> np.ndarray:
              + params["road_load_c_n_per_mps2"] * s.v ** 2 + m * G_MPS2 * s.sin)
     torque = np.where(s.v > 0.1, force * r / ig, 0.0)
     moving = s.v > 0.1
+    elapsed = np.cumsum(s.dt)
+    warm = np.where(elapsed <= WARMUP_S, np.maximum(HEAT_BELOW_C - s.ambient, 0.0) / WARMUP_S, 0.0)
     return np.column_stack([
         m * s.a * s.v, np.where(moving, s.v, 0.0), s.v ** 2, s.v ** 3, torque ** 2, np.abs(force * s.v) * moving,
         np.ones_like(s.v),
-        np.maximum(HEAT_BELOW_C - s.ambient, 0.0), np.maximum(s.ambient - COOL_ABOVE_C, 0.0)])
+        np.maximum(HEAT_BELOW_C - s.ambient, 0.0), np.maximum(s.ambient - COOL_ABOVE_C, 0.0), warm])
 
 
 def nominal_params(vehicle: Vehicle) -> pd.Series:
@@ -172,7 +178,7 @@ def nominal_params(vehicle: Vehicle) -> pd.Series:
     return pd.Series({"sigma": vehicle.sigma, "road_load_a_n": mg * vehicle.f_rc,
                       "road_load_b_n_per_mps": mg * vehicle.f_rc * 0.036, "road_load_c_n_per_mps2": 0.5 * vehicle.f_aero,
                       "copper_w_per_nm2": 0.0, "conversion_loss": 0.0, "base_w": vehicle.aux_power_w, "heating_w_per_k": 0.0,
-                      "cooling_w_per_k": 0.0})
+                      "cooling_w_per_k": 0.0, "warmup_j_per_k": 0.0})
 
 
 def _windows(s: Steps, veh: Vehicle, params: pd.Series, regen_cap_w: float, friction_decel: float,
@@ -266,7 +272,7 @@ def _fit(steps, veh, regen_cap_w, friction_decel, window_s, iterations, solver):
 #: what road cars have, battery side: sigma; A, C relative to the vehicle's nominal; copper and base loads
 PLAUSIBLE = {"sigma": (1.0, 1.2), "road_load_a_n": (0.3, 3.0), "road_load_c_n_per_mps2": (0.5, 2.0),
              "copper_w_per_nm2": (0.0, 5.0), "conversion_loss": (0.0, 0.4), "base_w": (0.0, 3000.0), "heating_w_per_k": (0.0, 1000.0),
-             "cooling_w_per_k": (0.0, 1000.0)}
+             "cooling_w_per_k": (0.0, 1000.0), "warmup_j_per_k": (0.0, 1e6)}
 
 
 def _flags(params: pd.Series, cov: pd.DataFrame, veh: Vehicle, fit) -> dict[str, str]:
@@ -283,6 +289,7 @@ def _flags(params: pd.Series, cov: pd.DataFrame, veh: Vehicle, fit) -> dict[str,
                 what = f"{x:.3g} x the vehicle's nominal" if relative else f"{value:.4g}"
                 flags[name] = f"implausible: {name} = {what}, outside [{lo:g}, {hi:g}]"
                 continue
-        if se[j] > 0.5 * abs(value) and name not in ("heating_w_per_k", "cooling_w_per_k", "road_load_b_n_per_mps"):
+        if se[j] > 0.5 * abs(value) and name not in ("heating_w_per_k", "cooling_w_per_k", "road_load_b_n_per_mps",
+                                                     "warmup_j_per_k"):
             flags[name] = f"not identified by these logs: standard error {se[j]:.3g} for {value:.3g}"
     return flags
