@@ -365,3 +365,25 @@ def test_implausible_estimates_are_flagged_with_a_reason():
                                                            seed=1), truth_vehicle(0.010))
     assert est["sigma"] > 1.2 and est.flags["sigma"].startswith("implausible: sigma")
     assert mass.flags["mass_kg"].startswith("implausible: mass")
+
+
+def test_the_bad_data_loop_says_when_it_stops_at_its_limit():
+    # power noise 5x what the estimator assumes: the chi-square test keeps failing; with a limit of
+    # 3 removals the loop must stop and say so, not return as if the data were clean
+    veh = truth_vehicle(0.010)
+    m = synthesize_measurements(veh, "wltc_3b", seed=4, noise=SensorNoise(power_rel_sd=0.10, power_abs_sd_w=1000.0))
+    rows = evopt.estimate_road_load(m.__class__(table=m.table, noise=SensorNoise()), veh)  # the wrong noise model
+    from evopt import parameters as par
+
+    states = estimate_states(m.__class__(table=m.table, noise=SensorNoise()))
+    frame = par.road_load_rows(states).frame
+    A = np.column_stack([veh.mass_kg * frame.dv_mps, veh.mass_kg * frame.rolling_s, frame.aero_m])
+    y = (frame.force_ns - veh.mass_kg * frame.grade_mps).to_numpy()
+    var = frame.force_var.to_numpy()
+    _, _, removed = par._robust_fit(A, y, var, ("sigma", "f_rc", "f_aero"), lower=None, loss="squared", huber_m=1.345,
+                                    solver=None, bad_data=True, lnr_threshold=3.0, context="t", rows=frame,
+                                    max_removals=3)
+    assert len(removed) == 3 and "stopped after removing 3 rows" in removed.attrs["stopped_at_limit"]
+    # with the default limit, 41 rows go and no single row stands out any more, but J/dof is 2.2
+    assert rows.J > rows.chi2_threshold
+    assert rows.flags["bad_data"].startswith("the chi-square test fails (J/dof = 2.2")

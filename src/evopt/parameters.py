@@ -313,6 +313,7 @@ def _robust_fit(A: np.ndarray, y: np.ndarray, var: np.ndarray, names: tuple[str,
     keep = np.ones(len(y), dtype=bool)
     removed = []
     while True:
+        stopped = False
         correction = None
         if col_var is not None and loss == "squared":
             correction = np.diag(np.sum(col_var[keep] / var[keep][:, None], axis=0))
@@ -321,7 +322,10 @@ def _robust_fit(A: np.ndarray, y: np.ndarray, var: np.ndarray, names: tuple[str,
                              leverage=bad_data and loss == "squared")
         dof = keep.sum() - len(names)
         threshold = float(stats.chi2.ppf(0.99, max(dof, 1)))
-        if not bad_data or loss != "squared" or fit.J <= threshold or len(removed) >= max_removals:
+        if not bad_data or loss != "squared" or fit.J <= threshold:
+            break
+        if len(removed) >= max_removals:
+            stopped = True
             break
         lnr = np.abs(fit.normalised) / np.sqrt(np.clip(1.0 - fit.leverage, 1e-12, None))
         worst = int(np.argmax(lnr))
@@ -331,7 +335,18 @@ def _robust_fit(A: np.ndarray, y: np.ndarray, var: np.ndarray, names: tuple[str,
         removed.append({"start_s": float(rows["start_s"].iloc[row]), "end_s": float(rows["end_s"].iloc[row]),
                         "normalised_residual": float(lnr[worst])})
         keep[row] = False
-    return fit, keep, pd.DataFrame(removed, columns=["start_s", "end_s", "normalised_residual"])
+    frame = pd.DataFrame(removed, columns=["start_s", "end_s", "normalised_residual"])
+    # the bad-data loop says when it gave up with the chi-square test still failing: at its row
+    # limit, or with no single row standing out (the noise is larger than the sensors' sds say)
+    note = ""
+    if stopped:
+        note = (f"stopped after removing {max_removals} rows with J = {fit.J:.0f} still above its bound "
+                f"{threshold:.0f}: the noise model or the log is wrong")
+    elif bad_data and loss == "squared" and fit.J > threshold:
+        note = (f"the chi-square test fails (J/dof = {fit.J / max(dof, 1):.2f}) with no single row standing out: "
+                "the noise is larger than the sensors' standard deviations say")
+    frame.attrs["stopped_at_limit"] = note
+    return fit, keep, frame
 
 
 def _result(stage: str, names: tuple[str, ...], p: np.ndarray, cov: np.ndarray, fit: Fit, keep: np.ndarray,
@@ -349,6 +364,9 @@ def _result(stage: str, names: tuple[str, ...], p: np.ndarray, cov: np.ndarray, 
     out_rows.loc[keep, "normalised_residual"] = fit.normalised
     out_rows["used"] = keep
     flags = _interval_flags(names, p, se, fit, max_rel_se, prior=vehicle, lower=lower)
+    if removed.attrs.get("stopped_at_limit"):
+        flags["bad_data"] = removed.attrs["stopped_at_limit"]
+        warnings.warn(f"bad data: {flags['bad_data']}", IdentifiabilityWarning, stacklevel=3)
     est = pd.Series(p, index=list(names), name="estimate")
     return ParameterEstimate(
         stage=stage, estimates=est, std_errors=pd.Series(se, index=list(names), name="std_error"),
