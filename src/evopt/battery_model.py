@@ -21,6 +21,9 @@ out of the windows, and the prediction caps the recuperated power at the limit. 
 the model's own (F_wheel r / i_g, iterated to a fixed point), so that training and prediction use the
 same inputs: a trip to predict has no power or torque signal.
 
+Stage B on the same inputs, :func:`estimate_battery_mass`, estimates one trip's mass (load,
+passengers) with the rest of the model known.
+
 A trip's predicted energy carries a prediction interval from the parameters' covariance (the
 energy is linear in them) and the trip-to-trip model error, estimated by leaving each training
 trip out in turn (the spread of those trips' relative errors).
@@ -293,3 +296,61 @@ def _flags(params: pd.Series, cov: pd.DataFrame, veh: Vehicle, fit) -> dict[str,
                                                      "warmup_j_per_k"):
             flags[name] = f"not identified by these logs: standard error {se[j]:.3g} for {value:.3g}"
     return flags
+
+
+@dataclass(frozen=True)
+class MassEstimate:
+    """Battery-side stage B: one trip's mass [kg] with its standard error and flags."""
+
+    trip: str
+    mass_kg: float
+    std_error_kg: float
+    windows: int
+    flags: dict[str, str] = field(default_factory=dict)
+
+    def ci(self, confidence: float = 0.95) -> tuple[float, float]:
+        z = float(stats.norm.ppf(0.5 + confidence / 2))
+        return self.mass_kg - z * self.std_error_kg, self.mass_kg + z * self.std_error_kg
+
+
+def estimate_battery_mass(log: TripLog, model: BatteryModel, *, window_s: float = 10.0, iterations: int = 3,
+                          solver: str | None = None) -> MassEstimate:
+    """Battery-side stage B: the mass of one trip (load, passengers) with the rest of ``model`` known.
+
+    P_batt = m (sigma a + g sin(theta)) v + the model's other terms, whose copper loss depends on m
+    through the motor torque: a one-parameter linear LS (a cvxpy problem) on the windows of the
+    trip, iterated to a fixed point from the model's mass. Friction-braking windows are left out
+    as in :func:`estimate_battery_model`.
+    """
+    if not isinstance(model, BatteryModel):
+        raise InputError(f"estimate_battery_mass: expected a BatteryModel, got {type(model).__name__}")
+    s = trip_steps(log)
+    if s.power is None:
+        raise InputError(f"{log.name}: no battery_power_w column: a battery-side estimate needs the battery power")
+    mass = model.vehicle.mass_kg
+    p = model.params
+    for _ in range(max(1, iterations)):
+        veh = model.vehicle.replace(mass_kg=mass)
+        X = _columns(s, veh, p)
+        per_kg = p["sigma"] * s.a * s.v + G_MPS2 * s.sin * s.v
+        rest = X[:, 1:] @ p.to_numpy()[1:]  # every term but the inertial one (which carries m)
+        wheel = mass * per_kg + X[:, 1:4] @ p.to_numpy()[1:4]
+        keep = (wheel > -model.regen_cap_w) & (s.a > -model.friction_decel_mps2)
+        block = np.floor(np.cumsum(s.dt) / window_s).astype(int)
+        nb = block.max() + 1
+        clean = np.bincount(block, weights=(~keep).astype(float), minlength=nb) == 0
+        zw = np.bincount(block, weights=per_kg * s.dt, minlength=nb)[clean]
+        yw = np.bincount(block, weights=(s.power - rest) * s.dt, minlength=nb)[clean]
+        fit = solve_weighted(zw[:, None], yw, np.ones(len(yw)), names=("mass_kg",), solver=solver,
+                             context=f"battery-side stage B ({log.name})")
+        mass = float(fit.p[0])
+    dof = max(len(yw) - 1, 1)
+    se = float(np.sqrt(fit.cov_unscaled[0, 0] * fit.J / dof))
+    flags = {}
+    ratio = mass / model.vehicle.mass_kg
+    if not 0.5 <= ratio <= 2.0:
+        flags["mass_kg"] = (f"implausible: mass {mass:.0f} kg is {ratio:.2g} x the vehicle's nominal "
+                            f"{model.vehicle.mass_kg:.0f} kg (allowed 0.5-2 x)")
+    elif se > 0.2 * mass:
+        flags["mass_kg"] = f"not identified by this trip: standard error {se:.0f} kg (too little acceleration or grade)"
+    return MassEstimate(trip=log.name, mass_kg=mass, std_error_kg=se, windows=len(yw), flags=flags)
