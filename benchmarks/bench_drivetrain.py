@@ -15,7 +15,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import evopt  # noqa: E402
 from _timing import median_time  # noqa: E402
-from evopt._reference import simulate_loop  # noqa: E402
+from evopt.vehicles._reference import simulate_loop  # noqa: E402
 
 TARGET_MS = 2.0
 
@@ -40,7 +40,7 @@ def main() -> int:
     hard = evopt.as_trip(evopt.load_cycle("wltc_3b").assign(speed_mps=lambda f: f.speed_mps * 1.6), max_accel_mps2=30)
     # simulate() refuses a trace 1.4x the i3's top speed as a likely unit error; the batch path
     # (no validation) still times the trace-miss stepping on it
-    from evopt.drivetrain import simulate_arrays
+    from evopt.vehicles.drivetrain import simulate_arrays
 
     hard_arrays = [hard[c].to_numpy(float) for c in ("time_s", "speed_mps", "grade", "wind_mps")]
     miss = simulate_arrays(cars[0], *hard_arrays)

@@ -23,8 +23,8 @@ import pandas as pd  # noqa: E402
 
 import evopt  # noqa: E402
 from _timing import median_time  # noqa: E402
-from evopt._lsq import solve_weighted  # noqa: E402
-from evopt.parameters import road_load_rows  # noqa: E402
+from evopt.estimation.lsq import solve_weighted  # noqa: E402
+from evopt.estimation.parameters import road_load_rows  # noqa: E402
 
 
 def repeated_wltc(times: int) -> pd.DataFrame:

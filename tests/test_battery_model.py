@@ -6,7 +6,7 @@ import pandas as pd
 import pytest
 
 import evopt
-from evopt.battery_model import PARAMETERS, BatteryModel, _columns, estimate_battery_model, trip_steps
+from evopt.estimation.battery_model import PARAMETERS, BatteryModel, _columns, estimate_battery_model, trip_steps
 from evopt.io import LogColumns, TripLog, list_trip_logs, load_trip_log, read_trip_log, reduce_log
 from evopt.units import G_MPS2
 
@@ -186,7 +186,7 @@ def test_battery_side_stage_b_recovers_a_trip_mass():
     power = _columns(s, heavy_veh, TRUTH) @ TRUTH.to_numpy() + heavy_veh.mass_kg * G_MPS2 * s.sin * s.v
     power = np.maximum(power, -60e3) + np.random.default_rng(5).normal(0, 500.0, len(power))
     log = TripLog(table.assign(battery_power_w=np.r_[power[0], power]), name="heavy")
-    from evopt.battery_model import estimate_battery_mass
+    from evopt.estimation.battery_model import estimate_battery_mass
 
     est = estimate_battery_mass(log, model)
     assert abs(est.mass_kg - 1500.0) < 3.5 * est.std_error_kg, (est.mass_kg, est.std_error_kg)

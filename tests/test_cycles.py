@@ -3,7 +3,7 @@ import pandas as pd
 import pytest
 
 import evopt
-from evopt.cycles import grade_from_altitude, haversine_m
+from evopt.vehicles.cycles import grade_from_altitude, haversine_m
 
 from conftest import close, trip
 

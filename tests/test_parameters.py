@@ -13,9 +13,9 @@ import pytest
 from scipy import optimize
 
 import evopt
-from evopt.measurements import GrossError, SensorNoise, synthesize_measurements
-from evopt.parameters import road_load_rows, trip_energies_kwh
-from evopt.state_estimation import estimate_states
+from evopt.estimation.measurements import GrossError, SensorNoise, synthesize_measurements
+from evopt.estimation.parameters import road_load_rows, trip_energies_kwh
+from evopt.estimation.state_estimation import estimate_states
 
 THESIS_TRUTH = {"sigma": 1.10, "f_rc": 0.0010, "f_aero": 0.7389}
 #: thesis Tables 3.4 / 3.5 / 3.6 relative errors to beat (SPEC 3)
@@ -75,7 +75,7 @@ def test_stage_a_equals_numpy_least_squares_on_the_same_rows(logger_trip):
     # and with no errors-in-variables term it is plain weighted lstsq
     sw = np.sqrt(w.to_numpy())
     plain = np.linalg.lstsq(A * sw[:, None], y * sw, rcond=None)[0]
-    fit = evopt._lsq.solve_weighted(A, y.to_numpy(), sw, names=("a", "b", "c"))
+    fit = evopt.estimation.lsq.solve_weighted(A, y.to_numpy(), sw, names=("a", "b", "c"))
     np.testing.assert_allclose(fit.p, plain, rtol=1e-10)
 
 
@@ -228,7 +228,7 @@ def test_stage_c_matches_scipy_least_squares_on_noisy_energies():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", evopt.IdentifiabilityWarning)
         est = evopt.estimate_from_energy(trips, energies, veh, parameters=params, energy_sd_kwh=sd)
-    arrays = [evopt.drivetrain._trip_arrays(t) for t in trips]
+    arrays = [evopt.vehicles.drivetrain.trip_arrays(t) for t in trips]
 
     def resid(p):
         return (energies - trip_energies_kwh(veh.replace(f_rc=p[0]).with_f_aero(p[1]), arrays)) / sd
@@ -373,7 +373,7 @@ def test_the_bad_data_loop_says_when_it_stops_at_its_limit():
     veh = truth_vehicle(0.010)
     m = synthesize_measurements(veh, "wltc_3b", seed=4, noise=SensorNoise(power_rel_sd=0.10, power_abs_sd_w=1000.0))
     rows = evopt.estimate_road_load(m.__class__(table=m.table, noise=SensorNoise()), veh)  # the wrong noise model
-    from evopt import parameters as par
+    from evopt.estimation import parameters as par
 
     states = estimate_states(m.__class__(table=m.table, noise=SensorNoise()))
     frame = par.road_load_rows(states).frame

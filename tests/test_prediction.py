@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 import evopt
-from evopt.measurements import synthesize_measurements
+from evopt.estimation.measurements import synthesize_measurements
 
 STATION_TRIPS = ["wltc_3b", "udds", "hwfet", "nedc"]
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 import evopt
-from evopt.measurements import GrossError, SensorNoise, synthesize_measurements
-from evopt.state_estimation import estimate_states
+from evopt.estimation.measurements import GrossError, SensorNoise, synthesize_measurements
+from evopt.estimation.state_estimation import estimate_states
 
 
 @pytest.fixture(scope="module")

@@ -15,20 +15,20 @@ The public API (the names that docs, the problem zoo and users call):
 - charging queue: :func:`run_queue`, :func:`compare_queue_with_lp`
 """
 
-from .cycles import as_trip, list_cycles, load_cycle, trip_from_gps
-from .drivetrain import SimulationResult, simulate, simulate_many, totals_table
+from .vehicles.cycles import as_trip, list_cycles, load_cycle, trip_from_gps
+from .vehicles.drivetrain import SimulationResult, simulate, simulate_many, totals_table
 from .errors import EvoptError, InputError, SolverError
-from .measurements import GrossError, Measurements, SensorNoise, synthesize_measurements
-from .parameters import (Characterisation, IdentifiabilityWarning, ParameterEstimate, characterise,
+from .estimation.measurements import GrossError, Measurements, SensorNoise, synthesize_measurements
+from .estimation.parameters import (Characterisation, IdentifiabilityWarning, ParameterEstimate, characterise,
                          estimate_from_energy, estimate_mass, estimate_road_load)
-from .prediction import consumption_kwh_per_km, mean_trip, predict_demand
+from .demand.prediction import consumption_kwh_per_km, mean_trip, predict_demand
 from .queue import QueueResult, run_queue
 from .schedule import ScheduleResult, schedule_day, uncontrolled_day
 from .scenarios import Scenario, compare_queue_with_lp, cost_analysis, thesis_day
-from .state_estimation import StateEstimate, estimate_states
+from .estimation.state_estimation import StateEstimate, estimate_states
 from .station import Station, Storage
 from .validation import cycle_consumption_table, validate_table
-from .vehicle import SHARED_DEFAULTS, Vehicle, list_vehicles, load_vehicle
+from .vehicles.vehicle import SHARED_DEFAULTS, Vehicle, list_vehicles, load_vehicle
 
 __version__ = "0.1.0"
 

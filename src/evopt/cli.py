@@ -66,8 +66,8 @@ def _print_frame(frame: pd.DataFrame, floatfmt: str = "{:.4f}") -> None:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from .drivetrain import simulate
-    from .vehicle import load_vehicle
+    from .vehicles.drivetrain import simulate
+    from .vehicles.vehicle import load_vehicle
 
     check_output_file(args.out, "--out", [args.cycle, args.vehicle])
     check_output_file(args.plot, "--plot", [args.cycle, args.vehicle])
@@ -130,8 +130,8 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
-    from .cycles import list_cycles
-    from .vehicle import list_vehicles
+    from .vehicles.cycles import list_cycles
+    from .vehicles.vehicle import list_vehicles
 
     for name in (list_vehicles() if args.command == "vehicles" else list_cycles()):
         print(name)
@@ -158,7 +158,7 @@ def _cmd_zoo(args: argparse.Namespace) -> int:
 
 
 def _noise(args: argparse.Namespace):
-    from .measurements import SensorNoise
+    from .estimation.measurements import SensorNoise
 
     return SensorNoise(speed_sd_mps=args.speed_sd_mps, wheel_speed_rel_sd=args.wheel_speed_rel_sd,
                        power_rel_sd=args.power_rel_sd, power_abs_sd_w=args.power_abs_sd_w)
@@ -173,7 +173,7 @@ def _add_noise_options(p: argparse.ArgumentParser) -> None:
 
 
 def _cmd_synthesize(args: argparse.Namespace) -> int:
-    from .measurements import GrossError, synthesize_measurements
+    from .estimation.measurements import GrossError, synthesize_measurements
 
     check_output_file(args.out, "--out", [args.cycle, args.vehicle])
     errors = [GrossError()] if args.gross_error else None
@@ -184,12 +184,12 @@ def _cmd_synthesize(args: argparse.Namespace) -> int:
 
 
 def _cmd_estimate(args: argparse.Namespace) -> int:
-    from .measurements import read_measurements
-    from .parameters import estimate_mass, estimate_road_load
-    from .state_estimation import estimate_states
+    from .estimation.measurements import read_measurements
+    from .estimation.parameters import estimate_mass, estimate_road_load
+    from .estimation.state_estimation import estimate_states
 
     if args.solver:
-        from ._lsq import check_lsq_solver
+        from .estimation.lsq import check_lsq_solver
 
         args.solver = check_lsq_solver(args.solver)
     m = read_measurements(args.trip, _noise(args))
@@ -215,8 +215,8 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
 
 
 def _cmd_predict(args: argparse.Namespace) -> int:
-    from .measurements import read_measurements
-    from .prediction import predict_demand
+    from .estimation.measurements import read_measurements
+    from .demand.prediction import predict_demand
 
     check_output_file(args.out, "--out", [args.demand] + list(args.history or []))
     if args.demand:

@@ -13,9 +13,9 @@ from typing import Iterable
 import numpy as np
 import pandas as pd
 
-from .cycles import load_cycle
-from .drivetrain import simulate_many
-from .vehicle import Vehicle, load_vehicle
+from .vehicles.cycles import load_cycle
+from .vehicles.drivetrain import simulate_many
+from .vehicles.vehicle import Vehicle, load_vehicle
 
 #: Thesis Table 3.2: manufacturer usable kWh, thesis computed kWh, thesis difference %.
 THESIS_TABLE_3_2: dict[str, tuple[float, float, float]] = {
@@ -129,7 +129,7 @@ def real_trip_table(*, seed: int = 2024, confidence: float = 0.95, vehicle: str 
     """Battery energy of the 60 bundled real BMW i3 trips, predicted from speed, altitude and ambient only.
 
     Two-fold cross-validation on a seeded split: the trips are shuffled (``seed``) into two halves;
-    each half is predicted by the battery-side model (:func:`evopt.battery_model.estimate_battery_model`)
+    each half is predicted by the battery-side model (:func:`evopt.estimation.battery_model.estimate_battery_model`)
     estimated on the other, whose trip-level error comes from leaving each of its own trips out.
     No power signal of a predicted trip is used. Beside it, the unfitted default model: the bundled
     ``vehicle`` at the logging car's mass, simulated on the same trace at the logged ambient
@@ -137,8 +137,8 @@ def real_trip_table(*, seed: int = 2024, confidence: float = 0.95, vehicle: str 
     Columns: trip, fold, ambient_c, mean_speed_kph, distance_km, energy_kwh (measured), predicted_kwh,
     low_kwh, high_kwh, covered, rel_error, default_kwh, default_rel_error.
     """
-    from .battery_model import estimate_battery_model, trip_steps
-    from .drivetrain import simulate_arrays
+    from .estimation.battery_model import estimate_battery_model, trip_steps
+    from .vehicles.drivetrain import simulate_arrays
     from .io import list_trip_logs, load_trip_log
 
     logs = [load_trip_log(n) for n in list_trip_logs()]
@@ -224,7 +224,7 @@ def epa_dyno_table(**overrides) -> pd.DataFrame:
     model_year, cycle, wall_kwh_per_100km, epa_kwh_per_100km, difference_pct. ``overrides`` are
     vehicle fields applied to every car alike.
     """
-    from .drivetrain import simulate
+    from .vehicles.drivetrain import simulate
 
     rows = []
     for r in epa_road_load_table().itertuples():

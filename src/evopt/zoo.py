@@ -28,11 +28,11 @@ from typing import Any, Callable
 import numpy as np
 import pandas as pd
 
-from .cycles import as_trip, load_cycle
-from .drivetrain import simulate
+from .vehicles.cycles import as_trip, load_cycle
+from .vehicles.drivetrain import simulate
 from .errors import InputError
 from .units import J_PER_KWH, MPS_PER_KPH
-from .vehicle import Vehicle, load_vehicle
+from .vehicles.vehicle import Vehicle, load_vehicle
 
 Metrics = dict[str, float]
 
@@ -171,7 +171,7 @@ def run_table_3_2(scenario: dict[str, Any], folder: Path) -> Metrics:
 def _measurements(inputs: dict[str, Any], vehicle: Vehicle, folder: Path):
     """Synthetic measurements: ``seed``, ``noise`` (SensorNoise fields) or ``noise_scale`` (x the
     logger defaults), ``gross_errors`` ([{start_s, end_s, torque_nm}]), ``corrupt`` ([{row, sensor, add}])."""
-    from .measurements import GrossError, SensorNoise, synthesize_measurements
+    from .estimation.measurements import GrossError, SensorNoise, synthesize_measurements
 
     if "noise_scale" in inputs:
         k = float(inputs["noise_scale"])
@@ -190,7 +190,7 @@ def _measurements(inputs: dict[str, Any], vehicle: Vehicle, folder: Path):
 
 def _truth_and_prior(inputs: dict[str, Any], folder: Path) -> tuple[Vehicle, Vehicle]:
     """``vehicle`` with ``[inputs.truth]`` overrides (the data's) and ``[inputs.prior]`` (the estimator's)."""
-    from .parameters import apply_estimates
+    from .estimation.parameters import apply_estimates
 
     base = _vehicle(inputs["vehicle"], folder)
     truth = apply_estimates(base, inputs.get("truth", {}))
@@ -199,7 +199,7 @@ def _truth_and_prior(inputs: dict[str, Any], folder: Path) -> tuple[Vehicle, Veh
 
 def run_state_estimation(scenario: dict[str, Any], folder: Path) -> Metrics:
     """Kind ``state_estimation``: synthetic trip -> :func:`evopt.estimate_states`, against the truth."""
-    from .state_estimation import estimate_states
+    from .estimation.state_estimation import estimate_states
 
     inputs = scenario["inputs"]
     vehicle = _vehicle(inputs["vehicle"], folder)
@@ -228,7 +228,7 @@ def run_parameter_estimation(scenario: dict[str, Any], folder: Path) -> Metrics:
     """
     import warnings
 
-    from . import parameters as par
+    from .estimation import parameters as par
 
     inputs = scenario["inputs"]
     truth, prior = _truth_and_prior(inputs, folder)
@@ -268,7 +268,7 @@ def run_least_squares(scenario: dict[str, Any], folder: Path) -> Metrics:
     """Kind ``least_squares``: the estimators' cvxpy LS core on a table ``a0..ak, y, sd`` (CSV).
 
     ``lower`` optional bounds; ``loss``. Metrics ``p0..``, ``se0..`` (unscaled covariance), ``J``."""
-    from ._lsq import solve_weighted
+    from .estimation.lsq import solve_weighted
 
     inputs = scenario["inputs"]
     table = pd.read_csv(folder / inputs["table"])
@@ -286,7 +286,7 @@ def run_least_squares(scenario: dict[str, Any], folder: Path) -> Metrics:
 
 def run_demand(scenario: dict[str, Any], folder: Path) -> Metrics:
     """Kind ``demand``: :func:`evopt.predict_demand`; metrics ``kwh_per_km``, ``energy_kwh.<vehicle_id>``."""
-    from .prediction import predict_demand
+    from .demand.prediction import predict_demand
 
     inputs = scenario["inputs"]
     trips = [_trip(t, folder) for t in inputs.get("station_trips", [])] or None

@@ -10,7 +10,7 @@ wheel power. The battery power of a step (mean speed v, acceleration a, grade th
 
 with m known. It is linear in p = (sigma, A, B, C, k1, c_conv, p0, h_heat, h_cool, w_up) (c_conv: a
 conversion loss proportional to |wheel power|), so the estimator is one
-weighted linear least-squares problem (a cvxpy problem, :func:`evopt._lsq.solve_weighted`) over
+weighted linear least-squares problem (a cvxpy problem, :func:`evopt.estimation.lsq.solve_weighted`) over
 windows of consecutive steps (sums of the balance over ``window_s``, so that the time alignment of
 power and speed does not matter inside a window). Losses linear in motor speed (k2 w, k3 w^2: bearing
 and iron losses) are proportional to v and v^2 and so are the same columns as A and B: they are
@@ -38,11 +38,11 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from ._lsq import solve_weighted
-from .errors import InputError
-from .io import TripLog
-from .units import G_MPS2, J_PER_KWH
-from .vehicle import Vehicle, load_vehicle
+from .lsq import solve_weighted
+from ..errors import InputError
+from ..io import TripLog
+from ..units import G_MPS2, J_PER_KWH
+from ..vehicles.vehicle import Vehicle, load_vehicle
 
 PARAMETERS = ("sigma", "road_load_a_n", "road_load_b_n_per_mps", "road_load_c_n_per_mps2", "copper_w_per_nm2",
               "conversion_loss", "base_w", "heating_w_per_k", "cooling_w_per_k", "warmup_j_per_k")

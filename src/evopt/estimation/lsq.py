@@ -1,6 +1,6 @@
 """Small weighted least-squares problems as cvxpy problems, compressed so that N rows cost O(N) numpy.
 
-Every parameter estimator in :mod:`evopt.parameters` ends in ``min ||W^1/2 (y - A p)||`` over
+Every parameter estimator in :mod:`evopt.estimation.parameters` ends in ``min ||W^1/2 (y - A p)||`` over
 k <= 4 parameters, with optional lower bounds, or the same with a Huber loss. For the squared
 loss the problem handed to cvxpy is the k x k one it is equivalent to:
 
@@ -26,7 +26,7 @@ import cvxpy as cp
 import numpy as np
 from scipy import linalg
 
-from .errors import InputError, SolverError
+from ..errors import InputError, SolverError
 
 DEFAULT_SOLVER = "CLARABEL"
 #: singular value of the column-scaled weighted A, relative to the largest, below which a
@@ -64,7 +64,7 @@ def check_lsq_solver(name: str | None) -> str:
     return name.upper()
 
 
-def _solve_cvxpy(problem: cp.Problem, solver: str | None) -> tuple[str, str]:
+def solve_cvxpy(problem: cp.Problem, solver: str | None) -> tuple[str, str]:
     name = check_lsq_solver(solver)
     try:
         problem.solve(solver=name)
@@ -185,7 +185,7 @@ def solve_weighted(A: np.ndarray, y: np.ndarray, w_sqrt: np.ndarray, *, names: t
         problem = cp.Problem(cp.Minimize(cp.sum(cp.huber(ys - An @ u, huber_m))), constraints)
     else:
         raise InputError(f"{context}: loss must be 'squared' or 'huber', got {loss!r}")
-    status, used = _solve_cvxpy(problem, solver)
+    status, used = solve_cvxpy(problem, solver)
     u_val = np.asarray(u.value, dtype=float)
     active = np.zeros(k, dtype=bool)
     active[bounded] = u_val[bounded] <= lo[bounded] + 1e-7 * np.maximum(1.0, np.abs(lo[bounded]))

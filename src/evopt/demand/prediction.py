@@ -31,13 +31,13 @@ from typing import Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from .drivetrain import _trip_arrays, simulate_arrays
-from .errors import InputError
-from .measurements import Measurements
-from .parameters import Characterisation, apply_estimates, characterise
-from .state_estimation import estimate_states
-from .units import M_PER_KM
-from .vehicle import Vehicle, load_vehicle
+from ..vehicles.drivetrain import trip_arrays, simulate_arrays
+from ..errors import InputError
+from ..estimation.measurements import Measurements
+from ..estimation.parameters import Characterisation, apply_estimates, characterise
+from ..estimation.state_estimation import estimate_states
+from ..units import M_PER_KM
+from ..vehicles.vehicle import Vehicle, load_vehicle
 
 GENERIC_VEHICLE = "generic-compact-ev"
 METHODS = ("per_trip", "profile")
@@ -54,7 +54,7 @@ def mean_trip(trips: Sequence[pd.DataFrame | str], dt_s: float = 1.0) -> pd.Data
         raise InputError("mean_trip: no trips given")
     if not dt_s > 0:
         raise InputError(f"mean_trip: dt_s = {dt_s!r} must be > 0")
-    arrays = [_trip_arrays(t, origin=f"trip {i}") for i, t in enumerate(trips)]
+    arrays = [trip_arrays(t, origin=f"trip {i}") for i, t in enumerate(trips)]
     duration = max(a[0][-1] - a[0][0] for a in arrays)
     grid = np.arange(0.0, duration + 0.5 * dt_s, dt_s)
     cols = np.zeros((3, len(grid)))
@@ -79,11 +79,11 @@ def consumption_kwh_per_km(vehicle: Vehicle | str, trips: Sequence[pd.DataFrame 
     if ambient_c is not None and not (isinstance(ambient_c, (int, float, np.floating)) and -60 < ambient_c < 60):
         raise InputError(f"ambient_c = {ambient_c!r} must be a temperature in degC within (-60, 60)")
     if method == "profile":
-        res = simulate_arrays(veh, *_trip_arrays(mean_trip(trips)), ambient_c=ambient_c)
+        res = simulate_arrays(veh, *trip_arrays(mean_trip(trips)), ambient_c=ambient_c)
         if res.distance_m <= 0:
             raise InputError("the mean trip covers no distance")
         return res.kwh_per_km
-    runs = [simulate_arrays(veh, *_trip_arrays(t, origin=f"trip {i}"), ambient_c=ambient_c) for i, t in enumerate(trips)]
+    runs = [simulate_arrays(veh, *trip_arrays(t, origin=f"trip {i}"), ambient_c=ambient_c) for i, t in enumerate(trips)]
     distance = sum(r.distance_m for r in runs)
     if not len(runs) or distance <= 0:
         raise InputError("the trips cover no distance")
@@ -144,7 +144,7 @@ def predict_demand(range_km: float | Sequence[float] | pd.DataFrame, vehicle: Ve
     uncertainty : add ``energy_sd_kwh`` and ``kwh_per_km_sd`` (parameter covariance and
         trip-to-trip spread, combined in quadrature).
     ambient_c : the expected ambient temperature [degC]: adds the vehicle's HVAC load.
-    battery_model : a :class:`evopt.battery_model.BatteryModel` estimated from the vehicle's own
+    battery_model : a :class:`evopt.estimation.battery_model.BatteryModel` estimated from the vehicle's own
         battery-side logs: the energy of ``station_trips`` (at ``ambient_c``) is predicted by it and
         the table gets ``energy_low_kwh`` / ``energy_high_kwh``, the prediction interval at
         ``confidence`` for one drive of that range (parameters and the trip-level model error).
@@ -238,7 +238,7 @@ def _predict_with_battery_model(range_km, model, station_trips, ambient_c, confi
 
 
 def _trip_table(trip, i: int) -> pd.DataFrame:
-    from .cycles import as_trip, load_cycle
+    from ..vehicles.cycles import as_trip, load_cycle
 
     frame = load_cycle(trip) if isinstance(trip, str) else as_trip(trip, origin=f"trip {i}")
     out = frame[["time_s", "speed_mps"]].copy()
@@ -265,7 +265,7 @@ def _fused_covariance(char: Characterisation) -> pd.DataFrame | None:
 
 def _trip_spread(veh: Vehicle, trips) -> float:
     """Standard error of the mean kWh/km from the spread of the trips' own kWh/km."""
-    rates = np.array([simulate_arrays(veh, *_trip_arrays(t)).kwh_per_km for t in trips])
+    rates = np.array([simulate_arrays(veh, *trip_arrays(t)).kwh_per_km for t in trips])
     return float(np.std(rates, ddof=1) / np.sqrt(len(rates)))
 
 

@@ -29,7 +29,7 @@ import pandas as pd
 import scipy.sparse as sp
 from scipy import stats
 
-from .errors import InputError
+from ..errors import InputError
 from .measurements import Measurements, check_measurements
 
 SENSORS = ("power_w", "speed_mps", "wheel_speed_radps")
@@ -157,7 +157,7 @@ def _huber_steps(p, v, wm, sd, prior, torque, w, r, huber_m, solver, max_iter, t
     """Gauss-Newton with a Huber loss: each linearised step is a cvxpy problem on the sparse H."""
     import cvxpy as cp
 
-    from ._lsq import _solve_cvxpy
+    from .lsq import solve_cvxpy
 
     n = len(p)
     z = np.concatenate([p, v, wm])
@@ -169,7 +169,7 @@ def _huber_steps(p, v, wm, sd, prior, torque, w, r, huber_m, solver, max_iter, t
         dx = cp.Variable(2 * n + 1)
         problem = cp.Problem(cp.Minimize(cp.sum(cp.huber(dz - H @ dx, huber_m))
                                          + cp.sum_squares(sq_prior * (torque + dx[:n]))))
-        _solve_cvxpy(problem, solver)
+        solve_cvxpy(problem, solver)
         d = np.asarray(dx.value)
         torque, w, r = torque + d[:n], w + d[n:2 * n], r + float(d[2 * n])
         if np.max(np.abs(d[n:2 * n])) < tol * 1e-2 and abs(d[2 * n]) < tol * 1e-4:
@@ -189,7 +189,7 @@ def estimate_states(measurements: Measurements | pd.DataFrame, *, tol: float = 1
 
     Parameters
     ----------
-    measurements : a :class:`~evopt.measurements.Measurements` (table + sensor noise), or a bare
+    measurements : a :class:`~evopt.estimation.measurements.Measurements` (table + sensor noise), or a bare
         table (default sensor noise).
     tol : convergence when max |dx| of a Gauss-Newton step is below ``tol`` standard errors of
         each state (one dimensionless tolerance for N m, rad/s and m).

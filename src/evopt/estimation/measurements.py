@@ -14,9 +14,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from .drivetrain import simulate
-from .errors import InputError
-from .vehicle import Vehicle, load_vehicle
+from ..vehicles.drivetrain import simulate
+from ..errors import InputError
+from ..vehicles.vehicle import Vehicle, load_vehicle
 
 MEASUREMENT_COLUMNS = ("time_s", "speed_mps", "wheel_speed_radps", "power_w")
 
@@ -151,7 +151,7 @@ def synthesize_measurements(vehicle: Vehicle | str, trip: pd.DataFrame | str, *,
 def read_measurements(path: str, noise: SensorNoise | None = None) -> Measurements:
     """Read a measurement CSV (``time_s``, ``speed_mps`` or ``speed_kph``, ``wheel_speed_radps``,
     ``power_w`` or ``power_kw``, optional ``grade``) into :class:`Measurements`."""
-    from .checks import read_csv
+    from ..checks import read_csv
 
     table = read_csv(path, "measurement file")
     if "speed_mps" not in table.columns and "speed_kph" in table.columns:

@@ -21,7 +21,7 @@ noise of two speeds against a signal of a whole acceleration phase (default 10 s
 (estimated speed below ``MOVING_MPS``), where the model's resistances switch off and the torque is
 unobservable. Rows are weighted by 1/variance propagated from the state estimate.
 
-Each stage is a cvxpy problem (:mod:`evopt._lsq`): stage A linear in (sigma, f_rc, f_aero) with
+Each stage is a cvxpy problem (:mod:`evopt.estimation.lsq`): stage A linear in (sigma, f_rc, f_aero) with
 mass known; stage B in (m, f_rc) with sigma and f_aero known, solved as the thesis's sequence of
 linear LS problems (Gauss-Newton on the product m f_rc) and, exactly, as the linear problem in
 (m, q = m f_rc); stage C from trip energies only, by Gauss-Newton on E_i(p) through the
@@ -39,14 +39,14 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from ._lsq import RANK_TOL, Fit, normal_matrix, solve_weighted
-from .cycles import grade_from_altitude
-from .drivetrain import _trip_arrays, simulate_arrays
-from .errors import InputError
+from .lsq import RANK_TOL, Fit, normal_matrix, solve_weighted
+from ..vehicles.cycles import grade_from_altitude
+from ..vehicles.drivetrain import trip_arrays, simulate_arrays
+from ..errors import InputError
 from .measurements import Measurements, check_measurements
 from .state_estimation import StateEstimate, estimate_states
-from .units import G_MPS2
-from .vehicle import Vehicle, load_vehicle
+from ..units import G_MPS2
+from ..vehicles.vehicle import Vehicle, load_vehicle
 
 #: a step whose estimated mean speed is below this is treated as standstill [m/s]
 MOVING_MPS = 0.5
@@ -570,7 +570,7 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
     energy_sd_kwh : sd of each energy reading (default 1 % of the reading + 0.05 kWh: state of
         charge read to 0.1 % of a ~50 kWh pack). The weighted Jacobian's rank and condition
         number are reported; a parameter combination the trips cannot identify (relative
-        singular value below :data:`evopt._lsq.RANK_TOL`) raises an error naming the parameters
+        singular value below :data:`evopt.estimation.lsq.RANK_TOL`) raises an error naming the parameters
         involved, and one they identify only weakly is flagged.
     scale : ``"known"`` (default: trust ``energy_sd_kwh``; with a handful of trips J/dof is too
         noisy to estimate the scale) or ``"estimated"``.
@@ -580,7 +580,7 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
     bad = [n for n in names if n not in _STAGE_C_PARAMS]
     if bad or not names or len(set(names)) != len(names):
         raise InputError(f"parameters {list(names)}: choose distinct names among {list(_STAGE_C_PARAMS)}")
-    arrays = [_trip_arrays(trip, origin=f"trip {i}") for i, trip in enumerate(trips)]
+    arrays = [trip_arrays(trip, origin=f"trip {i}") for i, trip in enumerate(trips)]
     e = np.asarray(energies_kwh, dtype=float)
     if e.ndim != 1 or len(e) != len(arrays):
         raise InputError(f"energies_kwh has {e.size} values for {len(arrays)} trips")

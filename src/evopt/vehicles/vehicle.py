@@ -19,9 +19,9 @@ from typing import Any, Literal
 
 import numpy as np
 
-from .checks import is_number
-from .errors import InputError
-from .units import G_MPS2, J_PER_KWH, M_PER_KM, key_to_si
+from ..checks import is_number
+from ..errors import InputError
+from ..units import G_MPS2, J_PER_KWH, M_PER_KM, key_to_si
 
 Traction = Literal["FWD", "RWD", "4WD"]
 TRACTIONS: tuple[str, ...] = ("FWD", "RWD", "4WD")
@@ -175,7 +175,7 @@ class Vehicle:
         the HVAC load at an ambient temperature T [W, W/K, degC]: base + heating (below - T)+ +
         cooling (T - above)+, added when the simulation is given an ambient temperature.
     drivetrain_losses : ``"operating_point"`` (default: battery power = motor shaft power + motor
-        and inverter losses by torque and speed, :func:`evopt.drivetrain.motor_loss_w`; the gear
+        and inverter losses by torque and speed, :func:`evopt.vehicles.drivetrain.motor_loss_w`; the gear
         keeps ``eta_mech``) or ``"constant"`` (the thesis: eta_motor eta_mech eta_batt both ways).
     loss_copper_share, loss_iron_share, loss_standby_share : the loss model's coefficients as
         shares of the motor's rated power (see :data:`SHARED_DEFAULTS`).

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .errors import InputError
-from .units import G_MPS2, MPS_PER_KPH
+from ..errors import InputError
+from ..units import G_MPS2, MPS_PER_KPH
 
 #: Bundled cycles: name -> file under evopt/data/cycles (provenance in SOURCES.md there).
 CYCLES: dict[str, str] = {
@@ -54,7 +54,7 @@ def load_cycle(name_or_path: str | Path | pd.DataFrame) -> pd.DataFrame:
         raise InputError(f"trip file {path} is a directory, not a CSV file")
     if not path.is_file():
         raise InputError(f"unknown cycle {text!r}: not a bundled cycle {list_cycles()} nor a CSV file")
-    from .checks import read_csv
+    from ..checks import read_csv
 
     frame = read_csv(path, "trip file")
     if {"lat", "lon"} <= set(frame.columns):

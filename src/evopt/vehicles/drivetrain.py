@@ -9,7 +9,7 @@ speed, and continues from the speed actually reached (trace miss, thesis Figs. 3
 Implementation: one vectorised pass assuming the vehicle follows the trace; only the stretches
 where it cannot (rare on standard cycles) are stepped in Python, from the first infeasible step
 until the vehicle is back on the trace; then one vectorised pass over the actual speeds gives
-every output. Results are therefore identical to a plain per-step loop (``evopt._reference``),
+every output. Results are therefore identical to a plain per-step loop (``evopt.vehicles._reference``),
 which the tests check.
 """
 
@@ -22,8 +22,8 @@ import numpy as np
 import pandas as pd
 
 from .cycles import as_trip, load_cycle
-from .errors import InputError
-from .units import G_MPS2, J_PER_KWH, M_PER_KM
+from ..errors import InputError
+from ..units import G_MPS2, J_PER_KWH, M_PER_KM
 from .vehicle import Vehicle, load_vehicle
 
 #: operating-region codes in the per-step table
@@ -73,7 +73,7 @@ def motor_loss_w(veh: Vehicle, torque_nm: np.ndarray, speed_radps: np.ndarray) -
     losses of a permanent-magnet drive, with the coefficients scaled to the motor's rating:
     k_cu = c_cu P_max / T_max^2 (copper loss at full torque as a share of P_max) and
     k_fe = c_fe P_max / w_max^2 (speed losses at top speed as a share of P_max). The shares are
-    :data:`evopt.vehicle.SHARED_DEFAULTS` (``loss_*_share``), measured on the BMW i3 logs bundled
+    :data:`evopt.vehicles.vehicle.SHARED_DEFAULTS` (``loss_*_share``), measured on the BMW i3 logs bundled
     with evopt (motor torque, motor speed and battery power at 10 Hz; docs/real-data.md).
     """
     p_max = veh.motor_max_power_w
@@ -396,7 +396,7 @@ def simulate_arrays(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, gra
     )
 
 
-def _trip_arrays(trip: pd.DataFrame | str, origin: str = "trip") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def trip_arrays(trip: pd.DataFrame | str, origin: str = "trip") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     frame = load_cycle(trip) if isinstance(trip, str) else as_trip(trip, origin=origin)
     return tuple(frame[c].to_numpy(dtype=float) for c in ("time_s", "speed_mps", "grade", "wind_mps"))  # type: ignore[return-value]
 
@@ -407,7 +407,7 @@ def simulate(vehicle: Vehicle | str, trip: pd.DataFrame | str, *, ambient_c: flo
     Parameters
     ----------
     vehicle : a :class:`Vehicle` or the name/file of one (:func:`evopt.load_vehicle`).
-    trip : a trip DataFrame (:func:`evopt.cycles.as_trip` columns) or a cycle name/CSV path.
+    trip : a trip DataFrame (:func:`evopt.vehicles.cycles.as_trip` columns) or a cycle name/CSV path.
 
     Returns
     -------
@@ -415,7 +415,7 @@ def simulate(vehicle: Vehicle | str, trip: pd.DataFrame | str, *, ambient_c: flo
     and max shortfall) and the per-step table ``.steps``.
     """
     veh = load_vehicle(vehicle)
-    arrays = _trip_arrays(trip)
+    arrays = trip_arrays(trip)
     check_trip_for(veh, arrays[1], origin=trip if isinstance(trip, str) else "trip")
     if ambient_c is not None and not (isinstance(ambient_c, (int, float, np.floating)) and -60 < ambient_c < 60):
         raise InputError(f"ambient_c = {ambient_c!r} must be a temperature in degC within (-60, 60)")
@@ -452,7 +452,7 @@ def simulate_many(pairs: Iterable[tuple[Vehicle | str, pd.DataFrame | str]]) -> 
             vehicle = vehicles.setdefault(vehicle, load_vehicle(vehicle))
         key = id(trip)
         if key not in cache:
-            cache[key] = (_trip_arrays(trip), trip)  # keep trip alive so its id stays unique
+            cache[key] = (trip_arrays(trip), trip)  # keep trip alive so its id stays unique
         out.append(simulate_arrays(vehicle, *cache[key][0]))
     return out
 
