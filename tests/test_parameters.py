@@ -387,3 +387,39 @@ def test_the_bad_data_loop_says_when_it_stops_at_its_limit():
     # with the default limit, 41 rows go and no single row stands out any more, but J/dof is 2.2
     assert rows.J > rows.chi2_threshold
     assert rows.flags["bad_data"].startswith("the chi-square test fails (J/dof = 2.2")
+
+
+def test_stage_c_with_ambient_temperatures_recovers_the_heating_load():
+    # synthetic truth: the same four WLTC phases at four ambient temperatures, exact energies from
+    # the model with 120 W/K of heating; stage C must return it (a consistency check)
+    truth = truth_vehicle(0.010).replace(hvac_heating_w_per_k=120.0)
+    trips = [evopt.load_cycle("wltc_3b").iloc[a:b].assign(time_s=lambda f: f.time_s - f.time_s.iloc[0])
+             for a, b in ((0, 590), (589, 1023), (1022, 1478), (1477, 1801))]
+    ambient = [-5.0, 3.0, 12.0, 25.0]
+    from evopt.estimation.parameters import trip_energies_kwh
+    from evopt.vehicles import trip_arrays
+
+    e = trip_energies_kwh(truth, [trip_arrays(t) for t in trips], ambient)
+    est = evopt.estimate_from_energy(trips, e, truth.replace(hvac_heating_w_per_k=50.0), ambient_c=ambient,
+                                     parameters=("hvac_heating_w_per_k", "f_aero"), energy_sd_kwh=0.001)
+    assert est["hvac_heating_w_per_k"] == pytest.approx(120.0, rel=1e-5)
+    assert est["f_aero"] == pytest.approx(truth.f_aero, rel=1e-5)
+
+
+def test_stage_c_on_the_real_i3_logs_agrees_with_the_epa_coast_down():
+    # energies only (the logged battery energy of 60 real drives, no power trace): f_rc must cover the
+    # thesis-form projection of the EPA's measured coast-down of the i3 (0.00795), an independent reference
+    from evopt.io import list_trip_logs, load_trip_log
+    from evopt.validation import TUM_I3_MASS_KG
+
+    logs = [load_trip_log(n) for n in list_trip_logs()]
+    veh = evopt.load_vehicle("bmw-i3-120ah").replace(mass_kg=TUM_I3_MASS_KG)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", evopt.IdentifiabilityWarning)
+        est = evopt.estimate_from_energy(logs, [log.energy_kwh for log in logs], veh, scale="estimated",
+                                         parameters=("f_rc", "f_aero", "aux_power_w", "hvac_heating_w_per_k"))
+    epa = evopt.Vehicle.from_coastdown(veh, 129.0, 2.9553, 0.3962, test_mass_kg=1530.9).thesis_form()["f_rc"]
+    lo, hi = est.ci.loc["f_rc"]
+    assert lo < epa < hi, (lo, epa, hi)
+    assert "aux_power_w" in est.flags  # trips of similar length cannot separate a constant load
+    assert 100.0 < est["hvac_heating_w_per_k"] < 300.0

@@ -137,7 +137,7 @@ def real_trip_table(*, seed: int = 2024, confidence: float = 0.95, vehicle: str 
     Columns: trip, fold, ambient_c, mean_speed_kph, distance_km, energy_kwh (measured), predicted_kwh,
     low_kwh, high_kwh, covered, rel_error, default_kwh, default_rel_error.
     """
-    from .estimation.battery_model import estimate_battery_model, trip_steps
+    from .estimation.battery_model import estimate_battery_model
     from .vehicles.drivetrain import simulate_arrays
     from .io import list_trip_logs, load_trip_log
 
@@ -152,13 +152,11 @@ def real_trip_table(*, seed: int = 2024, confidence: float = 0.95, vehicle: str 
         for i in test:
             log = logs[i]
             pred = model.predict(log, confidence=confidence)
-            # the default model sees the same grade as the battery-side model (smoothed altitude, clipped
-            # at 30 %: TripB02 has a 25 m altitude step at a standstill, a logger splice)
-            sin = trip_steps(log).sin
-            grade = np.tan(np.arcsin(np.r_[sin[0], 0.5 * (sin[1:] + sin[:-1]), sin[-1]]))
-            tt = log.table
-            default = simulate_arrays(veh, tt.time_s.to_numpy(float), tt.speed_mps.to_numpy(float), grade,
-                                      np.zeros(len(tt)), ambient_c=tt.ambient_c.to_numpy(float))
+            # the default model sees the log's grade from its smoothed altitude (TripLog.trip)
+            tt = log.trip()
+            default = simulate_arrays(veh, tt.time_s.to_numpy(float), tt.speed_mps.to_numpy(float),
+                                      tt.grade.to_numpy(float), np.zeros(len(tt)),
+                                      ambient_c=log.table.ambient_c.to_numpy(float))
             dur_h = (log.table.time_s.iloc[-1] - log.table.time_s.iloc[0]) / 3600
             rows.append({"trip": log.name, "fold": k, "ambient_c": log.mean_ambient_c,
                          "mean_speed_kph": log.distance_km / dur_h, "distance_km": log.distance_km,

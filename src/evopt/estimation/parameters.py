@@ -56,7 +56,8 @@ WINDOW_STEPS = 10
 MAX_REL_SE = 0.5
 
 #: lower bounds used with ``bounds=True`` (physics: sigma adds rotating mass; drag is not negative)
-LOWER_BOUNDS = {"sigma": 1.0, "f_rc": 0.0, "f_aero": 0.0, "mass_kg": 1.0, "q": 0.0}
+LOWER_BOUNDS = {"sigma": 1.0, "f_rc": 0.0, "f_aero": 0.0, "mass_kg": 1.0, "q": 0.0, "aux_power_w": 0.0,
+                "hvac_heating_w_per_k": 0.0, "hvac_cooling_w_per_k": 0.0}
 
 
 class IdentifiabilityWarning(UserWarning):
@@ -542,7 +543,7 @@ def _check_rows(rows: pd.DataFrame, names: Sequence[str], context: str) -> None:
 
 
 # Stage C ----------------------------------------------------------------------------------
-_STAGE_C_PARAMS = ("sigma", "f_rc", "f_aero", "mass_kg")
+_STAGE_C_PARAMS = ("sigma", "f_rc", "f_aero", "mass_kg", "aux_power_w", "hvac_heating_w_per_k", "hvac_cooling_w_per_k")
 
 
 def _with(veh: Vehicle, names: Sequence[str], p: np.ndarray) -> Vehicle:
@@ -553,17 +554,25 @@ def _with(veh: Vehicle, names: Sequence[str], p: np.ndarray) -> Vehicle:
     return out
 
 
-def trip_energies_kwh(vehicle: Vehicle, trips: Sequence[tuple]) -> np.ndarray:
-    """Battery energy of each trip [kWh] (trips as checked arrays from :func:`as_trip`)."""
-    return np.array([simulate_arrays(vehicle, *arrs).energy_kwh for arrs in trips])
+def trip_energies_kwh(vehicle: Vehicle, trips: Sequence[tuple], ambient_c: Sequence[float | None] | None = None) -> np.ndarray:
+    """Battery energy of each trip [kWh] (trips as checked arrays from :func:`as_trip`; an ambient
+    temperature per trip [degC] adds the HVAC load)."""
+    amb = [None] * len(trips) if ambient_c is None else list(ambient_c)
+    return np.array([simulate_arrays(vehicle, *arrs, ambient_c=a).energy_kwh for arrs, a in zip(trips, amb)])
 
 
 def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequence[float], vehicle: Vehicle | str, *,
                          parameters: Sequence[str] = ("sigma", "f_rc", "f_aero"), initial: dict | None = None,
                          energy_sd_kwh: Sequence[float] | float | None = None, bounds: bool | dict = True,
                          solver: str | None = None, confidence: float = 0.95, tol: float = 1e-9,
-                         max_iter: int = 50, scale: str = "known", max_rel_se: float = MAX_REL_SE) -> ParameterEstimate:
+                         max_iter: int = 50, scale: str = "known", max_rel_se: float = MAX_REL_SE,
+                         ambient_c: Sequence[float] | None = None) -> ParameterEstimate:
     """Stage C: parameters from trips' speed traces and the battery energy each used [kWh].
+
+    trips : speed traces (DataFrames, cycle names, or :class:`evopt.io.TripLog`, whose speed and
+    altitude are used). ambient_c : each trip's ambient temperature [degC] (a TripLog's own mean
+    by default), which adds the HVAC load; then the auxiliary and HVAC coefficients
+    (``aux_power_w``, ``hvac_heating_w_per_k``, ``hvac_cooling_w_per_k``) can be estimated too.
 
     Gauss-Newton on E_i(p) (the drivetrain model's battery energy of trip i), with H = dE/dp by
     central differences; each step is a cvxpy LS problem with the bounds on the new iterate.
@@ -580,7 +589,14 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
     bad = [n for n in names if n not in _STAGE_C_PARAMS]
     if bad or not names or len(set(names)) != len(names):
         raise InputError(f"parameters {list(names)}: choose distinct names among {list(_STAGE_C_PARAMS)}")
+    from ..io import TripLog
+
+    if ambient_c is None and trips and all(isinstance(t, TripLog) for t in trips):
+        ambient_c = [t.mean_ambient_c for t in trips]
+    trips = [t.trip() if isinstance(t, TripLog) else t for t in trips]
     arrays = [trip_arrays(trip, origin=f"trip {i}") for i, trip in enumerate(trips)]
+    if ambient_c is not None and len(ambient_c) != len(arrays):
+        raise InputError(f"ambient_c has {len(ambient_c)} values for {len(arrays)} trips")
     e = np.asarray(energies_kwh, dtype=float)
     if e.ndim != 1 or len(e) != len(arrays):
         raise InputError(f"energies_kwh has {e.size} values for {len(arrays)} trips")
@@ -592,7 +608,7 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
     if not (np.isfinite(sd).all() and (sd > 0).all()):
         raise InputError("energy_sd_kwh must be finite and > 0 for every trip")
     w = 1.0 / sd
-    defaults = {"sigma": veh.sigma, "f_rc": veh.f_rc, "f_aero": veh.f_aero, "mass_kg": veh.mass_kg}
+    defaults = {n: (veh.f_aero if n == "f_aero" else float(getattr(veh, n))) for n in _STAGE_C_PARAMS}
     init = {**defaults, **(initial or {})}
     p = np.array([init[n] for n in names], dtype=float)
     lower = _lower(names, bounds)
@@ -600,7 +616,7 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
     context = f"stage C ({', '.join(names)})"
 
     def model(q: np.ndarray) -> np.ndarray:
-        return trip_energies_kwh(_with(veh, names, q), arrays)
+        return trip_energies_kwh(_with(veh, names, q), arrays, ambient_c)
 
     def jacobian(q: np.ndarray) -> np.ndarray:
         H = np.empty((len(arrays), len(names)))

@@ -95,10 +95,24 @@ class TripLog:
     def mean_ambient_c(self) -> float | None:
         return float(self.table["ambient_c"].mean()) if "ambient_c" in self.table else None
 
-    def trip(self) -> pd.DataFrame:
-        """The speed trace and altitude, as :func:`evopt.as_trip` takes them (no power signal)."""
-        cols = ["time_s", "speed_mps"] + (["altitude_m"] if "altitude_m" in self.table else [])
-        return self.table[cols].copy()
+    def trip(self, *, smooth_s: float = 30.0, max_grade: float = 0.3) -> pd.DataFrame:
+        """The speed trace with its road grade, as :func:`evopt.as_trip` takes it (no power signal).
+
+        Loggers quantise altitude (1 m steps) and splice it (TripB02: 25 m at a standstill), so the
+        altitude is smoothed over ``smooth_s`` before the grade is taken over the distance driven,
+        and the grade is clipped at ``max_grade``; steps shorter than 0.5 m carry no grade.
+        """
+        t = self.table["time_s"].to_numpy(float)
+        v = self.table["speed_mps"].to_numpy(float)
+        out = pd.DataFrame({"time_s": t, "speed_mps": v})
+        if "altitude_m" not in self.table:
+            return out
+        width = max(1, int(round(smooth_s / float(np.median(np.diff(t))))))
+        alt = self.table["altitude_m"].rolling(width, center=True, min_periods=1).mean().to_numpy(float)
+        dist = 0.5 * (v[1:] + v[:-1]) * np.diff(t)
+        step = np.clip(np.where(dist > 0.5, np.diff(alt) / np.maximum(dist, 0.5), 0.0), -max_grade, max_grade)
+        out["grade"] = np.r_[step[0], 0.5 * (step[1:] + step[:-1]), step[-1]]
+        return out
 
 
 #: evopt's own column names: the bundled logs and any log already in SI
