@@ -461,6 +461,49 @@ def run_epa_dyno(scenario: dict[str, Any], folder: Path) -> Metrics:
     return out
 
 
+def run_battery_side(scenario: dict[str, Any], folder: Path) -> Metrics:
+    """Kind ``battery_side``: battery-side estimation on the bundled real logs.
+
+    ``mode = "stage_c"``: :func:`evopt.estimate_from_energy` on the logged battery energies of the
+    bundled BMW i3 drives (``trips``: names, default all), ``parameters``, the logging car's mass.
+    Metrics per parameter P: ``P``, ``P_se``, ``P_ci_low``, ``P_ci_high``, ``flag.P``; and
+    ``epa_f_rc`` (the thesis-form projection of the i3's EPA coast-down, an independent reference),
+    ``epa_f_rc_in_ci`` (1 if the f_rc interval covers it).
+    ``mode = "mass"``: :func:`evopt.estimation.estimate_battery_mass` of each bundled trip with the
+    battery-side model estimated on all of them: ``mass_median_kg``, ``mass_iqr_kg``, ``flagged``.
+    """
+    import warnings
+
+    from .estimation import estimate_battery_mass, estimate_battery_model, estimate_from_energy
+    from .estimation.parameters import IdentifiabilityWarning
+    from .io import list_trip_logs, load_trip_log
+    from .validation import TUM_I3_MASS_KG
+
+    inputs = scenario.get("inputs", {})
+    logs = [load_trip_log(n) for n in inputs.get("trips", list_trip_logs())]
+    veh = load_vehicle(inputs.get("vehicle", "bmw-i3-120ah")).replace(mass_kg=TUM_I3_MASS_KG)
+    out: Metrics = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", IdentifiabilityWarning)
+        if inputs.get("mode", "stage_c") == "stage_c":
+            est = estimate_from_energy(logs, [log.energy_kwh for log in logs], veh, scale="estimated",
+                                       parameters=tuple(inputs.get("parameters", ("f_rc", "f_aero"))))
+            for name in est.estimates.index:
+                out[name], out[f"{name}_se"] = float(est.estimates[name]), float(est.std_errors[name])
+                out[f"{name}_ci_low"], out[f"{name}_ci_high"] = (float(x) for x in est.ci.loc[name])
+                out[f"flag.{name}"] = float(name in est.flags)
+            epa = Vehicle.from_coastdown(veh, 129.0, 2.9553, 0.3962, test_mass_kg=1530.9).thesis_form()["f_rc"]
+            out["epa_f_rc"] = epa
+            if "f_rc" in est.estimates:
+                out["epa_f_rc_in_ci"] = float(out["f_rc_ci_low"] < epa < out["f_rc_ci_high"])
+        else:
+            model = estimate_battery_model(logs, veh, leave_one_out=False)
+            masses = np.array([estimate_battery_mass(log, model).mass_kg for log in logs])
+            out["mass_median_kg"] = float(np.median(masses))
+            out["mass_iqr_kg"] = float(np.subtract(*np.percentile(masses, [75, 25])))
+    return out
+
+
 #: problem kind -> function(scenario, folder) -> metrics
 KINDS: dict[str, Callable[[dict[str, Any], Path], Metrics]] = {
     "drivetrain": run_drivetrain,
@@ -475,6 +518,7 @@ KINDS: dict[str, Callable[[dict[str, Any], Path], Metrics]] = {
     "load_sensitivity": run_load_sensitivity,
     "real_trips": run_real_trips,
     "epa_dyno": run_epa_dyno,
+    "battery_side": run_battery_side,
 }
 
 
