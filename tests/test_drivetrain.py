@@ -238,7 +238,7 @@ def test_operating_point_losses_in_closed_form(car):
 
 
 def test_losses_are_positive_at_every_operating_point():
-    from evopt.vehicles.drivetrain import motor_loss_w
+    from evopt.vehicles.losses import motor_loss_w
 
     i3 = evopt.load_vehicle("bmw-i3-120ah")
     torque = np.linspace(-250, 250, 41)[:, None]

@@ -8,8 +8,9 @@
 """
 
 from .cycles import as_trip, grade_from_altitude, list_cycles, load_cycle, trip_from_gps
-from .drivetrain import (SimulationResult, hvac_power_w, motor_loss_w, simulate, simulate_arrays, simulate_many,
-                         totals_table, trip_arrays, wheel_force_terms)
+from .drivetrain import (SimulationResult, simulate, simulate_arrays, simulate_many, totals_table, trip_arrays,
+                         wheel_force_terms)
+from .losses import hvac_power_w, motor_loss_w
 from .vehicle import PLAUSIBLE, SHARED_DEFAULTS, Vehicle, list_vehicles, load_vehicle
 
 __all__ = ["Vehicle", "load_vehicle", "list_vehicles", "SHARED_DEFAULTS", "PLAUSIBLE",

@@ -115,7 +115,7 @@ def simulate_loop(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, grade
 
 
 def _loss(veh, torque: float, w: float) -> float:
-    """Motor and inverter losses at one operating point, written out (evopt.vehicles.drivetrain.motor_loss_w)."""
+    """Motor and inverter losses at one operating point, written out (evopt.vehicles.losses.motor_loss_w)."""
     if w <= 0.0:
         return veh.loss_copper_share * veh.motor_max_power_w * (torque / veh.motor_max_torque_nm) ** 2
     w_max = veh.top_speed_mps / veh.wheel_radius_m * veh.gear_ratio

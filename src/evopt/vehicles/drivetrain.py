@@ -24,6 +24,7 @@ import pandas as pd
 from .cycles import as_trip, load_cycle
 from ..errors import InputError
 from ..units import G_MPS2, J_PER_KWH, M_PER_KM
+from .losses import hvac_power_w, motor_loss_w
 from .vehicle import Vehicle, load_vehicle
 
 #: operating-region codes in the per-step table
@@ -64,31 +65,6 @@ def motor_torque_limit(veh: Vehicle, motor_speed_radps: np.ndarray | float) -> n
     """Envelope: T_max below base speed, P_max / w above (thesis Fig. 3.1) [N m]."""
     w = np.maximum(motor_speed_radps, 1e-12)
     return np.minimum(veh.motor_max_torque_nm, veh.motor_max_power_w / w)
-
-
-def motor_loss_w(veh: Vehicle, torque_nm: np.ndarray, speed_radps: np.ndarray) -> np.ndarray:
-    """Motor and inverter losses at an operating point [W] (``drivetrain_losses="operating_point"``).
-
-    P_loss = c_sb P_max [w > 0] + k_cu T^2 + k_fe w^2, the copper (T^2) and iron and switching (w^2)
-    losses of a permanent-magnet drive, with the coefficients scaled to the motor's rating:
-    k_cu = c_cu P_max / T_max^2 (copper loss at full torque as a share of P_max) and
-    k_fe = c_fe P_max / w_max^2 (speed losses at top speed as a share of P_max). The shares are
-    :data:`evopt.vehicles.vehicle.SHARED_DEFAULTS` (``loss_*_share``), measured on the BMW i3 logs bundled
-    with evopt (motor torque, motor speed and battery power at 10 Hz; docs/real-data.md).
-    """
-    p_max = veh.motor_max_power_w
-    k_cu = veh.loss_copper_share * p_max / veh.motor_max_torque_nm ** 2
-    k_fe = veh.loss_iron_share * p_max / veh.motor_max_speed_radps ** 2
-    spinning = speed_radps > 0
-    return np.where(spinning, veh.loss_standby_share * p_max, 0.0) + k_cu * torque_nm ** 2 + k_fe * speed_radps ** 2
-
-
-def hvac_power_w(veh: Vehicle, ambient_c: np.ndarray | float) -> np.ndarray | float:
-    """Heating and air conditioning power at an ambient temperature [W] (a base load plus heating
-    below ``hvac_heat_below_c`` and cooling above ``hvac_cool_above_c``, linear in the degrees)."""
-    t = np.asarray(ambient_c, dtype=float)
-    return (veh.hvac_base_w + veh.hvac_heating_w_per_k * np.maximum(veh.hvac_heat_below_c - t, 0.0)
-            + veh.hvac_cooling_w_per_k * np.maximum(t - veh.hvac_cool_above_c, 0.0))
 
 
 def tractive_force_limit(veh: Vehicle, v_bar: np.ndarray | float) -> np.ndarray | float:
@@ -463,7 +439,7 @@ def totals_table(results: Sequence[SimulationResult]) -> pd.DataFrame:
 
 
 __all__ = [
-    "SimulationResult", "simulate", "simulate_many", "simulate_arrays", "totals_table",
+    "SimulationResult", "simulate", "simulate_many", "simulate_arrays", "totals_table", "trip_arrays",
     "wheel_force_terms", "motor_torque_limit", "tractive_force_limit", "rolling_coefficient",
     "InputError",
 ]

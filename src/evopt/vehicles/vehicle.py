@@ -175,7 +175,7 @@ class Vehicle:
         the HVAC load at an ambient temperature T [W, W/K, degC]: base + heating (below - T)+ +
         cooling (T - above)+, added when the simulation is given an ambient temperature.
     drivetrain_losses : ``"operating_point"`` (default: battery power = motor shaft power + motor
-        and inverter losses by torque and speed, :func:`evopt.vehicles.drivetrain.motor_loss_w`; the gear
+        and inverter losses by torque and speed, :func:`evopt.vehicles.losses.motor_loss_w`; the gear
         keeps ``eta_mech``) or ``"constant"`` (the thesis: eta_motor eta_mech eta_batt both ways).
     loss_copper_share, loss_iron_share, loss_standby_share : the loss model's coefficients as
         shares of the motor's rated power (see :data:`SHARED_DEFAULTS`).
