@@ -249,3 +249,27 @@ def test_losses_are_positive_at_every_operating_point():
     w70 = 70 / 3.6 / i3.wheel_radius_m * i3.gear_ratio
     eff = 60 * w70 / (60 * w70 + float(motor_loss_w(i3, np.array(60.0), np.array(w70))))
     assert 0.93 < eff < 0.97
+
+
+def test_recuperation_limit_and_its_taper_at_high_charge(car):
+    # 8 % downhill at 90 km/h: the wheels could give back far more than 5 kW
+    t = np.arange(0, 121.0)
+    down = trip(t, np.full_like(t, 25.0), grade=-0.08)
+    free = evopt.simulate(car, down)
+    capped = evopt.simulate(car.replace(regen_max_w=5e3), down)
+    steps = capped.steps.iloc[1:]
+    assert free.steps.regen_power_w.iloc[1:].min() > 5e3 / car.eta_mech
+    np.testing.assert_allclose(steps.regen_power_w, 5e3 / car.eta_mech, rtol=1e-12)  # the limit, at the shaft
+    assert capped.friction_brake_j > free.friction_brake_j
+    # the taper: the share at each step's state of charge, consistent with the energy recuperated so far
+    veh = car.replace(regen_max_w=5e3, regen_taper_start_soc=0.8, regen_taper_end_soc=1.0, battery_usable_j=5 * 3.6e6)
+    res = evopt.simulate(veh, down, soc_start=0.9)
+    p = res.steps.battery_power_w.to_numpy()[1:]
+    soc = 0.9 - np.concatenate([[0.0], np.cumsum(p * np.diff(t))[:-1]]) / veh.battery_usable_j
+    expected = 5e3 * np.clip((1.0 - soc) / 0.2, 0, 1) / car.eta_mech
+    np.testing.assert_allclose(res.steps.regen_power_w.to_numpy()[1:], expected, rtol=1e-6)
+    assert res.regen_j < capped.regen_j
+    with pytest.raises(evopt.InputError, match="soc_start needs the usable battery energy"):
+        evopt.simulate(car.replace(regen_max_w=5e3, regen_taper_start_soc=0.8), down, soc_start=0.9)
+    with pytest.raises(evopt.InputError, match="regen_taper_start_soc .* needs regen_max_w"):
+        car.replace(regen_taper_start_soc=0.8)

@@ -24,7 +24,7 @@ import pandas as pd
 from .cycles import as_trip, load_cycle
 from ..errors import InputError
 from ..units import G_MPS2, J_PER_KWH, M_PER_KM
-from .losses import hvac_power_w, motor_loss_w
+from .losses import hvac_power_w, motor_loss_w, regen_share_at_soc
 from .vehicle import Vehicle, load_vehicle
 
 #: operating-region codes in the per-step table
@@ -261,11 +261,13 @@ TRACE_TOP_SPEED_FACTOR = 1.25
 
 
 def simulate_arrays(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, grade: np.ndarray,
-                    wind_mps: np.ndarray, ambient_c: np.ndarray | float | None = None) -> SimulationResult:
+                    wind_mps: np.ndarray, ambient_c: np.ndarray | float | None = None,
+                    soc_start: float | None = None) -> SimulationResult:
     """:func:`simulate` on already checked float arrays (no validation; for batch use).
 
     ``ambient_c`` [degC] (per sample, or one value) adds the HVAC load (:func:`hvac_power_w`);
-    None leaves HVAC off, as on a test bench."""
+    None leaves HVAC off, as on a test bench. ``soc_start`` (0-1) tracks the state of charge for
+    the recuperation taper at high charge (``Vehicle.regen_taper_start_soc``)."""
     t = time_s
     dt = np.diff(t)
     theta = np.arctan(0.5 * (grade[:-1] + grade[1:]))
@@ -310,23 +312,41 @@ def simulate_arrays(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, gra
         p_driven = np.minimum(p_brake, grip_n * v_bar)
     t_limit = motor_torque_limit(veh, w_motor)
     regen_cap = t_limit * w_motor / veh.eta_mech
-    p_regen = np.where(v_bar >= veh.regen_min_speed_mps, np.minimum(p_driven, regen_cap), 0.0)
-    p_friction = p_brake - p_regen
-
+    p_regen_free = np.where(v_bar >= veh.regen_min_speed_mps, np.minimum(p_driven, regen_cap), 0.0)
     p_trac = np.where(traction, p_wheel, 0.0)
-    motor_torque = np.where(traction, force * veh.wheel_radius_m / (veh.gear_ratio * veh.eta_mech),
-                            -np.divide(p_regen * veh.eta_mech, w_motor, out=np.zeros_like(w_motor),
-                                       where=w_motor > 0))
-    if veh.drivetrain_losses == "operating_point":
-        # battery terminals = motor shaft power + motor and inverter losses at the operating point
-        shaft = p_trac / veh.eta_mech - p_regen * veh.eta_mech
-        p_batt = shaft + motor_loss_w(veh, motor_torque, w_motor) + veh.aux_power_w
-    else:  # the thesis's constant efficiencies (SPEC 1)
-        eta_total = veh.eta_motor * veh.eta_mech * veh.eta_batt
-        p_batt = p_trac / eta_total - p_regen * eta_total + veh.aux_power_w
+    hvac = 0.0
     if ambient_c is not None:
         amb = np.broadcast_to(np.asarray(ambient_c, dtype=float), time_s.shape)
-        p_batt = p_batt + hvac_power_w(veh, 0.5 * (amb[1:] + amb[:-1]))
+        hvac = hvac_power_w(veh, 0.5 * (amb[1:] + amb[:-1]))
+
+    def battery(p_regen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        torque = np.where(traction, force * veh.wheel_radius_m / (veh.gear_ratio * veh.eta_mech),
+                          -np.divide(p_regen * veh.eta_mech, w_motor, out=np.zeros_like(w_motor), where=w_motor > 0))
+        if veh.drivetrain_losses == "operating_point":
+            # battery terminals = motor shaft power + motor and inverter losses at the operating point
+            shaft = p_trac / veh.eta_mech - p_regen * veh.eta_mech
+            p = shaft + motor_loss_w(veh, torque, w_motor) + veh.aux_power_w
+        else:  # the thesis's constant efficiencies (SPEC 1)
+            eta_total = veh.eta_motor * veh.eta_mech * veh.eta_batt
+            p = p_trac / eta_total - p_regen * eta_total + veh.aux_power_w
+        return p + hvac, torque
+
+    p_regen = p_regen_free
+    if veh.regen_max_w is not None:
+        limited = veh.regen_taper_start_soc is not None and soc_start is not None
+        p_regen = np.minimum(p_regen_free, veh.regen_max_w / veh.eta_mech)
+        # the state of charge depends on the recuperation it limits: iterate to the fixed point (a
+        # contraction: a step's limit moves with the energy of the steps before it, ~1e-4 per W s/J)
+        for _ in range(50 if limited else 0):
+            p_now, _ = battery(p_regen)
+            soc = soc_start - np.concatenate([[0.0], np.cumsum(p_now * dt)[:-1]]) / veh.battery_usable_j
+            new = np.minimum(p_regen_free, veh.regen_max_w * regen_share_at_soc(veh, soc) / veh.eta_mech)
+            done = np.max(np.abs(new - p_regen), initial=0.0) <= 1e-9 * max(veh.regen_max_w, 1.0)
+            p_regen = new
+            if done:
+                break
+    p_friction = p_brake - p_regen
+    p_batt, motor_torque = battery(p_regen)
     region = np.where(traction, np.where(w_motor <= veh.motor_base_speed_radps, 1, 2),
                       np.where(p_regen > 0, 3, np.where(braking, 4, 0)))
 
@@ -377,7 +397,8 @@ def trip_arrays(trip: pd.DataFrame | str, origin: str = "trip") -> tuple[np.ndar
     return tuple(frame[c].to_numpy(dtype=float) for c in ("time_s", "speed_mps", "grade", "wind_mps"))  # type: ignore[return-value]
 
 
-def simulate(vehicle: Vehicle | str, trip: pd.DataFrame | str, *, ambient_c: float | None = None) -> SimulationResult:
+def simulate(vehicle: Vehicle | str, trip: pd.DataFrame | str, *, ambient_c: float | None = None,
+             soc_start: float | None = None) -> SimulationResult:
     """Simulate one trip with one vehicle.
 
     Parameters
@@ -395,7 +416,12 @@ def simulate(vehicle: Vehicle | str, trip: pd.DataFrame | str, *, ambient_c: flo
     check_trip_for(veh, arrays[1], origin=trip if isinstance(trip, str) else "trip")
     if ambient_c is not None and not (isinstance(ambient_c, (int, float, np.floating)) and -60 < ambient_c < 60):
         raise InputError(f"ambient_c = {ambient_c!r} must be a temperature in degC within (-60, 60)")
-    result = simulate_arrays(veh, *arrays, ambient_c=ambient_c)
+    if soc_start is not None:
+        if not (isinstance(soc_start, (int, float, np.floating)) and 0.0 <= soc_start <= 1.0):
+            raise InputError(f"soc_start = {soc_start!r} must be a state of charge in [0, 1]")
+        if veh.battery_usable_j is None:
+            raise InputError(f"soc_start needs the usable battery energy of vehicle {veh.name!r} (battery_usable_kwh)")
+    result = simulate_arrays(veh, *arrays, ambient_c=ambient_c, soc_start=soc_start)
     ref_m = float(np.dot(0.5 * (arrays[1][1:] + arrays[1][:-1]), np.diff(arrays[0])))
     if ref_m > 1.0 and result.distance_m < 0.01 * ref_m:
         # the envelope cannot overcome the road load: the result would be NaN kWh/km

@@ -34,3 +34,13 @@ def hvac_power_w(veh: Vehicle, ambient_c: np.ndarray | float) -> np.ndarray | fl
     t = np.asarray(ambient_c, dtype=float)
     return (veh.hvac_base_w + veh.hvac_heating_w_per_k * np.maximum(veh.hvac_heat_below_c - t, 0.0)
             + veh.hvac_cooling_w_per_k * np.maximum(t - veh.hvac_cool_above_c, 0.0))
+
+
+def regen_share_at_soc(veh: Vehicle, soc: np.ndarray | float) -> np.ndarray | float:
+    """Share of ``regen_max_w`` the battery accepts at a state of charge (0-1): 1 below
+    ``regen_taper_start_soc``, falling linearly to 0 at ``regen_taper_end_soc`` (a full battery
+    takes no charge). Without a taper start, always 1."""
+    if veh.regen_taper_start_soc is None:
+        return np.ones_like(np.asarray(soc, dtype=float))
+    a, b = veh.regen_taper_start_soc, veh.regen_taper_end_soc
+    return np.clip((b - np.asarray(soc, dtype=float)) / (b - a), 0.0, 1.0)

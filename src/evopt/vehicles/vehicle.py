@@ -171,6 +171,11 @@ class Vehicle:
         C on the air speed. Without them the thesis form is used, which maps exactly onto A, B, C
         (:attr:`road_load`).
     charger_efficiency : AC wall to battery energy, charging losses included (0, 1].
+    regen_max_w : the most recuperation the battery takes, at the motor shaft [W] (optional; the
+        BMW i3 logs show about 50 kW below 80 % charge). regen_taper_start_soc, regen_taper_end_soc :
+        with ``simulate(..., soc_start=)``, the limit falls linearly from 1 to 0 between these states
+        of charge (the i3 logs: 0.76 and 0.97, fitted to the 0.1 % quantiles of recuperation of 35 kW
+        at 80-85 % and 23 kW at 85-90 %).
     hvac_base_w, hvac_heating_w_per_k, hvac_cooling_w_per_k, hvac_heat_below_c, hvac_cool_above_c :
         the HVAC load at an ambient temperature T [W, W/K, degC]: base + heating (below - T)+ +
         cooling (T - above)+, added when the simulation is given an ambient temperature.
@@ -222,6 +227,9 @@ class Vehicle:
     hvac_cooling_w_per_k: float = SHARED_DEFAULTS["hvac_cooling_w_per_k"]
     hvac_heat_below_c: float = SHARED_DEFAULTS["hvac_heat_below_c"]
     hvac_cool_above_c: float = SHARED_DEFAULTS["hvac_cool_above_c"]
+    regen_max_w: float | None = None
+    regen_taper_start_soc: float | None = None
+    regen_taper_end_soc: float = 1.0
     description: str = ""
     sources: dict[str, str] = field(default_factory=dict, compare=False)
 
@@ -286,6 +294,13 @@ class Vehicle:
                 raise bad(name, "must be >= 0")
         if number("hvac_heat_below_c") > number("hvac_cool_above_c"):
             raise bad("hvac_heat_below_c", "must not be above hvac_cool_above_c")
+        if self.regen_max_w is not None and not number("regen_max_w") > 0:
+            raise bad("regen_max_w", "must be > 0 or None")
+        if self.regen_taper_start_soc is not None:
+            if self.regen_max_w is None:
+                raise bad("regen_taper_start_soc", "needs regen_max_w, the limit it tapers")
+            if not 0.0 <= number("regen_taper_start_soc") < number("regen_taper_end_soc") <= 1.0:
+                raise bad("regen_taper_start_soc", "must be below regen_taper_end_soc, both in [0, 1]")
         if not 0.0 < number("charger_efficiency") <= 1.0:
             raise bad("charger_efficiency", "must be an efficiency in (0, 1]")
 
