@@ -30,6 +30,7 @@ import numpy as np
 import pandas as pd
 import scipy.sparse as sp
 
+from .checks import check_solver
 from .errors import InputError
 from .station import Day, Storage
 
@@ -251,10 +252,7 @@ class EVFleet:
         power = np.zeros((len(self.vehicles), ctx.steps))
         if len(veh):
             power[veh, step] = _value(self._p)
-        short = np.clip(_value(self._short), 0.0, None)
-        if len(veh):
-            short = short + self.structural_kwh
-        return {"ev_power_kw": power, "shortfall_kwh": short}
+        return {"ev_power_kw": power, "shortfall_kwh": np.clip(_value(self._short), 0.0, None) + self.structural_kwh}
 
 
 @dataclass
@@ -413,35 +411,12 @@ _HIGHS_QUIET = False
 LEX_TOL_KWH = 1e-7
 
 
-def check_solver(name: Any) -> str:
-    """The cvxpy name of an installed solver; an unknown or missing one is an error, never a silent fallback."""
-    installed = cp.installed_solvers()
-    if not isinstance(name, str) or name.upper() not in installed:
-        raise InputError(f"unknown solver {name!r}: installed solvers are {sorted(installed)}")
-    return name.upper()
-
-
 def _time_limit(options: dict) -> float | None:
-    for key in ("time_limit", "time_limit_s"):
-        if key in options:
-            value = options[key]
-            if not (isinstance(value, (int, float)) and value > 0):
-                raise InputError(f"solver option {key} = {value!r} must be a number of seconds > 0")
-            return float(value)
-    inner = options.get("highs_options", {})
-    if "time_limit" in inner:
-        return float(inner["time_limit"])
-    return None
-
-
-def _with_time_limit(name: str, opts: dict, seconds: float) -> dict:
-    opts = {k: v for k, v in opts.items() if k != "time_limit_s"}
-    if name == "HIGHS":
-        opts["time_limit"] = seconds
-    elif name == "CLARABEL":
-        opts = {k: v for k, v in opts.items() if k != "time_limit"}
-        opts["time_limit"] = seconds
-    return opts
+    """The ``time_limit`` [s] of the solver options (HiGHS's and Clarabel's name), if any."""
+    value = options.get("time_limit", options.get("highs_options", {}).get("time_limit"))
+    if value is not None and not (isinstance(value, (int, float)) and value > 0):
+        raise InputError(f"solver option time_limit = {value!r} must be a number of seconds > 0")
+    return None if value is None else float(value)
 
 
 def _quiet_highs() -> None:
@@ -510,7 +485,7 @@ class StationProblem:
                     tried.append(f"{name}: not tried, the time limit of {limit:g} s is spent")
                     break
                 # the limit holds for the whole solve, fallback included
-                opts = _with_time_limit(name, opts, left)
+                opts = {**opts, "time_limit": left}
             try:
                 with warnings.catch_warnings():
                     # an inaccurate status is handled below (fallback), not left to a warning

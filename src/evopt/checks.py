@@ -88,13 +88,24 @@ def parse_times(values: pd.Series | pd.Index | Sequence, what: str, ids: Sequenc
         kwargs = {"dayfirst": True, "format": "mixed"}
     else:
         kwargs = {"format": "ISO8601"}
+    import warnings
+
+    stripped = text.map(lambda x: None if x is None else str(x).strip())
+    try:
+        with warnings.catch_warnings():
+            # mixed offsets (a DST day) come back as Timestamps with their own offsets: _unify decides
+            warnings.simplefilter("ignore", FutureWarning)
+            whole = pd.to_datetime(stripped, **kwargs)
+        return _unify(pd.Series(list(whole), dtype=object), what)
+    except (ValueError, TypeError, OverflowError):
+        pass  # a bad element, or offsets that change (pandas refuses them together): one by one
     parsed = []
-    for k, x in enumerate(text.tolist()):
+    for k, x in enumerate(stripped.tolist()):
         if x is None:
             parsed.append(pd.NaT)
             continue
         try:
-            parsed.append(pd.to_datetime(str(x).strip(), **kwargs))
+            parsed.append(pd.to_datetime(x, **kwargs))
         except (ValueError, TypeError, OverflowError):
             who = f"vehicle {ids[k]!r}" if ids is not None else f"row {k}"
             if date_format is not None:
@@ -126,13 +137,17 @@ def _unify(s: pd.Series, what: str) -> pd.Series:
     return pd.to_datetime(s, utc=True)  # offsets change (a DST day): one instant scale
 
 
-def align_zone(times: pd.Series, zone, what: str, series_what: str = "the time series") -> pd.Series:
-    """``times`` in the time zone ``zone`` of the series (None: naive); mixing is an error."""
-    tz = getattr(times.dt, "tz", None)
+def align_zone(times: pd.Series | pd.Timestamp, zone, what: str, series_what: str = "the time series"):
+    """``times`` (a column, or one time) in the time zone ``zone`` of the series (None: naive);
+    mixing aware and naive is an error."""
+    one = isinstance(times, pd.Timestamp)
+    tz = times.tzinfo if one else getattr(times.dt, "tz", None)
     if (tz is None) != (zone is None):
         has, lacks = (what, series_what) if tz is not None else (series_what, what)
         raise InputError(f"{has} has a time zone and {lacks} does not: give both time zones (or neither)")
-    return times if tz is None else times.dt.tz_convert(zone)
+    if tz is None:
+        return times
+    return times.tz_convert(zone) if one else times.dt.tz_convert(zone)
 
 
 def _parse_one(value: Any, what: str, kind: type, example: str):
@@ -155,6 +170,19 @@ def parse_timestamp(value: Any, what: str) -> pd.Timestamp:
     if isinstance(value, pd.Timestamp):
         return value
     return _parse_one(value, what, pd.Timestamp, "time (ISO 8601, e.g. '2025-01-31 09:00')")
+
+
+def check_solver(name: Any, default: str | None = None) -> str:
+    """The cvxpy name of an installed solver (``default`` when ``name`` is None); an unknown or
+    missing one is an error, never a silent fallback."""
+    import cvxpy as cp
+
+    if name is None and default is not None:
+        return default
+    installed = cp.installed_solvers()
+    if not isinstance(name, str) or name.upper() not in installed:
+        raise InputError(f"unknown solver {name!r}: installed solvers are {sorted(installed)}")
+    return name.upper()
 
 
 # Files -----------------------------------------------------------------------------------
@@ -207,9 +235,9 @@ def check_output_file(path: str | Path | None, option: str, inputs: Iterable[str
     if p.is_dir():
         raise InputError(f"{option} {p} is an existing directory; give a file name")
     for inp in inputs:
-        if inp is not None and Path(inp).exists() and p.exists() and os.path.samefile(p, inp):
-            raise InputError(f"{option} {p} would overwrite the input {inp}")
-        if inp is not None and p.resolve() == Path(inp).resolve():
+        same = inp is not None and (p.resolve() == Path(inp).resolve()
+                                    or (p.exists() and Path(inp).exists() and os.path.samefile(p, inp)))
+        if same:  # samefile: a hard link is the same file under another name
             raise InputError(f"{option} {p} would overwrite the input {inp}")
     if not p.parent.exists():
         raise InputError(f"{option} {p}: folder {p.parent} does not exist")

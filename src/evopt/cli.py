@@ -109,7 +109,9 @@ def _cmd_validate(args: argparse.Namespace) -> int:
             out["real_trips"] = trips
         _json(out)
         return 0
-    blending = args.brake_blending or "regen_first"
+    from .vehicles import Vehicle
+
+    blending = args.brake_blending or Vehicle.__dataclass_fields__["brake_blending"].default
     print(f"Thesis Table 3.2: WLTC class 3b battery kWh/km x WLTP range vs usable battery "
           f"(brake blending: {blending}; bar {TABLE_3_2_TOLERANCE_PCT:g} %)")
     _print_frame(table)
@@ -189,9 +191,9 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     from .estimation.state_estimation import estimate_states
 
     if args.solver:
-        from .estimation.lsq import check_lsq_solver
+        from .checks import check_solver
 
-        args.solver = check_lsq_solver(args.solver)
+        args.solver = check_solver(args.solver)
     m = read_measurements(args.trip, _noise(args))
     states = estimate_states(m)
     options = dict(states=states, bad_data=not args.no_bad_data, solver=args.solver, confidence=args.confidence)

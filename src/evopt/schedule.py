@@ -27,8 +27,8 @@ import numpy as np
 import pandas as pd
 
 from .builders import (DeadlineLabels, EVFleet, FixedLoad, FrozenEV, Grid, PV, StationCapacity, StationProblem,
-                       StorageUnit, Context, V2GLimits, check_solver)
-from .checks import parse_timedelta
+                       StorageUnit, Context, V2GLimits)
+from .checks import check_solver, parse_timedelta
 from .errors import InputError
 from .station import Day, Station, prepare_day
 

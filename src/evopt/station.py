@@ -6,8 +6,9 @@ into the step grid every schedule works on, with an error that names the vehicle
 
 Step grid: steps of ``resolution`` from the series' first timestamp (or ``start``); step k covers
 [t_k, t_k + dt). A vehicle is plugged in for the steps that lie wholly inside [arrival, departure]
-(arrival rounded up, departure down, to the grid). Series values are forward-filled onto the grid
-(the thesis: 5-minute prices on a 1-minute grid), so a series value holds until the next one.
+(arrival rounded up, departure down, to the grid). A series value holds until the next one (the
+thesis: 5-minute prices on a 1-minute grid); a series finer than the grid is averaged over each
+step; a gap (a step longer than the series' own) is refused, never filled.
 """
 
 from __future__ import annotations
@@ -100,7 +101,6 @@ class Station:
     pv_curtailable: bool = False
     name: str = "station"
     max_vehicle_kwh: float = 1000.0
-
 
     def __post_init__(self) -> None:
         slots = self.slots
@@ -195,8 +195,8 @@ def _check_series(series: pd.DataFrame, resolution: pd.Timedelta, start, end) ->
                          f"(rows {k} and {k + 1}; the series' step is {step}): a missing value is refused, "
                          "not forward-filled; fill it explicitly")
     zone = series.index.tz
-    start = series.index[0] if start is None else _at_zone(parse_timestamp(start, "start"), zone, "start")
-    end = series_end if end is None else _at_zone(parse_timestamp(end, "end"), zone, "end")
+    start = series.index[0] if start is None else align_zone(parse_timestamp(start, "start"), zone, "start")
+    end = series_end if end is None else align_zone(parse_timestamp(end, "end"), zone, "end")
     if start < series.index[0]:
         raise InputError(f"start = {start} is before the series' first time {series.index[0]}")
     if end > series_end:
@@ -220,12 +220,6 @@ def _check_series(series: pd.DataFrame, resolution: pd.Timedelta, start, end) ->
     if fine < resolution:
         grid = grid.groupby(np.arange(len(grid)) // int(resolution / fine)).mean().set_axis(times)
     return times, grid
-
-
-def _at_zone(ts: pd.Timestamp, zone, what: str) -> pd.Timestamp:
-    if (ts.tzinfo is None) != (zone is None):
-        raise InputError(f"{what} = {ts} and the series' times must both have a time zone, or neither")
-    return ts if zone is None else ts.tz_convert(zone)
 
 
 def check_vehicles(vehicles: pd.DataFrame, *, dayfirst: bool = False, date_format: str | None = None) -> pd.DataFrame:

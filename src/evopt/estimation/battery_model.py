@@ -191,10 +191,17 @@ def _windows(s: Steps, veh: Vehicle, params: pd.Series, regen_cap_w: float, fric
     y = s.power - m * G_MPS2 * s.sin * s.v
     wheel = X[:, :4] @ params.to_numpy()[:4] + m * G_MPS2 * s.sin * s.v  # the first 4 columns: wheel power
     keep = (wheel > -regen_cap_w) & (s.a > -friction_decel)
+    return _window_sums(s, X, y, keep, window_s)
+
+
+def _window_sums(s: Steps, X: np.ndarray, y: np.ndarray, keep: np.ndarray, window_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Sums of X dt and y dt over windows of ``window_s``, without the windows holding a step not kept.
+
+    A window with a friction-braking step is dropped whole: cutting the step out would keep the
+    window's acceleration and drop its braking, and bias sigma up (selection on the regressor).
+    """
     block = np.floor(np.cumsum(s.dt) / window_s).astype(int)
     nb = block.max() + 1
-    # a window with a friction-braking step is dropped whole: cutting the step out would keep the
-    # window's acceleration and drop its braking, and bias sigma up (selection on the regressor)
     clean = np.bincount(block, weights=(~keep).astype(float), minlength=nb) == 0
     Xw = np.array([np.bincount(block, weights=X[:, j] * s.dt, minlength=nb) for j in range(X.shape[1])]).T
     yw = np.bincount(block, weights=y * s.dt, minlength=nb)
@@ -347,12 +354,8 @@ def estimate_battery_mass(log: TripLog, model: BatteryModel, *, window_s: float 
         rest = X[:, 1:] @ p.to_numpy()[1:]  # every term but the inertial one (which carries m)
         wheel = mass * per_kg + X[:, 1:4] @ p.to_numpy()[1:4]
         keep = (wheel > -model.regen_cap_w) & (s.a > -model.friction_decel_mps2)
-        block = np.floor(np.cumsum(s.dt) / window_s).astype(int)
-        nb = block.max() + 1
-        clean = np.bincount(block, weights=(~keep).astype(float), minlength=nb) == 0
-        zw = np.bincount(block, weights=per_kg * s.dt, minlength=nb)[clean]
-        yw = np.bincount(block, weights=(s.power - rest) * s.dt, minlength=nb)[clean]
-        fit = solve_weighted(zw[:, None], yw, np.ones(len(yw)), names=("mass_kg",), solver=solver,
+        zw, yw = _window_sums(s, per_kg[:, None], s.power - rest, keep, window_s)
+        fit = solve_weighted(zw, yw, np.ones(len(yw)), names=("mass_kg",), solver=solver,
                              context=f"battery-side stage B ({log.name})")
         mass = float(fit.p[0])
     dof = max(len(yw) - 1, 1)

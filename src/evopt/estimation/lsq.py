@@ -26,6 +26,7 @@ import cvxpy as cp
 import numpy as np
 from scipy import linalg
 
+from ..checks import check_solver
 from ..errors import InputError, SolverError
 
 DEFAULT_SOLVER = "CLARABEL"
@@ -54,18 +55,8 @@ class Fit:
     null_vectors: np.ndarray  # columns: near-null directions in scaled parameter space
 
 
-def check_lsq_solver(name: str | None) -> str:
-    """An installed cvxpy solver's name (default Clarabel); an unknown one is an error, not a fallback."""
-    if name is None:
-        return DEFAULT_SOLVER
-    installed = cp.installed_solvers()
-    if not isinstance(name, str) or name.upper() not in installed:
-        raise InputError(f"unknown solver {name!r}: installed solvers are {sorted(installed)}")
-    return name.upper()
-
-
 def solve_cvxpy(problem: cp.Problem, solver: str | None) -> tuple[str, str]:
-    name = check_lsq_solver(solver)
+    name = check_solver(solver, DEFAULT_SOLVER)
     try:
         problem.solve(solver=name)
     except (KeyboardInterrupt, MemoryError):
