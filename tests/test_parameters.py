@@ -113,6 +113,21 @@ def test_table_3_5_at_thesis_conditions():
     assert abs(est["mass_kg"] - veh.mass_kg) < 1.0
 
 
+def test_stage_b_with_a_coastdown_vehicle_holds_its_own_drag():
+    """A prior given as coast-down A, B, C (here the truth's exact image, B = 0.036 A) must be held
+    known as that road load: stage B then recovers the mass as with the thesis form. The vehicle's
+    drag coefficient (0.29 x 2.38 m2 x 1.2 kg/m3 = 0.828 kg/m) is not the road load's 2C = 0.739 kg/m,
+    and using it biases the mass by several per cent."""
+    veh = truth_vehicle()
+    m = synthesize_measurements(veh, "wltc_3b", seed=0, noise=THESIS_NOISE)
+    a, b, c = veh.road_load
+    prior = evopt.Vehicle.from_coastdown(veh.replace(mass_kg=1400.0).replace(drag_coef=0.29), a, b, c)
+    assert abs(prior.f_aero / (2 * c) - 1) > 0.05  # the trap is there
+    est = evopt.estimate_mass(m, prior)
+    assert abs(est["mass_kg"] - veh.mass_kg) < 1.0
+    assert rel_err(est.estimates, "f_rc", THESIS_TRUTH) < THESIS_ERR_3_5_FRC / 10
+
+
 def test_gross_error_is_detected_identified_and_harmless():
     veh = truth_vehicle()
     clean = evopt.estimate_road_load(synthesize_measurements(veh, "wltc_3b", seed=5), veh)

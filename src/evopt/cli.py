@@ -96,17 +96,19 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 def _cmd_validate(args: argparse.Namespace) -> int:
     from .validation import (TABLE_3_2_TOLERANCE_PCT, cycle_consumption_table, epa_dyno_table, real_trip_summary,
-                             real_trip_table, validate_table)
+                             real_trip_hvac_floor, real_trip_table, validate_table)
 
     overrides = {"brake_blending": args.brake_blending} if args.brake_blending else {}
     table = validate_table(**overrides)
     cycles = cycle_consumption_table(**overrides)
     dyno = epa_dyno_table(**overrides)
     trips = real_trip_summary(real_trip_table()) if args.real_trips else None
+    floor = real_trip_hvac_floor() if args.real_trips else None
     if args.json:
         out = {"table_3_2": table, "cycles": cycles, "epa_dyno": dyno}
         if trips is not None:
             out["real_trips"] = trips
+            out["real_trips_hvac_floor"] = floor
         _json(out)
         return 0
     from .vehicles import Vehicle
@@ -128,6 +130,10 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         print("\n60 real BMW i3 drives: battery energy from speed, altitude and ambient temperature only "
               "(battery-side model estimated on the other half of the trips; bar 4 %, coverage 92-98 %)")
         _print_frame(trips, "{:.2f}")
+        print(f"HVAC floor: the logged HVAC energy predicted from the ambient temperature alone misses by "
+              f"{100 * floor['mae']:.1f} % of the trip energy on average ({100 * floor['mae_winter']:.1f} % below "
+              f"10 C, {100 * floor['mae_summer']:.1f} % above; {floor['trips']} trips, {floor['excluded']} with a "
+              "broken HVAC channel left out): no drive model can beat it from these inputs")
     return 0
 
 

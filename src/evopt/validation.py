@@ -184,6 +184,42 @@ def real_trip_summary(table: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
+def real_trip_hvac_floor(*, heat_below_c: float = 18.0, cool_above_c: float = 24.0) -> dict:
+    """How well any model can do on the bundled real trips from the ambient temperature alone.
+
+    The logs carry the heating and air-conditioning power, which a prediction may not use. Each
+    trip's mean HVAC power [W] is predicted, leaving that trip out, by the same law the models use
+    (a base plus W/K below ``heat_below_c`` and above ``cool_above_c``, fitted by ordinary least
+    squares on the other trips); the error of that HVAC energy, relative to the trip's whole
+    battery energy, is what a perfect drive model would still miss by. Trips whose logged HVAC
+    energy exceeds their battery energy (a broken channel) are left out and counted.
+
+    Returns mae (relative), mae_winter (ambient below 10 degC), mae_summer, trips, excluded.
+    """
+    from .io import list_trip_logs, load_trip_log
+
+    rows = []
+    for name in list_trip_logs():
+        t = load_trip_log(name).table
+        dt = np.diff(t.time_s.to_numpy(float))
+        hvac_j = float(np.sum(t.hvac_power_w.to_numpy(float)[1:] * dt))
+        energy_j = float(np.sum(t.battery_power_w.to_numpy(float)[1:] * dt))
+        rows.append((t.ambient_c.mean(), hvac_j / dt.sum(), dt.sum(), hvac_j, energy_j))
+    amb, hvac_w, dur, hvac_j, energy_j = (np.array(c) for c in zip(*rows))
+    ok = hvac_j < energy_j
+    X = np.column_stack([np.ones(len(amb)), np.maximum(heat_below_c - amb, 0), np.maximum(amb - cool_above_c, 0)])
+    err = np.full(len(amb), np.nan)
+    for i in np.flatnonzero(ok):
+        train = ok.copy()
+        train[i] = False
+        coef, *_ = np.linalg.lstsq(X[train], hvac_w[train], rcond=None)
+        err[i] = (X[i] @ coef * dur[i] - hvac_j[i]) / energy_j[i]
+    e = np.abs(err[ok])
+    return {"mae": float(e.mean()), "mae_winter": float(np.abs(err[ok & (amb < 10)]).mean()),
+            "mae_summer": float(np.abs(err[ok & (amb >= 10)]).mean()), "trips": int(ok.sum()),
+            "excluded": int((~ok).sum())}
+
+
 # US EPA dynamometer ------------------------------------------------------------------------
 #: the EPA rows' test vehicles -> the bundled car whose drivetrain stands in for them
 EPA_BASE = {"BMW": "bmw-i3-120ah", "Nissan": "nissan-leaf-40kwh", "Tesla": "tesla-model3-lr-awd"}

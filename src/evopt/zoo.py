@@ -424,9 +424,10 @@ def run_real_trips(scenario: dict[str, Any], folder: Path) -> Metrics:
 
     Metrics: ``mae``, ``mean_error``, ``coverage`` (of the prediction intervals), ``default_mae``,
     ``default_mean_error`` (the unfitted default model), ``mae.BIN`` and ``coverage.BIN`` per
-    ambient and mean-speed bin of :func:`evopt.validation.real_trip_summary`, ``trips``.
+    ambient and mean-speed bin of :func:`evopt.validation.real_trip_summary`, ``trips``, and
+    ``hvac_floor_mae`` (``.winter``, ``.summer``): :func:`evopt.validation.real_trip_hvac_floor`.
     """
-    from .validation import real_trip_summary, real_trip_table
+    from .validation import real_trip_hvac_floor, real_trip_summary, real_trip_table
 
     inputs = scenario.get("inputs", {})
     table = real_trip_table(seed=int(inputs.get("seed", 2024)), confidence=float(inputs.get("confidence", 0.95)))
@@ -440,6 +441,10 @@ def run_real_trips(scenario: dict[str, Any], folder: Path) -> Metrics:
         out[f"default_mae{key}"] = row.default_mae_pct / 100
         out[f"default_mean_error{key}"] = row.default_mean_error_pct / 100
     out["improvement"] = out["default_mae"] - out["mae"]
+    floor = real_trip_hvac_floor()
+    out["hvac_floor_mae"] = floor["mae"]
+    out["hvac_floor_mae.winter"] = floor["mae_winter"]
+    out["hvac_floor_mae.summer"] = floor["mae_summer"]
     return out
 
 

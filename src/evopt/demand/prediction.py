@@ -34,7 +34,7 @@ import pandas as pd
 from ..vehicles.drivetrain import trip_arrays, simulate_arrays
 from ..errors import InputError
 from ..estimation.measurements import Measurements
-from ..estimation.parameters import Characterisation, apply_estimates, characterise
+from ..estimation.parameters import Characterisation, apply_estimates, characterise, known_params
 from ..estimation.state_estimation import estimate_states
 from ..units import M_PER_KM
 from ..vehicles.vehicle import Vehicle, load_vehicle
@@ -111,7 +111,7 @@ def _consumption_sd(veh: Vehicle, trips, method: str, cov: pd.DataFrame | None) 
     if cov is None or cov.empty:
         return 0.0
     names = list(cov.index)
-    base = {"sigma": veh.sigma, "f_rc": veh.f_rc, "f_aero": veh.f_aero, "mass_kg": veh.mass_kg}
+    base = known_params(veh)
     grad = np.empty(len(names))
     for j, n in enumerate(names):
         h = 1e-4 * max(abs(base[n]), 1e-3)

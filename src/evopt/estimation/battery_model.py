@@ -177,9 +177,9 @@ def _columns(s: Steps, veh: Vehicle, params: pd.Series) -> np.ndarray:
 
 def nominal_params(vehicle: Vehicle) -> pd.Series:
     """The vehicle's own parameters in the battery-side form (the start of the fixed point)."""
-    mg = vehicle.mass_kg * G_MPS2
-    return pd.Series({"sigma": vehicle.sigma, "road_load_a_n": mg * vehicle.f_rc,
-                      "road_load_b_n_per_mps": mg * vehicle.f_rc * 0.036, "road_load_c_n_per_mps2": 0.5 * vehicle.f_aero,
+    a, b, c = vehicle.road_load  # coast-down coefficients, or the thesis form's exact image
+    return pd.Series({"sigma": vehicle.sigma, "road_load_a_n": a,
+                      "road_load_b_n_per_mps": b, "road_load_c_n_per_mps2": c,
                       "copper_w_per_nm2": 0.0, "conversion_loss": 0.0, "base_w": vehicle.aux_power_w, "heating_w_per_k": 0.0,
                       "cooling_w_per_k": 0.0, "warmup_j_per_k": 0.0})
 

@@ -274,6 +274,20 @@ def _interval_flags(names: Sequence[str], p: np.ndarray, se: np.ndarray, fit: Fi
     return flags
 
 
+def known_params(veh: Vehicle) -> dict[str, float]:
+    """A vehicle's sigma, f_rc, f_aero [kg/m] and mass [kg] in the thesis form the estimators use.
+
+    A coast-down road load (A, B, C) is projected onto the thesis form (:meth:`Vehicle.thesis_form`),
+    so that a parameter held known, a start and a plausibility prior all describe the same road load.
+    """
+    if veh.has_coastdown:
+        tf = veh.thesis_form()
+        f_rc, f_aero = tf["f_rc"], tf["f_aero"]
+    else:
+        f_rc, f_aero = veh.f_rc, veh.f_aero
+    return {"sigma": float(veh.sigma), "f_rc": float(f_rc), "f_aero": float(f_aero), "mass_kg": float(veh.mass_kg)}
+
+
 #: what cars have: sigma (absolute), f_rc (absolute), f_aero and mass (relative to the vehicle's nominal)
 PLAUSIBLE_ESTIMATES = {"sigma": (1.0, 1.2), "f_rc": (0.0005, 0.03), "f_aero_ratio": (1 / 3, 3.0),
                        "mass_ratio": (0.5, 2.0)}
@@ -292,9 +306,10 @@ def implausible(name: str, value: float, prior: Vehicle | None) -> str:
             return f"implausible: f_rc {value:.3g} is outside [{lo:g}, {hi:g}], the range of road tyres {hint}"
     elif name == "f_aero" and prior is not None:
         lo, hi = PLAUSIBLE_ESTIMATES["f_aero_ratio"]
-        if not lo <= value / prior.f_aero <= hi:
-            return (f"implausible: f_aero {value:.3g} kg/m is {value / prior.f_aero:.2g} x the vehicle's nominal "
-                    f"{prior.f_aero:.3g} (allowed {lo:.2g}-{hi:g} x) {hint}")
+        nominal = known_params(prior)["f_aero"]
+        if not lo <= value / nominal <= hi:
+            return (f"implausible: f_aero {value:.3g} kg/m is {value / nominal:.2g} x the vehicle's nominal "
+                    f"{nominal:.3g} (allowed {lo:.2g}-{hi:g} x) {hint}")
     elif name == "mass_kg" and prior is not None:
         lo, hi = PLAUSIBLE_ESTIMATES["mass_ratio"]
         if not lo <= value / prior.mass_kg <= hi:
@@ -479,7 +494,8 @@ def estimate_mass(measurements: Measurements | pd.DataFrame, vehicle: Vehicle | 
     _check_rows(rows, ("mass_kg", "f_rc"), "stage B (mass, f_rc)")
     x1 = (veh.sigma * rows["dv_mps"] + rows["grade_mps"]).to_numpy()
     x2 = rows["rolling_s"].to_numpy()
-    y = (rows["force_ns"] - veh.f_aero * rows["aero_m"]).to_numpy()
+    known = known_params(veh)
+    y = (rows["force_ns"] - known["f_aero"] * rows["aero_m"]).to_numpy()
     # weights from the prior mass, fixed, so that both methods minimise the same function
     var = (rows["force_var"] + (veh.sigma * veh.mass_kg) ** 2 * rows["dv_var"]).to_numpy()
     names = ("mass_kg", "f_rc")
@@ -506,7 +522,7 @@ def estimate_mass(measurements: Measurements | pd.DataFrame, vehicle: Vehicle | 
     elif method == "sequential":
         xa, xb, yk, wk = x1[keep], x2[keep], y[keep], 1.0 / np.sqrt(var[keep])
         corr = np.diag(np.sum(col_var[keep] / var[keep][:, None], axis=0))
-        p = np.array(initial if initial is not None else (veh.mass_kg, veh.f_rc), dtype=float)
+        p = np.array(initial if initial is not None else (veh.mass_kg, known["f_rc"]), dtype=float)
         iterations, converged = 0, False
         for iterations in range(1, max_iter + 1):
             resid = yk - p[0] * xa - p[0] * p[1] * xb
@@ -530,7 +546,7 @@ def estimate_mass(measurements: Measurements | pd.DataFrame, vehicle: Vehicle | 
         raise InputError(f"method must be 'sequential' or 'linear', got {method!r}")
     return _result("B", names, p, cov, at_bound_fit if method == "linear" else fit, keep, rows, removed, veh,
                    loss="squared", confidence=confidence, iterations=iterations, max_rel_se=max_rel_se,
-                   details={"known": {"sigma": veh.sigma, "f_aero": veh.f_aero}, "method": method,
+                   details={"known": {"sigma": veh.sigma, "f_aero": known["f_aero"]}, "method": method,
                             "q": float(p[0] * p[1])}, lower=lower)
 
 
@@ -608,7 +624,8 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
     if not (np.isfinite(sd).all() and (sd > 0).all()):
         raise InputError("energy_sd_kwh must be finite and > 0 for every trip")
     w = 1.0 / sd
-    defaults = {n: (veh.f_aero if n == "f_aero" else float(getattr(veh, n))) for n in _STAGE_C_PARAMS}
+    thesis = known_params(veh)
+    defaults = {n: (thesis[n] if n in thesis else float(getattr(veh, n))) for n in _STAGE_C_PARAMS}
     init = {**defaults, **(initial or {})}
     p = np.array([init[n] for n in names], dtype=float)
     lower = _lower(names, bounds)
@@ -726,7 +743,7 @@ def characterise(vehicle: Vehicle | str, trips: Sequence, *, road_load_known: bo
                 if info is not None:
                     fused = np.linalg.solve(info[0], info[1])
                 else:
-                    current = {"sigma": veh.sigma, "f_rc": veh.f_rc, "f_aero": veh.f_aero}
+                    current = known_params(veh)
                     fused = np.array([current[n] if n in res.flags else float(res.estimates[n])
                                       for n in res.estimates.index])
             else:
@@ -742,8 +759,7 @@ def characterise(vehicle: Vehicle | str, trips: Sequence, *, road_load_known: bo
             since_a += 1
             stage = "B"
         results.append(res)
-        history.append({"trip": k, "stage": stage, "sigma": veh.sigma, "f_rc": veh.f_rc, "f_aero": veh.f_aero,
-                        "mass_kg": veh.mass_kg, **{f"{n}_se": float(v) for n, v in res.std_errors.items()},
+        history.append({"trip": k, "stage": stage, **known_params(veh), **{f"{n}_se": float(v) for n, v in res.std_errors.items()},
                         "J_per_dof": res.J / max(res.dof, 1), "removed": len(res.removed),
                         "flags": "; ".join(f"{n}: {w}" for n, w in res.flags.items())})
     road_load = None
