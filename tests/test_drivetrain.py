@@ -251,6 +251,32 @@ def test_losses_are_positive_at_every_operating_point():
     assert 0.93 < eff < 0.97
 
 
+def test_two_motor_losses_in_closed_form():
+    """A secondary motor idle at part load: below the primary's torque only the primary's losses,
+    at its own rating; above, both. Written out from the shares here, and against the loop model."""
+    from evopt.vehicles._reference import _loss
+    from evopt.vehicles.losses import motor_loss_w
+
+    one = evopt.load_vehicle("tesla-model3-lr-awd").replace(secondary_motor_share=None)
+    two = one.replace(secondary_motor_share=0.4)
+    P, T, wm = one.motor_max_power_w, one.motor_max_torque_nm, one.motor_max_speed_radps
+    c_cu, c_fe, c_sb = one.loss_copper_share, one.loss_iron_share, one.loss_standby_share
+    w = 0.3 * wm
+    # cruise: 100 N m, under the primary's 0.6 T; the primary is rated 0.6 P and 0.6 T
+    cruise = 0.6 * P * (c_sb + c_cu * (100 / (0.6 * T)) ** 2 + c_fe * 0.3 ** 2)
+    close(float(motor_loss_w(two, np.array(100.0), np.array(w))), cruise, rtol=1e-12)
+    # full torque: the primary at its limit, the secondary with the rest (0.4 T), both excited
+    full = (0.6 * P * (c_sb + c_cu + c_fe * 0.09)) + (0.4 * P * (c_sb + c_cu + c_fe * 0.09))
+    close(float(motor_loss_w(two, np.array(T), np.array(w))), full, rtol=1e-12)
+    # at cruise the idle secondary saves its standby and iron losses against one motor of the sum
+    assert float(motor_loss_w(two, np.array(20.0), np.array(w))) < float(motor_loss_w(one, np.array(20.0), np.array(w)))
+    rng = np.random.default_rng(7)
+    for tq, sp in zip(rng.uniform(-T, T, 50), rng.uniform(0, wm, 50)):
+        close(float(motor_loss_w(two, np.array(tq), np.array(sp))), _loss(two, float(tq), float(sp)), rtol=1e-12)
+    with pytest.raises(evopt.InputError, match="secondary_motor_share"):
+        one.replace(secondary_motor_share=1.0)
+
+
 def test_recuperation_limit_and_its_taper_at_high_charge(car):
     # 8 % downhill at 90 km/h: the wheels could give back far more than 5 kW
     t = np.arange(0, 121.0)

@@ -116,8 +116,19 @@ def simulate_loop(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, grade
 
 def _loss(veh, torque: float, w: float) -> float:
     """Motor and inverter losses at one operating point, written out (evopt.vehicles.losses.motor_loss_w)."""
-    if w <= 0.0:
-        return veh.loss_copper_share * veh.motor_max_power_w * (torque / veh.motor_max_torque_nm) ** 2
     w_max = veh.top_speed_mps / veh.wheel_radius_m * veh.gear_ratio
-    return veh.motor_max_power_w * (veh.loss_standby_share + veh.loss_copper_share * (torque / veh.motor_max_torque_nm) ** 2
-                                    + veh.loss_iron_share * (w / w_max) ** 2)
+    s = veh.secondary_motor_share
+    # (share of the rating, torque carried, excited) per motor; the primary takes torque first
+    if s is None:
+        units = [(1.0, torque, w > 0.0)]
+    else:
+        t1_max = (1.0 - s) * veh.motor_max_torque_nm
+        t1 = max(-t1_max, min(t1_max, torque))
+        units = [(1.0 - s, t1, w > 0.0), (s, torque - t1, w > 0.0 and torque != t1)]
+    total = 0.0
+    for share, t, excited in units:
+        p = share * veh.motor_max_power_w
+        total += veh.loss_copper_share * p * (t / (share * veh.motor_max_torque_nm)) ** 2
+        if excited:
+            total += p * (veh.loss_standby_share + veh.loss_iron_share * (w / w_max) ** 2)
+    return total

@@ -20,12 +20,30 @@ def motor_loss_w(veh: Vehicle, torque_nm: np.ndarray, speed_radps: np.ndarray) -
     k_fe = c_fe P_max / w_max^2 (speed losses at top speed as a share of P_max). The shares are
     :data:`evopt.vehicles.vehicle.SHARED_DEFAULTS` (``loss_*_share``), measured on the BMW i3 logs bundled
     with evopt (motor torque, motor speed and battery power at 10 Hz; docs/real-data.md).
+
+    With ``secondary_motor_share`` s (two motors, torque referred to the common reduction), the
+    primary motor (rating (1 - s) P_max, (1 - s) T_max) carries the torque up to its limit and the
+    secondary the rest; the secondary's standby and iron losses count only while it carries torque.
     """
-    p_max = veh.motor_max_power_w
-    k_cu = veh.loss_copper_share * p_max / veh.motor_max_torque_nm ** 2
+    torque_nm = np.asarray(torque_nm, dtype=float)
+    spinning = np.asarray(speed_radps) > 0
+    s = veh.secondary_motor_share
+    if s is None:
+        return _drive_unit_loss_w(veh, 1.0, torque_nm, speed_radps, spinning)
+    t_primary_max = (1.0 - s) * veh.motor_max_torque_nm
+    t_primary = np.clip(torque_nm, -t_primary_max, t_primary_max)
+    t_secondary = torque_nm - t_primary
+    return (_drive_unit_loss_w(veh, 1.0 - s, t_primary, speed_radps, spinning)
+            + _drive_unit_loss_w(veh, s, t_secondary, speed_radps, spinning & (t_secondary != 0)))
+
+
+def _drive_unit_loss_w(veh: Vehicle, share: float, torque_nm: np.ndarray, speed_radps: np.ndarray,
+                       excited: np.ndarray) -> np.ndarray:
+    """Losses of a motor rated at ``share`` of the vehicle's power and torque [W]."""
+    p_max = share * veh.motor_max_power_w
+    k_cu = veh.loss_copper_share * p_max / (share * veh.motor_max_torque_nm) ** 2
     k_fe = veh.loss_iron_share * p_max / veh.motor_max_speed_radps ** 2
-    spinning = speed_radps > 0
-    return np.where(spinning, veh.loss_standby_share * p_max, 0.0) + k_cu * torque_nm ** 2 + k_fe * speed_radps ** 2
+    return np.where(excited, veh.loss_standby_share * p_max + k_fe * speed_radps ** 2, 0.0) + k_cu * torque_nm ** 2
 
 
 def hvac_power_w(veh: Vehicle, ambient_c: np.ndarray | float) -> np.ndarray | float:

@@ -184,6 +184,11 @@ class Vehicle:
         keeps ``eta_mech``) or ``"constant"`` (the thesis: eta_motor eta_mech eta_batt both ways).
     loss_copper_share, loss_iron_share, loss_standby_share : the loss model's coefficients as
         shares of the motor's rated power (see :data:`SHARED_DEFAULTS`).
+    secondary_motor_share : on a car with two motors, the share (0-1) of the combined power and
+        torque that comes from a secondary motor left unexcited at part load (an induction motor:
+        no magnets, so no drag losses when it idles). The primary motor carries the torque up to
+        its own share, the secondary the rest; each motor's losses scale to its own rating.
+        ``None``: one motor (or two that share every load alike).
     battery_usable_j : usable battery energy [J] (optional; for range checks).
     wltp_range_m : published WLTP range [m] (optional; for validation).
     description, sources : free text and per-value citations.
@@ -222,6 +227,7 @@ class Vehicle:
     loss_copper_share: float = SHARED_DEFAULTS["loss_copper_share"]
     loss_iron_share: float = SHARED_DEFAULTS["loss_iron_share"]
     loss_standby_share: float = SHARED_DEFAULTS["loss_standby_share"]
+    secondary_motor_share: float | None = None
     hvac_base_w: float = SHARED_DEFAULTS["hvac_base_w"]
     hvac_heating_w_per_k: float = SHARED_DEFAULTS["hvac_heating_w_per_k"]
     hvac_cooling_w_per_k: float = SHARED_DEFAULTS["hvac_cooling_w_per_k"]
@@ -289,6 +295,8 @@ class Vehicle:
         for name in ("loss_copper_share", "loss_iron_share", "loss_standby_share"):
             if not 0.0 <= number(name) < 0.5:
                 raise bad(name, "must be a share of the motor's power in [0, 0.5)")
+        if self.secondary_motor_share is not None and not 0.0 < number("secondary_motor_share") < 1.0:
+            raise bad("secondary_motor_share", "must be a share in (0, 1) or None")
         for name in ("hvac_base_w", "hvac_heating_w_per_k", "hvac_cooling_w_per_k"):
             if number(name) < 0:
                 raise bad(name, "must be >= 0")
