@@ -24,7 +24,7 @@ import scipy.sparse as sp  # noqa: E402
 
 import evopt  # noqa: E402
 from _timing import median_time  # noqa: E402
-from evopt.station import prepare_day  # noqa: E402
+from evopt.station.model import prepare_day  # noqa: E402
 
 
 def instance(n=600, steps=180, seed=0):

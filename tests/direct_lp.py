@@ -1,7 +1,7 @@
 """An independent formulation of the single-window station LP, for cross-checks.
 
 Written directly as scipy.sparse matrices and solved by scipy.optimize.linprog (HiGHS dual
-simplex through scipy, not cvxpy). It shares no code with evopt.builders: the V2G limits are
+simplex through scipy, not cvxpy). It shares no code with evopt.station.builders: the V2G limits are
 written as explicit cumulative-sum rows (a lower-triangular block per vehicle) rather than an
 auxiliary cumulative variable, storage energy is eliminated (energy = initial + cumulative
 power), and the lexicographic treatment of shortfalls is redone here.

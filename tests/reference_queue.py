@@ -1,7 +1,7 @@
-"""A plain re-implementation of evopt.queue's stated rule (standalone mode), for cross-checks.
+"""A plain re-implementation of evopt.station.queue's stated rule (standalone mode), for cross-checks.
 
-Written from the rule in the module docstring of evopt.queue, one vehicle at a time with Python
-lists and no numpy arrays of state; it shares no code with evopt.queue.
+Written from the rule in the module docstring of evopt.station.queue, one vehicle at a time with Python
+lists and no numpy arrays of state; it shares no code with evopt.station.queue.
 """
 
 

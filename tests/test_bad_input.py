@@ -31,8 +31,8 @@ import pytest
 
 import evopt
 from evopt import cli
-from evopt.schedule import schedule_day, uncontrolled_day
-from evopt.station import Station, Storage, prepare_day
+from evopt.station.schedule import schedule_day, uncontrolled_day
+from evopt.station.model import Station, Storage, prepare_day
 
 T0 = pd.Timestamp("2025-01-31 09:00")
 I3 = "bmw-i3-120ah"
@@ -551,7 +551,7 @@ def _(tmp):
     return _served_as_without(900.0)
 
 
-@api("fleets", "departure_after_series_end", Err("departure .* of vehicle 'late' is after the end of the day .*past_end='cut'"))
+@api("fleets", "departure_after_series_end", Err("departure .* of vehicle 'late' is after the end of the day .*past_end='carry' or 'cut'"))
 def _(tmp):
     return schedule(pd.concat([fleet(), fleet(1).assign(vehicle_id="late", departure=T0 + pd.Timedelta("6h"))]))
 
@@ -573,7 +573,7 @@ cmd("fleets", "cli_departure_after_series_end_cut", Ok(), lambda tmp: schedule_a
 
 for _name, _change, _pattern in [
         ("arrival_before_series", lambda v: v.assign(arrival=[T0 - pd.Timedelta("1h"), T0, T0]),
-         "arrival .* of vehicle 'v0' is outside the time series"),
+         "arrival .* of vehicle 'v0' is before the start of the day"),
         ("departure_before_arrival", lambda v: v.assign(departure=v.arrival - pd.Timedelta("1min")),
          "departure .* is not after arrival .* for vehicle 'v0'"),
         ("negative_energy", lambda v: v.assign(energy_kwh=[1.0, -1.0, 1.0]), "energy_kwh of vehicle 'v1' is -1.0"),

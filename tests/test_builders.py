@@ -5,8 +5,8 @@ import pandas as pd
 import pytest
 
 import evopt
-from evopt.builders import Context, EVFleet, StationProblem, StorageUnit, V2GLimits
-from evopt.station import Storage, prepare_day
+from evopt.station.builders import Context, EVFleet, StationProblem, StorageUnit, V2GLimits
+from evopt.station.model import Storage, prepare_day
 
 T0 = pd.Timestamp("2025-01-31 09:00")
 
@@ -42,7 +42,7 @@ def test_v2g_cumulative_energy_ties_power_to_its_floor():
     limits.build(ctx)
     con = ctx.constraints["v2g.cumulative_energy"]
     e = next(x for x in con.variables() if x.name() == "ev_cumulative_kwh")
-    fleet._p.value = np.array([-2.0, 0.0, 4.0, 2.0])       # -0.5, -0.5, +0.5, +1.0 kWh cumulative
+    fleet.power.value = np.array([-2.0, 0.0, 4.0, 2.0])       # -0.5, -0.5, +0.5, +1.0 kWh cumulative
     e.value = np.array([-0.5, -0.5, 0.5, 1.0])
     assert con.value()
     # the floor (0.5 kWh below arrival) is a bound on e: -0.6 would be outside it

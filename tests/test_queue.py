@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 import evopt
-from evopt.queue import run_queue
+from evopt.station.queue import run_queue
 
 from reference_queue import reference_queue
 

@@ -5,8 +5,8 @@ import pandas as pd
 import pytest
 
 import evopt
-from evopt.schedule import schedule_day, uncontrolled_day
-from evopt.station import Station, Storage, prepare_day
+from evopt.station.schedule import schedule_day, uncontrolled_day
+from evopt.station.model import Station, Storage, prepare_day
 
 from direct_lp import solve_direct
 
@@ -163,8 +163,7 @@ def test_capacity_shortfall_is_lexicographic():
     res = schedule_day(station, vehicles, series, policy="single")
     assert res.vehicles.delivered_kwh.sum() == pytest.approx(6.0, abs=1e-6)
     assert res.cost == pytest.approx(0.3 + 0.1 + 0.2 + 0.05 + 0.4 + 0.2, abs=1e-6)  # every step used once
-    assert set(res.vehicles.reason[res.vehicles.status != "served"]) <= {
-        "station capacity (or grid limit) shared with other vehicles"}
+    assert all(r.startswith("station capacity (6 kW) full") for r in res.vehicles.reason[res.vehicles.status != "served"])
 
 
 def test_a_failed_solve_falls_back_and_says_so():
@@ -187,7 +186,7 @@ def test_a_time_limit_holds_for_the_whole_solve_fallback_included():
     (lambda v, s: v.assign(departure=v.arrival), "departure .* is not after arrival .* for vehicle 'a'"),
     (lambda v, s: v.assign(energy_kwh=[1.0, -2.0]), "energy_kwh of vehicle 'b' is -2.0"),
     (lambda v, s: v.assign(energy_kwh=[np.nan, 2.0]), "energy_kwh of vehicle 'a' is nan"),
-    (lambda v, s: v.assign(arrival=[T0 - pd.Timedelta("1h"), T0]), "arrival .* of vehicle 'a' is outside the time series"),
+    (lambda v, s: v.assign(arrival=[T0 - pd.Timedelta("1h"), T0]), "arrival .* of vehicle 'a' is before the start of the day.*before_start='carry'"),
     (lambda v, s: v.drop(columns="energy_kwh"), r"missing columns \['energy_kwh'\]"),
 ])
 def test_bad_vehicles_are_named(change, message):

@@ -11,7 +11,7 @@ The public API (the names that docs, the problem zoo and users call):
   :func:`estimate_from_energy` (stage C), :func:`characterise` (the two-stage strategy)
 - energy requirement: :func:`predict_demand`, :func:`consumption_kwh_per_km`, :func:`mean_trip`
 - station schedule: :class:`Station`, :class:`Storage`, :func:`schedule_day`, :func:`uncontrolled_day`,
-  :func:`cost_analysis` (thesis Table 4.3), :func:`thesis_day`; builders in :mod:`evopt.builders`
+  :func:`cost_analysis` (thesis Table 4.3), :func:`thesis_day`; policies and builders in :mod:`evopt.station`
 - charging queue: :func:`run_queue`, :func:`compare_queue_with_lp`
 """
 
@@ -22,11 +22,11 @@ from .estimation.measurements import GrossError, Measurements, SensorNoise, synt
 from .estimation.parameters import (Characterisation, IdentifiabilityWarning, ParameterEstimate, characterise,
                          estimate_from_energy, estimate_mass, estimate_road_load)
 from .demand.prediction import consumption_kwh_per_km, mean_trip, predict_demand
-from .queue import QueueResult, run_queue
-from .schedule import ScheduleResult, schedule_day, uncontrolled_day
-from .scenarios import Scenario, compare_queue_with_lp, cost_analysis, thesis_day
+from .station.queue import QueueResult, run_queue
+from .station.schedule import ScheduleResult, schedule_day, uncontrolled_day
+from .station.scenarios import Scenario, compare_queue_with_lp, cost_analysis, thesis_day
 from .estimation.state_estimation import StateEstimate, estimate_states
-from .station import Station, Storage
+from .station.model import PortGroup, Station, Storage
 from .validation import cycle_consumption_table, validate_table
 from .vehicles.vehicle import SHARED_DEFAULTS, Vehicle, list_vehicles, load_vehicle
 
@@ -42,7 +42,7 @@ __all__ = [
     "estimate_road_load", "estimate_mass", "estimate_from_energy", "characterise",
     "ParameterEstimate", "Characterisation", "IdentifiabilityWarning",
     "predict_demand", "consumption_kwh_per_km", "mean_trip",
-    "Station", "Storage", "schedule_day", "uncontrolled_day", "ScheduleResult", "cost_analysis", "thesis_day",
+    "Station", "Storage", "PortGroup", "schedule_day", "uncontrolled_day", "ScheduleResult", "cost_analysis", "thesis_day",
     "Scenario", "run_queue", "QueueResult", "compare_queue_with_lp",
     "EvoptError", "InputError", "SolverError",
 ]

@@ -246,7 +246,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
 
 
 def _cmd_day(args: argparse.Namespace) -> int:
-    from .scenarios import cost_analysis, thesis_day
+    from .station.scenarios import cost_analysis, thesis_day
 
     check_output_file(args.out, "--out")
     out = check_output_dir(args.plots, "--plots")
@@ -292,8 +292,8 @@ def _fallbacks(results) -> list[str]:
 
 
 def _cmd_schedule(args: argparse.Namespace) -> int:
-    from .schedule import schedule_day, uncontrolled_day
-    from .station import Station, Storage
+    from .station.schedule import schedule_day, uncontrolled_day
+    from .station.model import Station, Storage
 
     out = check_output_dir(args.out_dir, "--out-dir")
     for p in (args.vehicles, args.series):
@@ -333,9 +333,9 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
 
 
 def _cmd_queue(args: argparse.Namespace) -> int:
-    from .queue import run_queue
-    from .scenarios import compare_queue_with_lp, thesis_day
-    from .station import Station
+    from .station.queue import run_queue
+    from .station.scenarios import compare_queue_with_lp, thesis_day
+    from .station.model import Station
 
     inputs = [] if args.scenario == "thesis" else [args.scenario]
     check_output_file(args.out, "--out", inputs)

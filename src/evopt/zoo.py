@@ -301,7 +301,7 @@ def run_demand(scenario: dict[str, Any], folder: Path) -> Metrics:
 
 def _station_inputs(inputs: dict[str, Any], folder: Path):
     """Station, vehicles and series from inline tables or CSVs in the folder."""
-    from .station import Station, Storage
+    from .station.model import Station, Storage
 
     st = dict(inputs["station"])
     storage = st.pop("storage", None)
@@ -325,7 +325,7 @@ def run_station_lp(scenario: dict[str, Any], folder: Path) -> Metrics:
     Metrics: ``cost``, ``cost.<part>``, ``delivered_kwh``, ``shortfall_kwh``, ``served``,
     ``partly_served``, ``rejected``, ``delivered.<id>``, ``shortfall.<id>``, ``ess_final_kwh``, ``peak_ev_kw``.
     """
-    from .schedule import schedule_day, uncontrolled_day
+    from .station.schedule import schedule_day, uncontrolled_day
 
     inputs = scenario["inputs"]
     station, vehicles, series = _station_inputs(inputs, folder)
@@ -353,7 +353,7 @@ def run_queue_kind(scenario: dict[str, Any], folder: Path) -> Metrics:
     Metrics: the summary's numbers, ``queue_length@K`` for every step K, and per vehicle
     ``start.ID``/``finish.ID`` (minutes from the first step, -1 if never), ``waiting.ID``, ``delivered.ID``.
     """
-    from .queue import run_queue
+    from .station.queue import run_queue
 
     inputs = scenario["inputs"]
     veh = inputs["vehicles"]
@@ -381,7 +381,7 @@ def run_rolling_day(scenario: dict[str, Any], folder: Path) -> Metrics:
 
     Metrics ``cost.T``, ``ratio.T`` (T = 1.1, 1.2, 2.1, 3.1), ``delivered.T``, ``shortfall.T``.
     """
-    from .scenarios import cost_analysis, thesis_day
+    from .station.scenarios import cost_analysis, thesis_day
 
     inputs = scenario.get("inputs", {})
     key = repr(sorted(inputs.get("scenario", {}).items())) + inputs.get("policy", "thesis")
@@ -399,13 +399,13 @@ def run_rolling_day(scenario: dict[str, Any], folder: Path) -> Metrics:
 
 
 def run_load_sensitivity(scenario: dict[str, Any], folder: Path) -> Metrics:
-    """Kind ``load_sensitivity``: :func:`evopt.scenarios.load_peak_sensitivity` over ``peaks_kw``.
+    """Kind ``load_sensitivity``: :func:`evopt.station.scenarios.load_peak_sensitivity` over ``peaks_kw``.
 
     Metrics per peak P: ``ratio@P`` (test 1.2 / 1.1, site costs), ``ev_ratio@P`` (EV costs only);
     ``ratio_min``, ``ratio_max``, ``ratio_increases`` (1 if the ratio rises with every step of the
     peak), ``ev_ratio_spread`` (max - min of the EV ratio over the peaks).
     """
-    from .scenarios import load_peak_sensitivity
+    from .station.scenarios import load_peak_sensitivity
 
     inputs = scenario.get("inputs", {})
     table = load_peak_sensitivity(inputs.get("peaks_kw", [400.0, 800.0, 1200.0]), seed=int(inputs.get("seed", 2024)))

@@ -39,9 +39,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from .errors import InputError
-from .checks import as_float, parse_timedelta, parse_timestamp
-from .station import Station, check_vehicles, reject_without_slot
+from ..errors import InputError
+from ..checks import as_float, parse_timedelta, parse_timestamp
+from .model import Station, check_vehicles, reject_without_slot
 
 ORDERS = ("energy", "fifo", "deadline")
 

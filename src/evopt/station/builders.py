@@ -30,9 +30,9 @@ import numpy as np
 import pandas as pd
 import scipy.sparse as sp
 
-from .checks import check_solver
-from .errors import InputError
-from .station import Day, Storage
+from ..checks import check_solver
+from ..errors import InputError
+from .model import Day, Storage
 
 
 @dataclass
@@ -141,6 +141,9 @@ class StorageUnit:
     initial_kwh: float
     final_kwh: float | None = None
     name: str = "ess"
+    #: terminal value: (price per stored kWh, stored kWh) pieces of restoring ``target_kwh`` after the window
+    terminal: tuple[np.ndarray, np.ndarray] | None = None
+    target_kwh: float | None = None
     _vars: dict = field(default_factory=dict)
 
     def build(self, ctx: Context) -> None:
@@ -164,6 +167,13 @@ class StorageUnit:
                 s.charge_efficiency * charge - discharge / s.discharge_efficiency))
             self._vars = {"energy": energy, "charge": charge, "discharge": discharge}
             ctx.add_flow("ess", charge - discharge)
+        if self.terminal is not None and self.target_kwh is not None and len(self.terminal[0]):
+            # energy below the target at the window's end must be bought back later, in the
+            # cheapest steps left: a storage then sells now only above what buying back will cost
+            price, kwh = self.terminal
+            seg = cp.Variable(len(price), bounds=[np.zeros(len(price)), kwh], name="ess_restore_kwh")
+            ctx.add_constraint("ess.terminal_restore", cp.sum(seg) >= self.target_kwh - energy[-1])
+            ctx.costs["ess_terminal"] = price @ seg
 
     def values(self, ctx: Context) -> dict[str, Any]:
         v = self._vars
@@ -183,26 +193,41 @@ class EVFleet:
     """The vehicles scheduled in this window: power while plugged in, energy by departure.
 
     vehicles : rows with ``first_step``, ``end_step`` (day grid), ``max_kw``, ``need_kwh`` (energy
-    still to deliver), ``delivered_kwh`` (delivered before this window) and ``v2g`` (bool).
+    still to deliver), ``delivered_kwh`` (delivered before this window) and ``v2g`` (bool);
+    optional ``first_frac``/``last_frac`` (the share of its first and last step a vehicle is
+    plugged in, which scales its power bound there) and ``carried_out`` (the vehicle stays after
+    the day's end: what it can get after it is not owed inside the day).
     v2g : let the vehicles marked ``v2g`` discharge (power down to -max_kw); their energy limits
     are the :class:`V2GLimits` builder's, which must then be built too (the problem checks).
-    A vehicle that leaves inside the window gets exactly its need (less a shortfall); one that
-    leaves after it must get at least what it could not receive later at full power (so the next
-    window can still serve it) and at most its need. Shortfalls are variables, so every window is
-    feasible by construction; the station problem minimises them first (see StationProblem).
+
+    A vehicle that leaves inside the window gets exactly its need (less a shortfall). One that
+    leaves after it gets at most its need and at least what it could not receive later at full
+    power (less a shortfall), so that the rest of its stay can still serve it. Shortfalls are
+    variables, so every window is feasible by construction; the station problem minimises them
+    first (see StationProblem). Public after ``build``: ``power`` (the cvxpy variable of the
+    plugged-in cells), ``cells`` (vehicle, step within the window, cells per vehicle), ``energy``
+    (energy per vehicle in the window, a cvxpy expression), ``shortfall`` (the variable),
+    ``need`` (what the LP owes each vehicle, after ``structural_kwh``), ``later_kwh`` (what each
+    vehicle can still take after the window at full power), ``leaves_inside``.
     """
 
     vehicles: pd.DataFrame
     v2g: bool = False
     name: str = "ev"
-    _p: Any = None
-    _short: Any = None
-    _cells: tuple = ()
-    _v2g_cells: Any = None
-    _limited: bool = True
+    power: Any = None
+    shortfall: Any = None
+    energy: Any = None
+    cells: tuple = ()
+    need: Any = None
+    later_kwh: Any = None
+    leaves_inside: Any = None
+    v2g_cells: Any = None
+    limited: bool = True
     structural_kwh: Any = None  #: per vehicle: demand beyond dwell x power, short before any LP [kWh]
 
     def build(self, ctx: Context) -> None:
+        from .model import cell_fractions, plugged_steps
+
         v, dt = self.vehicles, ctx.dt
         first = np.clip(v["first_step"].to_numpy(int), ctx.start, ctx.stop) - ctx.start
         end = np.clip(v["end_step"].to_numpy(int), ctx.start, ctx.stop) - ctx.start
@@ -211,48 +236,159 @@ class EVFleet:
         veh = np.repeat(np.arange(len(v)), n_i)
         offsets = np.concatenate([[0], np.cumsum(n_i)[:-1]])
         step = first[veh] + (np.arange(n) - offsets[veh])
+        frac = cell_fractions(v, veh, step + ctx.start)
         max_kw = v["max_kw"].to_numpy(float)
         v2g = (v["v2g"].to_numpy(bool) if "v2g" in v else np.zeros(len(v), bool)) & self.v2g
-        lower = np.where(v2g[veh], -max_kw[veh], 0.0)
-        self._cells = (veh, step, n_i)
+        lower = np.where(v2g[veh], -max_kw[veh] * frac, 0.0)
+        self.cells = (veh, step, n_i)
         need = v["need_kwh"].to_numpy(float)
-        self.structural_kwh = np.zeros(len(v))
+        inside = plugged_steps(v, ctx.start, ctx.stop)
+        after = plugged_steps(v, ctx.stop, np.iinfo(np.int64).max)
+        carried = v["carried_out"].to_numpy(bool) if "carried_out" in v else np.zeros(len(v), bool)
+        # what the vehicle can take after this window at full power: the rest of its stay in the
+        # day, and for a vehicle carried over past the day's end, without limit
+        self.later_kwh = np.where(carried, np.inf, max_kw * dt * after)
+        self.leaves_inside = (v["end_step"].to_numpy(int) <= ctx.stop) & ~carried
+        # what no schedule can deliver (dwell x power) is shortfall before any LP: kept out of the
+        # LP, it cannot skew its scaling or its tolerances for the other vehicles
+        self.structural_kwh = np.maximum(need - max_kw * dt * inside - self.later_kwh, 0.0)
+        need = need - self.structural_kwh
+        self.need = need
         if n == 0:
-            self._p = np.zeros(0)
-            self._short = need
+            self.power = np.zeros(0)
+            self.shortfall = np.where(self.leaves_inside, need, 0.0)
+            self.energy = np.zeros(len(v))
             ctx.add_flow("ev", np.zeros(ctx.steps))
             return
-        p = cp.Variable(n, bounds=[lower, max_kw[veh]], name="ev_kw")
-        self._p = p
+        p = cp.Variable(n, bounds=[lower, max_kw[veh] * frac], name="ev_kw")
+        self.power = p
         S = sp.csr_matrix((np.ones(n), (step, np.arange(n))), shape=(ctx.steps, n))
         V = sp.csr_matrix((np.full(n, dt), (veh, np.arange(n))), shape=(len(v), n))
         ctx.add_flow("ev", S @ p)
-        rest = np.maximum(v["end_step"].to_numpy(int) - ctx.stop, 0)  # steps after this window
-        leaves_inside = rest == 0
-        # what no schedule can deliver (dwell x power) is shortfall before any LP: kept out of the
-        # LP, it cannot skew its scaling or its tolerances for the other vehicles
-        self.structural_kwh = np.maximum(need - max_kw * dt * (n_i + rest), 0.0)
-        need = need - self.structural_kwh
-        target = np.where(leaves_inside, need, np.maximum(need - max_kw * dt * rest, 0.0))
-        short = cp.Variable(len(v), bounds=[np.zeros(len(v)), np.maximum(target, 0.0)], name="shortfall_kwh")
-        self._short = short
+        target = np.where(self.leaves_inside, need, np.maximum(need - self.later_kwh, 0.0))
+        # a vehicle staying past the window may be projected short by more than its own limit
+        # says (the station's capacity after the window, DeferredEnergy), never by more than its need
+        short = cp.Variable(len(v), bounds=[np.zeros(len(v)), np.where(self.leaves_inside, target, need)],
+                            name="shortfall_kwh")
+        self.shortfall = short
         energy = V @ p
-        inside, outside = np.flatnonzero(leaves_inside), np.flatnonzero(~leaves_inside)
-        if len(inside):
-            ctx.add_constraint("ev.energy_by_departure", energy[inside] + short[inside] == need[inside])
-        if len(outside):
-            ctx.add_constraint("ev.energy_deliverable_later", energy[outside] + short[outside] >= target[outside])
-            ctx.add_constraint("ev.energy_at_most_need", energy[outside] <= need[outside])
+        self.energy = energy
+        ins, out = np.flatnonzero(self.leaves_inside), np.flatnonzero(~self.leaves_inside)
+        if len(ins):
+            ctx.add_constraint("ev.energy_by_departure", energy[ins] + short[ins] == need[ins])
+        if len(out):
+            ctx.add_constraint("ev.energy_deliverable_later", energy[out] + short[out] >= target[out])
+            # a projected shortfall is energy not delivered: it cannot exceed what the window leaves
+            ctx.add_constraint("ev.energy_at_most_need", energy[out] + short[out] <= need[out])
         ctx.penalties["ev.shortfall"] = cp.sum(short)
-        self._v2g_cells = v2g[veh]
-        self._limited = not v2g.any()  # a V2GLimits builder must bound what discharges
+        self.v2g_cells = v2g[veh]
+        self.limited = not v2g.any()  # a V2GLimits builder must bound what discharges
 
     def values(self, ctx: Context) -> dict[str, Any]:
-        veh, step, n_i = self._cells
+        veh, step, n_i = self.cells
         power = np.zeros((len(self.vehicles), ctx.steps))
         if len(veh):
-            power[veh, step] = _value(self._p)
-        return {"ev_power_kw": power, "shortfall_kwh": np.clip(_value(self._short), 0.0, None) + self.structural_kwh}
+            power[veh, step] = _value(self.power)
+        return {"ev_power_kw": power, "shortfall_kwh": np.clip(_value(self.shortfall), 0.0, None) + self.structural_kwh}
+
+
+def _cheapest_segments(prices: np.ndarray, counts: np.ndarray, segments: int) -> tuple[np.ndarray, np.ndarray]:
+    """A convex piecewise-linear cost of energy bought in the cheapest of some future steps.
+
+    prices : the price of each step [$/kWh]; counts : how many kWh each step can take. Returns
+    (segment price, segment kWh) in increasing price: the steps sorted by price and merged into at
+    most ``segments`` groups of similar size, each at its mean price (exact when the steps have
+    no more distinct prices than that, as a time-of-use tariff).
+    """
+    if len(prices) == 0:
+        return np.zeros(0), np.zeros(0)
+    order = np.argsort(prices, kind="stable")
+    p, c = prices[order], counts[order]
+    levels, where = np.unique(p, return_inverse=True)
+    if len(levels) <= segments:
+        kwh = np.bincount(where, weights=c, minlength=len(levels))
+        return levels, kwh
+    groups = np.minimum((np.cumsum(c) - c) / max(c.sum(), 1e-300) * segments, segments - 1).astype(int)
+    kwh = np.bincount(groups, weights=c, minlength=segments)
+    cost = np.bincount(groups, weights=c * p, minlength=segments)
+    keep = kwh > 0
+    return cost[keep] / kwh[keep], kwh[keep]
+
+
+@dataclass
+class DeferredEnergy:
+    """What ties a window's end to the rest of the day for the vehicles that stay past it.
+
+    Energy a vehicle is owed but does not get inside the window is not free: it is priced at
+    what it would cost in the cheapest steps of the vehicle's remaining stay (the known price
+    series, at the vehicle's power: a convex piecewise-linear cost), and the energy deferred by
+    the vehicles leaving by each later time is bounded by what the station's capacity can still
+    deliver by then (``capacity_kw`` x the time after the window, less ``committed_kw`` already
+    planned there). Without it a rolling window pushes charging beyond its end, where it costs
+    nothing, and into the peak or past what the station can deliver. ``segments`` bounds the
+    pieces of each vehicle's price curve.
+    """
+
+    fleet: EVFleet
+    capacity_kw: float
+    committed_kw: np.ndarray | None = None
+    segments: int = 6
+    name: str = "deferred"
+
+    def build(self, ctx: Context) -> None:
+        fl, day = self.fleet, ctx.day
+        if not isinstance(fl.power, cp.Variable):
+            return
+        v = fl.vehicles
+        out = np.flatnonzero(~fl.leaves_inside & (fl.need > 0))
+        if not len(out):
+            return
+        dt = ctx.dt
+        from .model import cell_fractions
+
+        # the pieces of each vehicle's price curve after the window
+        end = v["end_step"].to_numpy(int)
+        max_kw = v["max_kw"].to_numpy(float)
+        seg_owner, seg_price, seg_kwh = [], [], []
+        for i in out:
+            steps = np.arange(ctx.stop, min(end[i], day.steps))
+            frac = cell_fractions(v, np.full(len(steps), i), steps)
+            price, kwh = _cheapest_segments(day.price[steps], max_kw[i] * dt * frac, self.segments)
+            seg_owner.append(np.full(len(price), i))
+            seg_price.append(price)
+            seg_kwh.append(kwh)
+        owner, price, kwh = np.concatenate(seg_owner), np.concatenate(seg_price), np.concatenate(seg_kwh)
+        deferred = fl.need[out] - fl.energy[out] - fl.shortfall[out]  # what the rest of the stay must deliver
+        carried = v["carried_out"].to_numpy(bool)[out] if "carried_out" in v else np.zeros(len(out), bool)
+        if len(owner):
+            seg = cp.Variable(len(owner), bounds=[np.zeros(len(owner)), kwh], name="deferred_kwh")
+            pos = {int(i): k for k, i in enumerate(out)}
+            G = sp.csr_matrix((np.ones(len(owner)), ([pos[int(i)] for i in owner], np.arange(len(owner)))),
+                              shape=(len(out), len(owner)))
+            within = np.flatnonzero(~carried)
+            if len(within):
+                ctx.add_constraint("deferred.priced", (G @ seg)[within] >= deferred[within])
+            ctx.costs["deferred_energy"] = price @ seg
+        # the station's capacity after the window bounds the energy deferred by each departure
+        stay = np.flatnonzero(~carried)
+        if not len(stay):
+            return
+        order = stay[np.argsort(end[out[stay]], kind="stable")]
+        dep = np.minimum(end[out[order]], day.steps)
+        free = np.full(day.steps - ctx.stop, self.capacity_kw)
+        if self.committed_kw is not None:
+            free = np.maximum(free - self.committed_kw[ctx.stop:], 0.0)
+        room = np.concatenate([[0.0], np.cumsum(free) * dt])[dep - ctx.stop]
+        m = len(order)
+        cum = cp.Variable(m, bounds=[np.zeros(m), room], name="deferred_cumulative_kwh")
+        same = np.arange(1, m)
+        D = sp.csr_matrix((np.concatenate([np.ones(m), -np.ones(m - 1)]),
+                           (np.concatenate([np.arange(m), same]), np.concatenate([np.arange(m), same - 1]))),
+                          shape=(m, m))
+        ctx.add_constraint("deferred.deliverable", D @ cum == deferred[order])
+
+    def values(self, ctx: Context) -> dict[str, Any]:
+        return {}
 
 
 @dataclass
@@ -266,12 +402,12 @@ class V2GLimits:
 
     def build(self, ctx: Context) -> None:
         fl = self.fleet
-        fl._limited = True
-        if fl._v2g_cells is None or not np.any(fl._v2g_cells):
+        fl.limited = True
+        if fl.v2g_cells is None or not np.any(fl.v2g_cells):
             return
-        v, dt, p = fl.vehicles, ctx.dt, fl._p
-        veh = fl._cells[0]
-        cells = np.flatnonzero(fl._v2g_cells)
+        v, dt, p = fl.vehicles, ctx.dt, fl.power
+        veh = fl.cells[0]
+        cells = np.flatnonzero(fl.v2g_cells)
         m = len(cells)
         owner = veh[cells]
         delivered = v["delivered_kwh"].to_numpy(float) if "delivered_kwh" in v else np.zeros(len(v))
@@ -299,7 +435,9 @@ class DeadlineLabels:
     The fleet's own constraint already puts every demand at the vehicle's departure (the thesis
     needed labels because its LP put every demand at the end of the optimisation period). A label
     with a ``deadline`` says more: the driver wants the energy by then, though the car stays
-    plugged in (and may, with V2G, still be used after it). Uses the fleet's variables; its
+    plugged in (and may, with V2G, still be used after it). A deadline beyond the window becomes
+    a target inside it: what could not be delivered between the window's end and the deadline at
+    full power (so that no window is infeasible by construction). Uses the fleet's variables; its
     shortfall is the fleet's, so a vehicle short at the deadline is short by as much at departure.
     """
 
@@ -307,21 +445,27 @@ class DeadlineLabels:
     name: str = "deadline"
 
     def build(self, ctx: Context) -> None:
-        v = self.fleet.vehicles
-        if "deadline_step" not in v or not isinstance(self.fleet._p, cp.Variable):
+        from .model import plugged_steps
+
+        fl = self.fleet
+        v = fl.vehicles
+        if "deadline_step" not in v or not isinstance(fl.power, cp.Variable):
             return
-        veh, step, _ = self.fleet._cells
-        due = v["deadline_step"].to_numpy(int) - ctx.start
-        labelled = v["label"].to_numpy(bool) & (v["deadline_step"].to_numpy(int) < v["end_step"].to_numpy(int))
-        before = labelled[veh] & (step < due[veh])
+        veh, step, _ = fl.cells
+        due_abs = v["deadline_step"].to_numpy(int)
+        labelled = v["label"].to_numpy(bool) & (due_abs < v["end_step"].to_numpy(int))
         rows = np.flatnonzero(labelled)
         if not len(rows):
             return
+        due = due_abs - ctx.start
+        before = labelled[veh] & (step < due[veh])
         cells = np.flatnonzero(before)
         Vd = sp.csr_matrix((np.full(len(cells), ctx.dt), (veh[cells], cells)), shape=(len(v), len(veh)))
-        need = v["need_kwh"].to_numpy(float) - self.fleet.structural_kwh
-        energy = Vd @ self.fleet._p
-        ctx.add_constraint("deadline.labelled", energy[rows] + self.fleet._short[rows] >= need[rows])
+        # what the steps between the window's end and the deadline can still deliver
+        later = v["max_kw"].to_numpy(float) * ctx.dt * plugged_steps(v, ctx.stop, due_abs)
+        target = np.maximum(fl.need - later, 0.0)
+        energy = Vd @ fl.power
+        ctx.add_constraint("deadline.labelled", energy[rows] + fl.shortfall[rows] >= target[rows])
 
     def values(self, ctx: Context) -> dict[str, Any]:
         return {}
@@ -458,7 +602,7 @@ class StationProblem:
         for b in builders:
             b.build(ctx)
         for b in builders:
-            if isinstance(b, EVFleet) and not b._limited:
+            if isinstance(b, EVFleet) and not b.limited:
                 raise InputError("EVFleet(v2g=True) needs a V2GLimits builder: without it a vehicle could be "
                                  "discharged below what its driver allows")
         net = ctx.net()
@@ -502,7 +646,7 @@ class StationProblem:
             if status == cp.OPTIMAL:
                 return float(problem.value)
             tried.append(f"{name}: {status}")
-        from .errors import SolverError
+        from ..errors import SolverError
 
         raise SolverError(f"station LP (steps {self.ctx.start}-{self.ctx.stop}) failed with every solver: "
                           + "; ".join(tried))

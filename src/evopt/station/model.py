@@ -5,8 +5,11 @@
 into the step grid every schedule works on, with an error that names the vehicle or row at fault.
 
 Step grid: steps of ``resolution`` from the series' first timestamp (or ``start``); step k covers
-[t_k, t_k + dt). A vehicle is plugged in for the steps that lie wholly inside [arrival, departure]
-(arrival rounded up, departure down, to the grid). A series value holds until the next one (the
+[t_k, t_k + dt). A vehicle is plugged in for every step its stay [arrival, departure) overlaps;
+in its first and last step only for the share of the step it is there (``first_frac``,
+``last_frac``), which bounds its energy in that step, so that no energy is lost to rounding on a
+coarse grid. Times are absolute: a time-zone-aware day of 23 or 25 hours (DST) has 23 or 25
+hours of steps. A series value holds until the next one (the
 thesis: 5-minute prices on a 1-minute grid); a series finer than the grid is averaged over each
 step; a gap (a step longer than the series' own) is refused, never filled.
 """
@@ -18,12 +21,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from .checks import align_zone, as_float, is_number, parse_bool, parse_times, parse_timedelta, parse_timestamp
-from .errors import InputError
+from ..checks import align_zone, as_float, is_number, parse_bool, parse_times, parse_timedelta, parse_timestamp
+from ..errors import InputError
 
 SERIES_COLUMNS = ("price_per_kwh", "load_kw", "pv_kw")
 #: what to do with a vehicle that departs after the day's end (see :func:`prepare_day`)
-PAST_END = ("error", "cut")
+PAST_END = ("error", "cut", "carry")
+#: what to do with a vehicle plugged in before the day's start (see :func:`prepare_day`)
+BEFORE_START = ("error", "carry")
 
 
 @dataclass(frozen=True)
@@ -79,8 +84,32 @@ class Storage:
 
 
 @dataclass(frozen=True)
+class PortGroup:
+    """Chargers of one kind: ``count`` ports of ``kw`` each (e.g. 41 Level 2 ports of 6.6 kW).
+
+    A vehicle names its group in the vehicles table's ``port`` column; its power is the smaller
+    of its own ``max_kw`` and the group's ``kw``, and it plugs in only if a port of its group is free.
+    """
+
+    name: str
+    count: int
+    kw: float
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name.strip():
+            raise InputError(f"PortGroup: name = {self.name!r} must be a non-empty string")
+        if not (is_number(self.count) and float(self.count).is_integer() and self.count >= 1):
+            raise InputError(f"PortGroup {self.name!r}: count = {self.count!r} must be an integer >= 1")
+        object.__setattr__(self, "count", int(self.count))
+        object.__setattr__(self, "kw", as_float(self.kw, f"PortGroup {self.name!r}: kw", positive=True))
+
+
+@dataclass(frozen=True)
 class Station:
     """A charging station: ``slots`` chargers of ``slot_kw`` each, at most ``capacity_kw`` in total.
+
+    ports : instead of slots and slot_kw, groups of chargers with their own power
+        (:class:`PortGroup`); then ``slots`` is their total count and ``slot_kw`` the largest power.
 
     storage : an optional :class:`Storage`. grid_import_kw / grid_export_kw : limits on the site's
     net import and export [kW] (None: unlimited). export_price_per_kwh : what exported energy earns
@@ -91,8 +120,8 @@ class Station:
         error in one row cannot take the station from the others.
     """
 
-    slots: int
-    slot_kw: float
+    slots: int | None = None
+    slot_kw: float | None = None
     capacity_kw: float | None = None
     storage: Storage | None = None
     grid_import_kw: float | None = None
@@ -101,8 +130,23 @@ class Station:
     pv_curtailable: bool = False
     name: str = "station"
     max_vehicle_kwh: float = 1000.0
+    ports: tuple[PortGroup, ...] | None = None
 
     def __post_init__(self) -> None:
+        if self.ports is not None:
+            ports = tuple(self.ports)
+            if not ports or not all(isinstance(g, PortGroup) for g in ports):
+                raise InputError("Station: ports must be a non-empty list of evopt.PortGroup")
+            names = [g.name for g in ports]
+            if len(set(names)) != len(names):
+                raise InputError(f"Station: port group names repeat: {names}")
+            if self.slots is not None or self.slot_kw is not None:
+                raise InputError("Station: give either ports or slots and slot_kw, not both")
+            object.__setattr__(self, "ports", ports)
+            object.__setattr__(self, "slots", sum(g.count for g in ports))
+            object.__setattr__(self, "slot_kw", max(g.kw for g in ports))
+        elif self.slots is None or self.slot_kw is None:
+            raise InputError("Station: give slots and slot_kw (or ports)")
         slots = self.slots
         if not (is_number(slots) and float(slots).is_integer() and slots >= 1):
             raise InputError(f"Station: slots = {slots!r} must be an integer >= 1")
@@ -296,17 +340,24 @@ def check_vehicles(vehicles: pd.DataFrame, *, dayfirst: bool = False, date_forma
 
 def prepare_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame, *,
                 resolution: str | pd.Timedelta = "1min", start=None, end=None, past_end: str = "error",
-                dayfirst: bool = False, date_format: str | None = None) -> Day:
+                before_start: str = "error", dayfirst: bool = False, date_format: str | None = None) -> Day:
     """Check the inputs and put them on the step grid (see the module docstring).
 
-    past_end : what to do with a vehicle that departs after the day's end: ``"error"`` (default,
-        naming the vehicle) or ``"cut"`` (schedule the part of its stay inside the day; a shortfall
-        it then has is reported with that reason).
+    past_end : a vehicle that departs after the day's end: ``"error"`` (default, naming the
+        vehicle); ``"cut"`` (schedule the part of its stay inside the day; a shortfall it then has
+        is reported with that reason); or ``"carry"`` (continuous operation: inside the day it must
+        get what it could not get after the end at full power; what is left is carried over,
+        ``ScheduleResult.carry_over()``, not a shortfall).
+    before_start : a vehicle plugged in before the day's start: ``"error"`` (default) or
+        ``"carry"`` (it is plugged in from the start, and its ``energy_kwh`` is what it still needs
+        then, as ``carry_over()`` of the day before gives it).
     """
     if not isinstance(station, Station):
         raise InputError(f"station: expected an evopt.Station, got {type(station).__name__}")
     if past_end not in PAST_END:
         raise InputError(f"past_end = {past_end!r} must be one of {PAST_END}")
+    if before_start not in BEFORE_START:
+        raise InputError(f"before_start = {before_start!r} must be one of {BEFORE_START}")
     res = parse_timedelta(resolution, "resolution")
     if res <= pd.Timedelta(0):
         raise InputError(f"resolution = {resolution!r} must be positive")
@@ -318,40 +369,62 @@ def prepare_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame, 
     dt_h = res / pd.Timedelta(hours=1)
     t0 = times[0]
     horizon_end = times[-1] + res
-    outside = (v["arrival"] < t0) | (v["arrival"] >= horizon_end)
-    if outside.any():
-        k = int(np.flatnonzero(outside.to_numpy())[0])
-        raise InputError(f"vehicles: arrival ({v.arrival[k]}) of vehicle {v.vehicle_id[k]!r} is outside the "
-                         f"time series [{t0}, {horizon_end})")
+    early = (v["arrival"] < t0).to_numpy()
+    if early.any() and before_start == "error":
+        k = int(np.flatnonzero(early)[0])
+        raise InputError(f"vehicles: arrival ({v.arrival[k]}) of vehicle {v.vehicle_id[k]!r} is before the start of "
+                         f"the day ({t0}); pass before_start='carry' (CLI --before-start carry) for a vehicle "
+                         f"carried over from the day before ({int(early.sum())} vehicles)")
+    gone = (v["departure"] <= t0).to_numpy() | (v["arrival"] >= horizon_end).to_numpy()
+    if gone.any():
+        k = int(np.flatnonzero(gone)[0])
+        raise InputError(f"vehicles: the stay ({v.arrival[k]} to {v.departure[k]}) of vehicle {v.vehicle_id[k]!r} "
+                         f"is outside the time series [{t0}, {horizon_end})")
     beyond = (v["departure"] > horizon_end).to_numpy()
     if beyond.any() and past_end == "error":
         k = int(np.flatnonzero(beyond)[0])
         raise InputError(f"vehicles: departure ({v.departure[k]}) of vehicle {v.vehicle_id[k]!r} is after the end of "
-                         f"the day ({horizon_end}); extend the series, or pass past_end='cut' (CLI --past-end cut) "
-                         f"to schedule only the part of the stay inside the day ({int(beyond.sum())} vehicles)")
-    first = np.ceil(((v["arrival"] - t0) / res).to_numpy(dtype=float) - 1e-9).astype(int)
-    last = np.floor(((v["departure"].clip(upper=horizon_end) - t0) / res).to_numpy(dtype=float) + 1e-9).astype(int)
+                         f"the day ({horizon_end}); extend the series, or pass past_end='carry' or 'cut' (CLI "
+                         f"--past-end) to carry it over or schedule only its stay inside the day ({int(beyond.sum())} vehicles)")
+    # exact overlap of each stay with the grid: the first and last step may be partial
+    arr = ((v["arrival"].clip(lower=t0) - t0) / res).to_numpy(dtype=float)
+    dep = ((v["departure"].clip(upper=horizon_end) - t0) / res).to_numpy(dtype=float)
+    first = np.floor(arr + 1e-9).astype(int)
+    end_ = np.maximum(np.ceil(dep - 1e-9).astype(int), first + 1)
+    single = end_ - first == 1
     v["first_step"] = first
-    v["end_step"] = np.maximum(last, first)
-    v["cut_at_end"] = beyond
+    v["end_step"] = end_
+    v["first_frac"] = np.clip(np.where(single, dep - arr, first + 1 - arr), 0.0, 1.0)
+    v["last_frac"] = np.where(single, 1.0, np.clip(dep - (end_ - 1), 0.0, 1.0))
+    v["cut_at_end"] = beyond & (past_end == "cut")
+    v["carried_out"] = beyond & (past_end == "carry")
+    v["carried_in"] = early
     if "deadline" in v.columns:
-        due = np.floor(((v["deadline"].fillna(v["departure"]).clip(upper=horizon_end) - t0) / res)
-                       .to_numpy(dtype=float) + 1e-9).astype(int)
-        v["deadline_step"] = np.clip(due, v["first_step"], v["end_step"])
-    v["max_kw"] = v["max_kw"].fillna(station.slot_kw).clip(upper=station.slot_kw) if "max_kw" in v else station.slot_kw
+        due = np.ceil(((v["deadline"].fillna(v["departure"]).clip(upper=horizon_end) - t0) / res)
+                      .to_numpy(dtype=float) - 1e-9).astype(int)
+        v["deadline_step"] = np.clip(due, v["first_step"] + 1, v["end_step"])
+    v["max_kw"] = v["max_kw"] if "max_kw" in v else np.nan
     v["status"] = ""
     v["reason"] = ""
-    v.loc[v.end_step <= v.first_step, ["status", "reason"]] = ["rejected", "plugged in for less than one step"]
+    if station.ports is not None:
+        _map_ports(v, station)
+    else:
+        v["port"] = ""
+        v["max_kw"] = v["max_kw"].fillna(station.slot_kw).clip(upper=station.slot_kw)
     absurd = (v["energy_kwh"] > station.max_vehicle_kwh).to_numpy() & (v["status"] == "").to_numpy()
     for i in np.flatnonzero(absurd):
         v.loc[i, ["status", "reason"]] = ["rejected", f"energy_kwh = {v.energy_kwh[i]:.6g} is more than any EV battery "
                                           f"holds (Station.max_vehicle_kwh = {station.max_vehicle_kwh:g}): check its unit"]
-    _assign_slots(v, station.slots)
+    _assign_slots(v, station)
     notes = []
     if absurd.any():
         notes.append(f"{int(absurd.sum())} vehicles rejected: energy above {station.max_vehicle_kwh:g} kWh")
     if beyond.any():
-        notes.append(f"{int(beyond.sum())} vehicles depart after the day's end: only their stay inside it is scheduled")
+        notes.append(f"{int(beyond.sum())} vehicles depart after the day's end: "
+                     + ("what they need after it is carried over" if past_end == "carry"
+                        else "only their stay inside it is scheduled"))
+    if early.any():
+        notes.append(f"{int(early.sum())} vehicles carried over from before the start")
     export = None
     if station.export_price_per_kwh is not None:
         export = np.full(len(times), float(station.export_price_per_kwh))
@@ -374,18 +447,80 @@ def prepare_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame, 
                pv_kw=grid["pv_kw"].to_numpy(), vehicles=v, station=station, export_price=export, notes=notes)
 
 
-def _assign_slots(v: pd.DataFrame, slots: int) -> None:
-    """Reject, in arrival order, vehicles that find every slot taken (they never plug in)."""
+def cell_fractions(v: pd.DataFrame, veh: np.ndarray, step: np.ndarray) -> np.ndarray:
+    """Share of each (vehicle, step) cell the vehicle is plugged in (1 but in its first and last step)."""
+    first, last = v["first_step"].to_numpy(int), v["end_step"].to_numpy(int) - 1
+    if "first_frac" not in v:
+        return np.ones(len(veh))
+    ff, lf = v["first_frac"].to_numpy(float), v["last_frac"].to_numpy(float)
+    frac = np.ones(len(veh))
+    at_first = step == first[veh]
+    frac[at_first] = ff[veh[at_first]]
+    at_last = (step == last[veh]) & (last[veh] > first[veh])
+    frac[at_last] = lf[veh[at_last]]
+    return frac
+
+
+def plugged_steps(v: pd.DataFrame, a: int | np.ndarray, b: int | np.ndarray) -> np.ndarray:
+    """Plugged-in steps of each vehicle in [a, b) of the grid, partial first and last steps counted by their share."""
+    first, end_ = v["first_step"].to_numpy(int), v["end_step"].to_numpy(int)
+    lo, hi = np.maximum(first, a), np.minimum(end_, b)
+    count = np.maximum(hi - lo, 0).astype(float)
+    if "first_frac" not in v:
+        return count
+    ff, lf = v["first_frac"].to_numpy(float), v["last_frac"].to_numpy(float)
+    has_first = (first >= lo) & (first < hi)
+    count -= np.where(has_first, 1.0 - ff, 0.0)
+    last = end_ - 1
+    has_last = (last >= lo) & (last < hi) & (last > first)
+    count -= np.where(has_last, 1.0 - lf, 0.0)
+    return count
+
+
+def _map_ports(v: pd.DataFrame, station: Station) -> None:
+    groups = {g.name: g for g in station.ports}
+    if "port" not in v.columns:
+        if len(groups) > 1:
+            raise InputError(f"vehicles: no port column, and the station has {len(groups)} port groups "
+                             f"{sorted(groups)}: say which one each vehicle uses")
+        v["port"] = next(iter(groups))
+    v["port"] = v["port"].astype(object).where(v["port"].notna(), None)
+    unknown = ~v["port"].isin(list(groups))
+    if unknown.any():
+        k = int(np.flatnonzero(unknown.to_numpy())[0])
+        raise InputError(f"vehicles: port {v.port[k]!r} of vehicle {v.vehicle_id[k]!r} is not one of the station's "
+                         f"port groups {sorted(groups)}")
+    group_kw = v["port"].map({n: g.kw for n, g in groups.items()}).to_numpy(float)
+    own = v["max_kw"].to_numpy(float)
+    v["max_kw"] = np.where(np.isnan(own), group_kw, np.minimum(own, group_kw))
+
+
+def _assign_slots(v: pd.DataFrame, station: Station) -> None:
+    """Reject, in arrival order, vehicles that find every slot (of their port group) taken.
+
+    Slots are held over the exact stay [arrival, departure), not its steps: one car leaving at
+    10:07 frees the slot for the next arriving at 10:07 on a 15-minute grid.
+    """
     status, reason = v["status"].to_numpy(dtype=object), v["reason"].to_numpy(dtype=object)
-    reject_without_slot(v["first_step"].to_numpy(int), v["end_step"].to_numpy(int), slots, status, reason)
+    arr = pd.DatetimeIndex(v["arrival"]).as_unit("ns").asi8
+    dep = pd.DatetimeIndex(v["departure"]).as_unit("ns").asi8
+    if station.ports is None:
+        reject_without_slot(arr, dep, station.slots, status, reason)
+    else:
+        for g in station.ports:
+            rows = np.flatnonzero((v["port"] == g.name).to_numpy())
+            st, rs = status[rows], reason[rows]
+            reject_without_slot(arr[rows], dep[rows], g.count, st, rs, what=f"{g.name} port")
+            status[rows], reason[rows] = st, rs
     v["status"], v["reason"] = status, reason
 
 
-def reject_without_slot(first: np.ndarray, end: np.ndarray, slots: int, status: np.ndarray, reason: np.ndarray) -> None:
+def reject_without_slot(first: np.ndarray, end: np.ndarray, slots: int, status: np.ndarray, reason: np.ndarray,
+                        what: str = "slot") -> None:
     """In arrival order, mark ``rejected`` the vehicles that arrive when all ``slots`` are taken.
 
-    first, end : plug-in step and end step (exclusive) per vehicle; status, reason : updated in place
-    (vehicles already rejected hold no slot).
+    first, end : plug-in and unplug times (any increasing unit: steps or ns) per vehicle; status,
+    reason : updated in place (vehicles already rejected hold no slot).
     """
     import heapq
 
@@ -397,6 +532,6 @@ def reject_without_slot(first: np.ndarray, end: np.ndarray, slots: int, status: 
             heapq.heappop(ends)
         if len(ends) >= slots:
             status[i] = "rejected"
-            reason[i] = f"no free slot at arrival (all {slots} taken)"
+            reason[i] = f"no free {what} at arrival (all {slots} taken)"
             continue
         heapq.heappush(ends, int(end[i]))

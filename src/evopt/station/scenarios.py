@@ -33,8 +33,8 @@ from importlib import resources
 import numpy as np
 import pandas as pd
 
-from .errors import InputError
-from .station import Station, Storage
+from ..errors import InputError
+from .model import Station, Storage
 
 #: thesis Table 4.3, operation cost [$] of tests 1.1, 1.2, 2.1, 3.1
 THESIS_TABLE_4_3 = {"1.1": 2888.698, "1.2": 2328.413, "2.1": 1344.330, "3.1": 1660.528}
@@ -83,7 +83,7 @@ def thesis_day(seed: int = 2024, *, vehicles: int = 1000, slots: int = 600, slot
                v2g_kwh: float = 0.0, stay: str = "3h", restart: str = "30min", load_peak_kw: float = 800.0,
                pv_peak_kw: float = 400.0) -> Scenario:
     """The Table 4.1 scenario (module docstring), seeded."""
-    from .demand.prediction import consumption_kwh_per_km, predict_demand
+    from ..demand.prediction import consumption_kwh_per_km, predict_demand
 
     if not 0 <= label_share <= 1:
         raise InputError(f"label_share = {label_share!r} must be in [0, 1]")

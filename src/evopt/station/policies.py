@@ -1,0 +1,238 @@
+"""Scheduling policies: objects that own their windows (thesis 4.3; SPEC 5).
+
+A policy says, for the rolling engine of :func:`evopt.station.schedule.schedule_day`:
+
+- ``restarts(day)``: the steps where a window starts;
+- ``horizon_steps(day)``: how far a window looks ahead;
+- ``select(day, state, w0)``: which vehicles enter the window starting at ``w0``;
+- ``window_fleet(day, state, rows, w0, w1)``: the vehicles as the window sees them (its cuts);
+- ``builders(day, state, fleet, w0, w1)``: what ties the window's end to the rest of the day
+  (terminal values, frozen schedules);
+- ``commit(day, state, rows, values, w0, w1, next_start)``: what of the window's plan is kept.
+
+Three are built in. :class:`Offline` is one LP over the whole day with every arrival known (the
+optimum online policies are judged against). :class:`MPC` (the default) re-optimises every
+vehicle present at each restart and commits until the next; it restarts at every arrival as
+well as every ``restart`` period, prices energy deferred past its window at the cheapest steps
+left in each vehicle's stay and bounds it by the capacity left, and values a storage's energy
+at the window's end at what buying it back will cost. :class:`ThesisPolicy` is the thesis's:
+vehicles are scheduled once, at the first restart after they arrive, within one optimisation
+period, and frozen. A user's policy is a class with the same methods (subclass :class:`Policy`).
+
+Prices are the day's series: a time-of-use tariff or a day-ahead price is known in advance, so
+the terminal values use it as the forecast. Future arrivals are not known to the rolling policies.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ..checks import parse_timedelta
+from ..errors import InputError
+from .builders import DeferredEnergy, FrozenEV, _cheapest_segments
+from .model import Day
+
+#: a vehicle whose remaining need is below this is served [kWh]
+SERVED_TOL_KWH = 1e-6
+
+
+@dataclass
+class State:
+    """What a rolling run knows between windows (the engine's, read and written by the policies).
+
+    ev : committed EV power per vehicle and step [kW]; scheduled : vehicles frozen by a policy;
+    considered_from : the first step each vehicle was in a window; ess_state : storage energy at
+    the current step [kWh]; active : vehicles not rejected.
+    """
+
+    ev: np.ndarray
+    scheduled: np.ndarray
+    considered_from: np.ndarray
+    active: np.ndarray
+    ess_state: float = 0.0
+    v2g: bool = False
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def delivered_kwh(self, dt: float, rows: np.ndarray | None = None) -> np.ndarray:
+        ev = self.ev if rows is None else self.ev[rows]
+        return ev.sum(axis=1) * dt
+
+
+def _steps(value, day: Day, name: str) -> int:
+    steps = parse_timedelta(value, name) / pd.Timedelta(hours=day.dt_h)
+    if steps < 1 or abs(steps - round(steps)) > 1e-9:
+        raise InputError(f"{name} = {value!r} must be a positive multiple of the resolution "
+                         f"({pd.Timedelta(hours=day.dt_h)})")
+    return int(round(steps))
+
+
+class Policy:
+    """Base of the scheduling policies (module docstring); the default methods are MPC's."""
+
+    name = "policy"
+    #: whether a vehicle's window schedule is frozen whole (thesis) or only up to the next restart
+    freezes = False
+
+    def restarts(self, day: Day) -> np.ndarray:
+        raise NotImplementedError
+
+    def horizon_steps(self, day: Day) -> int:
+        raise NotImplementedError
+
+    def select(self, day: Day, state: State, w0: int) -> np.ndarray:
+        v = day.vehicles
+        owed = v["energy_kwh"].to_numpy() - state.delivered_kwh(day.dt_h) > SERVED_TOL_KWH
+        # a served vehicle stays in the LP while V2G can still use it (discharge, recharge)
+        present = (v["first_step"].to_numpy() <= w0) & (v["end_step"].to_numpy() > w0)
+        return np.flatnonzero(state.active & (owed | state.v2g) & present)
+
+    def window_fleet(self, day: Day, state: State, rows: np.ndarray, w0: int, w1: int) -> pd.DataFrame:
+        sub = day.vehicles.iloc[rows].copy()
+        delivered = state.delivered_kwh(day.dt_h, rows)
+        sub["delivered_kwh"] = delivered
+        sub["need_kwh"] = np.clip(sub["energy_kwh"].to_numpy() - delivered, 0.0, None)
+        sub["first_step"] = np.maximum(sub["first_step"].to_numpy(), w0)
+        return sub
+
+    def builders(self, day: Day, state: State, fleet, w0: int, w1: int) -> list:
+        return []
+
+    def storage_terminal(self, day: Day, w1: int) -> tuple[np.ndarray, np.ndarray] | None:
+        return None
+
+    def base_ev_kw(self, day: Day, state: State, w0: int, w1: int) -> np.ndarray | None:
+        """EV power already frozen in the window (counted against the station's capacity)."""
+        return None
+
+    def commit(self, day: Day, state: State, rows: np.ndarray, ev_power: np.ndarray, w0: int, w1: int,
+               next_start: int) -> None:
+        keep = next_start - w0
+        state.ev[rows, w0:next_start] = ev_power[:, :keep]
+
+
+class Offline(Policy):
+    """One LP over the whole day with every arrival known in advance: the offline optimum."""
+
+    name = "offline"
+
+    def restarts(self, day: Day) -> np.ndarray:
+        return np.array([0])
+
+    def horizon_steps(self, day: Day) -> int:
+        return day.steps
+
+    def select(self, day: Day, state: State, w0: int) -> np.ndarray:
+        return np.flatnonzero(state.active)
+
+
+@dataclass
+class MPC(Policy):
+    """Model predictive control over a rolling window (module docstring).
+
+    horizon, restart : the window's length and the period between restarts; admit :
+    ``"arrival"`` (default: a window also starts at every step where a vehicle arrives, so that
+    none waits) or ``"restart"`` (arrivals wait for the next restart, as in the thesis);
+    terminal : price and bound the energy deferred past the window (:class:`DeferredEnergy`) and
+    value the storage's end energy; ``False`` reproduces the plain window LP (deferred energy free).
+    segments : pieces of each terminal price curve.
+    """
+
+    horizon: str | pd.Timedelta = "3h"
+    restart: str | pd.Timedelta = "30min"
+    admit: str = "arrival"
+    terminal: bool = True
+    segments: int = 6
+    name: str = "mpc"
+
+    def __post_init__(self) -> None:
+        if self.admit not in ("arrival", "restart"):
+            raise InputError(f"MPC: admit = {self.admit!r} must be 'arrival' or 'restart'")
+
+    def horizon_steps(self, day: Day) -> int:
+        return _steps(self.horizon, day, "horizon")
+
+    def restarts(self, day: Day) -> np.ndarray:
+        grid = np.arange(0, day.steps, _steps(self.restart, day, "restart"))
+        if self.admit == "restart":
+            return grid
+        v = day.vehicles
+        arrivals = v["first_step"].to_numpy(int)[(v["status"] != "rejected").to_numpy()]
+        return np.union1d(grid, arrivals[arrivals < day.steps])
+
+    def builders(self, day: Day, state: State, fleet, w0: int, w1: int) -> list:
+        if not self.terminal or w1 >= day.steps:
+            return []
+        return [DeferredEnergy(fleet, day.station.capacity_kw, segments=self.segments)]
+
+    def storage_terminal(self, day: Day, w1: int) -> tuple[np.ndarray, np.ndarray] | None:
+        s = day.station.storage
+        if not self.terminal or s is None or w1 >= day.steps:
+            return None
+        rest = day.price[w1:]
+        # a stored kWh costs price / charge efficiency; a step stores at most power x dt x efficiency
+        kwh = np.full(len(rest), s.power_kw * day.dt_h * s.charge_efficiency)
+        price, seg = _cheapest_segments(rest / s.charge_efficiency, kwh, self.segments)
+        return price, seg
+
+
+@dataclass
+class ThesisPolicy(Policy):
+    """The thesis's rolling policy (section 4.3): at each restart the vehicles that arrived since
+    the last one are scheduled within the optimisation period and frozen; what does not fit in
+    the period (horizon x power) is not delivered. Kept for the reproduction of Table 4.3."""
+
+    horizon: str | pd.Timedelta = "3h"
+    restart: str | pd.Timedelta = "30min"
+    name: str = "thesis"
+    freezes = True
+
+    def horizon_steps(self, day: Day) -> int:
+        return _steps(self.horizon, day, "horizon")
+
+    def restarts(self, day: Day) -> np.ndarray:
+        return np.arange(0, day.steps, _steps(self.restart, day, "restart"))
+
+    def select(self, day: Day, state: State, w0: int) -> np.ndarray:
+        v = day.vehicles
+        present = (v["first_step"].to_numpy() <= w0) & (v["end_step"].to_numpy() > w0)
+        return np.flatnonzero(state.active & ~state.scheduled & present)
+
+    def window_fleet(self, day: Day, state: State, rows: np.ndarray, w0: int, w1: int) -> pd.DataFrame:
+        sub = super().window_fleet(day, state, rows, w0, w1)
+        # scheduled once: all of its demand within this optimisation period
+        sub["end_step"] = np.minimum(sub["end_step"].to_numpy(), w1)
+        if "carried_out" in sub:
+            sub["carried_out"] = False
+        return sub
+
+    def base_ev_kw(self, day: Day, state: State, w0: int, w1: int) -> np.ndarray | None:
+        base = state.ev[:, w0:w1].sum(axis=0)
+        return base if base.any() else None
+
+    def builders(self, day: Day, state: State, fleet, w0: int, w1: int) -> list:
+        base = self.base_ev_kw(day, state, w0, w1)
+        return [] if base is None else [FrozenEV(base)]
+
+    def commit(self, day: Day, state: State, rows: np.ndarray, ev_power: np.ndarray, w0: int, w1: int,
+               next_start: int) -> None:
+        state.ev[rows, w0:w1] = ev_power
+        state.scheduled[rows] = True
+
+
+def get_policy(policy: "str | Policy", horizon: str | pd.Timedelta = "3h",
+               restart: str | pd.Timedelta = "30min") -> Policy:
+    """A policy object from a name (``"mpc"``, ``"offline"`` or its alias ``"single"``, ``"thesis"``)."""
+    if isinstance(policy, Policy):
+        return policy
+    if policy == "mpc":
+        return MPC(horizon=horizon, restart=restart)
+    if policy in ("offline", "single"):
+        return Offline()
+    if policy == "thesis":
+        return ThesisPolicy(horizon=horizon, restart=restart)
+    raise InputError(f"policy must be one of ('mpc', 'offline', 'single', 'thesis') or an evopt.station.Policy, "
+                     f"got {policy!r}")

@@ -1,0 +1,394 @@
+"""Scheduling a station day: the rolling engine, the uncontrolled baseline, the result (SPEC 5).
+
+:func:`schedule_day` runs a policy (:mod:`evopt.station.policies`: ``"mpc"``, the default,
+``"offline"``, ``"thesis"`` or a user's :class:`~evopt.station.policies.Policy`) over the day: at each
+of the policy's restarts it builds the window's LP from the builders (:mod:`evopt.station.builders`)
+and the policy's own, solves it and commits what the policy keeps. It does not branch on policy
+names. Every vehicle that goes in comes out in ``result.vehicles``: served, partly served (with
+its shortfall and the binding reason), carried over past the day's end, or rejected (with the
+reason).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .builders import (DeadlineLabels, EVFleet, FixedLoad, Grid, PV, StationCapacity, StationProblem,
+                       StorageUnit, Context, V2GLimits)
+from .model import Day, Station, cell_fractions, plugged_steps, prepare_day
+from .policies import SERVED_TOL_KWH, Policy, State, get_policy
+from ..checks import check_solver
+from ..errors import InputError
+
+POLICIES = ("mpc", "offline", "single", "thesis")
+
+
+@dataclass
+class ScheduleResult:
+    """A scheduled (or simulated) day.
+
+    cost : total energy cost of the site [$] (= the sum of ``costs``).
+    costs : itemised [$]: load, ev, ess, pv (negative: PV avoids purchases), export_adjustment.
+    vehicles : per vehicle: arrival, departure, energy_kwh (demand), delivered_kwh, shortfall_kwh,
+        carried_kwh (still owed to a vehicle carried over past the day's end), start and finish
+        (first and last step it charged), cost (its energy at each step's price [$]), status
+        (served / partly served / carried over / rejected) and reason.
+    power : time-indexed flows [kW]: price_per_kwh, load_kw, pv_kw (used), ev_kw, ess_kw
+        (+ charging), net_kw (grid import, - export), ess_energy_kwh, and for optimised days
+        capacity_shadow_per_kwh (what a kWh more of station capacity would save, where P_CS binds).
+    ev_power : time x vehicle_id power [kW]. solves : one row per LP solved.
+    """
+
+    policy: str
+    cost: float
+    costs: pd.Series
+    vehicles: pd.DataFrame
+    power: pd.DataFrame
+    ev_power: pd.DataFrame
+    solves: pd.DataFrame
+    v2g: bool = False
+    notes: list[str] = field(default_factory=list)
+
+    def summary(self) -> dict:
+        """Headline figures (plain Python)."""
+        v = self.vehicles
+        return {"policy": self.policy, "v2g": self.v2g, "cost": self.cost, **{f"cost_{k}": float(x) for k, x in self.costs.items()},
+                "vehicles": len(v), "served": int((v.status == "served").sum()),
+                "partly_served": int((v.status == "partly served").sum()), "rejected": int((v.status == "rejected").sum()),
+                "energy_delivered_kwh": float(v.delivered_kwh.sum()), "shortfall_kwh": float(v.shortfall_kwh.sum()),
+                "peak_ev_kw": float(self.power.ev_kw.max()), "solves": len(self.solves),
+                "solve_seconds": float(self.solves.seconds.sum()) if len(self.solves) else 0.0}
+
+    def power_long(self) -> pd.DataFrame:
+        """The EV power as a tidy long table: time, vehicle_id, power_kw (cells with power only)."""
+        m = self.ev_power.to_numpy()
+        t, j = np.nonzero(np.abs(m) > 1e-9)
+        return pd.DataFrame({"time": self.ev_power.index[t], "vehicle_id": np.asarray(self.ev_power.columns)[j],
+                             "power_kw": m[t, j]})
+
+    def carry_over(self) -> pd.DataFrame:
+        """The vehicles still plugged in at the day's end, as the next day's input (``energy_kwh``:
+        what each still needs), for ``schedule_day(..., before_start="carry")``."""
+        v = self.vehicles
+        rows = v[v.status == "carried over"]
+        return rows[["vehicle_id", "arrival", "departure"]].assign(energy_kwh=rows.carried_kwh.to_numpy())
+
+    def export(self, folder: str | Path, fmt: str = "csv") -> list[Path]:
+        """Write vehicles, power and the long EV power table to ``folder`` as CSV or Parquet files.
+
+        Parquet needs pyarrow (``pip install pyarrow``); returns the paths written.
+        """
+        from ..checks import check_output_dir
+
+        if fmt not in ("csv", "parquet"):
+            raise InputError(f"export format {fmt!r} must be 'csv' or 'parquet'")
+        if fmt == "parquet":
+            try:
+                import pyarrow  # noqa: F401
+            except ImportError:
+                raise InputError("Parquet export needs pyarrow: pip install pyarrow") from None
+        folder = check_output_dir(folder, "export folder")
+        tables = {"vehicles": self.vehicles, "power": self.power.rename_axis("time").reset_index(),
+                  "ev_power_long": self.power_long()}
+        paths = []
+        for name, table in tables.items():
+            path = folder / f"{name}.{fmt}"
+            if fmt == "csv":
+                table.to_csv(path, index=False)
+            else:
+                table.to_parquet(path, index=False)
+            paths.append(path)
+        return paths
+
+    def plot(self, path: str | None = None, title: str | None = None):
+        """EV charging power over the day (thesis Figs. 4.11-4.14), with price, PV, load and storage."""
+        import matplotlib.pyplot as plt
+
+        p = self.power
+        fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 6), sharex=True, height_ratios=[2, 1])
+        ax1.plot(p.index, p.ev_kw, label="EV charging power", color="C0")
+        ax1.plot(p.index, p.load_kw, label="site load", color="C7", lw=0.8)
+        ax1.plot(p.index, p.pv_kw, label="PV", color="C1", lw=0.8)
+        if p.ess_kw.abs().max() > 0:
+            ax1.plot(p.index, p.ess_kw, label="storage (+ charging)", color="C2", lw=0.8)
+        ax1.set_ylabel("power [kW]")
+        ax1.legend(loc="upper left", fontsize=8)
+        ax1.set_title(title or f"{self.policy} schedule{' with V2G' if self.v2g else ''}: cost {self.cost:,.2f} $")
+        ax2.step(p.index, p.price_per_kwh, where="post", color="C3")
+        ax2.set_ylabel("price [$/kWh]")
+        fig.tight_layout()
+        if path:
+            fig.savefig(path, dpi=120)
+        return fig
+
+
+# Shared accounting -------------------------------------------------------------------------
+def _reasons(day: Day, policy: str, ev: np.ndarray, status: np.ndarray, considered_from: np.ndarray | None,
+             net: np.ndarray) -> np.ndarray:
+    """The binding cause of each partly served vehicle's shortfall, in the order that explains it.
+
+    Own limits first (dwell x power, a stay cut at the day's end), then a late start (a restart
+    it waited for), then what the station ran into during the stay (its capacity full, the grid
+    import limit reached), and otherwise the policy's own choice: the station had room.
+    """
+    v = day.vehicles
+    dt = day.dt_h
+    reason = v["reason"].to_numpy(dtype=object).copy()
+    energy = v["energy_kwh"].to_numpy(float)
+    max_kw = v["max_kw"].to_numpy(float)
+    own_max = max_kw * dt * plugged_steps(v, 0, day.steps)
+    cut = v["cut_at_end"].to_numpy(bool) if "cut_at_end" in v else np.zeros(len(v), bool)
+    first, end = v["first_step"].to_numpy(int), v["end_step"].to_numpy(int)
+    total = ev.sum(axis=0)
+    full = total >= day.station.capacity_kw * (1 - 1e-6) - 1e-6
+    gi = day.station.grid_import_kw
+    grid_full = net >= gi * (1 - 1e-6) - 1e-6 if gi is not None else np.zeros(day.steps, bool)
+    for i in np.flatnonzero(status == "partly served"):
+        stay = slice(first[i], end[i])
+        steps = end[i] - first[i]
+        if own_max[i] + 1e-9 < energy[i]:
+            reason[i] = (f"departs after the day's end ({v['departure'].iat[i]}): at most {own_max[i]:.3f} kWh fit in "
+                         "its stay inside the day" if cut[i] else
+                         f"dwell x power below demand: at most {own_max[i]:.3f} kWh in its stay "
+                         f"({plugged_steps(v.iloc[[i]], 0, day.steps)[0]:.3g} steps at {max_kw[i]:g} kW)")
+        elif considered_from is not None and considered_from[i] > first[i] and \
+                max_kw[i] * dt * plugged_steps(v.iloc[[i]], considered_from[i], day.steps)[0] + 1e-9 < energy[i]:
+            reason[i] = (f"waited for the next restart ({considered_from[i] - first[i]} steps): too little time "
+                         "left after it")
+        elif full[stay].any():
+            reason[i] = (f"station capacity ({day.station.capacity_kw:g} kW) full at {int(full[stay].sum())} of the "
+                         f"{steps} steps of its stay, shared with other vehicles")
+        elif grid_full[stay].any():
+            reason[i] = (f"grid import limit ({gi:g} kW) reached at {int(grid_full[stay].sum())} of the {steps} "
+                         "steps of its stay")
+        else:
+            reason[i] = (f"not delivered by the {policy} policy although the station had room (a rolling window "
+                         "deferred it and ran out of time)")
+    return reason
+
+
+def _finish(day: Day, policy: str, ev: np.ndarray, ess_kw: np.ndarray, ess_energy: np.ndarray, pv_used: np.ndarray,
+            solves: list[dict], v2g: bool, considered_from: np.ndarray | None = None) -> ScheduleResult:
+    v = day.vehicles
+    dt = day.dt_h
+    delivered = ev.sum(axis=1) * dt
+    energy = v["energy_kwh"].to_numpy(float)
+    short = np.clip(energy - delivered, 0.0, None)
+    short[np.abs(short) < SERVED_TOL_KWH] = 0.0
+    status = np.where(short <= SERVED_TOL_KWH * np.maximum(1.0, energy), "served", "partly served").astype(object)
+    rejected = (v["status"] == "rejected").to_numpy()
+    carried = (v["carried_out"].to_numpy(bool) if "carried_out" in v else np.zeros(len(v), bool)) & ~rejected
+    status[carried & (status == "partly served")] = "carried over"
+    status[rejected] = "rejected"
+    ev_total = ev.sum(axis=0)
+    net = day.load_kw + ev_total + ess_kw - pv_used
+    reason = _reasons(day, policy, ev, status, considered_from, net)
+    reason[status == "carried over"] = "still plugged in at the day's end: the rest is carried over"
+    charging = np.abs(ev) > 1e-9
+    any_power = charging.any(axis=1)
+    first_on = np.where(any_power, charging.argmax(axis=1), 0)
+    last_on = np.where(any_power, ev.shape[1] - 1 - charging[:, ::-1].argmax(axis=1), 0)
+    times = day.times
+    step = pd.Timedelta(hours=dt)
+    table = pd.DataFrame({
+        "vehicle_id": v["vehicle_id"], "arrival": v["arrival"], "departure": v["departure"],
+        "energy_kwh": v["energy_kwh"], "delivered_kwh": delivered,
+        "shortfall_kwh": np.where(rejected, energy, np.where(status == "carried over", 0.0, short)),
+        "carried_kwh": np.where(status == "carried over", short, 0.0),
+        "start": pd.Series(times[first_on], index=v.index).where(any_power),
+        "finish": pd.Series(times[last_on] + step, index=v.index).where(any_power),
+        "cost": ev @ day.price * dt,
+        "status": status, "reason": np.where(status == "served", "", reason), "label": v["label"],
+    })
+    if day.station.ports is not None:
+        table.insert(3, "port", v["port"].to_numpy())
+    price = day.price
+    costs = {"load": dt * float(price @ day.load_kw), "ev": dt * float(price @ ev_total),
+             "ess": dt * float(price @ ess_kw), "pv": -dt * float(price @ pv_used)}
+    if day.export_price is not None:
+        costs["export_adjustment"] = dt * float((price - day.export_price) @ np.maximum(-net, 0.0))
+    power = pd.DataFrame({"price_per_kwh": price, "load_kw": day.load_kw, "pv_kw": pv_used, "ev_kw": ev_total,
+                          "ess_kw": ess_kw, "net_kw": net, "ess_energy_kwh": ess_energy}, index=day.times)
+    costs_s = pd.Series(costs, name="cost")
+    return ScheduleResult(policy=policy, cost=float(costs_s.sum()), costs=costs_s, vehicles=table, power=power,
+                          ev_power=pd.DataFrame(ev.T, index=day.times, columns=v["vehicle_id"].to_list()),
+                          solves=pd.DataFrame(solves), v2g=v2g, notes=list(day.notes))
+
+
+class _Progress:
+    def __init__(self, total: int, enabled: bool | None):
+        self.total = total
+        self.enabled = (total > 8 and sys.stderr.isatty()) if enabled is None else enabled
+        self.start = time.perf_counter()
+
+    def update(self, k: int) -> None:
+        if self.enabled:
+            done = int(30 * k / self.total)
+            sys.stderr.write(f"\r[{'#' * done}{'.' * (30 - done)}] window {k}/{self.total} "
+                             f"{time.perf_counter() - self.start:.1f} s")
+            if k == self.total:
+                sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+# The optimised day ---------------------------------------------------------------------------
+def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame, *, v2g: bool = False,
+                 policy: "str | Policy" = "mpc", horizon: str | pd.Timedelta = "3h",
+                 restart: str | pd.Timedelta = "30min", solver: str = "HIGHS", solver_options: dict | None = None,
+                 resolution: str | pd.Timedelta = "1min", start=None, end=None, progress: bool | None = None,
+                 builders: list | None = None, past_end: str = "error", before_start: str = "error",
+                 dayfirst: bool = False, date_format: str | None = None) -> ScheduleResult:
+    """Minimum-cost schedule of a station day (thesis 4.3; SPEC 5).
+
+    station : :class:`~evopt.station.Station` (slots or port groups, capacity_kw, storage, grid limits).
+    vehicles : ``vehicle_id``, ``arrival``, ``departure``, ``energy_kwh``; optional ``max_kw``,
+        ``port`` (the station's port group), ``v2g_kwh`` (how far below its arrival energy a
+        vehicle may be discharged, default 0), ``headroom_kwh`` (how far above it may be charged in
+        between, default its demand), ``label`` and ``deadline`` (a labelled vehicle's demand is
+        due then, though it stays until departure).
+    series : time-indexed ``price_per_kwh`` [$/kWh], ``load_kw``, ``pv_kw`` at any resolution.
+    v2g : allow vehicles to discharge (bidirectional power within their floors and headroom).
+    policy : ``"mpc"`` (default), ``"offline"`` (alias ``"single"``), ``"thesis"``, or a
+        :class:`~evopt.station.policies.Policy`; ``horizon`` and ``restart`` configure the named
+        rolling policies (:mod:`evopt.station.policies`).
+    solver : cvxpy solver for the LPs (HiGHS by default; Clarabel is the fallback, and is tried
+        automatically if the first solver fails or is not optimal, which ``result.solves`` records).
+    solver_options : passed to the solver (default for HiGHS: presolve off, measured 2-9x faster
+        on this layout).
+    builders : extra constraint builders (see :mod:`evopt.station.builders`), built after the standard
+        ones in every LP, e.g. a demand charge; their cost terms are minimised with the energy cost.
+    past_end, before_start, dayfirst, date_format : vehicles departing after the day or plugged in
+        before it, and how time strings are read (:func:`evopt.station.model.prepare_day`).
+    """
+    pol = get_policy(policy, horizon=horizon, restart=restart)
+    solver = check_solver(solver)
+    if solver_options is not None and not isinstance(solver_options, dict):
+        raise InputError(f"solver_options must be a dict, got {type(solver_options).__name__}")
+    day = prepare_day(station, vehicles, series, resolution=resolution, start=start, end=end, past_end=past_end,
+                      before_start=before_start, dayfirst=dayfirst, date_format=date_format)
+    if solver_options is None:
+        solver_options = {"presolve": "off"} if solver.upper() == "HIGHS" else {}
+    v = day.vehicles
+    T, dt, nv = day.steps, day.dt_h, len(v)
+    day.vehicles = v = v.assign(v2g=v2g, need_kwh=v["energy_kwh"].to_numpy(float), delivered_kwh=0.0)
+    state = State(ev=np.zeros((nv, T)), scheduled=np.zeros(nv, bool), considered_from=v["first_step"].to_numpy(int).copy(),
+                  active=(v["status"] != "rejected").to_numpy(), v2g=v2g)
+    ess_kw, ess_energy, pv_used = np.zeros(T), np.zeros(T), day.pv_kw.copy()
+    shadow = np.zeros(T)
+    storage = station.storage
+    state.ess_state = storage.initial_kwh if storage is not None else 0.0
+    solves: list[dict] = []
+    seen = np.zeros(nv, bool)
+    restarts = np.asarray(pol.restarts(day), dtype=int)
+    H = pol.horizon_steps(day)
+    extra = list(builders or [])
+    extra_costs: dict[str, float] = {}
+    bar = _Progress(len(restarts), progress)
+    for k, w0 in enumerate(restarts):
+        w1 = min(int(w0) + H, T)
+        next_start = int(restarts[k + 1]) if k + 1 < len(restarts) else T
+        if next_start > w1:
+            raise InputError(f"policy {pol.name}: the window from step {w0} ends at {w1}, before the next restart "
+                             f"at {next_start}: the horizon must be at least the restart period")
+        rows = pol.select(day, state, int(w0))
+        new = rows[~seen[rows]]
+        state.considered_from[new] = np.maximum(state.considered_from[new], w0)
+        seen[rows] = True
+        sub = pol.window_fleet(day, state, rows, int(w0), w1)
+        ctx = Context(day=day, start=int(w0), stop=w1)
+        fleet = EVFleet(sub, v2g=v2g)
+        parts = [FixedLoad(), PV(curtailable=station.pv_curtailable), fleet]
+        if v2g:
+            parts.append(V2GLimits(fleet))
+        if "deadline_step" in sub and sub["label"].any():
+            parts.append(DeadlineLabels(fleet))
+        if storage is not None:
+            # the day's final energy must stay reachable: charging at full power after this window
+            reachable = storage.final_kwh - storage.power_kw * storage.charge_efficiency * dt * (T - w1)
+            parts.append(StorageUnit(storage, initial_kwh=state.ess_state, final_kwh=max(reachable, storage.min_kwh),
+                                     terminal=pol.storage_terminal(day, w1), target_kwh=storage.final_kwh))
+        parts.extend(pol.builders(day, state, fleet, int(w0), w1))
+        parts.append(StationCapacity(station.capacity_kw, base_ev_kw=pol.base_ev_kw(day, state, int(w0), w1)))
+        if station.grid_import_kw is not None or station.grid_export_kw is not None or day.export_price is not None:
+            parts.append(Grid(station.grid_import_kw, station.grid_export_kw, day.export_price))
+        parts.extend(extra)
+        problem = StationProblem(ctx, parts)
+        problem.solve(solver=solver, options=solver_options)
+        vals = problem.values()
+        for name, term in ctx.costs.items():
+            if name in extra_names(extra, ctx):
+                extra_costs[name] = extra_costs.get(name, 0.0) + float(term.value)
+        pol.commit(day, state, rows, vals["ev_power_kw"], int(w0), w1, next_start)
+        if storage is not None:
+            span = next_start - w0
+            ess_kw[w0:next_start] = vals["ess_kw"][:span]
+            ess_energy[w0:next_start] = vals["ess_energy_kwh"][:span]
+            state.ess_state = float(vals["ess_energy_kwh"][span - 1])
+        pv_used[w0:next_start] = vals["pv_kw"][:next_start - w0]
+        shadow[w0:next_start] = vals.get("capacity_shadow_per_kwh", np.zeros(w1 - w0))[:next_start - w0]
+        for sv in problem.solves:
+            solves.append({"window_start": day.times[w0], "window_steps": w1 - w0, "vehicles": len(rows), **sv})
+        bar.update(k + 1)
+    name = policy if isinstance(policy, str) else pol.name
+    rolling = len(restarts) > 1
+    result = _finish(day, name, state.ev, ess_kw, ess_energy, pv_used, solves, v2g,
+                     state.considered_from if rolling else None)
+    result.power["capacity_shadow_per_kwh"] = shadow
+    if extra_costs:
+        # cost terms of extra builders: exact for one window; for rolling policies the sum over the
+        # windows' plans, which is what the windows minimised, not a committed-day figure
+        result.costs = pd.concat([result.costs, pd.Series(extra_costs, name="cost")])
+        result.cost = float(result.costs.sum())
+        if rolling:
+            result.notes.append(f"extra builder costs {sorted(extra_costs)} are summed over the windows' plans")
+    return result
+
+
+def extra_names(extra: list, ctx: Context) -> set[str]:
+    """Cost terms that the user's extra builders added (the standard ones are recomputed from the flows)."""
+    standard = {"export_adjustment", "deferred_energy", "ess_terminal"}
+    return {n for n in ctx.costs if n not in standard} if extra else set()
+
+
+def uncontrolled_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame, *,
+                     resolution: str | pd.Timedelta = "1min", start=None, end=None, past_end: str = "error",
+                     before_start: str = "error", dayfirst: bool = False,
+                     date_format: str | None = None) -> ScheduleResult:
+    """The baseline (thesis test 1.1): every vehicle charges at full power from arrival until served.
+
+    If the plugged-in vehicles together ask for more than the station's capacity at a step, each
+    gets the same share of what it asks (the rule-based queue of :func:`evopt.run_queue` is the
+    alternative). The storage stays idle and PV is used as it comes.
+    """
+    day = prepare_day(station, vehicles, series, resolution=resolution, start=start, end=end, past_end=past_end,
+                      before_start=before_start, dayfirst=dayfirst, date_format=date_format)
+    v = day.vehicles
+    dt = day.dt_h
+    active = (v["status"] != "rejected").to_numpy()
+    first, end_ = v["first_step"].to_numpy(), v["end_step"].to_numpy()
+    remaining = np.where(active, v["energy_kwh"].to_numpy(float), 0.0)
+    max_kw = v["max_kw"].to_numpy(float)
+    ev = np.zeros((len(v), day.steps))
+    ff = v["first_frac"].to_numpy(float)
+    lf = v["last_frac"].to_numpy(float)
+    for k in range(day.steps):
+        present = (first <= k) & (k < end_) & (remaining > 0)
+        # a partial first or last step: the vehicle is there for that share of it
+        share_k = np.where(k == first, ff, np.where((k == end_ - 1) & (end_ - 1 > first), lf, 1.0))
+        ask = np.where(present, np.minimum(max_kw * share_k, remaining / dt), 0.0)
+        total = ask.sum()
+        share = min(1.0, station.capacity_kw / total) if total > 0 else 0.0
+        ev[:, k] = ask * share
+        remaining -= ev[:, k] * dt
+    storage = station.storage
+    ess_energy = np.full(day.steps, storage.initial_kwh if storage is not None else 0.0)
+    result = _finish(day, "uncontrolled", ev, np.zeros(day.steps), ess_energy, day.pv_kw.copy(), [], False)
+    if station.storage is not None and station.storage.final_kwh > station.storage.initial_kwh + 1e-9:
+        result.notes.append("the idle storage ends below its required final energy")
+    return result
