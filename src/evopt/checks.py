@@ -197,6 +197,13 @@ def read_csv(path: str | Path, what: str, **kwargs) -> pd.DataFrame:
         raw = p.read_bytes()
     except OSError as exc:
         raise InputError(f"{what} {p} cannot be read: {exc.strerror or exc}") from None
+    if p.suffix == ".gz":
+        import gzip
+
+        try:
+            raw = gzip.decompress(raw)
+        except (OSError, EOFError) as exc:
+            raise InputError(f"{what} {p} is not a readable gzip file ({exc})") from None
     if not raw.strip():
         raise InputError(f"{what} {p} is empty")
     if b"\x00" in raw[:4096]:
@@ -219,7 +226,9 @@ def read_csv(path: str | Path, what: str, **kwargs) -> pd.DataFrame:
         elif len(row) != width:
             raise InputError(f"{what} {p} is ragged: line {line_no} has {len(row)} fields, the header has {width}")
     try:
-        frame = pd.read_csv(p, **kwargs)
+        import io
+
+        frame = pd.read_csv(io.StringIO(text), **kwargs)
     except pd.errors.ParserError as exc:
         raise InputError(f"{what} {p} is not a regular CSV: {str(exc).strip().splitlines()[-1]}") from None
     except (ValueError, pd.errors.EmptyDataError) as exc:

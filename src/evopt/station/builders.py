@@ -392,6 +392,31 @@ class DeferredEnergy:
 
 
 @dataclass
+class EarlyCharging:
+    """A tie-break for the rolling policies: of equally priced steps, the earlier is preferred.
+
+    Adds ``weight`` x (step / window length) $/kWh to each kWh of EV energy, at most ``weight``
+    (default 1e-4 $/kWh, far below any tariff's steps): an online schedule that does not know the
+    next arrivals then charges now rather than later at the same price, which keeps capacity
+    free for those arrivals. The offline optimum does not need it.
+    """
+
+    fleet: EVFleet
+    weight: float = 1e-4
+    name: str = "early"
+
+    def build(self, ctx: Context) -> None:
+        fl = self.fleet
+        if not isinstance(fl.power, cp.Variable):
+            return
+        _, step, _ = fl.cells
+        ctx.costs["early_charging"] = (self.weight * ctx.dt / max(ctx.steps, 1)) * (step.astype(float) @ fl.power)
+
+    def values(self, ctx: Context) -> dict[str, Any]:
+        return {}
+
+
+@dataclass
 class V2GLimits:
     """V2G energy limits of a fleet: cumulative energy e_c = e_(c-1) + p_c dt of each discharging
     vehicle, bounded below by its floor (``v2g_kwh`` below its arrival energy) and above by its
@@ -428,6 +453,11 @@ class V2GLimits:
         return {}
 
 
+#: weight of a kWh missing at a labelled vehicle's deadline against a kWh missing at departure:
+#: energy comes first, then deadlines, then cost (all in the lexicographic first phase)
+LATE_WEIGHT = 0.01
+
+
 @dataclass
 class DeadlineLabels:
     """Labelled vehicles' demand due at their ``deadline``, earlier than departure (thesis 4.3, test 3.1).
@@ -438,7 +468,8 @@ class DeadlineLabels:
     plugged in (and may, with V2G, still be used after it). A deadline beyond the window becomes
     a target inside it: what could not be delivered between the window's end and the deadline at
     full power (so that no window is infeasible by construction). Uses the fleet's variables; its
-    shortfall is the fleet's, so a vehicle short at the deadline is short by as much at departure.
+    energy missing at the deadline is ``late_kwh``, minimised with the shortfalls at
+    :data:`LATE_WEIGHT` (energy delivered after a missed deadline still counts at departure).
     """
 
     fleet: EVFleet
@@ -465,10 +496,17 @@ class DeadlineLabels:
         later = v["max_kw"].to_numpy(float) * ctx.dt * plugged_steps(v, ctx.stop, due_abs)
         target = np.maximum(fl.need - later, 0.0)
         energy = Vd @ fl.power
-        ctx.add_constraint("deadline.labelled", energy[rows] + fl.shortfall[rows] >= target[rows])
+        # lateness is its own variable: energy after a missed deadline still counts at departure
+        late = cp.Variable(len(rows), bounds=[np.zeros(len(rows)), target[rows]], name="late_kwh")
+        self._late, self._rows = late, rows
+        ctx.add_constraint("deadline.labelled", energy[rows] + late >= target[rows])
+        ctx.penalties["deadline.late"] = LATE_WEIGHT * cp.sum(late)
 
     def values(self, ctx: Context) -> dict[str, Any]:
-        return {}
+        late = np.zeros(len(self.fleet.vehicles))
+        if getattr(self, "_late", None) is not None:
+            late[self._rows] = np.clip(_value(self._late), 0.0, None)
+        return {"late_kwh": late}
 
 
 # Site limits -------------------------------------------------------------------------------

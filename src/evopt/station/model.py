@@ -394,6 +394,9 @@ def prepare_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame, 
     single = end_ - first == 1
     v["first_step"] = first
     v["end_step"] = end_
+    # where the partial steps are: windows move first_step and end_step, these stay
+    v["plug_step"] = first
+    v["unplug_step"] = end_
     v["first_frac"] = np.clip(np.where(single, dep - arr, first + 1 - arr), 0.0, 1.0)
     v["last_frac"] = np.where(single, 1.0, np.clip(dep - (end_ - 1), 0.0, 1.0))
     v["cut_at_end"] = beyond & (past_end == "cut")
@@ -447,11 +450,18 @@ def prepare_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame, 
                pv_kw=grid["pv_kw"].to_numpy(), vehicles=v, station=station, export_price=export, notes=notes)
 
 
+def _partial_steps(v: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """The vehicle's own first and last step (where its partial shares apply), whatever a window cut."""
+    first = v["plug_step"] if "plug_step" in v else v["first_step"]
+    end = v["unplug_step"] if "unplug_step" in v else v["end_step"]
+    return first.to_numpy(int), end.to_numpy(int) - 1
+
+
 def cell_fractions(v: pd.DataFrame, veh: np.ndarray, step: np.ndarray) -> np.ndarray:
     """Share of each (vehicle, step) cell the vehicle is plugged in (1 but in its first and last step)."""
-    first, last = v["first_step"].to_numpy(int), v["end_step"].to_numpy(int) - 1
     if "first_frac" not in v:
         return np.ones(len(veh))
+    first, last = _partial_steps(v)
     ff, lf = v["first_frac"].to_numpy(float), v["last_frac"].to_numpy(float)
     frac = np.ones(len(veh))
     at_first = step == first[veh]
@@ -463,17 +473,15 @@ def cell_fractions(v: pd.DataFrame, veh: np.ndarray, step: np.ndarray) -> np.nda
 
 def plugged_steps(v: pd.DataFrame, a: int | np.ndarray, b: int | np.ndarray) -> np.ndarray:
     """Plugged-in steps of each vehicle in [a, b) of the grid, partial first and last steps counted by their share."""
-    first, end_ = v["first_step"].to_numpy(int), v["end_step"].to_numpy(int)
-    lo, hi = np.maximum(first, a), np.minimum(end_, b)
+    lo = np.maximum(v["first_step"].to_numpy(int), a)
+    hi = np.minimum(v["end_step"].to_numpy(int), b)
     count = np.maximum(hi - lo, 0).astype(float)
     if "first_frac" not in v:
         return count
+    first, last = _partial_steps(v)
     ff, lf = v["first_frac"].to_numpy(float), v["last_frac"].to_numpy(float)
-    has_first = (first >= lo) & (first < hi)
-    count -= np.where(has_first, 1.0 - ff, 0.0)
-    last = end_ - 1
-    has_last = (last >= lo) & (last < hi) & (last > first)
-    count -= np.where(has_last, 1.0 - lf, 0.0)
+    count -= np.where((first >= lo) & (first < hi), 1.0 - ff, 0.0)
+    count -= np.where((last >= lo) & (last < hi) & (last > first), 1.0 - lf, 0.0)
     return count
 
 

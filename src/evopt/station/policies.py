@@ -33,7 +33,7 @@ import pandas as pd
 
 from ..checks import parse_timedelta
 from ..errors import InputError
-from .builders import DeferredEnergy, FrozenEV, _cheapest_segments
+from .builders import DeferredEnergy, EarlyCharging, FrozenEV, _cheapest_segments
 from .model import Day
 
 #: a vehicle whose remaining need is below this is served [kWh]
@@ -164,9 +164,10 @@ class MPC(Policy):
         return np.union1d(grid, arrivals[arrivals < day.steps])
 
     def builders(self, day: Day, state: State, fleet, w0: int, w1: int) -> list:
-        if not self.terminal or w1 >= day.steps:
-            return []
-        return [DeferredEnergy(fleet, day.station.capacity_kw, segments=self.segments)]
+        out = [EarlyCharging(fleet)] if self.terminal else []
+        if self.terminal and w1 < day.steps:
+            out.append(DeferredEnergy(fleet, day.station.capacity_kw, segments=self.segments))
+        return out
 
     def storage_terminal(self, day: Day, w1: int) -> tuple[np.ndarray, np.ndarray] | None:
         s = day.station.storage

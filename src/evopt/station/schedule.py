@@ -352,7 +352,7 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
 
 def extra_names(extra: list, ctx: Context) -> set[str]:
     """Cost terms that the user's extra builders added (the standard ones are recomputed from the flows)."""
-    standard = {"export_adjustment", "deferred_energy", "ess_terminal"}
+    standard = {"export_adjustment", "deferred_energy", "ess_terminal", "early_charging"}
     return {n for n in ctx.costs if n not in standard} if extra else set()
 
 
@@ -377,6 +377,7 @@ def uncontrolled_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFr
     ev = np.zeros((len(v), day.steps))
     ff = v["first_frac"].to_numpy(float)
     lf = v["last_frac"].to_numpy(float)
+    # the partial steps are the vehicle's own first and last (no window moves them here)
     for k in range(day.steps):
         present = (first <= k) & (k < end_) & (remaining > 0)
         # a partial first or last step: the vehicle is there for that share of it

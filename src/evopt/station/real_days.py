@@ -1,0 +1,121 @@
+"""Real charging days: the bundled ACN-Data and Dundee sessions scheduled by every policy.
+
+A real day is the sessions arriving on one local day at one site (read by :mod:`evopt.io.sessions`),
+its chargers as port groups (the most sessions seen at once on each kind of port), a
+time-of-use tariff (:data:`PGE_EV_SUMMER`), no site load or PV, and a binding station capacity:
+``capacity_share`` of the uncontrolled day's peak EV power. Each day is scheduled offline (every
+arrival known), by the default rolling policy, and uncontrolled; :func:`real_day_table` gives
+the figures the policies are judged by (energy, cost, cost per kWh) for the five busiest ACN
+weekdays and the busiest day of the Dundee rapid hub.
+"""
+
+from __future__ import annotations
+
+import time
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..io.sessions import SessionLog, read_acn, read_dundee
+from .model import Station
+from .schedule import ScheduleResult, schedule_day, uncontrolled_day
+
+#: PG&E Schedule EV, summer energy rates [$/kWh] by local hour [start, end) (data/charging/SOURCES.md)
+PGE_EV_SUMMER = ((0, 7, 0.36874), (7, 14, 0.48129), (14, 21, 0.72540), (21, 23, 0.48129), (23, 24, 0.36874))
+BUNDLED = {"acn": "acn_site0002_2021-05_2021-07_sessions.json.gz", "dundee": "dundee_cp-data-mar-may-2018.csv.gz"}
+#: the Dundee rapid hub (the site with the most rapid-charger events)
+DUNDEE_HUB = "Lochee Charging Hub, Dundee"
+
+
+def bundled_sessions(name: str) -> SessionLog:
+    """A bundled session log: ``"acn"`` (JPL, May-July 2021) or ``"dundee"`` (March-May 2018)."""
+    with resources.as_file(resources.files("evopt").joinpath("data", "charging", BUNDLED[name])) as path:
+        return read_acn(path) if name == "acn" else read_dundee(Path(path))
+
+
+def tou_series(start: pd.Timestamp, end: pd.Timestamp, tariff=PGE_EV_SUMMER,
+               resolution: str = "5min") -> pd.DataFrame:
+    """A price series [$/kWh] from a time-of-use tariff over [start, end) in ``start``'s zone (no load, no PV)."""
+    times = pd.date_range(start, end, freq=resolution, inclusive="left")
+    hour = times.hour + times.minute / 60
+    price = np.full(len(times), np.nan)
+    for h0, h1, p in tariff:
+        price[(hour >= h0) & (hour < h1)] = p
+    return pd.DataFrame({"price_per_kwh": price, "load_kw": 0.0, "pv_kw": 0.0}, index=times)
+
+
+def busiest_days(log: SessionLog, n: int, *, weekdays: bool = True, site: str | None = None) -> list[pd.Timestamp]:
+    """The ``n`` local days with the most arrivals (ties: the earlier day), optionally weekdays only."""
+    v = log.vehicles if site is None else log.vehicles[log.vehicles.site == site]
+    days = v.arrival.dt.normalize()
+    if weekdays:
+        days = days[days.dt.dayofweek < 5]
+    counts = days.value_counts()
+    counts = counts.sort_index().sort_values(ascending=False, kind="stable")
+    return list(counts.index[:n])
+
+
+def real_day(log: SessionLog, date: pd.Timestamp, *, site: str | None = None, capacity_share: float = 0.5,
+             resolution: str = "5min", hours: float = 36.0, policy="mpc") -> dict:
+    """One real day scheduled offline, by ``policy`` and uncontrolled (module docstring).
+
+    The series runs ``hours`` from local midnight so that the day's stays fit; a stay beyond it
+    is cut with that reason. Returns station, vehicles, series and the three results with their
+    wall-clock seconds.
+    """
+    vehicles = log.day(date) if site is None else log.day(date)[lambda t: t.site == site].reset_index(drop=True)
+    start = pd.Timestamp(date)
+    series = tou_series(start, start + pd.Timedelta(hours=hours), resolution=resolution)
+    end = series.index[-1] + pd.Timedelta(resolution)
+    vehicles = vehicles[vehicles.arrival < end].reset_index(drop=True)
+    groups = SessionLog(vehicles=vehicles, report=log.report, source=log.source, zone=log.zone).port_groups()
+    uncapped = Station(ports=tuple(groups))
+    opts = dict(resolution=resolution, past_end="cut")
+    free = uncontrolled_day(uncapped, vehicles, series, **opts)
+    capacity = capacity_share * float(free.power.ev_kw.max())
+    station = Station(ports=tuple(groups), capacity_kw=capacity, name=f"{log.source} {start.date()}")
+    out = {"station": station, "vehicles": vehicles, "series": series}
+    for name, run in (("offline", lambda: schedule_day(station, vehicles, series, policy="offline", **opts)),
+                      ("policy", lambda: schedule_day(station, vehicles, series, policy=policy, **opts)),
+                      ("uncontrolled", lambda: uncontrolled_day(station, vehicles, series, **opts))):
+        t0 = time.perf_counter()
+        out[name] = run()
+        out[f"{name}_seconds"] = time.perf_counter() - t0
+    return out
+
+
+def _figures(res: ScheduleResult) -> dict:
+    delivered = float(res.vehicles.delivered_kwh.sum())
+    cost = float(res.costs["ev"])
+    return {"delivered_kwh": delivered, "cost": cost, "cost_per_kwh": cost / delivered if delivered else float("nan")}
+
+
+def real_day_table(*, acn_days: int = 5, capacity_share: float = 0.5, policy="mpc") -> pd.DataFrame:
+    """The five busiest ACN weekdays and the Dundee rapid hub's busiest day (module docstring).
+
+    Columns: site, date, vehicles, capacity_kw, and for offline, policy and uncontrolled:
+    delivered_kwh, cost, cost_per_kwh, seconds; then energy_ratio (policy / offline delivered),
+    cost_per_kwh_ratio (policy / offline) and the policy's margins over uncontrolled.
+    """
+    rows = []
+    acn = bundled_sessions("acn")
+    dundee = bundled_sessions("dundee")
+    days = [(acn, d, None, "5min") for d in busiest_days(acn, acn_days)]
+    days += [(dundee, d, DUNDEE_HUB, "1min") for d in busiest_days(dundee, 1, weekdays=False, site=DUNDEE_HUB)]
+    for log, date, site, resolution in days:
+        run = real_day(log, date, site=site, capacity_share=capacity_share, resolution=resolution, policy=policy)
+        row = {"site": "ACN JPL" if site is None else site, "date": str(pd.Timestamp(date).date()),
+               "vehicles": len(run["vehicles"]), "capacity_kw": run["station"].capacity_kw}
+        for name in ("offline", "policy", "uncontrolled"):
+            for key, value in _figures(run[name]).items():
+                row[f"{name}_{key}"] = value
+            row[f"{name}_seconds"] = run[f"{name}_seconds"]
+        row["energy_ratio"] = row["policy_delivered_kwh"] / row["offline_delivered_kwh"]
+        row["cost_ratio"] = row["policy_cost"] / row["offline_cost"]
+        row["cost_per_kwh_ratio"] = row["policy_cost_per_kwh"] / row["offline_cost_per_kwh"]
+        row["energy_over_uncontrolled_kwh"] = row["policy_delivered_kwh"] - row["uncontrolled_delivered_kwh"]
+        row["cost_per_kwh_over_uncontrolled"] = row["policy_cost_per_kwh"] - row["uncontrolled_cost_per_kwh"]
+        rows.append(row)
+    return pd.DataFrame(rows)
