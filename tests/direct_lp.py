@@ -15,21 +15,45 @@ from scipy.optimize import linprog
 
 
 def solve_direct(day, v2g: bool):
-    """Minimum cost of the whole day as one LP (evopt's policy="single"); returns (cost, shortfall total)."""
+    """Minimum cost of the whole day as one LP (evopt's policy="single"); returns (cost, shortfall total).
+
+    The shortfall total is the lexicographic first phase's objective: kWh missing at departure plus
+    1 % of the kWh missing at labelled vehicles' deadlines.
+    """
     T, dt = day.steps, day.dt_h
     v = day.vehicles
     veh = v[v.status != "rejected"].reset_index(drop=True)
     cols = []  # (kind, vehicle or None, step)
     lb, ub = [], []
+    def share(row, t):
+        # the vehicle is plugged in for first_frac of its first step and last_frac of its last
+        if "first_frac" not in veh:
+            return 1.0
+        if t == int(row.first_step):
+            return float(row.first_frac)
+        if t == int(row.end_step) - 1:
+            return float(row.last_frac)
+        return 1.0
+
     for i, row in veh.iterrows():
         for t in range(int(row.first_step), int(row.end_step)):
             cols.append(("p", i, t))
-            lb.append(-row.max_kw if v2g else 0.0)
-            ub.append(row.max_kw)
+            lb.append(-row.max_kw * share(row, t) if v2g else 0.0)
+            ub.append(row.max_kw * share(row, t))
     for i, row in veh.iterrows():
         cols.append(("s", i, None))
         lb.append(0.0)
         ub.append(row.energy_kwh)
+    labelled = [i for i, row in veh.iterrows()
+                if "deadline_step" in veh and bool(row.label) and row.deadline_step < row.end_step]
+    # a deadline asks for what the stay can hold at most (a demand beyond it is short anyway)
+    holdable = {i: min(float(veh.energy_kwh[i]), dt * sum(row.max_kw * share(row, t)
+                                                          for t in range(int(row.first_step), int(row.end_step))))
+                for i, row in veh.iterrows()}
+    for i in labelled:
+        cols.append(("l", i, None))  # energy missing at the deadline
+        lb.append(0.0)
+        ub.append(holdable[i])
     st = day.station.storage
     lossless = st is None or (st.charge_efficiency == 1 and st.discharge_efficiency == 1)
     if st is not None:
@@ -88,10 +112,10 @@ def solve_direct(day, v2g: bool):
         cells = [index[("p", i, t)] for t in range(int(rowv.first_step), int(rowv.end_step))]
         A_eq.append(row([(k, dt) for k in cells] + [(index[("s", i, None)], 1.0)]))
         b_eq.append(rowv.energy_kwh)
-        if rowv.label and "deadline_step" in veh and rowv.deadline_step < rowv.end_step:
+        if i in labelled:
             early = [index[("p", i, t)] for t in range(int(rowv.first_step), int(rowv.deadline_step))]
-            A_ub.append(row([(k, -dt) for k in early] + [(index[("s", i, None)], -1.0)]))
-            b_ub.append(-rowv.energy_kwh)
+            A_ub.append(row([(k, -dt) for k in early] + [(index[("l", i, None)], -1.0)]))
+            b_ub.append(-holdable[i])
         if v2g:
             floor = -float(rowv.get("v2g_kwh", 0.0) or 0.0)
             head = max(float(rowv.get("headroom_kwh", np.nan)) if "headroom_kwh" in veh and np.isfinite(rowv.headroom_kwh) else rowv.energy_kwh, rowv.energy_kwh)
@@ -142,12 +166,18 @@ def solve_direct(day, v2g: bool):
     A_ub = sp.csr_matrix(np.array(A_ub)) if A_ub else None
     A_eq = sp.csr_matrix(np.array(A_eq)) if A_eq else None
     bounds = list(zip(lb, [None if not np.isfinite(u) else u for u in ub]))
-    short = np.array([1.0 if c[0] == "s" else 0.0 for c in cols])
+    # energy first, then deadlines at 1 % of its weight (evopt's documented objective), then cost
+    short = np.array([1.0 if c[0] == "s" else (0.01 if c[0] == "l" else 0.0) for c in cols])
     first = linprog(short, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=bounds, method="highs")
     assert first.status == 0, first.message
     least = first.fun
     A2 = sp.vstack([A_ub, sp.csr_matrix(short)]) if A_ub is not None else sp.csr_matrix(short)
-    b2 = list(b_ub) + [least + 1e-7 * max(1.0, least)]
-    res = linprog(cost, A_ub=A2, b_ub=b2, A_eq=A_eq, b_eq=b_eq, bounds=bounds, method="highs")
+    # the same slack on the first phase as evopt's documented one (builders.LEX_TOL_KWH + 1e-9 least):
+    # both then solve one and the same program
+    b2 = list(b_ub) + [least + 1e-7 + 1e-9 * abs(least)]
+    # lateness stays penalised in the cost phase (as in evopt: the slack must not buy lateness)
+    big = 1e3 * (float(np.max(np.abs(price))) + 1.0)
+    late = np.array([0.01 if c[0] == "l" else 0.0 for c in cols])
+    res = linprog(cost + big * late, A_ub=A2, b_ub=b2, A_eq=A_eq, b_eq=b_eq, bounds=bounds, method="highs")
     assert res.status == 0, res.message
-    return float(res.fun + dt * price @ const), float(least)
+    return float(cost @ res.x + dt * price @ const), float(least)

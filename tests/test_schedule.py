@@ -52,7 +52,9 @@ def test_single_lp_equals_an_independent_formulation(case):
     res = schedule_day(station, vehicles, series, policy="single", v2g=v2g, end=T0 + pd.Timedelta("60min"))
     day = prepare_day(station, vehicles, series, end=T0 + pd.Timedelta("60min"))
     ref_cost, ref_short = solve_direct(day, v2g)
-    assert res.vehicles.shortfall_kwh.sum() == pytest.approx(ref_short, rel=1e-6, abs=1e-6)
+    # the first phase: kWh short at departure plus 1 % of the kWh late at deadlines
+    ours = res.vehicles.shortfall_kwh.sum() + 0.01 * res.vehicles.late_kwh.sum()
+    assert ours == pytest.approx(ref_short, rel=1e-6, abs=1e-6)
     assert res.cost == pytest.approx(ref_cost, rel=1e-6, abs=1e-6)
     check_invariants(res, station, day, v2g)
 

@@ -326,13 +326,18 @@ class DeferredEnergy:
     deliver by then (``capacity_kw`` x the time after the window, less ``committed_kw`` already
     planned there). Without it a rolling window pushes charging beyond its end, where it costs
     nothing, and into the peak or past what the station can deliver. ``segments`` bounds the
-    pieces of each vehicle's price curve.
+    price levels of the day after the window; ``linear`` (default) prices a vehicle's deferred
+    energy at one rate, the mean of the cheapest steps its need would fill (no extra variables:
+    measured 30 % faster on the thesis day with V2G), and ``linear=False`` by the exact convex
+    piecewise-linear curve (a variable per vehicle and price level).
     """
 
     fleet: EVFleet
     capacity_kw: float
     committed_kw: np.ndarray | None = None
     segments: int = 6
+    bound: bool = True
+    linear: bool = True
     name: str = "deferred"
 
     def build(self, ctx: Context) -> None:
@@ -344,34 +349,56 @@ class DeferredEnergy:
         if not len(out):
             return
         dt = ctx.dt
-        from .model import cell_fractions
-
-        # the pieces of each vehicle's price curve after the window
+        # the pieces of each vehicle's price curve after the window: the day's steps after it fall
+        # into at most ``segments`` price levels (exact for a tariff with that few); a vehicle's
+        # kWh at each level is its power x the steps of that level left in its stay
         end = v["end_step"].to_numpy(int)
         max_kw = v["max_kw"].to_numpy(float)
-        seg_owner, seg_price, seg_kwh = [], [], []
-        for i in out:
-            steps = np.arange(ctx.stop, min(end[i], day.steps))
-            frac = cell_fractions(v, np.full(len(steps), i), steps)
-            price, kwh = _cheapest_segments(day.price[steps], max_kw[i] * dt * frac, self.segments)
-            seg_owner.append(np.full(len(price), i))
-            seg_price.append(price)
-            seg_kwh.append(kwh)
-        owner, price, kwh = np.concatenate(seg_owner), np.concatenate(seg_price), np.concatenate(seg_kwh)
+        rest = day.price[ctx.stop:]
+        levels, where = np.unique(rest, return_inverse=True)
+        if len(levels) > self.segments:
+            order = np.argsort(rest, kind="stable")
+            where = np.empty(len(rest), int)
+            where[order] = np.minimum(np.arange(len(rest)) * self.segments // len(rest), self.segments - 1)
+            levels = np.bincount(where, weights=rest) / np.bincount(where)
+        K = len(levels)
+        counts = np.zeros((K, len(rest) + 1))
+        counts[where, np.arange(1, len(rest) + 1)] = 1.0
+        counts = np.cumsum(counts, axis=1)  # counts[k, j]: steps of level k among the first j after the window
+        stop_j = np.clip(end[out] - ctx.stop, 0, len(rest))
+        steps_k = counts[:, stop_j].T  # (vehicles, levels)
+        # the vehicle's own partial last step
+        last = (v["unplug_step"] if "unplug_step" in v else v["end_step"]).to_numpy(int)[out] - 1
+        lf = v["last_frac"].to_numpy(float)[out] if "last_frac" in v else np.ones(len(out))
+        has_last = (last >= ctx.stop) & (last < day.steps)
+        rows_l = np.flatnonzero(has_last)
+        steps_k[rows_l, where[last[rows_l] - ctx.stop]] -= 1.0 - lf[rows_l]
+        kwh_k = np.maximum(steps_k, 0.0) * (max_kw[out] * dt)[:, None]
+        pos_i, level = np.nonzero(kwh_k > 0)
+        owner, price, kwh = out[pos_i], levels[level], kwh_k[pos_i, level]
         deferred = fl.need[out] - fl.energy[out] - fl.shortfall[out]  # what the rest of the stay must deliver
         carried = v["carried_out"].to_numpy(bool)[out] if "carried_out" in v else np.zeros(len(out), bool)
-        if len(owner):
+        if self.linear:
+            # one price per vehicle: the mean price of the cheapest steps its deferred need would
+            # fill (no extra variables: a linear cost on its energy and shortfall)
+            owed = np.maximum(fl.need[out], 0.0)
+            before = np.cumsum(kwh_k, axis=1) - kwh_k
+            take = np.clip(owed[:, None] - before, 0.0, kwh_k)
+            filled = take.sum(axis=1)
+            unit = np.where(filled > 0, (take * levels[None, :]).sum(axis=1) / np.maximum(filled, 1e-300), levels.max())
+            within = np.flatnonzero(~carried)
+            if len(within):
+                ctx.costs["deferred_energy"] = unit[within] @ deferred[within]
+        elif len(owner):
             seg = cp.Variable(len(owner), bounds=[np.zeros(len(owner)), kwh], name="deferred_kwh")
-            pos = {int(i): k for k, i in enumerate(out)}
-            G = sp.csr_matrix((np.ones(len(owner)), ([pos[int(i)] for i in owner], np.arange(len(owner)))),
-                              shape=(len(out), len(owner)))
+            G = sp.csr_matrix((np.ones(len(owner)), (pos_i, np.arange(len(owner)))), shape=(len(out), len(owner)))
             within = np.flatnonzero(~carried)
             if len(within):
                 ctx.add_constraint("deferred.priced", (G @ seg)[within] >= deferred[within])
             ctx.costs["deferred_energy"] = price @ seg
         # the station's capacity after the window bounds the energy deferred by each departure
         stay = np.flatnonzero(~carried)
-        if not len(stay):
+        if not len(stay) or not self.bound:
             return
         order = stay[np.argsort(end[out[stay]], kind="stable")]
         dep = np.minimum(end[out[order]], day.steps)
@@ -395,7 +422,8 @@ class DeferredEnergy:
 class EarlyCharging:
     """A tie-break for the rolling policies: of equally priced steps, the earlier is preferred.
 
-    Adds ``weight`` x (step / window length) $/kWh to each kWh of EV energy, at most ``weight``
+    Adds ``weight`` x (step / window length) $/kWh to each kWh of one-way (not V2G) EV energy,
+    at most ``weight``
     (default 1e-4 $/kWh, far below any tariff's steps): an online schedule that does not know the
     next arrivals then charges now rather than later at the same price, which keeps capacity
     free for those arrivals. The offline optimum does not need it.
@@ -409,8 +437,16 @@ class EarlyCharging:
         fl = self.fleet
         if not isinstance(fl.power, cp.Variable):
             return
-        _, step, _ = fl.cells
-        ctx.costs["early_charging"] = (self.weight * ctx.dt / max(ctx.steps, 1)) * (step.astype(float) @ fl.power)
+        veh, step, _ = fl.cells
+        # not on discharging (V2G) cells: there the tie-break costs the simplex 30 % more time
+        # on the thesis day with V2G (measured) for no change in its cost; on one-way cells it
+        # is what keeps a rolling window from piling charging up before unknown arrivals
+        # (measured on the bundled real days: 95-98 % of the offline energy without it, 99.9 % with)
+        one_way = ~fl.v2g_cells if fl.v2g_cells is not None else np.ones(len(veh), bool)
+        if not one_way.any():
+            return
+        ctx.costs["early_charging"] = (self.weight * ctx.dt / max(ctx.steps, 1)) * (
+            np.where(one_way, step, 0).astype(float) @ fl.power)
 
     def values(self, ctx: Context) -> dict[str, Any]:
         return {}
@@ -717,8 +753,11 @@ class StationProblem:
         # the slack is the solver's precision on the LP's own energies: the least shortfall is at
         # most what dwell x power could deliver (demand beyond that is outside the LP, see EVFleet),
         # so it cannot grow with one vehicle's absurd demand and let others go short
-        self._solve(self.cost, constraints + [self.shortfall <= least + LEX_TOL_KWH + 1e-9 * abs(least)],
-                    solver, options)
+        # the secondary shortfalls (deadlines) stay penalised in the cost phase: the slack on the
+        # weighted first phase must not buy lateness (100 kWh of it per kWh of slack) for cost
+        secondary = sum(v for k, v in self.ctx.penalties.items() if k != "ev.shortfall")
+        self._solve(self.cost + big * secondary,
+                    constraints + [self.shortfall <= least + LEX_TOL_KWH + 1e-9 * abs(least)], solver, options)
         return float(_value(self.cost))
 
     def values(self) -> dict[str, Any]:

@@ -133,9 +133,16 @@ class Offline(Policy):
 class MPC(Policy):
     """Model predictive control over a rolling window (module docstring).
 
-    horizon, restart : the window's length and the period between restarts; admit :
-    ``"arrival"`` (default: a window also starts at every step where a vehicle arrives, so that
-    none waits) or ``"restart"`` (arrivals wait for the next restart, as in the thesis);
+    horizon, restart : the window's length and the period between restarts; admit : what a
+    vehicle arriving between restarts does until the next one: ``"arrival"`` (default: a window
+    also starts at every step where a vehicle arrives, so that every arrival is planned with
+    everyone present; an LP per arrival step), ``"immediate"`` (it charges at once, at its full
+    power within the capacity the committed plan leaves, and is re-optimised at the next restart:
+    no extra LP, for sites with an arrival every minute, where "arrival" would solve one LP a
+    minute) or ``"restart"`` (it waits, as in the thesis). Measured on the bundled real days
+    (evopt.station.real_days): "arrival" delivers 99.9-100 % of the offline optimum's energy,
+    "immediate" 95-99 %; on the thesis day (1000 arrivals) "arrival" takes 529 LPs and 78 s,
+    "immediate" 26 LPs and 2.6 s.
     terminal : price and bound the energy deferred past the window (:class:`DeferredEnergy`) and
     value the storage's end energy; ``False`` reproduces the plain window LP (deferred energy free).
     segments : pieces of each terminal price curve.
@@ -149,15 +156,15 @@ class MPC(Policy):
     name: str = "mpc"
 
     def __post_init__(self) -> None:
-        if self.admit not in ("arrival", "restart"):
-            raise InputError(f"MPC: admit = {self.admit!r} must be 'arrival' or 'restart'")
+        if self.admit not in ("immediate", "arrival", "restart"):
+            raise InputError(f"MPC: admit = {self.admit!r} must be 'immediate', 'arrival' or 'restart'")
 
     def horizon_steps(self, day: Day) -> int:
         return _steps(self.horizon, day, "horizon")
 
     def restarts(self, day: Day) -> np.ndarray:
         grid = np.arange(0, day.steps, _steps(self.restart, day, "restart"))
-        if self.admit == "restart":
+        if self.admit != "arrival":
             return grid
         v = day.vehicles
         arrivals = v["first_step"].to_numpy(int)[(v["status"] != "rejected").to_numpy()]
@@ -168,6 +175,12 @@ class MPC(Policy):
         if self.terminal and w1 < day.steps:
             out.append(DeferredEnergy(fleet, day.station.capacity_kw, segments=self.segments))
         return out
+
+    def commit(self, day: Day, state: State, rows: np.ndarray, ev_power: np.ndarray, w0: int, w1: int,
+               next_start: int) -> None:
+        super().commit(day, state, rows, ev_power, w0, w1, next_start)
+        if self.admit == "immediate":
+            admit_immediately(day, state, w0 + 1, next_start)
 
     def storage_terminal(self, day: Day, w1: int) -> tuple[np.ndarray, np.ndarray] | None:
         s = day.station.storage
@@ -222,6 +235,40 @@ class ThesisPolicy(Policy):
                next_start: int) -> None:
         state.ev[rows, w0:w1] = ev_power
         state.scheduled[rows] = True
+
+
+def admit_immediately(day: Day, state: State, a: int, b: int) -> None:
+    """Vehicles arriving in steps [a, b) charge at once at full power, within the capacity left.
+
+    The committed plan keeps its power; an arrival takes what capacity is left at each step, in
+    arrival order (then by row), up to its power in that step (its share of a partial first
+    step) and what it still needs. Its state is then re-optimised at the next restart.
+    """
+    from .model import cell_fractions
+
+    v = day.vehicles
+    first = v["first_step"].to_numpy(int)
+    new = np.flatnonzero(state.active & (first >= a) & (first < b))
+    if not len(new) or b <= a:
+        return
+    new = new[np.argsort(first[new], kind="stable")]
+    dt = day.dt_h
+    need = v["energy_kwh"].to_numpy(float)[new] - state.delivered_kwh(dt, new)
+    max_kw = v["max_kw"].to_numpy(float)[new]
+    end = v["end_step"].to_numpy(int)[new]
+    cap = day.station.capacity_kw
+    for k in range(a, b):
+        present = (first[new] <= k) & (end > k) & (need > 1e-12)
+        if not present.any():
+            continue
+        free = cap - state.ev[:, k].sum()
+        share = cell_fractions(v, new, np.full(len(new), k))
+        ask = np.where(present, np.minimum(max_kw * share, need / dt), 0.0)
+        # the earliest arrivals first: each takes what is left after those before it
+        take = np.clip(np.minimum(ask, free - (np.cumsum(ask) - ask)), 0.0, None)
+        state.ev[new, k] = take
+        need -= take * dt
+    state.considered_from[new] = first[new]
 
 
 def get_policy(policy: "str | Policy", horizon: str | pd.Timedelta = "3h",

@@ -36,7 +36,8 @@ class ScheduleResult:
     cost : total energy cost of the site [$] (= the sum of ``costs``).
     costs : itemised [$]: load, ev, ess, pv (negative: PV avoids purchases), export_adjustment.
     vehicles : per vehicle: arrival, departure, energy_kwh (demand), delivered_kwh, shortfall_kwh,
-        carried_kwh (still owed to a vehicle carried over past the day's end), start and finish
+        carried_kwh (still owed to a vehicle carried over past the day's end), late_kwh (missing
+        at a labelled vehicle's deadline, of what its stay can hold), start and finish
         (first and last step it charged), cost (its energy at each step's price [$]), status
         (served / partly served / carried over / rejected) and reason.
     power : time-indexed flows [kW]: price_per_kwh, load_kw, pv_kw (used), ev_kw, ess_kw
@@ -190,6 +191,15 @@ def _finish(day: Day, policy: str, ev: np.ndarray, ess_kw: np.ndarray, ess_energ
     net = day.load_kw + ev_total + ess_kw - pv_used
     reason = _reasons(day, policy, ev, status, considered_from, net)
     reason[status == "carried over"] = "still plugged in at the day's end: the rest is carried over"
+    late = np.zeros(len(v))
+    if "deadline_step" in v:
+        # a labelled vehicle's energy missing at its deadline (of what its stay can hold)
+        due = v["deadline_step"].to_numpy(int)
+        labelled = v["label"].to_numpy(bool) & (due < v["end_step"].to_numpy(int)) & ~rejected
+        before = np.cumsum(np.c_[np.zeros(len(v)), ev], axis=1)[np.arange(len(v)), np.clip(due, 0, ev.shape[1])] * dt
+        holdable = np.minimum(energy, v["max_kw"].to_numpy(float) * dt * plugged_steps(v, 0, day.steps))
+        late = np.where(labelled, np.clip(holdable - before, 0.0, None), 0.0)
+        late[late < SERVED_TOL_KWH] = 0.0
     charging = np.abs(ev) > 1e-9
     any_power = charging.any(axis=1)
     first_on = np.where(any_power, charging.argmax(axis=1), 0)
@@ -200,7 +210,7 @@ def _finish(day: Day, policy: str, ev: np.ndarray, ess_kw: np.ndarray, ess_energ
         "vehicle_id": v["vehicle_id"], "arrival": v["arrival"], "departure": v["departure"],
         "energy_kwh": v["energy_kwh"], "delivered_kwh": delivered,
         "shortfall_kwh": np.where(rejected, energy, np.where(status == "carried over", 0.0, short)),
-        "carried_kwh": np.where(status == "carried over", short, 0.0),
+        "carried_kwh": np.where(status == "carried over", short, 0.0), "late_kwh": late,
         "start": pd.Series(times[first_on], index=v.index).where(any_power),
         "finish": pd.Series(times[last_on] + step, index=v.index).where(any_power),
         "cost": ev @ day.price * dt,
