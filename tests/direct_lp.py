@@ -14,7 +14,7 @@ import scipy.sparse as sp
 from scipy.optimize import linprog
 
 
-def solve_direct(day, v2g: bool):
+def solve_direct(day, v2g: bool, details: bool = False):
     """Minimum cost of the whole day as one LP (evopt's policy="single"); returns (cost, shortfall total).
 
     The shortfall total is the lexicographic first phase's objective: kWh missing at departure plus
@@ -180,4 +180,10 @@ def solve_direct(day, v2g: bool):
     late = np.array([0.01 if c[0] == "l" else 0.0 for c in cols])
     res = linprog(cost + big * late, A_ub=A2, b_ub=b2, A_eq=A_eq, b_eq=b_eq, bounds=bounds, method="highs")
     assert res.status == 0, res.message
-    return float(cost @ res.x + dt * price @ const), float(least)
+    total = float(cost @ res.x + dt * price @ const)
+    if details:
+        p = np.array([c[0] == "p" for c in cols])
+        ev_cost = float(dt * sum(price[c[2]] * res.x[k] for k, c in enumerate(cols) if c[0] == "p"))
+        return {"cost": total, "first_phase": float(least), "delivered_kwh": float(dt * res.x[p].sum()),
+                "ev_cost": ev_cost}
+    return total, float(least)

@@ -448,6 +448,35 @@ def run_real_trips(scenario: dict[str, Any], folder: Path) -> Metrics:
     return out
 
 
+def run_real_day(scenario: dict[str, Any], folder: Path) -> Metrics:
+    """Kind ``real_day``: one bundled real charging day (:func:`evopt.station.real_days.real_day`).
+
+    inputs: source (``acn`` or ``dundee``), date (local), site (Dundee), resolution, capacity_share.
+    Metrics: vehicles; offline_ev_cost, offline_delivered_kwh; energy_ratio, cost_ratio,
+    cost_per_kwh_ratio (the default rolling policy against the offline optimum);
+    worse_than_uncontrolled (1 if the policy delivers less and costs more than uncontrolled
+    charging, else 0); energy_over_uncontrolled_kwh; policy_seconds.
+    """
+    import pandas as pd
+
+    from .station.real_days import bundled_sessions, real_day
+
+    inputs = scenario["inputs"]
+    log = bundled_sessions(inputs["source"])
+    date = pd.Timestamp(inputs["date"]).tz_localize(log.zone)
+    run = real_day(log, date, site=inputs.get("site"), resolution=inputs.get("resolution", "5min"),
+                   capacity_share=float(inputs.get("capacity_share", 0.5)))
+    off, pol, unc = (run[k].vehicles for k in ("offline", "policy", "uncontrolled"))
+    cost = {k: float(run[k].costs["ev"]) for k in ("offline", "policy", "uncontrolled")}
+    e_off, e_pol, e_unc = off.delivered_kwh.sum(), pol.delivered_kwh.sum(), unc.delivered_kwh.sum()
+    return {"vehicles": float(len(run["vehicles"])), "offline_ev_cost": cost["offline"],
+            "offline_delivered_kwh": float(e_off), "energy_ratio": float(e_pol / e_off),
+            "cost_ratio": cost["policy"] / cost["offline"],
+            "cost_per_kwh_ratio": (cost["policy"] / e_pol) / (cost["offline"] / e_off),
+            "worse_than_uncontrolled": float(e_pol < e_unc - 1e-6 and cost["policy"] > cost["uncontrolled"] + 1e-6),
+            "energy_over_uncontrolled_kwh": float(e_pol - e_unc), "policy_seconds": run["policy_seconds"]}
+
+
 def run_epa_dyno(scenario: dict[str, Any], folder: Path) -> Metrics:
     """Kind ``epa_dyno``: one row of :func:`evopt.validation.epa_dyno_table` (``vehicle`` prefix and
     ``model_year``), with ``overrides`` of vehicle fields. Metrics: ``difference_pct.CYCLE``,
@@ -523,6 +552,7 @@ KINDS: dict[str, Callable[[dict[str, Any], Path], Metrics]] = {
     "load_sensitivity": run_load_sensitivity,
     "real_trips": run_real_trips,
     "epa_dyno": run_epa_dyno,
+    "real_day": run_real_day,
     "battery_side": run_battery_side,
 }
 

@@ -338,6 +338,7 @@ class DeferredEnergy:
     segments: int = 6
     bound: bool = True
     linear: bool = True
+    reserve: float = 0.0
     name: str = "deferred"
 
     def build(self, ctx: Context) -> None:
@@ -405,7 +406,8 @@ class DeferredEnergy:
         free = np.full(day.steps - ctx.stop, self.capacity_kw)
         if self.committed_kw is not None:
             free = np.maximum(free - self.committed_kw[ctx.stop:], 0.0)
-        room = np.concatenate([[0.0], np.cumsum(free) * dt])[dep - ctx.stop]
+        # a share of the capacity after the window is kept for the vehicles that will arrive then
+        room = (1.0 - self.reserve) * np.concatenate([[0.0], np.cumsum(free) * dt])[dep - ctx.stop]
         m = len(order)
         cum = cp.Variable(m, bounds=[np.zeros(m), room], name="deferred_cumulative_kwh")
         same = np.arange(1, m)

@@ -153,6 +153,8 @@ class MPC(Policy):
     admit: str = "arrival"
     terminal: bool = True
     segments: int = 6
+    reserve: float = 0.0
+    early_share: float = 1.0
     name: str = "mpc"
 
     def __post_init__(self) -> None:
@@ -171,9 +173,16 @@ class MPC(Policy):
         return np.union1d(grid, arrivals[arrivals < day.steps])
 
     def builders(self, day: Day, state: State, fleet, w0: int, w1: int) -> list:
-        out = [EarlyCharging(fleet)] if self.terminal else []
+        # hedge against arrivals the window does not know in proportion to how tight the station
+        # is for the vehicles already present: their need against the capacity until they leave
+        v = fleet.vehicles
+        until = np.minimum(v["end_step"].to_numpy(int), w1).max(initial=w0 + 1) - w0
+        tightness = float(v["need_kwh"].sum()) / (day.station.capacity_kw * day.dt_h * max(until, 1))
+        spread = float(np.ptp(day.price)) if day.steps else 0.0
+        weight = max(self.early_share * spread * min(1.0, tightness), 1e-4)
+        out = [EarlyCharging(fleet, weight=weight)] if self.terminal else []
         if self.terminal and w1 < day.steps:
-            out.append(DeferredEnergy(fleet, day.station.capacity_kw, segments=self.segments))
+            out.append(DeferredEnergy(fleet, day.station.capacity_kw, segments=self.segments, reserve=self.reserve))
         return out
 
     def commit(self, day: Day, state: State, rows: np.ndarray, ev_power: np.ndarray, w0: int, w1: int,

@@ -12,6 +12,7 @@ weekdays and the busiest day of the Dundee rapid hub.
 from __future__ import annotations
 
 import time
+from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 
@@ -29,8 +30,12 @@ BUNDLED = {"acn": "acn_site0002_2021-05_2021-07_sessions.json.gz", "dundee": "du
 DUNDEE_HUB = "Lochee Charging Hub, Dundee"
 
 
+@lru_cache(maxsize=2)
 def bundled_sessions(name: str) -> SessionLog:
-    """A bundled session log: ``"acn"`` (JPL, May-July 2021) or ``"dundee"`` (March-May 2018)."""
+    """A bundled session log: ``"acn"`` (JPL, May-July 2021) or ``"dundee"`` (March-May 2018).
+
+    Read once per process (cached): treat the returned tables as read-only.
+    """
     with resources.as_file(resources.files("evopt").joinpath("data", "charging", BUNDLED[name])) as path:
         return read_acn(path) if name == "acn" else read_dundee(Path(path))
 
