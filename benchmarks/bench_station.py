@@ -4,8 +4,9 @@
   (cvxpy canonicalisation + HiGHS) vs a direct sparse model passed to highspy; the ratio is printed
   and the optima must agree to 1e-6;
 - the same with V2G (cumulative-energy floors);
-- the thesis day (1000 vehicles, 780 steps): each policy, with and without V2G; HiGHS presolve on
-  and off for the rolling day (the default, off, is chosen by this measurement).
+- the thesis day (1000 vehicles, 780 steps): each policy, with and without V2G, beside the offline
+  LP; HiGHS presolve on and off for the rolling day (the default, off, is chosen by this measurement).
+  Before the sound policies (issue 12) the plain rolling window took 2.4 s (13.0 s with V2G) here.
 
 Run: python benchmarks/bench_station.py [--quick]
 """
@@ -109,19 +110,33 @@ def bench_single(v2g: bool) -> bool:
 
 
 def bench_day(quick: bool) -> None:
+    """The thesis day by every policy, each beside the offline LP's time (the ratio is printed)."""
+    from evopt.station import MPC
+
     sc = evopt.thesis_day()
     kw = dict(horizon=sc.horizon, restart=sc.restart, progress=False)
-    for policy in (("thesis",) if quick else ("thesis", "mpc", "single")):
-        for v2g in (False, True):
+    policies = {"thesis": "thesis", "mpc-immediate": MPC(horizon=sc.horizon, restart=sc.restart, admit="immediate")}
+    if not quick:
+        policies["mpc-arrival"] = MPC(horizon=sc.horizon, restart=sc.restart)
+    for v2g in (False, True):
+        start = time.perf_counter()
+        off = evopt.schedule_day(sc.station, sc.vehicles, sc.series, policy="offline", v2g=v2g, **kw)
+        t_off = time.perf_counter() - start
+        print(f"thesis day, offline LP{' V2G' if v2g else '    '}: {t_off:6.2f} s, cost {off.cost:.3f} $")
+        for name, policy in policies.items():
+            if name == "mpc-arrival" and v2g:
+                continue  # 529 LPs with V2G: minutes
             start = time.perf_counter()
             res = evopt.schedule_day(sc.station, sc.vehicles, sc.series, policy=policy, v2g=v2g, **kw)
-            print(f"thesis day, policy {policy:6s}{' V2G' if v2g else '    '}: {time.perf_counter() - start:6.2f} s "
-                  f"({len(res.solves)} LPs, solver time {res.solves.seconds.sum():.2f} s), cost {res.cost:.3f} $")
+            t = time.perf_counter() - start
+            print(f"thesis day, {name:13s}{' V2G' if v2g else '    '}: {t:6.2f} s ({len(res.solves)} LPs, solver "
+                  f"{res.solves.seconds.sum():.2f} s) = {t / t_off:.1f} x offline; cost {res.cost:.3f} $ "
+                  f"({res.cost / off.cost:.4f} x offline)")
     for presolve in ("off", "on"):
         start = time.perf_counter()
-        evopt.schedule_day(sc.station, sc.vehicles, sc.series, policy="mpc", v2g=True,
+        evopt.schedule_day(sc.station, sc.vehicles, sc.series, policy=policies["mpc-immediate"], v2g=True,
                            solver_options={"presolve": presolve}, **kw)
-        print(f"thesis day, mpc V2G, HiGHS presolve {presolve:3s}: {time.perf_counter() - start:.2f} s")
+        print(f"thesis day, mpc-immediate V2G, HiGHS presolve {presolve:3s}: {time.perf_counter() - start:.2f} s")
 
 
 def main() -> int:

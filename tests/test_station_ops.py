@@ -296,3 +296,24 @@ def test_export_csv_and_parquet_round_trip(tmp_path):
 
 def station_dt(series):
     return 1 / 60  # the default one-minute grid [h]
+
+
+# CLI -----------------------------------------------------------------------------------------------
+def test_cli_sessions_reads_the_bundled_logs(capsys, tmp_path):
+    from importlib import resources
+
+    from evopt.cli import main
+
+    data = resources.files("evopt").joinpath("data", "charging")
+    acn = str(data / "acn_site0002_2021-05_2021-07_sessions.json.gz")
+    assert main(["sessions", acn, "--format", "acn", "--json", "--out", str(tmp_path / "v.csv")]) == 0
+    out = json.loads(capsys.readouterr().out)
+    summary = out["result"]["summary"] if "result" in out else out["summary"]
+    assert summary["rows"] == 1221 and summary["kept"] + summary["refused"] == 1221
+    table = pd.read_csv(tmp_path / "v.csv")
+    assert len(table) == summary["kept"]
+    # the table is the schedule command's input
+    assert {"vehicle_id", "arrival", "departure", "energy_kwh", "max_kw", "port"} <= set(table.columns)
+    rc = main(["sessions", str(data / "dundee_cp-data-mar-may-2018.csv.gz"), "--format", "acn"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "not ACN-Data JSON" in err[0]

@@ -137,6 +137,40 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sessions(args: argparse.Namespace) -> int:
+    from .io.sessions import read_acn, read_dundee
+
+    out = check_output_file(args.out, "--out", [args.log])
+    rep = check_output_file(args.report, "--report", [args.log])
+    if args.format == "acn":
+        if args.site:
+            raise InputError("--site is for the dundee format (ACN-Data files hold one site)")
+        log = read_acn(args.log, energy=args.energy)
+    else:
+        log = read_dundee(args.log, site=args.site)
+    if out is not None:
+        log.vehicles.to_csv(out, index=False)
+    if rep is not None:
+        log.report.to_csv(rep, index=False)
+    refused = log.refused
+    reasons = refused.reason.str.replace(r"[-\d.:]+", "#", regex=True).value_counts()
+    if args.json:
+        _json({"summary": log.summary(), "zone": log.zone, "notes": log.notes,
+               "refused_by_reason": reasons.to_dict(),
+               "ports": [{"name": g.name, "count": g.count, "kw": g.kw} for g in log.port_groups()]})
+        return 0
+    for key, value in log.summary().items():
+        print(f"{key:>8}: {value}")
+    print(f"    zone: {log.zone}")
+    for note in log.notes:
+        print(f"note: {note}")
+    for g in log.port_groups():
+        print(f"ports {g.name}: {g.count} in use at most, {g.kw:g} kW")
+    for reason, count in reasons.head(12).items():
+        print(f"refused {count:5d} x {reason}")
+    return 0
+
+
 def _cmd_list(args: argparse.Namespace) -> int:
     from .vehicles.cycles import list_cycles
     from .vehicles.vehicle import list_vehicles
@@ -307,14 +341,26 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
     storage = Storage(args.storage_kwh, args.storage_kw) if args.storage_kwh else None
     station = Station(slots=args.slots, slot_kw=args.slot_kw, capacity_kw=args.capacity_kw, storage=storage,
                       grid_import_kw=args.grid_import_kw)
-    time_opts = dict(past_end=args.past_end, dayfirst=args.dayfirst, date_format=args.date_format)
+    time_opts = dict(past_end=args.past_end, before_start=args.before_start, dayfirst=args.dayfirst,
+                     date_format=args.date_format)
+    if args.parquet:
+        try:
+            import pyarrow  # noqa: F401
+        except ImportError:
+            raise InputError("--parquet needs pyarrow: pip install pyarrow") from None
     if args.policy == "uncontrolled":
         res = uncontrolled_day(station, vehicles, series, resolution=args.resolution, **time_opts)
     else:
-        res = schedule_day(station, vehicles, series, v2g=args.v2g, policy=args.policy, horizon=args.horizon,
+        from .station.policies import MPC
+
+        policy = MPC(horizon=args.horizon, restart=args.restart, admit=args.admit) if args.policy == "mpc" \
+            else args.policy
+        res = schedule_day(station, vehicles, series, v2g=args.v2g, policy=policy, horizon=args.horizon,
                            restart=args.restart, resolution=args.resolution, solver=args.solver,
                            progress=False if args.json else None, **time_opts)
-    if out is not None:
+    if out is not None and args.parquet:
+        res.export(out, fmt="parquet")
+    elif out is not None:
         res.vehicles.to_csv(out / "vehicles.csv", index=False)
         res.power.to_csv(out / "power.csv", index_label="time")
         res.ev_power.to_csv(out / "ev_power_kw.csv", index_label="time")
@@ -458,19 +504,41 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--storage-kwh", type=float)
     p.add_argument("--storage-kw", type=float)
     p.add_argument("--v2g", action="store_true")
-    p.add_argument("--policy", choices=["thesis", "mpc", "single", "uncontrolled"], default="mpc")
-    p.add_argument("--horizon", default="3h")
-    p.add_argument("--restart", default="30min")
+    p.add_argument("--policy", choices=["mpc", "offline", "single", "thesis", "uncontrolled"], default="mpc",
+                   help="mpc (default: rolling, admission on arrival), offline (alias single: every arrival "
+                        "known), thesis (the thesis's rolling policy) or uncontrolled")
+    p.add_argument("--horizon", default="3h", help="rolling window length (default 3h)")
+    p.add_argument("--restart", default="30min", help="period between restarts (default 30min)")
+    p.add_argument("--admit", choices=["arrival", "immediate", "restart"], default="arrival",
+                   help="mpc: a vehicle arriving between restarts gets a window at once (arrival, default), "
+                        "charges at once at full power (immediate) or waits (restart)")
     p.add_argument("--resolution", default="1min")
     p.add_argument("--grid-import-kw", type=float, help="limit on the site's net grid import [kW] (default: none)")
     p.add_argument("--solver", default="HIGHS", help="cvxpy LP solver (default HIGHS; Clarabel is the fallback)")
-    p.add_argument("--past-end", choices=["error", "cut"], default="error",
-                   help="a vehicle departing after the series' end: error (default) or cut its stay at the end")
+    p.add_argument("--past-end", choices=["error", "cut", "carry"], default="error",
+                   help="a vehicle departing after the series' end: error (default), cut its stay at the end, "
+                        "or carry what it still needs over to the next day")
+    p.add_argument("--before-start", choices=["error", "carry"], default="error",
+                   help="a vehicle plugged in before the series' start: error (default) or carried over "
+                        "(its energy_kwh is what it still needs)")
+    p.add_argument("--parquet", action="store_true", help="with --out-dir: Parquet files (needs pyarrow), not CSV")
     p.add_argument("--dayfirst", action="store_true", help="times are day-first (31/01/2025 09:00), not ISO 8601")
     p.add_argument("--date-format", help="strftime format of the times, e.g. '%%d/%%m/%%Y %%H:%%M' (default ISO 8601)")
     p.add_argument("--out-dir", help="write vehicles.csv, power.csv and ev_power_kw.csv here")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_schedule)
+
+    p = sub.add_parser("sessions", help="read a real charging-session log (ACN-Data JSON, Dundee CSV) into a "
+                                        "vehicles table, with a per-row report of what was refused")
+    p.add_argument("log", help="the session log (.json, .csv, or gzipped)")
+    p.add_argument("--format", choices=["acn", "dundee"], required=True, help="acn (ACN-Data JSON) or dundee (CSV)")
+    p.add_argument("--site", help="dundee: keep one site's rows (the Site column)")
+    p.add_argument("--energy", choices=["delivered", "requested"], default="delivered",
+                   help="acn: the energy each vehicle needs: kWhDelivered (default) or the driver's kWhRequested")
+    p.add_argument("--out", help="write the vehicles table (CSV) here, for evopt schedule")
+    p.add_argument("--report", help="write the per-row report (CSV) here")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_sessions)
 
     p = sub.add_parser("queue", help="the rule-based charging queue over a day (thesis 4.4, Fig. 4.15)")
     p.add_argument("scenario", help="'thesis' (the bundled Table 4.1 day) or a vehicles CSV")
