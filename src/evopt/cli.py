@@ -509,8 +509,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "known), thesis (the thesis's rolling policy) or uncontrolled")
     p.add_argument("--horizon", default="3h", help="rolling window length (default 3h)")
     p.add_argument("--restart", default="30min", help="period between restarts (default 30min)")
-    p.add_argument("--admit", choices=["arrival", "immediate", "restart"], default="arrival",
-                   help="mpc: a vehicle arriving between restarts gets a window at once (arrival, default), "
+    p.add_argument("--admit", choices=["auto", "arrival", "immediate", "restart"], default="auto",
+                   help="mpc: a vehicle arriving between restarts gets a window at once (arrival; auto, the default, "
+                        "does so unless arrivals outnumber restarts 4 to 1), "
                         "charges at once at full power (immediate) or waits (restart)")
     p.add_argument("--resolution", default="1min")
     p.add_argument("--grid-import-kw", type=float, help="limit on the site's net grid import [kW] (default: none)")

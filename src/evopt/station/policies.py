@@ -134,15 +134,17 @@ class MPC(Policy):
     """Model predictive control over a rolling window (module docstring).
 
     horizon, restart : the window's length and the period between restarts; admit : what a
-    vehicle arriving between restarts does until the next one: ``"arrival"`` (default: a window
-    also starts at every step where a vehicle arrives, so that every arrival is planned with
-    everyone present; an LP per arrival step), ``"immediate"`` (it charges at once, at its full
+    vehicle arriving between restarts does until the next one: ``"auto"`` (default: "arrival"
+    while the day's arrival steps are at most ``arrivals_per_restart`` per regular restart, else
+    "immediate"), ``"arrival"`` (a window also starts at every step where a vehicle arrives, so
+    that every arrival is planned with everyone present; an LP per arrival step),
+    ``"immediate"`` (it charges at once, at its full
     power within the capacity the committed plan leaves, and is re-optimised at the next restart:
     no extra LP, for sites with an arrival every minute, where "arrival" would solve one LP a
     minute) or ``"restart"`` (it waits, as in the thesis). Measured on the bundled real days
     (evopt.station.real_days): "arrival" delivers 99.9-100 % of the offline optimum's energy,
     "immediate" 95-99 %; on the thesis day (1000 arrivals) "arrival" takes 529 LPs and 78 s,
-    "immediate" 26 LPs and 2.6 s.
+    "immediate" 26 LPs and 2.6 s, which is what "auto" chooses there.
     terminal : price and bound the energy deferred past the window (:class:`DeferredEnergy`) and
     value the storage's end energy; ``False`` reproduces the plain window LP (deferred energy free).
     segments : pieces of each terminal price curve.
@@ -150,7 +152,9 @@ class MPC(Policy):
 
     horizon: str | pd.Timedelta = "3h"
     restart: str | pd.Timedelta = "30min"
-    admit: str = "arrival"
+    admit: str = "auto"
+    #: with admit="auto": restart at arrivals while they are at most this many per regular restart
+    arrivals_per_restart: float = 4.0
     terminal: bool = True
     segments: int = 6
     reserve: float = 0.0
@@ -158,15 +162,26 @@ class MPC(Policy):
     name: str = "mpc"
 
     def __post_init__(self) -> None:
-        if self.admit not in ("immediate", "arrival", "restart"):
-            raise InputError(f"MPC: admit = {self.admit!r} must be 'immediate', 'arrival' or 'restart'")
+        if self.admit not in ("auto", "immediate", "arrival", "restart"):
+            raise InputError(f"MPC: admit = {self.admit!r} must be 'auto', 'arrival', 'immediate' or 'restart'")
+        self._mode = self.admit
+
+    def admission(self, day: Day) -> str:
+        """The admission rule for ``day``: ``admit``, with ``"auto"`` resolved (see the class docstring)."""
+        if self.admit != "auto":
+            return self.admit
+        v = day.vehicles
+        arrivals = np.unique(v["first_step"].to_numpy(int)[(v["status"] != "rejected").to_numpy()])
+        regular = len(range(0, day.steps, _steps(self.restart, day, "restart")))
+        return "arrival" if len(arrivals) <= self.arrivals_per_restart * regular else "immediate"
 
     def horizon_steps(self, day: Day) -> int:
         return _steps(self.horizon, day, "horizon")
 
     def restarts(self, day: Day) -> np.ndarray:
         grid = np.arange(0, day.steps, _steps(self.restart, day, "restart"))
-        if self.admit != "arrival":
+        self._mode = self.admission(day)
+        if self._mode != "arrival":
             return grid
         v = day.vehicles
         arrivals = v["first_step"].to_numpy(int)[(v["status"] != "rejected").to_numpy()]
@@ -188,7 +203,7 @@ class MPC(Policy):
     def commit(self, day: Day, state: State, rows: np.ndarray, ev_power: np.ndarray, w0: int, w1: int,
                next_start: int) -> None:
         super().commit(day, state, rows, ev_power, w0, w1, next_start)
-        if self.admit == "immediate":
+        if self._mode == "immediate":
             admit_immediately(day, state, w0 + 1, next_start)
 
     def storage_terminal(self, day: Day, w1: int) -> tuple[np.ndarray, np.ndarray] | None:
