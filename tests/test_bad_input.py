@@ -896,4 +896,4 @@ def test_strict_json_everywhere(tmp_path, capsys):
         assert rc == 0, err
         json.loads(out, parse_constant=lambda c: pytest.fail(f"{argv}: non-strict JSON constant {c}"))
     rc, out, _ = run_cli(["simulate", I3, path, "--json"], capsys)
-    assert json.loads(out)["kwh_per_km"] is None
+    assert json.loads(out)["result"]["kwh_per_km"] is None

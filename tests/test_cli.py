@@ -12,12 +12,20 @@ from evopt.cli import main
 from conftest import close
 
 
+def envelope(text: str):
+    """The result of a --json output, after checking its envelope (strict JSON, one shape)."""
+    data = json.loads(text, parse_constant=lambda c: (_ for _ in ()).throw(AssertionError(f"non-strict JSON {c}")))
+    assert set(data) == {"command", "version", "result", "notes"}, sorted(data)
+    assert data["version"] == evopt.__version__ and isinstance(data["notes"], list)
+    return data["result"]
+
+
 def test_simulate_json_and_steps_csv(capsys, tmp_path):
     out = tmp_path / "steps.csv"
     png = tmp_path / "fig.png"
     assert main(["simulate", "bmw-i3-120ah", "wltc_3b", "--json", "--out", str(out), "--plot", str(png)]) == 0
     assert png.stat().st_size > 10_000
-    totals = json.loads(capsys.readouterr().out)
+    totals = envelope(capsys.readouterr().out)
     close(totals["distance_km"], 23.266, rtol=1e-4)
     steps = pd.read_csv(out)
     assert len(steps) == 1801
@@ -26,7 +34,7 @@ def test_simulate_json_and_steps_csv(capsys, tmp_path):
 
 def test_validate_json(capsys):
     assert main(["validate", "--json"]) == 0
-    data = json.loads(capsys.readouterr().out)
+    data = envelope(capsys.readouterr().out)
     rows = {r["vehicle"]: r for r in data["table_3_2"]}
     assert set(rows) == {"bmw-i3-120ah", "renault-zoe-ze50-r135", "nissan-leaf-40kwh", "peugeot-e208",
                          "tesla-model3-lr-awd"}
@@ -52,7 +60,7 @@ def test_zoo_list_and_run(capsys):
     assert main(["zoo", "list"]) == 0
     assert "drivetrain_cruise_80kph" in capsys.readouterr().out
     assert main(["zoo", "run", "drivetrain_cruise_80kph", "--json"]) == 0
-    data = json.loads(capsys.readouterr().out)
+    data = envelope(capsys.readouterr().out)
     assert data["failed"] == [] and data["results"][0]["status"] == "pass"
 
 
@@ -61,7 +69,7 @@ def test_synthesize_estimate_and_predict(capsys, tmp_path):
     assert main(["synthesize", "bmw-i3-120ah", "wltc_3b", "--seed", "1", "--out", str(trip), "--gross-error"]) == 0
     capsys.readouterr()
     assert main(["estimate", str(trip), "--vehicle", "bmw-i3-120ah", "--json"]) == 0
-    out = json.loads(capsys.readouterr().out)
+    out = envelope(capsys.readouterr().out)
     par = out["parameters"]
     assert par["stage"] == "A" and par["status"] == "optimal" and out["states"]["converged"]
     # the bundled i3 (sigma 1.05, the shared f_rc): inside the 95 % intervals; the gross error removed
@@ -70,11 +78,11 @@ def test_synthesize_estimate_and_predict(capsys, tmp_path):
         assert lo <= truth <= hi, name
     assert len(par["removed"]) == 1 and par["removed"][0]["start_s"] <= 44 <= 50 <= par["removed"][0]["end_s"]
     assert main(["estimate", str(trip), "--vehicle", "bmw-i3-120ah", "--stage", "B", "--json"]) == 0
-    mass = json.loads(capsys.readouterr().out)["parameters"]["ci"]["mass_kg"]
+    mass = envelope(capsys.readouterr().out)["parameters"]["ci"]["mass_kg"]
     assert mass[0] <= 1445.0 <= mass[1]
     table = tmp_path / "vehicles.csv"
     assert main(["predict", "--range-km", "100", "--kwh-per-km", "0.1275", "--out", str(table), "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)[0]["energy_kwh"] == 12.75
+    assert envelope(capsys.readouterr().out)[0]["energy_kwh"] == 12.75
     assert pd.read_csv(table).energy_kwh.iloc[0] == 12.75
 
 
@@ -89,7 +97,7 @@ def test_estimate_errors_are_one_line(capsys, tmp_path):
 
 def test_day_json_and_plots(capsys, tmp_path):
     assert main(["day", "--vehicles", "120", "--json", "--plots", str(tmp_path)]) == 0
-    out = json.loads(capsys.readouterr().out)
+    out = envelope(capsys.readouterr().out)
     rows = {r["test"]: r for r in out["table"]}
     assert set(rows) == {"1.1", "1.2", "2.1", "3.1"}
     # optimisation never costs more than charging on arrival for the same energy
@@ -108,7 +116,7 @@ def test_schedule_from_csv(capsys, tmp_path):
     args = ["schedule", str(tmp_path / "vehicles.csv"), str(tmp_path / "series.csv"), "--slots", "2",
             "--slot-kw", "6", "--policy", "single", "--json", "--out-dir", str(tmp_path / "out")]
     assert main(args) == 0
-    out = json.loads(capsys.readouterr().out)
+    out = envelope(capsys.readouterr().out)
     close(out["summary"]["cost"], 0.30, atol=1e-9)  # hand-worked in tests/test_schedule.py
     assert pd.read_csv(tmp_path / "out" / "vehicles.csv").status.tolist() == ["served", "served"]
 
@@ -116,7 +124,7 @@ def test_schedule_from_csv(capsys, tmp_path):
 def test_queue_json_and_plot(capsys, tmp_path):
     png = tmp_path / "queue.png"
     assert main(["queue", "thesis", "--json", "--plot", str(png), "--out", str(tmp_path / "v.csv")]) == 0
-    out = json.loads(capsys.readouterr().out)
+    out = envelope(capsys.readouterr().out)
     assert out["summary"]["vehicles"] == 1000 and out["summary"]["max_queue"] > 0
     assert png.stat().st_size > 10_000
     v = pd.read_csv(tmp_path / "v.csv")

@@ -308,7 +308,8 @@ def test_cli_sessions_reads_the_bundled_logs(capsys, tmp_path):
     acn = str(data / "acn_site0002_2021-05_2021-07_sessions.json.gz")
     assert main(["sessions", acn, "--format", "acn", "--json", "--out", str(tmp_path / "v.csv")]) == 0
     out = json.loads(capsys.readouterr().out)
-    summary = out["result"]["summary"] if "result" in out else out["summary"]
+    assert out["command"] == "sessions" and set(out) == {"command", "version", "result", "notes"}
+    summary = out["result"]["summary"]
     assert summary["rows"] == 1221 and summary["kept"] + summary["refused"] == 1221
     table = pd.read_csv(tmp_path / "v.csv")
     assert len(table) == summary["kept"]

@@ -32,8 +32,23 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def _json(obj) -> None:
-    print(strict_json(obj, indent=2))
+#: the command being run (set by main), named in every --json envelope
+_COMMAND: list[str] = []
+
+
+def _json(obj, notes: Sequence[str] | None = None) -> None:
+    """Print the one JSON envelope every ``--json`` output has: command, version, result, notes.
+
+    Strict JSON (null, never NaN). A ``notes`` key of a dict result moves into the envelope's notes.
+    """
+    from . import __version__
+
+    collected = list(notes or [])
+    if isinstance(obj, dict) and isinstance(obj.get("notes"), list):
+        obj = dict(obj)
+        collected = [str(n) for n in obj.pop("notes")] + collected
+    print(strict_json({"command": " ".join(_COMMAND), "version": __version__, "result": obj, "notes": collected},
+                      indent=2))
 
 
 def _need_matplotlib(*paths) -> None:
@@ -175,7 +190,11 @@ def _cmd_list(args: argparse.Namespace) -> int:
     from .vehicles.cycles import list_cycles
     from .vehicles.vehicle import list_vehicles
 
-    for name in (list_vehicles() if args.command == "vehicles" else list_cycles()):
+    names = list_vehicles() if args.command == "vehicles" else list_cycles()
+    if getattr(args, "json", False):
+        _json(names)
+        return 0
+    for name in names:
         print(name)
     return 0
 
@@ -268,14 +287,22 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     else:
         raise InputError("give --range-km or --demand")
     history = [read_measurements(p, _noise(args)) for p in args.history] if args.history else None
-    table = predict_demand(ranges, args.vehicle, history=history, station_trips=args.station_trips,
+    trips = args.station_trips
+    notes = []
+    if not (history or trips or args.kwh_per_km is not None):
+        # with nothing known about the driving, the typical trip is the type-approval cycle
+        trips = ["wltc_3b"]
+        notes.append("typical trip: the WLTC class 3b cycle (give --station-trips or --history for your own)")
+    table = predict_demand(ranges, args.vehicle, history=history, station_trips=trips,
                            kwh_per_km=args.kwh_per_km, method=args.method, uncertainty=args.uncertainty)
     if args.out:
         table.to_csv(args.out, index=False)
     if args.json:
-        _json(table)
+        _json(table, notes)
     else:
         _print_frame(table)
+        for note in notes:
+            print(f"note: {note}")
     return 0
 
 
@@ -446,7 +473,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_validate)
 
     for name in ("vehicles", "cycles"):
-        sub.add_parser(name, help=f"list bundled {name}").set_defaults(func=_cmd_list)
+        lp = sub.add_parser(name, help=f"list bundled {name}")
+        lp.add_argument("--json", action="store_true", help="the names as a JSON list in the envelope")
+        lp.set_defaults(func=_cmd_list)
 
     p = sub.add_parser("synthesize", help="write a synthetic trip-measurement CSV with known truth")
     p.add_argument("vehicle")
@@ -471,14 +500,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_estimate)
 
     p = sub.add_parser("predict", help="energy demand [kWh] from range demand [km]: a vehicles table")
-    p.add_argument("--range-km", type=float, nargs="+")
+    p.add_argument("--range-km", type=float, nargs="+", help="range demand(s) [km], one vehicle each")
     p.add_argument("--demand", help="CSV with vehicle_id, range_km [, vehicle]")
     p.add_argument("--vehicle", help="vehicle or generic parameters (default generic-compact-ev)")
-    p.add_argument("--kwh-per-km", type=float, help="a known consumption instead of simulating")
-    p.add_argument("--station-trips", nargs="+", help="trips recorded near the station (cycle names or CSVs)")
+    p.add_argument("--kwh-per-km", type=float, help="a known consumption [kWh/km] instead of simulating")
+    p.add_argument("--station-trips", nargs="+",
+                   help="trips recorded near the station (cycle names or CSVs; default, with no --history: wltc_3b)")
     p.add_argument("--history", nargs="+", help="the vehicle's own measured trips (CSV)")
-    p.add_argument("--method", choices=["per_trip", "profile"], default="per_trip")
-    p.add_argument("--uncertainty", action="store_true")
+    p.add_argument("--method", choices=["per_trip", "profile"], default="per_trip",
+                   help="per_trip (default: mean kWh/km over the trips) or profile (one mean trip)")
+    p.add_argument("--uncertainty", action="store_true", help="add the parameters' standard deviation [kWh]")
     p.add_argument("--json", action="store_true")
     p.add_argument("--out", help="write the vehicles table to this CSV")
     _add_noise_options(p)
@@ -581,6 +612,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     failure (one line; ``--debug`` shows the traceback), 130 interrupted (Ctrl-C).
     """
     args = build_parser().parse_args(argv)
+    _COMMAND[:] = [args.command] + ([args.zoo_command] if getattr(args, "zoo_command", None) else [])
     debug = bool(getattr(args, "debug", False))
     try:
         return int(args.func(args))

@@ -585,17 +585,21 @@ class CheckResult:
 
 
 def default_root() -> Path:
-    """``problems/`` of the source tree (next to ``src/``), or ``$EVOPT_PROBLEMS``."""
+    """The zoo folder: ``$EVOPT_PROBLEMS``, else ``problems/`` next to the source tree (a checkout),
+    else the first ``problems/`` holding zoo instances in the working directory or a parent of it
+    (an installed wheel run inside the repository)."""
     import os
 
     env = os.environ.get("EVOPT_PROBLEMS")
     if env:
         return Path(env)
     here = Path(__file__).resolve()
-    for parent in here.parents:
-        if (parent / "problems").is_dir():
-            return parent / "problems"
-    return Path.cwd() / "problems"
+    for parent in [*here.parents, Path.cwd(), *Path.cwd().parents]:
+        candidate = parent / "problems"
+        if candidate.is_dir() and any(candidate.glob("*/scenario.toml")):
+            return candidate
+    raise InputError("no problem zoo found: run evopt zoo inside the evopt repository, or pass --root "
+                     "(its problems/ folder), or set EVOPT_PROBLEMS")
 
 
 def discover(root: Path | None = None) -> list[Instance]:
