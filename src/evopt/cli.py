@@ -152,6 +152,15 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_example(args: argparse.Namespace) -> int:
+    from .station.scenario_file import write_example
+
+    for path in write_example(args.dir):
+        print(path)
+    print(f"run it: evopt schedule {os.path.join(args.dir, 'scenario.toml')}")
+    return 0
+
+
 def _cmd_sessions(args: argparse.Namespace) -> int:
     from .io.sessions import read_acn, read_dundee
 
@@ -358,9 +367,28 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
 
     out = check_output_dir(args.out_dir, "--out-dir")
     for p in (args.vehicles, args.series):
-        if out is not None and os.path.abspath(os.path.dirname(p) or ".") == os.path.abspath(out) and \
+        if p and out is not None and os.path.abspath(os.path.dirname(p) or ".") == os.path.abspath(out) and \
                 os.path.basename(p) in ("vehicles.csv", "power.csv", "ev_power_kw.csv"):
             raise InputError(f"--out-dir {out} would overwrite the input {p}")
+    if args.parquet:
+        try:
+            import pyarrow  # noqa: F401
+        except ImportError:
+            raise InputError("--parquet needs pyarrow: pip install pyarrow") from None
+    if args.vehicles.endswith(".toml"):
+        from .station.scenario_file import load_scenario, run_scenario
+
+        if args.series or args.slots is not None or args.slot_kw is not None:
+            raise InputError("a scenario file describes the station, series and fleet: give it alone "
+                             "(no SERIES, --slots or --slot-kw)")
+        spec = load_scenario(args.vehicles)
+        overrides = {k: v for k, v in (("name", args.policy_given), ("v2g", True if args.v2g else None)) if v}
+        res = run_scenario(spec, **overrides)
+        return _schedule_output(args, res, out)
+    if not args.series:
+        raise InputError("give a vehicles CSV and a series CSV, or a scenario TOML file")
+    if args.slots is None or args.slot_kw is None:
+        raise InputError("--slots and --slot-kw are needed with a vehicles CSV (or use a scenario TOML file)")
     vehicles = read_csv(args.vehicles, "vehicles file")
     series = _read_series(args.series, args)
     if (args.storage_kwh is None) != (args.storage_kw is None):
@@ -370,11 +398,7 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
                       grid_import_kw=args.grid_import_kw)
     time_opts = dict(past_end=args.past_end, before_start=args.before_start, dayfirst=args.dayfirst,
                      date_format=args.date_format)
-    if args.parquet:
-        try:
-            import pyarrow  # noqa: F401
-        except ImportError:
-            raise InputError("--parquet needs pyarrow: pip install pyarrow") from None
+    args.policy = args.policy_given or "mpc"
     if args.policy == "uncontrolled":
         res = uncontrolled_day(station, vehicles, series, resolution=args.resolution, **time_opts)
     else:
@@ -385,6 +409,10 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
         res = schedule_day(station, vehicles, series, v2g=args.v2g, policy=policy, horizon=args.horizon,
                            restart=args.restart, resolution=args.resolution, solver=args.solver,
                            progress=False if args.json else None, **time_opts)
+    return _schedule_output(args, res, out)
+
+
+def _schedule_output(args: argparse.Namespace, res, out) -> int:
     if out is not None and args.parquet:
         res.export(out, fmt="parquet")
     elif out is not None:
@@ -527,15 +555,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_day)
 
     p = sub.add_parser("schedule", help="schedule a station day from a vehicles CSV and a time-series CSV")
-    p.add_argument("vehicles", help="CSV: vehicle_id, arrival, departure, energy_kwh [, max_kw, v2g_kwh, label]")
-    p.add_argument("series", help="CSV: time index, price_per_kwh, load_kw, pv_kw")
-    p.add_argument("--slots", type=int, required=True)
-    p.add_argument("--slot-kw", type=float, required=True)
+    p.add_argument("vehicles", help="a scenario TOML file (see evopt example), or a vehicles CSV: vehicle_id, "
+                                    "arrival, departure, energy_kwh [, max_kw, port, v2g_kwh, label, deadline]")
+    p.add_argument("series", nargs="?", help="with a vehicles CSV: the series CSV (time, price_per_kwh, load_kw, pv_kw)")
+    p.add_argument("--slots", type=int, help="with a vehicles CSV: number of chargers")
+    p.add_argument("--slot-kw", type=float, help="with a vehicles CSV: power of each charger [kW]")
     p.add_argument("--capacity-kw", type=float)
     p.add_argument("--storage-kwh", type=float)
     p.add_argument("--storage-kw", type=float)
     p.add_argument("--v2g", action="store_true")
-    p.add_argument("--policy", choices=["mpc", "offline", "single", "thesis", "uncontrolled"], default="mpc",
+    p.add_argument("--policy", choices=["mpc", "offline", "single", "thesis", "uncontrolled"], default=None,
+                   dest="policy_given",
                    help="mpc (default: rolling, admission on arrival), offline (alias single: every arrival "
                         "known), thesis (the thesis's rolling policy) or uncontrolled")
     p.add_argument("--horizon", default="3h", help="rolling window length (default 3h)")
@@ -559,6 +589,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out-dir", help="write vehicles.csv, power.csv and ev_power_kw.csv here")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_schedule)
+
+    p = sub.add_parser("example", help="write a complete, runnable example scenario (a real charging day) to DIR",
+                       epilog="example: evopt example demo && evopt schedule demo/scenario.toml")
+    p.add_argument("dir", help="the folder to write scenario.toml, vehicles.csv and load.csv to")
+    p.set_defaults(func=_cmd_example)
 
     p = sub.add_parser("sessions", help="read a real charging-session log (ACN-Data JSON, Dundee CSV) into a "
                                         "vehicles table, with a per-row report of what was refused")

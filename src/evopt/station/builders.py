@@ -609,6 +609,10 @@ class Grid:
 
     def build(self, ctx: Context) -> None:
         net = ctx.net()
+        if not isinstance(net, cp.Expression):
+            # nothing to decide in this window (no vehicle, no storage): the fixed flows were
+            # checked against the limits when the day was prepared
+            return
         if self.import_kw is not None:
             ctx.add_constraint("grid.import_max", net <= self.import_kw)
         if self.export_kw is not None:

@@ -56,7 +56,7 @@ def busiest_days(log: SessionLog, n: int, *, weekdays: bool = True, site: str | 
     v = log.vehicles if site is None else log.vehicles[log.vehicles.site == site]
     days = v.arrival.dt.normalize()
     if weekdays:
-        days = days[days.dt.dayofweek < 5]
+        days = days[days.dt.day_of_week < 5]
     counts = days.value_counts()
     counts = counts.sort_index().sort_values(ascending=False, kind="stable")
     return list(counts.index[:n])

@@ -1,0 +1,309 @@
+"""Scenario files: a station day described in TOML, run by ``evopt schedule scenario.toml``.
+
+```toml
+[station]                      # slots and slot_kw, or port groups
+capacity_kw = 40.0
+grid_import_kw = 200.0         # optional
+[[station.ports]]
+name = "l2"
+count = 10
+kw = 6.6
+[station.storage]              # optional: evopt.Storage's fields
+energy_kwh = 50.0
+power_kw = 20.0
+
+[tariff]                       # a series file, or a time-of-use table
+tou = [[0, 7, 0.369], [7, 14, 0.481], [14, 21, 0.725], [21, 24, 0.369]]   # [start hour, end hour, $/kWh]
+# file = "prices.csv"          # time, price_per_kwh [, load_kw, pv_kw]
+
+[load]                         # optional: file = "load.csv" (time, load_kw)
+[pv]                           # optional: file = "pv.csv" (time, pv_kw)
+
+[fleet]
+file = "vehicles.csv"          # evopt's vehicles table, or a session log read by a reader:
+# reader = "acn"; log = "sessions.json.gz"  (or reader = "dundee", site = "...")
+
+[day]
+start = "2021-07-22T00:00"     # local time in zone
+end = "2021-07-23T12:00"
+zone = "America/Los_Angeles"   # optional
+resolution = "5min"
+
+[policy]                       # optional: name = "mpc" | "offline" | "thesis" | "uncontrolled"
+name = "mpc"
+horizon = "3h"
+restart = "30min"
+admit = "auto"
+v2g = false
+past_end = "cut"
+```
+
+Relative paths are relative to the scenario file. An error names the file and the key.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ..checks import read_csv
+from ..errors import InputError
+from .model import PortGroup, Station, Storage
+
+SECTIONS = {"station", "tariff", "load", "pv", "fleet", "day", "policy"}
+POLICY_KEYS = {"name", "horizon", "restart", "admit", "v2g", "past_end", "before_start", "solver"}
+
+
+@dataclass
+class ScenarioSpec:
+    """A scenario file read and checked: what :func:`run_scenario` passes to the scheduler."""
+
+    path: Path
+    station: Station
+    vehicles: pd.DataFrame
+    series: pd.DataFrame
+    start: pd.Timestamp
+    end: pd.Timestamp
+    resolution: str
+    policy: dict[str, Any]
+    notes: list[str] = field(default_factory=list)
+
+
+def _table(data: dict, key: str, where: str) -> dict:
+    value = data.get(key, {})
+    if not isinstance(value, dict):
+        raise InputError(f"{where}: [{key}] must be a table, got {type(value).__name__}")
+    return value
+
+
+def _unknown(section: dict, allowed: set[str], where: str) -> None:
+    extra = sorted(set(section) - allowed)
+    if extra:
+        raise InputError(f"{where}: unknown key(s) {extra}; allowed {sorted(allowed)}")
+
+
+def _path(base: Path, value: Any, where: str) -> Path:
+    if not isinstance(value, str) or not value:
+        raise InputError(f"{where} must be a file name")
+    p = Path(value)
+    p = p if p.is_absolute() else base / p
+    if not p.exists():
+        raise InputError(f"{where} = {value!r}: {p} does not exist")
+    return p
+
+
+def load_scenario(path: str | Path) -> ScenarioSpec:
+    """Read and check a scenario file (module docstring)."""
+    from ..io.sessions import read_acn, read_dundee
+    from .real_days import tou_series
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"scenario file {path} does not exist")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not valid TOML ({exc})") from None
+    name = path.name
+    _unknown(data, SECTIONS, name)
+    base = path.parent
+    notes: list[str] = []
+
+    # the day
+    day = _table(data, "day", name)
+    _unknown(day, {"start", "end", "zone", "resolution"}, f"{name} [day]")
+    zone = day.get("zone")
+    try:
+        start = pd.Timestamp(day["start"])
+        end = pd.Timestamp(day["end"])
+    except KeyError as exc:
+        raise InputError(f"{name} [day]: missing key {exc.args[0]!r} (start and end, local times)") from None
+    except (ValueError, TypeError) as exc:
+        raise InputError(f"{name} [day]: start/end is not a time ({exc})") from None
+    if zone:
+        try:
+            start, end = (t.tz_localize(zone) if t.tz is None else t.tz_convert(zone) for t in (start, end))
+        except Exception as exc:  # an unknown zone name
+            raise InputError(f"{name} [day] zone = {zone!r}: {exc}") from None
+    resolution = str(day.get("resolution", "5min"))
+    if end <= start:
+        raise InputError(f"{name} [day]: end {end} is not after start {start}")
+
+    # the series: a tariff file or table, then load and PV
+    tariff = _table(data, "tariff", name)
+    _unknown(tariff, {"file", "tou"}, f"{name} [tariff]")
+    if ("file" in tariff) == ("tou" in tariff):
+        raise InputError(f"{name} [tariff]: give exactly one of file (a price series) or tou (a time-of-use table)")
+    if "tou" in tariff:
+        tou = tariff["tou"]
+        ok = isinstance(tou, list) and tou and all(isinstance(r, list) and len(r) == 3 and
+                                                   all(isinstance(x, (int, float)) for x in r) for r in tou)
+        if not ok:
+            raise InputError(f"{name} [tariff] tou must be a list of [start hour, end hour, price per kWh]")
+        bad = [r for r in tou if not 0 <= r[0] < r[1] <= 24]
+        if bad:
+            raise InputError(f"{name} [tariff] tou row {bad[0]}: hours must satisfy 0 <= start < end <= 24")
+        series = tou_series(start, end, tariff=tuple(tuple(r) for r in tou), resolution=resolution)
+        if series.price_per_kwh.isna().any():
+            k = int(np.flatnonzero(series.price_per_kwh.isna().to_numpy())[0])
+            raise InputError(f"{name} [tariff] tou does not cover hour {series.index[k].hour} of the day")
+    else:
+        series = _series_file(_path(base, tariff["file"], f"{name} [tariff] file"), zone, "price_per_kwh")
+        for col in ("load_kw", "pv_kw"):
+            if col not in series:
+                series[col] = 0.0
+    for section, col in (("load", "load_kw"), ("pv", "pv_kw")):
+        part = _table(data, section, name)
+        _unknown(part, {"file"}, f"{name} [{section}]")
+        if "file" in part:
+            extra = _series_file(_path(base, part["file"], f"{name} [{section}] file"), zone, col)[col]
+            series[col] = extra.reindex(series.index.union(extra.index)).ffill().reindex(series.index)
+            if series[col].isna().any():
+                raise InputError(f"{name} [{section}] file does not cover the start of the day")
+
+    # the fleet
+    fleet = _table(data, "fleet", name)
+    _unknown(fleet, {"file", "reader", "log", "site", "energy"}, f"{name} [fleet]")
+    if "file" in fleet:
+        vehicles = read_csv(_path(base, fleet["file"], f"{name} [fleet] file"), "vehicles file")
+    elif "reader" in fleet:
+        log_path = _path(base, fleet.get("log"), f"{name} [fleet] log")
+        if fleet["reader"] == "acn":
+            log = read_acn(log_path, energy=fleet.get("energy", "delivered"))
+        elif fleet["reader"] == "dundee":
+            log = read_dundee(log_path, site=fleet.get("site"))
+        else:
+            raise InputError(f"{name} [fleet] reader = {fleet['reader']!r} must be 'acn' or 'dundee'")
+        v = log.vehicles
+        vehicles = v[(v.arrival >= start) & (v.arrival < end)].reset_index(drop=True)
+        notes.append(f"{len(vehicles)} sessions from {log_path.name} arrive in the day "
+                     f"({len(log.refused)} rows of the log refused; see evopt sessions)")
+    else:
+        raise InputError(f"{name} [fleet]: give file (a vehicles table) or reader and log (a session log)")
+
+    # the station
+    st = _table(data, "station", name)
+    _unknown(st, {"slots", "slot_kw", "capacity_kw", "grid_import_kw", "grid_export_kw", "export_price_per_kwh",
+                  "pv_curtailable", "ports", "storage", "name"}, f"{name} [station]")
+    kwargs = {k: v for k, v in st.items() if k not in ("ports", "storage")}
+    if "ports" in st:
+        ports = st["ports"]
+        if not isinstance(ports, list) or not all(isinstance(g, dict) for g in ports):
+            raise InputError(f"{name} [[station.ports]] must be tables with name, count, kw")
+        for k, g in enumerate(ports):
+            _unknown(g, {"name", "count", "kw"}, f"{name} [[station.ports]] #{k + 1}")
+        try:
+            kwargs["ports"] = tuple(PortGroup(**g) for g in ports)
+        except TypeError as exc:
+            raise InputError(f"{name} [[station.ports]]: {exc}") from None
+    if "storage" in st:
+        try:
+            kwargs["storage"] = Storage(**_table(st, "storage", f"{name} [station]"))
+        except TypeError as exc:
+            raise InputError(f"{name} [station.storage]: {exc}") from None
+    try:
+        station = Station(**kwargs)
+    except TypeError as exc:
+        raise InputError(f"{name} [station]: {exc}") from None
+    except InputError as exc:
+        raise InputError(f"{name} [station]: {exc}") from None
+
+    policy = _table(data, "policy", name)
+    _unknown(policy, POLICY_KEYS, f"{name} [policy]")
+    return ScenarioSpec(path=path, station=station, vehicles=vehicles, series=series, start=start, end=end,
+                        resolution=resolution, policy=dict(policy), notes=notes)
+
+
+def _series_file(path: Path, zone: str | None, column: str) -> pd.DataFrame:
+    from ..checks import parse_times
+
+    table = read_csv(path, f"series file ({column})")
+    if column not in table.columns:
+        raise InputError(f"{path}: no {column!r} column; found {list(table.columns)}")
+    time_col = table.columns[0]
+    index = pd.DatetimeIndex(parse_times(table[time_col], f"{path}: {time_col}"))
+    if zone and index.tz is None:
+        index = index.tz_localize(zone)
+    elif zone:
+        index = index.tz_convert(zone)
+    return table.drop(columns=[time_col]).set_axis(index)
+
+
+def run_scenario(spec: ScenarioSpec | str | Path, **overrides):
+    """Schedule a scenario (a path or a :class:`ScenarioSpec`); ``overrides`` replace [policy] keys."""
+    from .policies import MPC
+    from .schedule import schedule_day, uncontrolled_day
+
+    spec = spec if isinstance(spec, ScenarioSpec) else load_scenario(spec)
+    pol = {**spec.policy, **overrides}
+    name = pol.pop("name", "mpc")
+    common = dict(resolution=spec.resolution, start=spec.start, end=spec.end,
+                  past_end=pol.pop("past_end", "error"), before_start=pol.pop("before_start", "error"))
+    if name == "uncontrolled":
+        result = uncontrolled_day(spec.station, spec.vehicles, spec.series, **common)
+    else:
+        horizon, restart = pol.pop("horizon", "3h"), pol.pop("restart", "30min")
+        policy = MPC(horizon=horizon, restart=restart, admit=pol.pop("admit", "auto")) if name == "mpc" else name
+        result = schedule_day(spec.station, spec.vehicles, spec.series, policy=policy, horizon=horizon,
+                              restart=restart, v2g=bool(pol.pop("v2g", False)), solver=pol.pop("solver", "HIGHS"),
+                              **common)
+    result.notes = list(spec.notes) + list(result.notes)
+    return result
+
+
+def write_example(folder: str | Path) -> list[Path]:
+    """Write a complete, runnable example scenario to ``folder``: a real ACN-Data day (its sessions as a
+    vehicles table), a time-of-use tariff and a site load file. Returns the files written."""
+    from ..checks import check_output_dir
+    from .real_days import PGE_EV_SUMMER, bundled_sessions, busiest_days
+
+    folder = check_output_dir(folder, "example folder")
+    acn = bundled_sessions("acn")
+    date = busiest_days(acn, 1)[0]
+    vehicles = acn.day(date)[["vehicle_id", "arrival", "departure", "energy_kwh", "max_kw", "port", "label",
+                              "deadline"]]
+    vehicles_path = folder / "vehicles.csv"
+    vehicles.to_csv(vehicles_path, index=False)
+    # a small office load: 15 kW at night, 40 kW in working hours (hourly)
+    hours = pd.date_range(date, date + pd.Timedelta("36h"), freq="1h", inclusive="left")
+    load = pd.DataFrame({"time": hours, "load_kw": np.where((hours.hour >= 8) & (hours.hour < 18), 40.0, 15.0)})
+    load_path = folder / "load.csv"
+    load.to_csv(load_path, index=False)
+    groups = acn.port_groups()
+    ports = "\n".join(f'[[station.ports]]\nname = "{g.name}"\ncount = {g.count}\nkw = {g.kw:.6g}\n' for g in groups)
+    tou = ", ".join(f"[{a}, {b}, {p}]" for a, b, p in PGE_EV_SUMMER)
+    text = f'''# An example evopt scenario: a real workplace charging day (ACN-Data, JPL, {pd.Timestamp(date).date()}).
+# Run it with: evopt schedule scenario.toml
+[station]
+capacity_kw = 40.0            # a binding site limit for EV charging [kW]
+grid_import_kw = 150.0        # the site's grid connection [kW]
+{ports}
+[tariff]
+tou = [{tou}]                 # PG&E Schedule EV, summer [start hour, end hour, $/kWh]
+
+[load]
+file = "load.csv"
+
+[fleet]
+file = "vehicles.csv"
+
+[day]
+start = "{pd.Timestamp(date).tz_localize(None).isoformat()}"
+end = "{(pd.Timestamp(date) + pd.Timedelta('36h')).tz_localize(None).isoformat()}"
+zone = "{acn.zone}"
+resolution = "5min"
+
+[policy]
+name = "mpc"
+horizon = "3h"
+restart = "30min"
+past_end = "cut"
+'''
+    scenario_path = folder / "scenario.toml"
+    scenario_path.write_text(text, encoding="utf-8")
+    return [scenario_path, vehicles_path, load_path]
