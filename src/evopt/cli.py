@@ -152,6 +152,18 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_serve(args: argparse.Namespace) -> int:
+    import importlib.util
+
+    missing = [m for m in ("fastapi", "uvicorn") if importlib.util.find_spec(m) is None]
+    if missing:
+        raise InputError(f"evopt serve needs {' and '.join(missing)}: pip install 'evopt-charge[service]'")
+    from .service import serve
+
+    serve(args.host, args.port)
+    return 0
+
+
 def _cmd_example(args: argparse.Namespace) -> int:
     from .station.scenario_file import write_example
 
@@ -589,6 +601,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out-dir", help="write vehicles.csv, power.csv and ev_power_kw.csv here")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_schedule)
+
+    p = sub.add_parser("serve", help="an HTTP API for station management systems (OpenAPI docs at /docs)",
+                       epilog="example: evopt serve --port 8000, then POST a scenario to /schedule")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    p.set_defaults(func=_cmd_serve)
 
     p = sub.add_parser("example", help="write a complete, runnable example scenario (a real charging day) to DIR",
                        epilog="example: evopt example demo && evopt schedule demo/scenario.toml")

@@ -1,0 +1,127 @@
+"""The HTTP service (issue 13), against a real uvicorn server started on 127.0.0.1 by the tests.
+
+References: the same day scheduled through the Python API (the service must return its numbers),
+the closed form of an unconstrained window (each vehicle at full power until served), and
+pydantic's and evopt's own checks naming the field at fault.
+"""
+
+import socket
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import httpx
+import pandas as pd
+import pytest
+
+import evopt
+
+T0 = pd.Timestamp("2025-01-31 09:00", tz="UTC")
+
+
+@pytest.fixture(scope="module")
+def server():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen([sys.executable, "-m", "evopt.cli", "serve", "--port", str(port)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    url = f"http://127.0.0.1:{port}"
+    for _ in range(200):
+        try:
+            if httpx.get(url + "/health", timeout=0.5).status_code == 200:
+                break
+        except httpx.HTTPError:
+            time.sleep(0.1)
+    else:
+        proc.kill()
+        pytest.fail("the service did not start")
+    yield url
+    proc.terminate()
+    proc.wait(10)
+
+
+def day_body():
+    vehicles = [{"vehicle_id": f"v{i}", "arrival": (T0 + pd.Timedelta(minutes=10 * i)).isoformat(),
+                 "departure": (T0 + pd.Timedelta(minutes=10 * i + 90)).isoformat(), "energy_kwh": 5.0 + i}
+                for i in range(6)]
+    prices = [{"time": (T0 + pd.Timedelta(minutes=15 * k)).isoformat(), "price_per_kwh": 0.1 + 0.05 * (k % 4)}
+              for k in range(16)]
+    return {"station": {"slots": 6, "slot_kw": 7.0, "capacity_kw": 20.0}, "vehicles": vehicles, "prices": prices,
+            "start": T0.isoformat(), "end": (T0 + pd.Timedelta("4h")).isoformat(), "resolution": "5min",
+            "policy": {"name": "offline"}}
+
+
+def test_health_and_openapi(server):
+    r = httpx.get(server + "/health")
+    assert r.json() == {"status": "ok", "version": evopt.__version__}
+    page = httpx.get(server + "/docs")
+    assert page.status_code == 200 and "swagger" in page.text.lower()
+    assert "/schedule" in httpx.get(server + "/openapi.json").json()["paths"]
+
+
+def test_schedule_equals_the_python_api(server):
+    body = day_body()
+    r = httpx.post(server + "/schedule", json=body, timeout=60)
+    assert r.status_code == 200, r.text
+    got = r.json()
+    vehicles = pd.DataFrame(body["vehicles"])
+    series = pd.DataFrame(body["prices"]).assign(load_kw=0.0, pv_kw=0.0)
+    series = series.set_index(pd.DatetimeIndex(pd.to_datetime(series.pop("time"))))
+    ref = evopt.schedule_day(evopt.Station(slots=6, slot_kw=7.0, capacity_kw=20.0), vehicles, series,
+                             policy="offline", resolution="5min", start=T0, end=T0 + pd.Timedelta("4h"))
+    assert got["summary"]["cost"] == pytest.approx(ref.cost, rel=1e-9)
+    assert [v["delivered_kwh"] for v in got["vehicles"]] == pytest.approx(list(ref.vehicles.delivered_kwh), abs=1e-9)
+
+
+def test_window_gives_setpoints(server):
+    now = T0 + pd.Timedelta("30min")
+    body = {"station": {"slots": 2, "slot_kw": 7.0}, "now": now.isoformat(), "horizon": "2h",
+            "vehicles": [{"vehicle_id": "a", "arrival": T0.isoformat(), "departure": (T0 + pd.Timedelta("5h")).isoformat(),
+                          "energy_kwh": 3.5}],
+            "prices": [{"time": (now + pd.Timedelta(minutes=5 * k)).isoformat(), "price_per_kwh": 0.3 if k < 6 else 0.1}
+                       for k in range(24)]}
+    r = httpx.post(server + "/window", json=body, timeout=60)
+    assert r.status_code == 200, r.text
+    out = r.json()
+    # 3.5 kWh, plugged until after the horizon: nothing now at 0.3 $/kWh, all at 0.1 after 30 min
+    assert out["setpoints_kw"]["a"] == pytest.approx(0.0, abs=1e-9)
+    assert sum(p["power_kw"] for p in out["plan"]) * 5 / 60 == pytest.approx(3.5, abs=1e-6)
+
+
+def test_bad_input_is_a_422_naming_the_field(server):
+    body = day_body()
+    body["vehicles"][2]["energy_kwh"] = -1
+    r = httpx.post(server + "/schedule", json=body)
+    assert r.status_code == 422
+    assert any(e["loc"][-3:] == ["vehicles", 2, "energy_kwh"] for e in r.json()["detail"])
+    body = day_body()
+    body["vehicles"][1]["departure"] = body["vehicles"][1]["arrival"]
+    r = httpx.post(server + "/schedule", json=body)
+    assert r.status_code == 422 and "vehicle 'v1'" in r.json()["detail"]
+    r = httpx.post(server + "/schedule", content=b"{not json", headers={"content-type": "application/json"})
+    assert r.status_code == 422
+    r = httpx.post(server + "/simulate", json={"vehicle": "no-such-car"})
+    assert r.status_code == 422 and "no-such-car" in r.json()["detail"]
+    assert "Traceback" not in r.text
+
+
+def test_concurrent_requests_all_answer(server):
+    bodies = [{"vehicle": "bmw-i3-120ah", "cycle": c} for c in ("wltc_3b", "udds", "hwfet", "nedc")] * 3
+    with ThreadPoolExecutor(6) as pool:
+        answers = list(pool.map(lambda b: httpx.post(server + "/simulate", json=b, timeout=60), bodies))
+    assert all(a.status_code == 200 for a in answers)
+    direct = evopt.simulate("bmw-i3-120ah", "udds").totals()["kwh_per_km"]
+    assert answers[1].json()["kwh_per_km"] == pytest.approx(direct, rel=1e-12)
+
+
+def test_predict_and_queue(server):
+    r = httpx.post(server + "/predict", json={"range_km": [100.0], "vehicle": "bmw-i3-120ah", "kwh_per_km": 0.15})
+    assert r.json()["vehicles"][0]["energy_kwh"] == pytest.approx(15.0)
+    body = {"capacity_kw": 7.0, "start": T0.isoformat(), "end": (T0 + pd.Timedelta("2h")).isoformat(),
+            "vehicles": [{"vehicle_id": "a", "arrival": T0.isoformat(), "departure": (T0 + pd.Timedelta("1h")).isoformat(),
+                          "energy_kwh": 3.5, "max_kw": 7.0}]}
+    r = httpx.post(server + "/queue", json=body)
+    assert r.status_code == 200, r.text
+    assert r.json()["vehicles"][0]["delivered_kwh"] == pytest.approx(3.5)
