@@ -8,6 +8,8 @@ nav:
   - Estimation: estimation.md
   - Station schedule: station.md
   - Charging queue: queue.md
+  - Scenarios and the CLI: scenarios.md
+  - HTTP service: service.md
   - Inputs and errors: inputs.md
   - Nomenclature: nomenclature.md
   - Dependencies: dependencies.md

@@ -433,10 +433,10 @@ def _schedule_output(args: argparse.Namespace, res, out) -> int:
         res.ev_power.to_csv(out / "ev_power_kw.csv", index_label="time")
     fallbacks = _fallbacks([res])
     if args.json:
-        _json({"summary": res.summary(), "costs": res.costs.to_dict(), "vehicles": res.vehicles,
+        _json({"summary": res.summary, "costs": res.costs.to_dict(), "vehicles": res.vehicles,
                "notes": res.notes, "solver_fallbacks": fallbacks})
     else:
-        for key, value in res.summary().items():
+        for key, value in res.summary.items():
             print(f"{key:>22}: {value:.6g}" if isinstance(value, float) else f"{key:>22}: {value}")
         for note in res.notes:
             print(f"note: {note}")

@@ -177,7 +177,7 @@ def json_safe(obj: Any) -> Any:
 
 
 def _payload(result) -> dict:
-    return json_safe({"summary": result.summary(), "costs": result.costs.to_dict(), "vehicles": result.vehicles,
+    return json_safe({"summary": result.summary, "costs": result.costs.to_dict(), "vehicles": result.vehicles,
                       "notes": list(result.notes)})
 
 

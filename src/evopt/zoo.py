@@ -334,7 +334,7 @@ def run_station_lp(scenario: dict[str, Any], folder: Path) -> Metrics:
         res = uncontrolled_day(station, vehicles, series, **opts)
     else:
         res = schedule_day(station, vehicles, series, progress=False, **opts)
-    summary = res.summary()
+    summary = res.summary
     out: Metrics = {"cost": res.cost, "delivered_kwh": summary["energy_delivered_kwh"],
                     "shortfall_kwh": summary["shortfall_kwh"], "served": float(summary["served"]),
                     "partly_served": float(summary["partly_served"]), "rejected": float(summary["rejected"]),

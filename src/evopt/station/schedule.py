@@ -56,8 +56,9 @@ class ScheduleResult:
     v2g: bool = False
     notes: list[str] = field(default_factory=list)
 
+    @property
     def summary(self) -> dict:
-        """Headline figures (plain Python)."""
+        """Headline figures (plain Python): cost_ev is the EV charging's own, apart from the site's."""
         v = self.vehicles
         return {"policy": self.policy, "v2g": self.v2g, "cost": self.cost, **{f"cost_{k}": float(x) for k, x in self.costs.items()},
                 "vehicles": len(v), "served": int((v.status == "served").sum()),
@@ -65,6 +66,13 @@ class ScheduleResult:
                 "energy_delivered_kwh": float(v.delivered_kwh.sum()), "shortfall_kwh": float(v.shortfall_kwh.sum()),
                 "peak_ev_kw": float(self.power.ev_kw.max()), "solves": len(self.solves),
                 "solve_seconds": float(self.solves.seconds.sum()) if len(self.solves) else 0.0}
+
+    def __repr__(self) -> str:
+        s = self.summary
+        return (f"ScheduleResult(policy={s['policy']!r}, v2g={s['v2g']}, vehicles={s['vehicles']} "
+                f"(served {s['served']}, partly {s['partly_served']}, rejected {s['rejected']}), "
+                f"delivered={s['energy_delivered_kwh']:.2f} kWh, shortfall={s['shortfall_kwh']:.2f} kWh, "
+                f"cost_ev={s.get('cost_ev', float('nan')):.2f}, cost={s['cost']:.2f}, solves={s['solves']})")
 
     def power_long(self) -> pd.DataFrame:
         """The EV power as a tidy long table: time, vehicle_id, power_kw (cells with power only)."""
