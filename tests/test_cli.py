@@ -130,3 +130,29 @@ def test_queue_json_and_plot(capsys, tmp_path):
     v = pd.read_csv(tmp_path / "v.csv")
     close(float(v.delivered_kwh.sum()), out["summary"]["energy_delivered_kwh"], rtol=1e-12)
     assert main(["queue", str(tmp_path / "missing.csv")]) == 2
+
+
+def test_every_option_has_help_with_its_default():
+    import argparse
+
+    from evopt.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    for name, parser in sub.choices.items():
+        for action in parser._actions:
+            if action.dest == "help" or isinstance(action, argparse._SubParsersAction):
+                continue
+            assert action.help, f"evopt {name} {action.option_strings or action.dest}: no help text"
+            if action.default not in (None, False) and not isinstance(action, argparse._StoreTrueAction):
+                assert "default" in action.help, f"evopt {name} {action.option_strings or action.dest}: default not said"
+
+
+def test_verbose_logs_and_quiet_silences(capsys, tmp_path):
+    from evopt.station.scenario_file import write_example
+
+    write_example(tmp_path)
+    assert main(["schedule", str(tmp_path / "scenario.toml"), "-v", "--policy", "offline"]) == 0
+    err = capsys.readouterr().err
+    assert "evopt: offline: 1 windows, " in err
+    assert main(["-q", "schedule", str(tmp_path / "scenario.toml"), "--policy", "offline"]) == 0
+    assert capsys.readouterr().err == ""

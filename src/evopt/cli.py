@@ -248,10 +248,10 @@ def _noise(args: argparse.Namespace):
 
 def _add_noise_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("sensor noise (standard deviations; defaults: a real logger's)")
-    g.add_argument("--speed-sd-mps", type=float, default=0.1)
-    g.add_argument("--wheel-speed-rel-sd", type=float, default=0.005)
-    g.add_argument("--power-rel-sd", type=float, default=0.02)
-    g.add_argument("--power-abs-sd-w", type=float, default=200.0)
+    g.add_argument("--speed-sd-mps", type=float, default=0.1, help="speed [m/s] (default 0.1)")
+    g.add_argument("--wheel-speed-rel-sd", type=float, default=0.005, help="wheel speed, relative (default 0.005)")
+    g.add_argument("--power-rel-sd", type=float, default=0.02, help="power, relative (default 0.02)")
+    g.add_argument("--power-abs-sd-w", type=float, default=200.0, help="power, absolute [W] (default 200)")
 
 
 def _cmd_synthesize(args: argparse.Namespace) -> int:
@@ -334,7 +334,8 @@ def _cmd_day(args: argparse.Namespace) -> int:
     out = check_output_dir(args.plots, "--plots")
     _need_matplotlib(args.plots)
     sc = thesis_day(seed=args.seed, v2g_kwh=args.v2g_kwh, vehicles=args.vehicles)
-    table = cost_analysis(sc, policy=args.policy, solver=args.solver, progress=False if args.json else None)
+    table = cost_analysis(sc, policy=args.policy, solver=args.solver,
+                          progress=False if (args.json or args.quiet) else None)
     if args.out:
         table.to_csv(args.out, index=False)
     fallbacks = _fallbacks(table.attrs["results"].values())
@@ -420,7 +421,7 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
             else args.policy
         res = schedule_day(station, vehicles, series, v2g=args.v2g, policy=policy, horizon=args.horizon,
                            restart=args.restart, resolution=args.resolution, solver=args.solver,
-                           progress=False if args.json else None, **time_opts)
+                           progress=False if (args.json or args.quiet) else None, **time_opts)
     return _schedule_output(args, res, out)
 
 
@@ -492,24 +493,39 @@ def _cmd_queue(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="evopt", description=__doc__.split("\n")[0])
-    parser.add_argument("--debug", action="store_true", help="show Python tracebacks (for bug reports)")
     parser.add_argument("--version", action="version", version=f"evopt {_version()}")
+    # -v, -q and --debug go before or after the command; a subcommand's value wins
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
+                        help="diagnostics on stderr: -v progress and timings, -vv debugging (default: warnings only)")
+    common.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                        help="errors only: no progress bars, no warnings")
+    common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                        help="show Python tracebacks (for bug reports)")
+    for action in common._actions:
+        parser._add_action(action)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _add_parser = sub.add_parser
+
+    def add_parser(name, **kwargs):
+        return _add_parser(name, parents=[common], **kwargs)
+
+    sub.add_parser = add_parser
 
     p = sub.add_parser("simulate", help="simulate a vehicle on a cycle or trip CSV")
     p.add_argument("vehicle", help="bundled vehicle name (evopt vehicles) or a .toml/.json/.yaml file")
-    p.add_argument("cycle", nargs="?", default="wltc_3b", help="bundled cycle name (evopt cycles) or a trip CSV")
-    p.add_argument("--json", action="store_true", help="print totals as JSON")
+    p.add_argument("cycle", nargs="?", default="wltc_3b", help="bundled cycle name (evopt cycles) or a trip CSV (default wltc_3b)")
+    p.add_argument("--json", action="store_true", help="print the totals as one JSON envelope")
     p.add_argument("--out", help="write the per-step table to this CSV")
     p.add_argument("--plot", help="save speed, battery power and motor operating points to this PNG")
-    p.add_argument("--brake-blending", choices=["axle_load", "regen_first"])
+    p.add_argument("--brake-blending", choices=["axle_load", "regen_first"], help="braking split (default: the vehicle's, regen_first)")
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("validate", help="thesis Table 3.2, the US EPA dynamometer results and (--real-trips) 60 real drives")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
     p.add_argument("--real-trips", action="store_true",
                    help="also predict the 60 bundled real BMW i3 drives (two-fold, about 5 s)")
-    p.add_argument("--brake-blending", choices=["axle_load", "regen_first"])
+    p.add_argument("--brake-blending", choices=["axle_load", "regen_first"], help="braking split for every car (default: each vehicle's, regen_first)")
     p.set_defaults(func=_cmd_validate)
 
     for name in ("vehicles", "cycles"):
@@ -518,10 +534,10 @@ def build_parser() -> argparse.ArgumentParser:
         lp.set_defaults(func=_cmd_list)
 
     p = sub.add_parser("synthesize", help="write a synthetic trip-measurement CSV with known truth")
-    p.add_argument("vehicle")
-    p.add_argument("cycle", nargs="?", default="wltc_3b")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", required=True)
+    p.add_argument("vehicle", help="a bundled vehicle name (evopt vehicles) or a vehicle TOML file")
+    p.add_argument("cycle", nargs="?", default="wltc_3b", help="a bundled cycle (evopt cycles) or a trip CSV (default wltc_3b)")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the sensor noise (default 0)")
+    p.add_argument("--out", required=True, help="the measurements CSV to write")
     p.add_argument("--gross-error", action="store_true", help="+500 N m on power between 44 and 50 s (thesis Fig. 3.15)")
     _add_noise_options(p)
     p.set_defaults(func=_cmd_synthesize)
@@ -530,12 +546,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("trip", help="CSV: time_s, speed_mps|speed_kph, wheel_speed_radps, power_w|power_kw, [grade]")
     p.add_argument("--vehicle", required=True, help="the vehicle; its mass (stage A) or sigma, f_aero (stage B) are known")
     p.add_argument("--stage", choices=["A", "B"], default="A",
-                   help="A: sigma, f_rc, f_aero with mass known; B: mass, f_rc with sigma, f_aero known")
-    p.add_argument("--loss", choices=["squared", "huber"], default="squared")
+                   help="A (default): sigma, f_rc, f_aero with mass known; B: mass, f_rc with sigma, f_aero known")
+    p.add_argument("--loss", choices=["squared", "huber"], default="squared", help="least-squares loss (default squared; huber resists gross errors)")
     p.add_argument("--no-bad-data", action="store_true", help="skip the chi-square / normalised-residual loop")
     p.add_argument("--solver", help="cvxpy solver (default CLARABEL)")
-    p.add_argument("--confidence", type=float, default=0.95)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--confidence", type=float, default=0.95, help="level of the intervals (default 0.95)")
+    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
     _add_noise_options(p)
     p.set_defaults(func=_cmd_estimate)
 
@@ -550,20 +566,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=["per_trip", "profile"], default="per_trip",
                    help="per_trip (default: mean kWh/km over the trips) or profile (one mean trip)")
     p.add_argument("--uncertainty", action="store_true", help="add the parameters' standard deviation [kWh]")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
     p.add_argument("--out", help="write the vehicles table to this CSV")
     _add_noise_options(p)
     p.set_defaults(func=_cmd_predict)
 
     p = sub.add_parser("day", help="the thesis's four cost tests (Table 4.3) on the bundled Table 4.1 day")
-    p.add_argument("--policy", choices=["thesis", "mpc", "single"], default="thesis")
-    p.add_argument("--seed", type=int, default=2024)
-    p.add_argument("--vehicles", type=int, default=1000, help="arrivals over the day (Table 4.1: 1000)")
-    p.add_argument("--v2g-kwh", type=float, default=0.0, help="how far below arrival energy V2G may discharge")
-    p.add_argument("--solver", default="HIGHS")
+    p.add_argument("--policy", choices=["thesis", "mpc", "single"], default="thesis", help="scheduling policy of the optimised tests (default thesis, as in Table 4.3)")
+    p.add_argument("--seed", type=int, default=2024, help="seed of the day's fleet (default 2024)")
+    p.add_argument("--vehicles", type=int, default=1000, help="arrivals over the day (default 1000, Table 4.1)")
+    p.add_argument("--v2g-kwh", type=float, default=0.0, help="how far below arrival energy V2G may discharge [kWh] (default 0)")
+    p.add_argument("--solver", default="HIGHS", help="cvxpy LP solver (default HIGHS; Clarabel is the fallback)")
     p.add_argument("--plots", help="write thesis Figs. 4.11-4.14 (EV power per test) to this folder")
     p.add_argument("--out", help="write the cost table to this CSV")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
     p.set_defaults(func=_cmd_day)
 
     p = sub.add_parser("schedule", help="schedule a station day from a vehicles CSV and a time-series CSV")
@@ -572,10 +588,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("series", nargs="?", help="with a vehicles CSV: the series CSV (time, price_per_kwh, load_kw, pv_kw)")
     p.add_argument("--slots", type=int, help="with a vehicles CSV: number of chargers")
     p.add_argument("--slot-kw", type=float, help="with a vehicles CSV: power of each charger [kW]")
-    p.add_argument("--capacity-kw", type=float)
-    p.add_argument("--storage-kwh", type=float)
-    p.add_argument("--storage-kw", type=float)
-    p.add_argument("--v2g", action="store_true")
+    p.add_argument("--capacity-kw", type=float, help="station capacity P_CS [kW] (default slots x slot-kw)")
+    p.add_argument("--storage-kwh", type=float, help="stationary battery capacity [kWh] (with --storage-kw; default none)")
+    p.add_argument("--storage-kw", type=float, help="stationary battery power [kW] (with --storage-kwh)")
+    p.add_argument("--v2g", action="store_true", help="let vehicles discharge (within v2g_kwh of their arrival energy)")
     p.add_argument("--policy", choices=["mpc", "offline", "single", "thesis", "uncontrolled"], default=None,
                    dest="policy_given",
                    help="mpc (default: rolling, admission on arrival), offline (alias single: every arrival "
@@ -586,7 +602,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="mpc: a vehicle arriving between restarts gets a window at once (arrival; auto, the default, "
                         "does so unless arrivals outnumber restarts 4 to 1), "
                         "charges at once at full power (immediate) or waits (restart)")
-    p.add_argument("--resolution", default="1min")
+    p.add_argument("--resolution", default="1min", help="step of the schedule (default 1min)")
     p.add_argument("--grid-import-kw", type=float, help="limit on the site's net grid import [kW] (default: none)")
     p.add_argument("--solver", default="HIGHS", help="cvxpy LP solver (default HIGHS; Clarabel is the fallback)")
     p.add_argument("--past-end", choices=["error", "cut", "carry"], default="error",
@@ -599,7 +615,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dayfirst", action="store_true", help="times are day-first (31/01/2025 09:00), not ISO 8601")
     p.add_argument("--date-format", help="strftime format of the times, e.g. '%%d/%%m/%%Y %%H:%%M' (default ISO 8601)")
     p.add_argument("--out-dir", help="write vehicles.csv, power.csv and ev_power_kw.csv here")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
     p.set_defaults(func=_cmd_schedule)
 
     p = sub.add_parser("serve", help="an HTTP API for station management systems (OpenAPI docs at /docs)",
@@ -622,22 +638,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help="acn: the energy each vehicle needs: kWhDelivered (default) or the driver's kWhRequested")
     p.add_argument("--out", help="write the vehicles table (CSV) here, for evopt schedule")
     p.add_argument("--report", help="write the per-row report (CSV) here")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
     p.set_defaults(func=_cmd_sessions)
 
     p = sub.add_parser("queue", help="the rule-based charging queue over a day (thesis 4.4, Fig. 4.15)")
     p.add_argument("scenario", help="'thesis' (the bundled Table 4.1 day) or a vehicles CSV")
     p.add_argument("--capacity-kw", type=float, default=700.0, help="P_CS [kW] (default 700: binds on the thesis day)")
-    p.add_argument("--slots", type=int, default=600)
-    p.add_argument("--slot-kw", type=float, default=7.0)
-    p.add_argument("--order", choices=["energy", "fifo", "deadline"], default="energy")
-    p.add_argument("--aging", type=float, default=0.1, help="priority gained per minute waited (kWh/min for energy order)")
+    p.add_argument("--slots", type=int, default=600, help="chargers (default 600, thesis Table 4.1)")
+    p.add_argument("--slot-kw", type=float, default=7.0, help="power of each charger [kW] (default 7)")
+    p.add_argument("--order", choices=["energy", "fifo", "deadline"], default="energy", help="priority rule (default energy: least energy first, with waiting-time aging)")
+    p.add_argument("--aging", type=float, default=0.1, help="priority gained per minute waited (kWh/min for energy order; default 0.1)")
     p.add_argument("--backfill", action="store_true", help="admit later vehicles that fit when the next does not")
-    p.add_argument("--seed", type=int, default=2024)
+    p.add_argument("--seed", type=int, default=2024, help="seed of the thesis day's fleet (default 2024)")
     p.add_argument("--compare-lp", action="store_true", help="beside the LP optimum at the same P_CS (about 10 s)")
     p.add_argument("--plot", help="save queue length over the day and the waiting-time histogram to this PNG")
     p.add_argument("--out", help="write the per-vehicle record to this CSV")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
     p.set_defaults(func=_cmd_queue)
 
     p = sub.add_parser("zoo", help="the problem zoo")
@@ -645,8 +661,8 @@ def build_parser() -> argparse.ArgumentParser:
     zl = zsub.add_parser("list", help="list instances")
     zl.add_argument("--root", help="zoo folder (default: problems/)")
     zr = zsub.add_parser("run", help="run instances, exit 1 if any leaves its tolerance")
-    zr.add_argument("names", nargs="*")
-    zr.add_argument("--json", action="store_true")
+    zr.add_argument("names", nargs="*", help="instances to run (default: all)")
+    zr.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
     zr.add_argument("--root", help="zoo folder (default: problems/)")
     p.set_defaults(func=_cmd_zoo)
     return parser
@@ -658,6 +674,22 @@ def _version() -> str:
     return __version__
 
 
+def _configure_logging(verbose: int, quiet: bool) -> None:
+    """Diagnostics go to stderr through the logging module: warnings by default, -v info, -vv debug."""
+    import logging
+
+    level = logging.ERROR if quiet else (logging.DEBUG if verbose > 1 else logging.INFO if verbose else logging.WARNING)
+    logger = logging.getLogger("evopt")
+    logger.setLevel(level)
+    for h in [h for h in logger.handlers if getattr(h, "_evopt", False)]:
+        logger.removeHandler(h)  # a handler of an earlier call may hold a closed stream
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("evopt: %(message)s"))
+    handler._evopt = True  # type: ignore[attr-defined]
+    logger.addHandler(handler)
+    logger.propagate = False
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``evopt`` console script.
 
@@ -667,6 +699,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     _COMMAND[:] = [args.command] + ([args.zoo_command] if getattr(args, "zoo_command", None) else [])
     debug = bool(getattr(args, "debug", False))
+    args.verbose, args.quiet = int(getattr(args, "verbose", 0)), bool(getattr(args, "quiet", False))
+    _configure_logging(args.verbose, args.quiet)
+    try:
+        return _run(args, debug)
+    finally:
+        import logging
+
+        logger = logging.getLogger("evopt")
+        for h in [h for h in logger.handlers if getattr(h, "_evopt", False)]:
+            logger.removeHandler(h)
+
+
+def _run(args: argparse.Namespace, debug: bool) -> int:
     try:
         return int(args.func(args))
     except EvoptError as exc:

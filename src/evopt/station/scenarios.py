@@ -139,11 +139,13 @@ def cost_analysis(scenario: Scenario | None = None, *, policy: str = "thesis", s
 
     sc = thesis_day() if scenario is None else scenario
     kw = dict(policy=policy, horizon=sc.horizon, restart=sc.restart, solver=solver, progress=progress)
+    label = lambda t: f"test {t} {TESTS[t]}"  # noqa: E731
     runs = {
         "1.1": lambda: uncontrolled_day(sc.station, sc.vehicles, sc.series),
-        "1.2": lambda: schedule_day(sc.station, sc.vehicles, sc.series, v2g=False, **kw),
-        "2.1": lambda: schedule_day(sc.station, sc.vehicles, sc.series, v2g=True, **kw),
-        "3.1": lambda: schedule_day(sc.station, sc.vehicles_labelled, sc.series, v2g=True, **kw),
+        "1.2": lambda: schedule_day(sc.station, sc.vehicles, sc.series, v2g=False, progress_label=label("1.2"), **kw),
+        "2.1": lambda: schedule_day(sc.station, sc.vehicles, sc.series, v2g=True, progress_label=label("2.1"), **kw),
+        "3.1": lambda: schedule_day(sc.station, sc.vehicles_labelled, sc.series, v2g=True, progress_label=label("3.1"),
+                                    **kw),
     }
     rows, results = [], {}
     for test, run in runs.items():

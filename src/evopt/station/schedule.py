@@ -11,6 +11,7 @@ reason).
 
 from __future__ import annotations
 
+import logging
 import sys
 import time
 from dataclasses import dataclass, field
@@ -26,6 +27,7 @@ from .policies import SERVED_TOL_KWH, Policy, State, get_policy
 from ..checks import check_solver
 from ..errors import InputError
 
+log = logging.getLogger("evopt")
 POLICIES = ("mpc", "offline", "single", "thesis")
 
 
@@ -240,19 +242,30 @@ def _finish(day: Day, policy: str, ev: np.ndarray, ess_kw: np.ndarray, ess_energ
 
 
 class _Progress:
-    def __init__(self, total: int, enabled: bool | None):
-        self.total = total
-        self.enabled = (total > 8 and sys.stderr.isatty()) if enabled is None else enabled
-        self.start = time.perf_counter()
+    """A progress bar naming its work (tqdm) on a terminal; elsewhere a log line every 10 s (``-v``)."""
+
+    def __init__(self, total: int, enabled: bool | None, label: str):
+        self.total, self.label = total, label
+        self.enabled = total > 8 if enabled is None else bool(enabled)
+        self.start = self.last = time.perf_counter()
+        self.bar = None
+        if self.enabled and sys.stderr.isatty():
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc=label, unit="window", file=sys.stderr, leave=False)
 
     def update(self, k: int) -> None:
-        if self.enabled:
-            done = int(30 * k / self.total)
-            sys.stderr.write(f"\r[{'#' * done}{'.' * (30 - done)}] window {k}/{self.total} "
-                             f"{time.perf_counter() - self.start:.1f} s")
+        if not self.enabled:
+            return
+        if self.bar is not None:
+            self.bar.update(1)
             if k == self.total:
-                sys.stderr.write("\n")
-            sys.stderr.flush()
+                self.bar.close()
+            return
+        now = time.perf_counter()
+        if now - self.last >= 10.0 or k == self.total:
+            self.last = now
+            log.info("%s: window %d/%d, %.1f s", self.label, k, self.total, now - self.start)
 
 
 # The optimised day ---------------------------------------------------------------------------
@@ -261,7 +274,8 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
                  restart: str | pd.Timedelta = "30min", solver: str = "HIGHS", solver_options: dict | None = None,
                  resolution: str | pd.Timedelta = "1min", start=None, end=None, progress: bool | None = None,
                  builders: list | None = None, past_end: str = "error", before_start: str = "error",
-                 dayfirst: bool = False, date_format: str | None = None) -> ScheduleResult:
+                 dayfirst: bool = False, date_format: str | None = None,
+                 progress_label: str | None = None) -> ScheduleResult:
     """Minimum-cost schedule of a station day (thesis 4.3; SPEC 5).
 
     station : :class:`~evopt.station.Station` (slots or port groups, capacity_kw, storage, grid limits).
@@ -283,6 +297,8 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
         ones in every LP, e.g. a demand charge; their cost terms are minimised with the energy cost.
     past_end, before_start, dayfirst, date_format : vehicles departing after the day or plugged in
         before it, and how time strings are read (:func:`evopt.station.model.prepare_day`).
+    progress, progress_label : a progress bar (default: on a terminal, for more than 8 windows) and
+        the work it names (default the policy's name).
     """
     pol = get_policy(policy, horizon=horizon, restart=restart)
     solver = check_solver(solver)
@@ -307,7 +323,7 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
     H = pol.horizon_steps(day)
     extra = list(builders or [])
     extra_costs: dict[str, float] = {}
-    bar = _Progress(len(restarts), progress)
+    bar = _Progress(len(restarts), progress, progress_label or f"policy {pol.name}{' V2G' if v2g else ''}")
     for k, w0 in enumerate(restarts):
         w1 = min(int(w0) + H, T)
         next_start = int(restarts[k + 1]) if k + 1 < len(restarts) else T
@@ -355,6 +371,8 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
         bar.update(k + 1)
     name = policy if isinstance(policy, str) else pol.name
     rolling = len(restarts) > 1
+    log.info("%s: %d windows, %d LPs, %.2f s solver", name, len(restarts), len(solves),
+             sum(s.get("seconds") or 0.0 for s in solves))
     result = _finish(day, name, state.ev, ess_kw, ess_energy, pv_used, solves, v2g,
                      state.considered_from if rolling else None)
     result.power["capacity_shadow_per_kwh"] = shadow
