@@ -348,6 +348,9 @@ def _cmd_day(args: argparse.Namespace) -> int:
         _print_frame(table, "{:.3f}")
         order = " > ".join(table.sort_values("cost", ascending=False)["test"])
         print(f"order of costs: {order} (thesis: 1.1 > 1.2 > 3.1 > 2.1)")
+        print("Costs are in AUD (AEMO NSW1 prices of 2025-01-31) for the whole site (mall load less PV plus EV), "
+              "the thesis's in its own day's market and currency: the two days differ, so compare the ratios to "
+              "test 1.1, not the costs.")
         for line in fallbacks:
             print(f"note: solver fallback: {line}")
     if out is not None:
@@ -379,6 +382,8 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
     from .station.model import Station, Storage
 
     out = check_output_dir(args.out_dir, "--out-dir")
+    check_output_file(args.plot, "--plot", [args.vehicles, args.series])
+    _need_matplotlib(args.plot)
     for p in (args.vehicles, args.series):
         if p and out is not None and os.path.abspath(os.path.dirname(p) or ".") == os.path.abspath(out) and \
                 os.path.basename(p) in ("vehicles.csv", "power.csv", "ev_power_kw.csv"):
@@ -443,6 +448,14 @@ def _schedule_output(args: argparse.Namespace, res, out) -> int:
             print(f"note: {note}")
         for line in fallbacks:
             print(f"note: solver fallback: {line}")
+    if args.plot:
+        # after the table: a failed plot never costs the user the computation
+        import matplotlib
+
+        matplotlib.use("Agg")
+        res.plot(args.plot)
+        if not args.json:
+            print(f"figure written to {args.plot}")
     return 0
 
 
@@ -612,6 +625,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a vehicle plugged in before the series' start: error (default) or carried over "
                         "(its energy_kwh is what it still needs)")
     p.add_argument("--parquet", action="store_true", help="with --out-dir: Parquet files (needs pyarrow), not CSV")
+    p.add_argument("--plot", help="draw the day (power, energy owed, storage, price) to this PNG, after the table")
     p.add_argument("--dayfirst", action="store_true", help="times are day-first (31/01/2025 09:00), not ISO 8601")
     p.add_argument("--date-format", help="strftime format of the times, e.g. '%%d/%%m/%%Y %%H:%%M' (default ISO 8601)")
     p.add_argument("--out-dir", help="write vehicles.csv, power.csv and ev_power_kw.csv here")

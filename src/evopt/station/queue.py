@@ -77,6 +77,7 @@ class QueueResult:
         waited = self.vehicles.loc[self.vehicles.status != "rejected", "waiting_min"]
         ax2.hist(waited, bins=30)
         ax2.set_xlabel("waiting time [min]")
+        ax2.set_ylabel("vehicles")
         ax2.set_title(f"mean {self.summary['mean_wait_min']:.1f}, P95 {self.summary['p95_wait_min']:.1f} min")
         fig.tight_layout()
         if path:

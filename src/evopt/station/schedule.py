@@ -118,21 +118,52 @@ class ScheduleResult:
         return paths
 
     def plot(self, path: str | None = None, title: str | None = None):
-        """EV charging power over the day (thesis Figs. 4.11-4.14), with price, PV, load and storage."""
+        """The day in panels on a local-time axis (thesis Figs. 4.11-4.14): EV charging and, with V2G,
+        discharging as such, with site load and PV [kW]; the energy still owed to the vehicles
+        plugged in [kWh]; the storage's energy [kWh] if there is one; the price [per kWh]."""
+        import matplotlib.dates as mdates
         import matplotlib.pyplot as plt
 
         p = self.power
-        fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 6), sharex=True, height_ratios=[2, 1])
-        ax1.plot(p.index, p.ev_kw, label="EV charging power", color="C0")
-        ax1.plot(p.index, p.load_kw, label="site load", color="C7", lw=0.8)
-        ax1.plot(p.index, p.pv_kw, label="PV", color="C1", lw=0.8)
-        if p.ess_kw.abs().max() > 0:
-            ax1.plot(p.index, p.ess_kw, label="storage (+ charging)", color="C2", lw=0.8)
-        ax1.set_ylabel("power [kW]")
-        ax1.legend(loc="upper left", fontsize=8)
-        ax1.set_title(title or f"{self.policy} schedule{' with V2G' if self.v2g else ''}: cost {self.cost:,.2f} $")
-        ax2.step(p.index, p.price_per_kwh, where="post", color="C3")
-        ax2.set_ylabel("price [$/kWh]")
+        ev = self.ev_power.to_numpy()
+        has_ess = p.ess_kw.abs().max() > 0 or p.ess_energy_kwh.max() > 0
+        rows = 4 if has_ess else 3
+        fig, axes = plt.subplots(rows, 1, figsize=(10, 2.2 * rows + 1), sharex=True,
+                                 height_ratios=[2.2] + [1] * (rows - 1))
+        ax = axes[0]
+        charge, discharge = np.clip(ev, 0, None).sum(axis=1), np.clip(ev, None, 0).sum(axis=1)
+        ax.fill_between(p.index, 0, charge, step="post", color="C0", alpha=0.6, label="EV charging")
+        if (discharge < -1e-9).any():
+            ax.fill_between(p.index, 0, discharge, step="post", color="C4", alpha=0.6, label="EV discharging (V2G)")
+        ax.step(p.index, p.load_kw, where="post", color="C7", lw=0.8, label="site load")
+        if p.pv_kw.max() > 0:
+            ax.step(p.index, p.pv_kw, where="post", color="C1", lw=0.8, label="PV")
+        if has_ess:
+            ax.step(p.index, p.ess_kw, where="post", color="C2", lw=0.8, label="storage (+ charging)")
+        ax.axhline(0, color="k", lw=0.5)
+        ax.set_ylabel("power [kW]")
+        ax.legend(loc="upper left", fontsize=8, ncol=3)
+        s = self.summary
+        ax.set_title(title or f"{self.policy} schedule{' with V2G' if self.v2g else ''}: EV charging cost "
+                              f"{s['cost_ev']:,.2f}, {s['energy_delivered_kwh']:,.1f} kWh delivered, "
+                              f"{s['shortfall_kwh']:,.1f} kWh short")
+        # what the plugged-in vehicles are still owed, step by step
+        v = self.vehicles
+        dt_h = (p.index[1] - p.index[0]) / pd.Timedelta(hours=1) if len(p) > 1 else 1.0
+        owed = v.energy_kwh.to_numpy()[None, :] - np.cumsum(ev, axis=0) * dt_h
+        present = (p.index.to_numpy()[:, None] >= v.arrival.to_numpy()[None, :]) & \
+                  (p.index.to_numpy()[:, None] < v.departure.to_numpy()[None, :]) & (v.status != "rejected").to_numpy()
+        axes[1].fill_between(p.index, 0, np.where(present, np.clip(owed, 0, None), 0).sum(axis=1), step="post",
+                             color="C3", alpha=0.4)
+        axes[1].set_ylabel("owed to plugged-in\nvehicles [kWh]")
+        if has_ess:
+            axes[2].plot(p.index, p.ess_energy_kwh, color="C2")
+            axes[2].set_ylabel("storage energy [kWh]")
+        axes[-1].step(p.index, p.price_per_kwh, where="post", color="C3")
+        axes[-1].set_ylabel("price [per kWh]")
+        zone = p.index.tz
+        axes[-1].xaxis.set_major_formatter(mdates.DateFormatter("%H:%M", tz=zone))
+        axes[-1].set_xlabel(f"local time ({zone})" if zone is not None else "time")
         fig.tight_layout()
         if path:
             fig.savefig(path, dpi=120)
