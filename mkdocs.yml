@@ -1,6 +1,15 @@
 site_name: evopt
 site_description: Energy requirement prediction and charging-station scheduling for electric vehicles
 docs_dir: docs
+strict: true
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - content.code.copy
+  palette:
+    - scheme: default
+      primary: teal
 nav:
   - Home: index.md
   - Drivetrain: drivetrain.md
@@ -11,9 +20,32 @@ nav:
   - Scenarios and the CLI: scenarios.md
   - HTTP service: service.md
   - Inputs and errors: inputs.md
+  - API reference: api.md
   - Nomenclature: nomenclature.md
   - Dependencies: dependencies.md
+hooks:
+  - tools/mkdocs_hooks.py
+plugins:
+  - search
+  - markdown-exec
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [src]
+          options:
+            docstring_style: numpy
+            show_source: false
+            members_order: source
+            filters: ["!^_"]
+            heading_level: 3
 markdown_extensions:
   - tables
+  - admonition
+  - pymdownx.superfences:
+      custom_fences:
+        - name: python
+          class: python
+          validator: !!python/name:markdown_exec.validator
+          format: !!python/name:markdown_exec.formatter
   - toc:
       permalink: true

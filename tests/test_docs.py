@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
-BLOCK = re.compile(r"^```python\n(.*?)^```", re.S | re.M)
+BLOCK = re.compile(r"^```python(?: [^\n]*)?\n(.*?)^```", re.S | re.M)
 PAGES = sorted(p for p in [*DOCS.glob("*.md"), DOCS.parent / "README.md"] if BLOCK.search(p.read_text()))
 
 

@@ -1,0 +1,19 @@
+"""mkdocs hooks: the executed tutorials run in a scratch folder, so that a build writes nothing into
+the repository (the pages write example scenarios and figures to their working directory)."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+_saved: list[str] = []
+
+
+def on_pre_build(config, **kwargs) -> None:
+    _saved.append(os.getcwd())
+    os.chdir(tempfile.mkdtemp(prefix="evopt-docs-"))
+
+
+def on_post_build(config, **kwargs) -> None:
+    if _saved:
+        os.chdir(_saved.pop())
