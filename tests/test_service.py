@@ -58,6 +58,9 @@ def test_health_and_openapi(server):
     assert r.json() == {"status": "ok", "version": evopt.__version__}
     page = httpx.get(server + "/docs")
     assert page.status_code == 200 and "swagger" in page.text.lower()
+    # the Swagger UI is served by the service itself (no CDN: operators' networks are often closed)
+    assert "/_swagger/swagger-ui-bundle.js" in page.text
+    assert httpx.get(server + "/_swagger/swagger-ui-bundle.js").status_code == 200
     assert "/schedule" in httpx.get(server + "/openapi.json").json()["paths"]
 
 

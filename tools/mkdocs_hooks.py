@@ -10,6 +10,11 @@ _saved: list[str] = []
 
 
 def on_pre_build(config, **kwargs) -> None:
+    import pandas as pd
+
+    # tables printed by the tutorials are shown whole, as a reader would print them
+    pd.set_option("display.width", 200)
+    pd.set_option("display.max_columns", 30)
     _saved.append(os.getcwd())
     os.chdir(tempfile.mkdtemp(prefix="evopt-docs-"))
 

@@ -183,8 +183,28 @@ def _payload(result) -> dict:
 
 def create_app() -> FastAPI:
     """The service's FastAPI application (module docstring)."""
-    app = FastAPI(title="evopt", version=__version__,
+    try:  # the Swagger UI's files, served by the service itself: /docs works without internet access
+        import os
+
+        import fastapi_offline
+
+        swagger_ui_path = os.path.join(os.path.dirname(fastapi_offline.__file__), "static")
+    except ImportError:
+        swagger_ui_path = None
+    app = FastAPI(title="evopt", version=__version__, docs_url=None if swagger_ui_path else "/docs",
                   description="EV energy prediction and minimum-cost charging-station schedules.")
+    if swagger_ui_path:
+        from fastapi.openapi.docs import get_swagger_ui_html
+        from fastapi.staticfiles import StaticFiles
+
+        app.mount("/_swagger", StaticFiles(directory=swagger_ui_path), name="swagger")
+
+        @app.get("/docs", include_in_schema=False)
+        def docs():
+            return get_swagger_ui_html(openapi_url=app.openapi_url, title="evopt API",
+                                       swagger_js_url="/_swagger/swagger-ui-bundle.js",
+                                       swagger_css_url="/_swagger/swagger-ui.css",
+                                       swagger_favicon_url="/_swagger/favicon.png")
 
     @app.exception_handler(EvoptError)
     async def _bad_input(request: Request, exc: EvoptError):
