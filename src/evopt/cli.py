@@ -148,7 +148,8 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         print(f"HVAC floor: the logged HVAC energy predicted from the ambient temperature alone misses by "
               f"{100 * floor['mae']:.1f} % of the trip energy on average ({100 * floor['mae_winter']:.1f} % below "
               f"10 C, {100 * floor['mae_summer']:.1f} % above; {floor['trips']} trips, {floor['excluded']} with a "
-              "broken HVAC channel left out): no drive model can beat it from these inputs")
+              "broken HVAC channel left out); with warm-up, duration, speed or quadratic ambient terms it is 7.9-8.3 %: "
+              "a model of the drive alone does not beat it from these inputs")
     return 0
 
 
