@@ -103,6 +103,11 @@ def test_bad_input_is_a_422_naming_the_field(server):
     body["vehicles"][1]["departure"] = body["vehicles"][1]["arrival"]
     r = httpx.post(server + "/schedule", json=body)
     assert r.status_code == 422 and "vehicle 'v1'" in r.json()["detail"]
+    body = day_body()
+    body["station"]["storage"] = {"energy_kwh": 20.0, "power_kw": 10.0, "min_kwh": 50.0}
+    r = httpx.post(server + "/schedule", json=body)
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"][-2:] == ["station", "storage"]
+    assert "energy bounds contradict" in r.json()["detail"][0]["msg"]
     r = httpx.post(server + "/schedule", content=b"{not json", headers={"content-type": "application/json"})
     assert r.status_code == 422
     r = httpx.post(server + "/simulate", json={"vehicle": "no-such-car"})

@@ -35,6 +35,7 @@ except ImportError as exc:  # pragma: no cover - reported by evopt serve in one 
 from . import __version__
 from .checks import strict_json
 from .errors import EvoptError, InputError
+from .station.model import Storage
 
 
 class _Model(BaseModel):
@@ -47,24 +48,13 @@ class Port(_Model):
     kw: float = Field(gt=0, description="power of each port [kW]")
 
 
-class StorageIn(_Model):
-    energy_kwh: float = Field(gt=0)
-    power_kw: float = Field(gt=0)
-    min_kwh: float | None = None
-    max_kwh: float | None = None
-    initial_kwh: float | None = None
-    final_kwh: float | None = None
-    charge_efficiency: float = 1.0
-    discharge_efficiency: float = 1.0
-
-
 class StationIn(_Model):
     slots: int | None = Field(default=None, ge=1)
     slot_kw: float | None = Field(default=None, gt=0)
     ports: list[Port] | None = None
     capacity_kw: float | None = Field(default=None, gt=0)
     grid_import_kw: float | None = None
-    storage: StorageIn | None = None
+    storage: Storage | None = Field(default=None, description="evopt.Storage's fields (energy_kwh, power_kw, ...)")
 
 
 class VehicleIn(_Model):
@@ -138,11 +128,11 @@ class SimulateIn(_Model):
 
 
 def _station(s: StationIn):
-    from .station.model import PortGroup, Station, Storage
+    from .station.model import PortGroup, Station
 
     return Station(slots=s.slots, slot_kw=s.slot_kw, capacity_kw=s.capacity_kw, grid_import_kw=s.grid_import_kw,
                    ports=tuple(PortGroup(p.name, p.count, p.kw) for p in s.ports) if s.ports else None,
-                   storage=Storage(**s.storage.model_dump()) if s.storage else None)
+                   storage=s.storage)
 
 
 def _vehicles(vs: list[VehicleIn]) -> pd.DataFrame:
