@@ -20,6 +20,7 @@ nav:
   - Scenarios and the CLI: scenarios.md
   - HTTP service: service.md
   - Inputs and errors: inputs.md
+  - Validation: validation.md
   - Gallery: gallery.md
   - API reference: api.md
   - Nomenclature: nomenclature.md
