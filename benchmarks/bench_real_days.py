@@ -22,8 +22,7 @@ def main() -> int:
     t = real_day_table()
     ok = True
     for r in t.itertuples():
-        worse = r.policy_delivered_kwh < r.uncontrolled_delivered_kwh - 1e-6 and r.policy_cost > r.uncontrolled_cost + 1e-6
-        good = r.energy_ratio >= 0.99 and r.cost_per_kwh_ratio <= 1.05 and not worse
+        good = r.energy_ratio >= 0.99 and r.cost_per_kwh_ratio <= 1.05 and not r.worse_than_uncontrolled
         ok &= good
         print(f"{r.site:28s} {r.date} {r.vehicles:4d} sessions, {r.capacity_kw:7.2f} kW: "
               f"offline {r.offline_delivered_kwh:8.2f} kWh {r.offline_cost:8.2f} $ ({r.offline_seconds:.2f} s); "

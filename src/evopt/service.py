@@ -153,12 +153,6 @@ def _series(points: list[PricePoint], zone: str | None) -> pd.DataFrame:
     return t.set_axis(index.tz_convert(zone) if zone else index)
 
 
-def _rows(frame: pd.DataFrame) -> list[dict]:
-    import json
-
-    return json.loads(strict_json(frame))
-
-
 def json_safe(obj: Any) -> Any:
     """Plain, strict-JSON values (NaN and infinities as null)."""
     import json
@@ -246,7 +240,7 @@ def create_app() -> FastAPI:
                            before_start="carry", past_end="cut", progress=False)
         first = res.ev_power.iloc[0]
         return {**_payload(res), "setpoints_kw": {str(k): float(v) for k, v in first.items()},
-                "plan": _rows(res.power_long())}
+                "plan": json_safe(res.power_long())}
 
     @app.post("/queue")
     def queue(body: QueueIn) -> dict:
@@ -254,7 +248,7 @@ def create_app() -> FastAPI:
 
         res = run_queue(body.capacity_kw, _vehicles(body.vehicles), start=pd.Timestamp(body.start),
                         end=pd.Timestamp(body.end), resolution=body.resolution)
-        return {"summary": json_safe(res.summary), "vehicles": _rows(res.vehicles)}
+        return {"summary": json_safe(res.summary), "vehicles": json_safe(res.vehicles)}
 
     @app.post("/predict")
     def predict(body: PredictIn) -> dict:
@@ -262,7 +256,7 @@ def create_app() -> FastAPI:
 
         table = predict_demand(body.range_km, body.vehicle, station_trips=body.station_trips,
                                kwh_per_km=body.kwh_per_km)
-        return {"vehicles": _rows(table)}
+        return {"vehicles": json_safe(table)}
 
     @app.post("/simulate")
     def simulate(body: SimulateIn) -> dict:

@@ -459,22 +459,17 @@ def run_real_day(scenario: dict[str, Any], folder: Path) -> Metrics:
     """
     import pandas as pd
 
-    from .station.real_days import bundled_sessions, real_day
+    from .station.real_days import bundled_sessions, real_day, real_day_figures
 
     inputs = scenario["inputs"]
     log = bundled_sessions(inputs["source"])
     date = pd.Timestamp(inputs["date"]).tz_localize(log.zone)
     run = real_day(log, date, site=inputs.get("site"), resolution=inputs.get("resolution", "5min"),
                    capacity_share=float(inputs.get("capacity_share", 0.5)))
-    off, pol, unc = (run[k].vehicles for k in ("offline", "policy", "uncontrolled"))
-    cost = {k: float(run[k].costs["ev"]) for k in ("offline", "policy", "uncontrolled")}
-    e_off, e_pol, e_unc = off.delivered_kwh.sum(), pol.delivered_kwh.sum(), unc.delivered_kwh.sum()
-    return {"vehicles": float(len(run["vehicles"])), "offline_ev_cost": cost["offline"],
-            "offline_delivered_kwh": float(e_off), "energy_ratio": float(e_pol / e_off),
-            "cost_ratio": cost["policy"] / cost["offline"],
-            "cost_per_kwh_ratio": (cost["policy"] / e_pol) / (cost["offline"] / e_off),
-            "worse_than_uncontrolled": float(e_pol < e_unc - 1e-6 and cost["policy"] > cost["uncontrolled"] + 1e-6),
-            "energy_over_uncontrolled_kwh": float(e_pol - e_unc), "policy_seconds": run["policy_seconds"]}
+    f = real_day_figures(run)
+    keys = ("offline_delivered_kwh", "energy_ratio", "cost_ratio", "cost_per_kwh_ratio", "worse_than_uncontrolled",
+            "energy_over_uncontrolled_kwh", "policy_seconds")
+    return {"vehicles": float(len(run["vehicles"])), "offline_ev_cost": f["offline_cost"], **{k: f[k] for k in keys}}
 
 
 def run_epa_dyno(scenario: dict[str, Any], folder: Path) -> Metrics:

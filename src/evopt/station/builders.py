@@ -336,9 +336,7 @@ class DeferredEnergy:
     capacity_kw: float
     committed_kw: np.ndarray | None = None
     segments: int = 6
-    bound: bool = True
     linear: bool = True
-    reserve: float = 0.0
     name: str = "deferred"
 
     def build(self, ctx: Context) -> None:
@@ -399,15 +397,14 @@ class DeferredEnergy:
             ctx.costs["deferred_energy"] = price @ seg
         # the station's capacity after the window bounds the energy deferred by each departure
         stay = np.flatnonzero(~carried)
-        if not len(stay) or not self.bound:
+        if not len(stay):
             return
         order = stay[np.argsort(end[out[stay]], kind="stable")]
         dep = np.minimum(end[out[order]], day.steps)
         free = np.full(day.steps - ctx.stop, self.capacity_kw)
         if self.committed_kw is not None:
             free = np.maximum(free - self.committed_kw[ctx.stop:], 0.0)
-        # a share of the capacity after the window is kept for the vehicles that will arrive then
-        room = (1.0 - self.reserve) * np.concatenate([[0.0], np.cumsum(free) * dt])[dep - ctx.stop]
+        room = np.concatenate([[0.0], np.cumsum(free) * dt])[dep - ctx.stop]
         m = len(order)
         cum = cp.Variable(m, bounds=[np.zeros(m), room], name="deferred_cumulative_kwh")
         same = np.arange(1, m)

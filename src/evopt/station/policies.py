@@ -25,6 +25,7 @@ the terminal values use it as the forecast. Future arrivals are not known to the
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -70,18 +71,20 @@ def _steps(value, day: Day, name: str) -> int:
     return int(round(steps))
 
 
-class Policy:
-    """Base of the scheduling policies (module docstring); the default methods are MPC's."""
+class Policy(ABC):
+    """Base of the scheduling policies (module docstring). A policy must say where its windows
+    start and how long they are; the other methods default to re-optimising every vehicle present
+    and committing until the next restart (MPC's)."""
 
     name = "policy"
-    #: whether a vehicle's window schedule is frozen whole (thesis) or only up to the next restart
-    freezes = False
 
+    @abstractmethod
     def restarts(self, day: Day) -> np.ndarray:
-        raise NotImplementedError
+        """The steps where windows start, increasing, the first 0."""
 
+    @abstractmethod
     def horizon_steps(self, day: Day) -> int:
-        raise NotImplementedError
+        """The length of a window [steps]."""
 
     def select(self, day: Day, state: State, w0: int) -> np.ndarray:
         v = day.vehicles
@@ -157,7 +160,6 @@ class MPC(Policy):
     arrivals_per_restart: float = 4.0
     terminal: bool = True
     segments: int = 6
-    reserve: float = 0.0
     early_share: float = 1.0
     name: str = "mpc"
 
@@ -197,7 +199,7 @@ class MPC(Policy):
         weight = max(self.early_share * spread * min(1.0, tightness), 1e-4)
         out = [EarlyCharging(fleet, weight=weight)] if self.terminal else []
         if self.terminal and w1 < day.steps:
-            out.append(DeferredEnergy(fleet, day.station.capacity_kw, segments=self.segments, reserve=self.reserve))
+            out.append(DeferredEnergy(fleet, day.station.capacity_kw, segments=self.segments))
         return out
 
     def commit(self, day: Day, state: State, rows: np.ndarray, ev_power: np.ndarray, w0: int, w1: int,
@@ -226,7 +228,6 @@ class ThesisPolicy(Policy):
     horizon: str | pd.Timedelta = "3h"
     restart: str | pd.Timedelta = "30min"
     name: str = "thesis"
-    freezes = True
 
     def horizon_steps(self, day: Day) -> int:
         return _steps(self.horizon, day, "horizon")

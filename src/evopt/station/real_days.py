@@ -91,10 +91,27 @@ def real_day(log: SessionLog, date: pd.Timestamp, *, site: str | None = None, ca
     return out
 
 
-def _figures(res: ScheduleResult) -> dict:
-    delivered = float(res.vehicles.delivered_kwh.sum())
-    cost = float(res.costs["ev"])
-    return {"delivered_kwh": delivered, "cost": cost, "cost_per_kwh": cost / delivered if delivered else float("nan")}
+def real_day_figures(run: dict) -> dict:
+    """The figures a real day is judged by, from :func:`real_day`: for offline, policy and uncontrolled
+    the delivered_kwh, cost (EV charging only) and cost_per_kwh; then energy_ratio, cost_ratio and
+    cost_per_kwh_ratio (policy against offline), energy_over_uncontrolled_kwh,
+    cost_per_kwh_over_uncontrolled and worse_than_uncontrolled (delivers less and costs more)."""
+    out: dict = {}
+    for name in ("offline", "policy", "uncontrolled"):
+        res: ScheduleResult = run[name]
+        delivered = float(res.vehicles.delivered_kwh.sum())
+        cost = float(res.costs["ev"])
+        out.update({f"{name}_delivered_kwh": delivered, f"{name}_cost": cost,
+                    f"{name}_cost_per_kwh": cost / delivered if delivered else float("nan"),
+                    f"{name}_seconds": run[f"{name}_seconds"]})
+    out["energy_ratio"] = out["policy_delivered_kwh"] / out["offline_delivered_kwh"]
+    out["cost_ratio"] = out["policy_cost"] / out["offline_cost"]
+    out["cost_per_kwh_ratio"] = out["policy_cost_per_kwh"] / out["offline_cost_per_kwh"]
+    out["energy_over_uncontrolled_kwh"] = out["policy_delivered_kwh"] - out["uncontrolled_delivered_kwh"]
+    out["cost_per_kwh_over_uncontrolled"] = out["policy_cost_per_kwh"] - out["uncontrolled_cost_per_kwh"]
+    out["worse_than_uncontrolled"] = float(out["energy_over_uncontrolled_kwh"] < -1e-6
+                                           and out["policy_cost"] > out["uncontrolled_cost"] + 1e-6)
+    return out
 
 
 def real_day_table(*, acn_days: int = 5, capacity_share: float = 0.5, policy="mpc") -> pd.DataFrame:
@@ -112,15 +129,6 @@ def real_day_table(*, acn_days: int = 5, capacity_share: float = 0.5, policy="mp
     for log, date, site, resolution in days:
         run = real_day(log, date, site=site, capacity_share=capacity_share, resolution=resolution, policy=policy)
         row = {"site": "ACN JPL" if site is None else site, "date": str(pd.Timestamp(date).date()),
-               "vehicles": len(run["vehicles"]), "capacity_kw": run["station"].capacity_kw}
-        for name in ("offline", "policy", "uncontrolled"):
-            for key, value in _figures(run[name]).items():
-                row[f"{name}_{key}"] = value
-            row[f"{name}_seconds"] = run[f"{name}_seconds"]
-        row["energy_ratio"] = row["policy_delivered_kwh"] / row["offline_delivered_kwh"]
-        row["cost_ratio"] = row["policy_cost"] / row["offline_cost"]
-        row["cost_per_kwh_ratio"] = row["policy_cost_per_kwh"] / row["offline_cost_per_kwh"]
-        row["energy_over_uncontrolled_kwh"] = row["policy_delivered_kwh"] - row["uncontrolled_delivered_kwh"]
-        row["cost_per_kwh_over_uncontrolled"] = row["policy_cost_per_kwh"] - row["uncontrolled_cost_per_kwh"]
+               "vehicles": len(run["vehicles"]), "capacity_kw": run["station"].capacity_kw, **real_day_figures(run)}
         rows.append(row)
     return pd.DataFrame(rows)
