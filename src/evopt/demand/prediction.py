@@ -131,23 +131,48 @@ def predict_demand(range_km: float | Sequence[float] | pd.DataFrame, vehicle: Ve
                    vehicle_ids: Sequence[str] | None = None, **estimation) -> pd.DataFrame:
     """Energy each driver needs for their range demand [kWh], as a vehicles table.
 
-    range_km : one range, a list, or a DataFrame with ``vehicle_id``, ``range_km`` and optionally
+    Parameters
+    ----------
+    range_km
+        One range [km], a list, or a DataFrame with ``vehicle_id``, ``range_km`` and optionally
         ``vehicle`` (a bundled vehicle name or file per row).
-    vehicle : the vehicle (or generic parameters) when the table has no ``vehicle`` column;
-        default ``generic-compact-ev``.
-    history : the vehicle's own trips (power-measured :class:`Measurements`: characterised with
-        the two-stage strategy, their speed traces are its typical trip), or a mapping
-        vehicle_id -> such trips. Vehicles without history use ``station_trips`` (trips
-        recorded near the station) with generic parameters.
-    kwh_per_km : a known consumption instead of simulating (e.g. the thesis's 0.1275).
-    method : ``"per_trip"`` or ``"profile"`` (see the module docstring).
-    uncertainty : add ``energy_sd_kwh`` and ``kwh_per_km_sd`` (parameter covariance and
-        trip-to-trip spread, combined in quadrature).
-    ambient_c : the expected ambient temperature [degC]: adds the vehicle's HVAC load.
-    battery_model : a :class:`evopt.estimation.battery_model.BatteryModel` estimated from the vehicle's own
+    vehicle
+        The vehicle (or generic parameters) when the table has no ``vehicle`` column; default
+        ``generic-compact-ev``.
+    history
+        The vehicle's own trips (power-measured :class:`Measurements`: characterised with the
+        two-stage strategy, their speed traces are its typical trip), or a mapping vehicle_id -> such
+        trips.
+    station_trips
+        Trips recorded near the station (DataFrames or cycle names), the typical trips of vehicles
+        without history; default the WLTC class 3b.
+    kwh_per_km
+        A known consumption [kWh/km] instead of simulating (e.g. the thesis's 0.1275).
+    method
+        ``"per_trip"`` (the mean of each typical trip's consumption) or ``"profile"`` (one mean speed
+        profile simulated; the thesis's form).
+    uncertainty
+        Add ``energy_sd_kwh`` and ``kwh_per_km_sd`` (parameter covariance and trip-to-trip spread,
+        combined in quadrature).
+    ambient_c
+        The expected ambient temperature [degC]: adds the vehicle's HVAC load.
+    battery_model
+        A :class:`evopt.estimation.battery_model.BatteryModel` estimated from the vehicle's own
         battery-side logs: the energy of ``station_trips`` (at ``ambient_c``) is predicted by it and
         the table gets ``energy_low_kwh`` / ``energy_high_kwh``, the prediction interval at
-        ``confidence`` for one drive of that range (parameters and the trip-level model error).
+        ``confidence`` for one drive of that range.
+    confidence
+        Of the prediction interval with ``battery_model`` (default 0.95).
+    vehicle_ids
+        Names for the ranges when ``range_km`` is a number or a list (default ``ev0``, ``ev1``, ...).
+    **estimation
+        Passed to :func:`evopt.characterise` for vehicles with ``history``.
+
+    Returns
+    -------
+    DataFrame
+        ``vehicle_id``, ``range_km``, ``kwh_per_km``, ``energy_kwh`` (plus the uncertainty columns),
+        ready to be a station day's vehicles table once arrival and departure are added.
     """
     if battery_model is not None:
         return _predict_with_battery_model(range_km, battery_model, station_trips, ambient_c, confidence, vehicle_ids)

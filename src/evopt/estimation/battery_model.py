@@ -104,10 +104,20 @@ def trip_steps(trip: TripLog | pd.DataFrame, ambient_c: float | None = None, *, 
 class BatteryModel:
     """A vehicle's battery-side consumption model (module docstring), with its uncertainty.
 
-    params : Series over :data:`PARAMETERS`; covariance : their covariance; trip_rel_sd : the
-    trip-level model error (relative sd of a trip's energy) from leave-one-trip-out; regen_cap_w :
-    the largest recuperated battery power [W]; flags : parameter -> reason (implausible, not
-    identified). vehicle : mass, wheel radius and gear ratio come from it.
+    Attributes
+    ----------
+    params
+        Series over :data:`PARAMETERS`
+    covariance
+        Their covariance
+    trip_rel_sd
+        The trip-level model error (relative sd of a trip's energy) from leave-one-trip-out
+    regen_cap_w
+        The largest recuperated battery power [W]
+    flags
+        Parameter -> reason (implausible, not identified).
+    vehicle
+        Mass, wheel radius and gear ratio come from it.
     """
 
     vehicle: Vehicle
@@ -214,14 +224,36 @@ def estimate_battery_model(logs: Sequence[TripLog], vehicle: Vehicle | str, *, w
                            confidence: float = 0.95, trip_weights: str = "equal") -> BatteryModel:
     """Estimate the battery-side model of a vehicle from its trip logs (module docstring).
 
-    logs : :class:`evopt.io.TripLog` with battery power, speed, ambient temperature (altitude
-        optional). vehicle : gives the mass (known), wheel radius and gear ratio, and the start.
-    regen_cap_w : the largest recuperated power [W]; default: the 0.1 % quantile of the logged
-        battery power (the recuperation the car actually reached). friction_decel_mps2 : steps
-        braking harder than this are left out (friction brakes share them).
-    trip_weights : ``"equal"`` (every trip the same total weight) or ``"windows"`` (every window).
-    leave_one_out : also estimate the trip-level model error by refitting without each trip
-        (needs 3 or more trips); otherwise ``trip_rel_sd`` is 0 and intervals hold parameters only.
+    Parameters
+    ----------
+    logs
+        :class:`evopt.io.TripLog` with battery power, speed, ambient temperature (altitude
+        optional).
+    vehicle
+        Gives the mass (known), wheel radius and gear ratio, and the start.
+    regen_cap_w
+        The largest recuperated power [W]; default: the 0.1 % quantile of the logged battery power
+        (the recuperation the car actually reached).
+    friction_decel_mps2
+        Steps braking harder than this are left out (friction brakes share them).
+    trip_weights
+        ``"equal"`` (every trip the same total weight) or ``"windows"`` (every window).
+    leave_one_out
+        Also estimate the trip-level model error by refitting without each trip (needs 3 or more
+        trips); otherwise ``trip_rel_sd`` is 0 and intervals hold parameters only.
+    window_s
+        Length of the regression windows [s] (default 30): the energy balance is summed over each
+        window, so that the time alignment of power and speed does not matter inside it.
+    iterations
+        Fits with the losses re-linearised at the previous fit's parameters (default 3).
+    solver
+        The cvxpy solver (default Clarabel).
+    confidence
+        Of the parameters' confidence intervals (default 0.95).
+
+    Returns
+    -------
+    BatteryModel
     """
     veh = load_vehicle(vehicle)
     logs = list(logs)

@@ -80,9 +80,20 @@ def solve_cvxpy(problem: cp.Problem, solver: str | None) -> tuple[str, str]:
 class NormalMatrix:
     """The column-scaled normal matrix of weighted rows A_s = W^1/2 A, and what it says.
 
-    col : column norms (the scaling); G : A_s^T A_s with unit diagonal; Gc : G less the scaled
-    errors-in-variables correction; cov_scaled : Gc^-1 in scaled units (divide by col col^T);
-    singular_values : of the scaled A_s, relative to the largest; null_vectors : near-null directions.
+    Attributes
+    ----------
+    col
+        Column norms (the scaling)
+    G
+        A_s^T A_s with unit diagonal
+    Gc
+        G less the scaled errors-in-variables correction
+    cov_scaled
+        Gc^-1 in scaled units (divide by col col^T)
+    singular_values
+        Of the scaled A_s, relative to the largest
+    null_vectors
+        Near-null directions.
     """
 
     col: np.ndarray

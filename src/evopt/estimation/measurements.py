@@ -25,9 +25,14 @@ MEASUREMENT_COLUMNS = ("time_s", "speed_mps", "wheel_speed_radps", "power_w")
 class SensorNoise:
     """Standard deviations of the sensors (defaults: what a real logger has).
 
-    speed_sd_mps : GPS speed [m/s].
-    wheel_speed_rel_sd : wheel speed, relative to the reading [-].
-    power_rel_sd, power_abs_sd_w : power sd = rel x |reading| + abs [-, W].
+    Attributes
+    ----------
+    speed_sd_mps
+        GPS speed [m/s].
+    wheel_speed_rel_sd
+        Wheel speed, relative to the reading [-].
+    power_rel_sd, power_abs_sd_w
+        Power sd = rel x |reading| + abs [-, W].
     """
 
     speed_sd_mps: float = 0.1

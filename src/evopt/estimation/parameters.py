@@ -68,15 +68,24 @@ class IdentifiabilityWarning(UserWarning):
 class ParameterEstimate:
     """Result of a parameter estimator.
 
-    estimates, std_errors : Series by parameter name (``sigma``, ``f_rc``, ``f_aero``, ``mass_kg``).
-    covariance : DataFrame. ``ci`` : DataFrame with ``low``/``high`` at ``confidence``.
-    J, dof, chi2_threshold : weighted residual sum of squares, its degrees of freedom and the
-        99 % chi-square bound (J beyond it means the noise model or the data are wrong).
-    rows : per regression row (or trip): start/end time, residual, normalised residual.
-    removed : rows removed as bad data (with their largest normalised residual).
-    flags : parameter -> reason, for estimates the data cannot support (at a bound, huge
-        standard error, near-collinear); empty when every estimate stands.
-    vehicle : the input vehicle with the estimates put in.
+    Attributes
+    ----------
+    estimates, std_errors
+        Series by parameter name (``sigma``, ``f_rc``, ``f_aero``, ``mass_kg``).
+    covariance
+        DataFrame over the parameters (``ci``: a DataFrame with ``low``/``high`` at ``confidence``).
+    J, dof, chi2_threshold
+        Weighted residual sum of squares, its degrees of freedom and the 99 % chi-square bound (J
+        beyond it means the noise model or the data are wrong).
+    rows
+        Per regression row (or trip): start/end time, residual, normalised residual.
+    removed
+        Rows removed as bad data (with their largest normalised residual).
+    flags
+        Parameter -> reason, for estimates the data cannot support (at a bound, huge standard error,
+        near-collinear); empty when every estimate stands.
+    vehicle
+        The input vehicle with the estimates put in.
     """
 
     stage: str
@@ -442,16 +451,42 @@ def estimate_road_load(measurements: Measurements | pd.DataFrame, vehicle: Vehic
                        scale: str = "estimated", max_rel_se: float = MAX_REL_SE) -> ParameterEstimate:
     """Stage A: sigma, f_rc and f_aero [kg/m] of one trip, with the vehicle's mass known.
 
-    measurements : the trip's measurement table (or :class:`Measurements` with its sensor noise);
-        ``grade`` [rise/run] (or ``altitude_m``, turned into grade over the GPS distance) and
-        ``wind_mps`` columns are used when present.
-    vehicle : supplies the known mass ``mass_kg`` [kg] (and sigma as the prior for row weights).
-    states : a state estimate of these measurements (else :func:`estimate_states` is run).
-    bounds : ``True`` for sigma >= 1, f_rc >= 0, f_aero >= 0; ``False``; or a dict of lower bounds.
-    loss : ``"squared"`` (weighted LS; with ``bad_data`` windows of normalised residual above
-        ``lnr_threshold`` are removed while the chi-square test fails) or ``"huber"`` (robust,
-        full-data cvxpy problem, knee ``huber_m`` in standard deviations, sandwich covariance).
-    scale : ``"estimated"`` multiplies the covariance by J/dof; ``"known"`` trusts the sensor sds.
+    Parameters
+    ----------
+    measurements
+        The trip's measurement table (or :class:`Measurements` with its sensor noise); ``grade``
+        [rise/run] (or ``altitude_m``, turned into grade over the GPS distance) and ``wind_mps``
+        columns are used when present.
+    vehicle
+        Supplies the known mass ``mass_kg`` [kg] (and sigma as the prior for row weights).
+    states
+        A state estimate of these measurements (else :func:`estimate_states` is run).
+    loss
+        ``"squared"`` (weighted LS with the bad-data loop) or ``"huber"`` (robust, one full-data cvxpy
+        problem, sandwich covariance).
+    huber_m
+        The Huber knee in standard deviations (default 1.345: 95 % efficiency under Gaussian noise).
+    bounds
+        ``True`` for sigma >= 1, f_rc >= 0, f_aero >= 0 (m >= 0); ``False``; or a dict of lower bounds.
+    bad_data
+        Remove, while the chi-square test fails, the window with the largest normalised residual
+        above ``lnr_threshold`` (in standard deviations, default 3).
+    lnr_threshold
+        See ``bad_data``.
+    solver
+        The cvxpy solver (default Clarabel, with SCS as the fallback).
+    window_steps
+        Samples per regression window (default 10: one second at 10 Hz).
+    confidence
+        Of the confidence intervals (default 0.95).
+    scale
+        ``"estimated"`` multiplies the covariance by J/dof; ``"known"`` trusts the sensor sds.
+    max_rel_se
+        An estimate whose standard error exceeds this share of it is flagged (default 0.5).
+
+    Returns
+    -------
+    ParameterEstimate
     """
     veh = load_vehicle(vehicle)
     states, grade, wind = _states_and_trip(measurements, states, "estimate_road_load")
@@ -482,11 +517,45 @@ def estimate_mass(measurements: Measurements | pd.DataFrame, vehicle: Vehicle | 
                   max_rel_se: float = MAX_REL_SE) -> ParameterEstimate:
     """Stage B: mass m [kg] and f_rc of one trip, with sigma and f_aero known (from ``vehicle``).
 
-    method : ``"sequential"`` (the thesis's sequence of linear LS problems: Gauss-Newton on the
-        model y = m x1 + m f_rc x2, each step a cvxpy problem, from ``initial`` = (m, f_rc),
-        default the vehicle's) or ``"linear"`` (exact: the model is linear in (m, q = m f_rc);
-        f_rc = q / m, its standard error by the delta method). Both minimise the same weighted
-        sum of squares, so they agree to rounding; the tests hold them to 1e-6.
+    Parameters
+    ----------
+    measurements
+        The trip's measurement table or :class:`Measurements`, as for :func:`estimate_road_load`.
+    vehicle
+        Supplies sigma, f_aero and the starting point.
+    states
+        A state estimate of these measurements (else :func:`estimate_states` is run).
+    method
+        ``"sequential"`` (the thesis's sequence of linear LS problems: Gauss-Newton on the model
+        y = m x1 + m f_rc x2, each step a cvxpy problem) or ``"linear"`` (exact: the model is linear
+        in (m, q = m f_rc); f_rc = q / m, its standard error by the delta method). Both minimise the
+        same weighted sum of squares, so they agree to rounding; the tests hold them to 1e-6.
+    initial
+        (m [kg], f_rc) to start the sequential method from (default the vehicle's).
+    tol, max_iter
+        The sequential method stops when a step changes m and f_rc by less than ``tol`` relative;
+        not converging in ``max_iter`` steps is an error (``method="linear"`` is the exact form).
+    bounds
+        ``True`` for sigma >= 1, f_rc >= 0, f_aero >= 0 (m >= 0); ``False``; or a dict of lower bounds.
+    bad_data
+        Remove, while the chi-square test fails, the window with the largest normalised residual
+        above ``lnr_threshold`` (in standard deviations, default 3).
+    lnr_threshold
+        See ``bad_data``.
+    solver
+        The cvxpy solver (default Clarabel, with SCS as the fallback).
+    window_steps
+        Samples per regression window (default 10: one second at 10 Hz).
+    confidence
+        Of the confidence intervals (default 0.95).
+    scale
+        ``"estimated"`` multiplies the covariance by J/dof; ``"known"`` trusts the sensor sds.
+    max_rel_se
+        An estimate whose standard error exceeds this share of it is flagged (default 0.5).
+
+    Returns
+    -------
+    ParameterEstimate
     """
     veh = load_vehicle(vehicle)
     states, grade, wind = _states_and_trip(measurements, states, "estimate_mass")
@@ -585,20 +654,50 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
                          ambient_c: Sequence[float] | None = None) -> ParameterEstimate:
     """Stage C: parameters from trips' speed traces and the battery energy each used [kWh].
 
-    trips : speed traces (DataFrames, cycle names, or :class:`evopt.io.TripLog`, whose speed and
-    altitude are used). ambient_c : each trip's ambient temperature [degC] (a TripLog's own mean
-    by default), which adds the HVAC load; then the auxiliary and HVAC coefficients
-    (``aux_power_w``, ``hvac_heating_w_per_k``, ``hvac_cooling_w_per_k``) can be estimated too.
+    Gauss-Newton on E_i(p) (the drivetrain model's battery energy of trip i), with H = dE/dp by central
+    differences; each step is a cvxpy LS problem with the bounds on the new iterate. The weighted
+    Jacobian's rank and condition number are reported; a parameter combination the trips cannot
+    identify (relative singular value below :data:`evopt.estimation.lsq.RANK_TOL`) raises an error
+    naming the parameters involved, and one they identify only weakly is flagged.
 
-    Gauss-Newton on E_i(p) (the drivetrain model's battery energy of trip i), with H = dE/dp by
-    central differences; each step is a cvxpy LS problem with the bounds on the new iterate.
-    energy_sd_kwh : sd of each energy reading (default 1 % of the reading + 0.05 kWh: state of
-        charge read to 0.1 % of a ~50 kWh pack). The weighted Jacobian's rank and condition
-        number are reported; a parameter combination the trips cannot identify (relative
-        singular value below :data:`evopt.estimation.lsq.RANK_TOL`) raises an error naming the parameters
-        involved, and one they identify only weakly is flagged.
-    scale : ``"known"`` (default: trust ``energy_sd_kwh``; with a handful of trips J/dof is too
-        noisy to estimate the scale) or ``"estimated"``.
+    Parameters
+    ----------
+    trips
+        Speed traces (DataFrames, cycle names, or :class:`evopt.io.TripLog`, whose speed and altitude
+        are used).
+    energies_kwh
+        The battery energy each trip used [kWh].
+    vehicle
+        The vehicle's prior: the parameters not estimated are held at its values.
+    parameters
+        Which to estimate, among sigma, f_rc, f_aero, mass_kg, aux_power_w, hvac_heating_w_per_k and
+        hvac_cooling_w_per_k (default sigma, f_rc, f_aero).
+    initial
+        Starting values by name (default the vehicle's).
+    energy_sd_kwh
+        Sd of each energy reading [kWh] (default 1 % of the reading + 0.05 kWh: state of charge read
+        to 0.1 % of a ~50 kWh pack).
+    bounds
+        ``True`` for the physical lower bounds, ``False``, or a dict of lower bounds.
+    solver
+        The cvxpy solver (default Clarabel).
+    confidence
+        Of the confidence intervals (default 0.95).
+    tol, max_iter
+        Gauss-Newton stops when a step changes every parameter by less than ``tol`` relative, or after
+        ``max_iter`` steps.
+    scale
+        ``"known"`` (default: trust ``energy_sd_kwh``; with a handful of trips J/dof is too noisy to
+        estimate the scale) or ``"estimated"``.
+    max_rel_se
+        An estimate whose standard error exceeds this share of it is flagged (default 0.5).
+    ambient_c
+        Each trip's ambient temperature [degC] (a TripLog's own mean by default), which adds the HVAC
+        load; then the auxiliary and HVAC coefficients can be estimated too.
+
+    Returns
+    -------
+    ParameterEstimate
     """
     veh = load_vehicle(vehicle)
     names = tuple(parameters)
@@ -691,12 +790,18 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
 class Characterisation:
     """Result of :func:`characterise`.
 
-    vehicle : the vehicle with its current parameters after the last trip.
-    history : one row per trip: stage used, estimates and standard errors after the trip, J/dof,
-        rows removed, flags.
-    results : the per-trip :class:`ParameterEstimate` (stage A, B) or one stage C result.
-    road_load : the fused stage A estimate (sigma, f_rc, f_aero) over every stage A trip so far,
-        with its covariance, or None.
+    Attributes
+    ----------
+    vehicle
+        The vehicle with its current parameters after the last trip.
+    history
+        One row per trip: stage used, estimates and standard errors after the trip, J/dof, rows
+        removed, flags.
+    results
+        The per-trip :class:`ParameterEstimate` (stage A, B) or one stage C result.
+    road_load
+        The fused stage A estimate (sigma, f_rc, f_aero) over every stage A trip so far, with its
+        covariance, or None.
     """
 
     vehicle: Vehicle
@@ -709,16 +814,31 @@ def characterise(vehicle: Vehicle | str, trips: Sequence, *, road_load_known: bo
                  energies_kwh: Sequence[float] | None = None, **options) -> Characterisation:
     """Characterise a vehicle from its trips with the two-stage strategy of thesis Fig. 4.3.
 
-    trips : power-measured trips (:class:`Measurements` or measurement tables), in the order
-        driven; or, with ``energies_kwh``, speed traces whose battery energy is all that is
-        known (stage C over all of them at once).
-    road_load_known : whether the vehicle's sigma, f_rc and f_aero are already trusted. If not,
-        the first trip runs stage A with the vehicle's (known) mass. Later trips run stage B
-        (mass and f_rc, which change with load and tyres), with sigma and f_aero known; every
-        ``redo_every`` trips stage A is run again (the vehicle ages, thesis 3.4). Successive stage
-        A estimates are fused by their information (inverse covariance), so the road-load
-        constants sharpen as trips accumulate; the mass is per trip.
-    options : passed to the stage estimators (``solver``, ``bounds``, ``loss``, ...).
+    Successive stage A estimates are fused by their information (inverse covariance), so the
+    road-load constants sharpen as trips accumulate; the mass is per trip. A flagged trip is not
+    fused: the vehicle keeps what earlier trips gave.
+
+    Parameters
+    ----------
+    vehicle
+        The vehicle's prior (a :class:`Vehicle` or its name), with its known mass.
+    trips
+        Power-measured trips (:class:`Measurements` or measurement tables), in the order driven; or,
+        with ``energies_kwh``, speed traces whose battery energy is all that is known.
+    road_load_known
+        Whether the vehicle's sigma, f_rc and f_aero are already trusted. If not, the first trip runs
+        stage A with the vehicle's mass; later trips run stage B (mass and f_rc, which change with
+        load and tyres) with sigma and f_aero known.
+    redo_every
+        Stage A is run again every this many trips (the vehicle ages, thesis 3.4).
+    energies_kwh
+        The battery energy of each trip [kWh]: then stage C runs over all trips at once.
+    **options
+        Passed to the stage estimators (``solver``, ``bounds``, ``loss``, ...).
+
+    Returns
+    -------
+    Characterisation
     """
     veh = load_vehicle(vehicle)
     if energies_kwh is not None:

@@ -41,15 +41,23 @@ TORQUE_PRIOR_SD_NM = 3e3
 class StateEstimate:
     """Result of :func:`estimate_states`.
 
-    states : DataFrame time_s, torque_nm, wheel_speed_radps, speed_mps (= w r_d), with sd columns.
-    wheel_radius_m, wheel_radius_sd_m : r_d and its standard error [m].
-    residuals, normalised_residuals : DataFrames (one column per sensor); normalised residuals of
-        critical measurements (zero residual variance) are NaN.
-    J, dof, chi2_threshold : weighted sum of squared residuals, its degrees of freedom, and the
-        chi-square bound at the test's confidence.
-    flagged : measurements removed as bad data, as (row, sensor) pairs.
-    flags : name -> reason for what is physically implausible (a wheel radius no car has, a
-        reversed wheel-speed sign) or unfinished (the bad-data loop stopped at its limit).
+    Attributes
+    ----------
+    states
+        DataFrame time_s, torque_nm, wheel_speed_radps, speed_mps (= w r_d), with sd columns.
+    wheel_radius_m, wheel_radius_sd_m
+        R_d and its standard error [m].
+    residuals, normalised_residuals
+        DataFrames (one column per sensor); normalised residuals of critical measurements (zero
+        residual variance) are NaN.
+    J, dof, chi2_threshold
+        Weighted sum of squared residuals, its degrees of freedom, and the chi-square bound at the
+        test's confidence.
+    flagged
+        Measurements removed as bad data, as (row, sensor) pairs.
+    flags
+        Name -> reason for what is physically implausible (a wheel radius no car has, a reversed
+        wheel-speed sign) or unfinished (the bad-data loop stopped at its limit).
     """
 
     states: pd.DataFrame
@@ -185,29 +193,49 @@ def estimate_states(measurements: Measurements | pd.DataFrame, *, tol: float = 1
                     bad_data: bool = True, confidence: float = 0.99, lnr_threshold: float = 3.0,
                     max_removals: int = 100, torque_prior_sd_nm: float = TORQUE_PRIOR_SD_NM,
                     loss: str = "squared", huber_m: float = 1.345, solver: str | None = None) -> StateEstimate:
-    """Estimate torque, wheel speed and wheel radius from a trip's measurements.
+    """Estimate torque, wheel speed and wheel radius from a trip's measurements (weighted LS,
+    Gauss-Newton; thesis 3.2).
 
     Parameters
     ----------
-    measurements : a :class:`~evopt.estimation.measurements.Measurements` (table + sensor noise), or a bare
-        table (default sensor noise).
-    tol : convergence when max |dx| of a Gauss-Newton step is below ``tol`` standard errors of
-        each state (one dimensionless tolerance for N m, rad/s and m).
-    bad_data : run the chi-square test and remove the measurement with the largest normalised
-        residual above ``lnr_threshold`` until J(x) passes (at most ``max_removals``).
-    confidence : of the chi-square test (0.99: J beyond the 99th percentile of chi2(dof)).
-    torque_prior_sd_nm : sd of a pseudo-measurement T[t] = 0. At standstill w[t] ~ 0 and T[t] is
-        unobservable (P = T w); without it Gauss-Newton wanders along T w = P. Its weight is
-        ~2e-6 of the power measurement's while the vehicle moves (bias of that order); 3000 N m is
-        a passenger car's wheel-torque range. With a looser prior (1e4) Gauss-Newton needs ~140 iterations.
-        J and dof count only real measurements; dof is the effective sum of (1 - leverage),
-        so a standstill power reading, made redundant by the prior, counts, and a critical one does not.
-    loss : ``"squared"`` (weighted LS with the bad-data loop) or ``"huber"``: from the LS
-        estimate, Gauss-Newton steps each solved as a cvxpy problem with the Huber loss (knee
-        ``huber_m`` standard deviations) on the sparse linearised measurements, so a gross error
-        in a redundant measurement is down-weighted by construction (no removal loop). Slower
-        (a cvxpy solve per iteration, ~0.3 s at 1800 samples) and, like any estimator here,
-        blind to errors in the critical power readings.
+    measurements
+        A :class:`~evopt.estimation.measurements.Measurements` (table + sensor noise), or a bare table
+        (default sensor noise).
+    tol
+        Convergence when max |dx| of a Gauss-Newton step is below ``tol`` standard errors of each state
+        (one dimensionless tolerance for N m, rad/s and m).
+    max_iter
+        Gauss-Newton steps at most (the result's ``status`` says ``"max_iterations"`` if reached).
+    bad_data
+        Run the chi-square test and remove the measurement with the largest normalised residual above
+        ``lnr_threshold`` until J(x) passes (at most ``max_removals``).
+    confidence
+        Of the chi-square test (0.99: J beyond the 99th percentile of chi2(dof)).
+    lnr_threshold
+        The largest normalised residual [standard deviations] a measurement may have (default 3).
+    max_removals
+        Measurements the bad-data loop may remove at most (the result says when it stops there).
+    torque_prior_sd_nm
+        Sd of a pseudo-measurement T[t] = 0 [N m]. At standstill w[t] ~ 0 and T[t] is unobservable
+        (P = T w); without it Gauss-Newton wanders along T w = P. Its weight is ~2e-6 of the power
+        measurement's while the vehicle moves (bias of that order); 3000 N m is a passenger car's
+        wheel-torque range. With a looser prior (1e4) Gauss-Newton needs ~140 iterations. J and dof
+        count only real measurements; dof is the effective sum of (1 - leverage), so a standstill power
+        reading, made redundant by the prior, counts, and a critical one does not.
+    loss
+        ``"squared"`` (weighted LS with the bad-data loop) or ``"huber"``: from the LS estimate,
+        Gauss-Newton steps each solved as a cvxpy problem with the Huber loss on the sparse linearised
+        measurements, so a gross error in a redundant measurement is down-weighted by construction (no
+        removal loop). Slower (a cvxpy solve per iteration, ~0.3 s at 1800 samples) and, like any
+        estimator here, blind to errors in the critical power readings.
+    huber_m
+        The Huber knee [standard deviations] (default 1.345).
+    solver
+        The cvxpy solver of the Huber steps (default Clarabel).
+
+    Returns
+    -------
+    StateEstimate
     """
     if loss not in ("squared", "huber"):
         raise InputError(f"loss must be 'squared' or 'huber', got {loss!r}")

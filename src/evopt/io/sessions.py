@@ -44,9 +44,17 @@ MAX_SESSION_KWH = 250.0
 class SessionLog:
     """Sessions read from a log: the vehicles table and what was refused or changed, row by row.
 
-    vehicles : evopt's vehicles table (see the module docstring); report : columns row (0-based
-    position in the input), vehicle_id, action ("refused" or "kept, changed"), reason; source :
-    the file; zone : the site's time zone.
+    Attributes
+    ----------
+    vehicles
+        Evopt's vehicles table (see the module docstring)
+    report
+        Columns row (0-based position in the input), vehicle_id, action ("refused" or "kept,
+        changed"), reason
+    source
+        The file
+    zone
+        The site's time zone.
     """
 
     vehicles: pd.DataFrame
@@ -95,12 +103,24 @@ def _report_frame(rows: list[tuple]) -> pd.DataFrame:
 # ACN-Data -------------------------------------------------------------------------------------
 def read_acn(path: str | Path, *, energy: str = "delivered", l2_kw: float = ACN_L2_KW,
              dc_kw: float = ACN_DC_KW) -> SessionLog:
-    """ACN-Data sessions (JSON) as a vehicles table (module docstring).
+    """ACN-Data sessions (JSON) as a vehicles table (the module docstring lists what is refused and
+    what is changed, and why).
 
-    energy : ``"delivered"`` (default: kWhDelivered, what the car took, so that the logged stay can
+    Parameters
+    ----------
+    path
+        An ACN-Data API JSON file (``_items`` or a list of sessions), optionally gzipped.
+    energy
+        ``"delivered"`` (default: kWhDelivered, what the car took, so that the logged stay can
         deliver it) or ``"requested"`` (the driver's kWhRequested; a session without one is refused).
-    l2_kw, dc_kw : port powers [kW]. A space is a DC port if any of its sessions' mean power was
-        above ``DC_MEAN_KW`` (what no Level 2 port delivers); the rest are Level 2.
+    l2_kw, dc_kw
+        Port powers [kW]. A space is a DC port if any of its sessions' mean power was above
+        ``DC_MEAN_KW`` (what no Level 2 port delivers); the rest are Level 2.
+
+    Returns
+    -------
+    SessionLog
+        The vehicles table, the per-row report and the port groups.
     """
     if energy not in ("delivered", "requested"):
         raise InputError(f"read_acn: energy = {energy!r} must be 'delivered' or 'requested'")
@@ -251,15 +271,28 @@ def _charger_kw(model: str) -> float:
 
 
 def read_dundee(path: str | Path, *, zone: str = "Europe/London", site: str | None = None) -> SessionLog:
-    """Dundee City Council charging events (CSV) as a vehicles table (module docstring).
+    """Dundee City Council charging events (CSV) as a vehicles table.
 
-    Dates are day-first in local time (``zone``); a time that does not exist (the spring clock
-    change) is moved forward, an ambiguous one (autumn) taken as the first. ``site`` keeps one
-    site's rows (the others are reported as not selected). Refused, each with its reason: a
-    missing start, end or energy; an end not after the start (in absolute time); a negative
-    energy; an energy above what the charger can deliver in the stay (``Model``'s kW x the stay,
-    +10 %) or above any session's; an event that overlaps an earlier one on the same connector.
-    ``port`` is the charger type (``rapid`` at 50 kW DC or more, else ``ac<kW>``), ``max_kw`` its power.
+    Refused, each with its reason: a missing start, end or energy; an end not after the start (in
+    absolute time); a negative energy; an energy above what the charger can deliver in the stay
+    (``Model``'s kW x the stay, +10 %) or above any session's; an event that overlaps an earlier one
+    on the same connector. ``port`` is the charger type (``rapid`` at 50 kW DC or more, else
+    ``ac<kW>``), ``max_kw`` its power.
+
+    Parameters
+    ----------
+    path
+        The council's CSV export, optionally gzipped.
+    zone
+        The time zone the log's day-first local times are in (default Europe/London). A time that
+        does not exist (the spring clock change) is moved forward, an ambiguous one (autumn) is taken
+        as the first.
+    site
+        Keep one site's rows; the others are reported as not selected (default: all sites).
+
+    Returns
+    -------
+    SessionLog
     """
     from ..checks import read_csv
 

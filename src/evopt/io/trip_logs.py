@@ -129,7 +129,17 @@ def list_trip_logs() -> list[str]:
 
 
 def load_trip_log(name: str) -> TripLog:
-    """A bundled real trip log by name (``"TripA01"``; see :func:`list_trip_logs`)."""
+    """A bundled real trip log by name (see :func:`list_trip_logs`).
+
+    Parameters
+    ----------
+    name
+        ``"TripA01"`` ... (60 real BMW i3 drives, logged at 10 Hz, bundled as 1 s means).
+
+    Returns
+    -------
+    TripLog
+    """
     from importlib import resources
 
     if name not in list_trip_logs():
@@ -160,6 +170,22 @@ def read_trip_log(path: str | Path, columns: LogColumns = TUM_I3, *, dt_s: float
     run of missing values at the very end of the log (loggers stop column by column), which is
     dropped and reported in ``notes``. Optional columns (altitude, ambient, HVAC, torque) may have
     gaps: they are interpolated in time and the count is reported.
+
+    Parameters
+    ----------
+    path
+        The log file (CSV, optionally gzipped).
+    columns
+        Which column is which, with units and the current's sign (:class:`LogColumns`; default the
+        TUM BMW i3 logs' layout).
+    dt_s
+        The step to reduce to [s] (default 1 s: means over each step, so energy is kept).
+    name
+        The trip's name (default the file's stem).
+
+    Returns
+    -------
+    TripLog
     """
     path = Path(path)
     origin = str(path)

@@ -39,10 +39,16 @@ from .model import Day, Storage
 class Context:
     """What the builders of one LP share: its window of the day and what they have built.
 
-    start, stop : the window's first and end step (exclusive) on the day's grid.
-    flows : name -> cvxpy expression or array of shape (steps,), kW, adding up to net power.
-    constraints : name -> cvxpy constraint (names must be unique).
-    costs : name -> scalar cvxpy expression [$], added to the energy cost.
+    Attributes
+    ----------
+    start, stop
+        The window's first and end step (exclusive) on the day's grid.
+    flows
+        Name -> cvxpy expression or array of shape (steps,), kW, adding up to net power.
+    constraints
+        Name -> cvxpy constraint (names must be unique).
+    costs
+        Name -> scalar cvxpy expression [$], added to the energy cost.
     """
 
     day: Day
@@ -130,11 +136,15 @@ class PV:
 class StorageUnit:
     """A stationary battery: power within +-power_kw, energy within [min_kwh, max_kwh].
 
-    initial_kwh : energy at the window's start; final_kwh : lower bound on the energy at its end
-    (None: no end condition, as in the windows of a rolling horizon that are not the last).
-    With efficiencies below 1 the power is split into charge and discharge parts; at negative
-    prices the LP may then charge and discharge at once to burn energy through the losses, which
-    is reported (``ess_simultaneous_kwh``) rather than hidden.
+    Attributes
+    ----------
+    initial_kwh
+        Energy at the window's start
+    final_kwh
+        Lower bound on the energy at its end (None: no end condition, as in the windows of a rolling
+        horizon that are not the last). With efficiencies below 1 the power is split into charge and
+        discharge parts; at negative prices the LP may then charge and discharge at once to burn
+        energy through the losses, which is reported (``ess_simultaneous_kwh``) rather than hidden.
     """
 
     storage: Storage
@@ -192,23 +202,27 @@ class StorageUnit:
 class EVFleet:
     """The vehicles scheduled in this window: power while plugged in, energy by departure.
 
-    vehicles : rows with ``first_step``, ``end_step`` (day grid), ``max_kw``, ``need_kwh`` (energy
-    still to deliver), ``delivered_kwh`` (delivered before this window) and ``v2g`` (bool);
-    optional ``first_frac``/``last_frac`` (the share of its first and last step a vehicle is
-    plugged in, which scales its power bound there) and ``carried_out`` (the vehicle stays after
-    the day's end: what it can get after it is not owed inside the day).
-    v2g : let the vehicles marked ``v2g`` discharge (power down to -max_kw); their energy limits
-    are the :class:`V2GLimits` builder's, which must then be built too (the problem checks).
+    A vehicle that leaves inside the window gets exactly its need (less a shortfall). One that leaves
+    after it gets at most its need and at least what it could not receive later at full power (less a
+    shortfall), so that the rest of its stay can still serve it. Shortfalls are variables, so every
+    window is feasible by construction; the station problem minimises them first (see StationProblem).
+    Public after ``build``: ``power`` (the cvxpy variable of the plugged-in cells), ``cells`` (vehicle,
+    step within the window, cells per vehicle), ``energy`` (energy per vehicle in the window, a cvxpy
+    expression), ``shortfall`` (the variable), ``need`` (what the LP owes each vehicle, after
+    ``structural_kwh``), ``later_kwh`` (what each vehicle can still take after the window at full
+    power), ``leaves_inside``.
 
-    A vehicle that leaves inside the window gets exactly its need (less a shortfall). One that
-    leaves after it gets at most its need and at least what it could not receive later at full
-    power (less a shortfall), so that the rest of its stay can still serve it. Shortfalls are
-    variables, so every window is feasible by construction; the station problem minimises them
-    first (see StationProblem). Public after ``build``: ``power`` (the cvxpy variable of the
-    plugged-in cells), ``cells`` (vehicle, step within the window, cells per vehicle), ``energy``
-    (energy per vehicle in the window, a cvxpy expression), ``shortfall`` (the variable),
-    ``need`` (what the LP owes each vehicle, after ``structural_kwh``), ``later_kwh`` (what each
-    vehicle can still take after the window at full power), ``leaves_inside``.
+    Attributes
+    ----------
+    vehicles
+        Rows with ``first_step``, ``end_step`` (day grid), ``max_kw``, ``need_kwh`` (energy still to
+        deliver), ``delivered_kwh`` (delivered before this window) and ``v2g`` (bool); optional
+        ``first_frac``/``last_frac`` (the share of its first and last step a vehicle is plugged in,
+        which scales its power bound there) and ``carried_out`` (the vehicle stays after the day's
+        end: what it can get after it is not owed inside the day).
+    v2g
+        Let the vehicles marked ``v2g`` discharge (power down to -max_kw); their energy limits are
+        the :class:`V2GLimits` builder's, which must then be built too (the problem checks).
     """
 
     vehicles: pd.DataFrame

@@ -35,11 +35,25 @@ BEFORE_START = ("error", "carry")
 class Storage:
     """A stationary battery (ESS).
 
-    energy_kwh : nameplate capacity [kWh]; power_kw : charge and discharge limit [kW];
-    min_kwh, max_kwh : energy bounds (default 10 % and 90 % of capacity, to protect battery life);
-    initial_kwh : energy at the start (default mid-band); final_kwh : energy required at the end
-    (default the initial energy, so that the day cannot spend energy it did not buy);
-    charge_efficiency, discharge_efficiency : one-way efficiencies (0, 1].
+    Attributes
+    ----------
+    energy_kwh
+        Nameplate capacity [kWh]
+    power_kw
+        Charge and discharge limit [kW]
+    min_kwh
+        Lower energy bound [kWh] (default 10 % of capacity, to protect battery life).
+    max_kwh
+        Upper energy bound [kWh] (default 90 % of capacity).
+    initial_kwh
+        Energy at the start (default mid-band)
+    final_kwh
+        Energy required at the end (default the initial energy, so that the day cannot spend energy
+        it did not buy)
+    charge_efficiency
+        One-way charging efficiency, in (0, 1] (default 1).
+    discharge_efficiency
+        One-way discharging efficiency, in (0, 1] (default 1).
     """
 
     energy_kwh: float
@@ -89,6 +103,15 @@ class PortGroup:
 
     A vehicle names its group in the vehicles table's ``port`` column; its power is the smaller
     of its own ``max_kw`` and the group's ``kw``, and it plugs in only if a port of its group is free.
+
+    Attributes
+    ----------
+    name
+        The group's name, as the vehicles table's ``port`` column gives it.
+    count
+        Number of ports.
+    kw
+        Power of each port [kW].
     """
 
     name: str
@@ -108,16 +131,34 @@ class PortGroup:
 class Station:
     """A charging station: ``slots`` chargers of ``slot_kw`` each, at most ``capacity_kw`` in total.
 
-    ports : instead of slots and slot_kw, groups of chargers with their own power
-        (:class:`PortGroup`); then ``slots`` is their total count and ``slot_kw`` the largest power.
-
-    storage : an optional :class:`Storage`. grid_import_kw / grid_export_kw : limits on the site's
-    net import and export [kW] (None: unlimited). export_price_per_kwh : what exported energy earns
-    (None: the import price, as in the thesis's objective); it must not exceed the price.
-    pv_curtailable : whether the schedule may use less PV than is available.
-    max_vehicle_kwh : a demand above this is not a vehicle's [kWh] (default 1000: more than any
-        EV battery, trucks included); such a vehicle is rejected with that reason, so that a unit
-        error in one row cannot take the station from the others.
+    Attributes
+    ----------
+    slots
+        Number of chargers (with ``slot_kw``), or None with ``ports``.
+    slot_kw
+        Power of each charger [kW].
+    capacity_kw
+        P_CS, the most the chargers may draw together [kW] (default slots x slot_kw).
+    ports
+        Instead of slots and slot_kw, groups of chargers with their own power (:class:`PortGroup`);
+        then ``slots`` is their total count and ``slot_kw`` the largest power.
+    storage
+        An optional :class:`Storage`.
+    grid_import_kw
+        Limit on the site's net import [kW] (None: unlimited).
+    grid_export_kw
+        Limit on the site's net export [kW] (None: unlimited).
+    export_price_per_kwh
+        What exported energy earns (None: the import price, as in the thesis's objective); it must
+        not exceed the price.
+    pv_curtailable
+        Whether the schedule may use less PV than is available.
+    max_vehicle_kwh
+        A demand above this is not a vehicle's [kWh] (default 1000: more than any EV battery, trucks
+        included); such a vehicle is rejected with that reason, so that a unit error in one row
+        cannot take the station from the others.
+    name
+        The station's name in results and messages.
     """
 
     slots: int | None = None
@@ -171,9 +212,17 @@ class Station:
 class Day:
     """The checked inputs of one scheduling day on its step grid (SI-free edge units: kW, kWh, h).
 
-    times : step start times; dt_h : step length [h]; price, load_kw, pv_kw : per step;
-    vehicles : the checked vehicles table with ``first_step``/``end_step`` (exclusive) columns
-    and ``status``/``reason`` for vehicles rejected before any schedule.
+    Attributes
+    ----------
+    times
+        Step start times
+    dt_h
+        Step length [h]
+    price, load_kw, pv_kw
+        Per step
+    vehicles
+        The checked vehicles table with ``first_step``/``end_step`` (exclusive) columns and
+        ``status``/``reason`` for vehicles rejected before any schedule.
     """
 
     times: pd.DatetimeIndex
@@ -343,14 +392,18 @@ def prepare_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame, 
                 before_start: str = "error", dayfirst: bool = False, date_format: str | None = None) -> Day:
     """Check the inputs and put them on the step grid (see the module docstring).
 
-    past_end : a vehicle that departs after the day's end: ``"error"`` (default, naming the
-        vehicle); ``"cut"`` (schedule the part of its stay inside the day; a shortfall it then has
-        is reported with that reason); or ``"carry"`` (continuous operation: inside the day it must
-        get what it could not get after the end at full power; what is left is carried over,
+    Parameters
+    ----------
+    past_end
+        A vehicle that departs after the day's end: ``"error"`` (default, naming the vehicle);
+        ``"cut"`` (schedule the part of its stay inside the day; a shortfall it then has is reported
+        with that reason); or ``"carry"`` (continuous operation: inside the day it must get what it
+        could not get after the end at full power; what is left is carried over,
         ``ScheduleResult.carry_over()``, not a shortfall).
-    before_start : a vehicle plugged in before the day's start: ``"error"`` (default) or
-        ``"carry"`` (it is plugged in from the start, and its ``energy_kwh`` is what it still needs
-        then, as ``carry_over()`` of the day before gives it).
+    before_start
+        A vehicle plugged in before the day's start: ``"error"`` (default) or ``"carry"`` (it is
+        plugged in from the start, and its ``energy_kwh`` is what it still needs then, as
+        ``carry_over()`` of the day before gives it).
     """
     if not isinstance(station, Station):
         raise InputError(f"station: expected an evopt.Station, got {type(station).__name__}")
@@ -527,8 +580,12 @@ def reject_without_slot(first: np.ndarray, end: np.ndarray, slots: int, status: 
                         what: str = "slot") -> None:
     """In arrival order, mark ``rejected`` the vehicles that arrive when all ``slots`` are taken.
 
-    first, end : plug-in and unplug times (any increasing unit: steps or ns) per vehicle; status,
-    reason : updated in place (vehicles already rejected hold no slot).
+    Parameters
+    ----------
+    first, end
+        Plug-in and unplug times (any increasing unit: steps or ns) per vehicle
+    status, reason
+        Updated in place (vehicles already rejected hold no slot).
     """
     import heapq
 

@@ -45,9 +45,18 @@ SERVED_TOL_KWH = 1e-6
 class State:
     """What a rolling run knows between windows (the engine's, read and written by the policies).
 
-    ev : committed EV power per vehicle and step [kW]; scheduled : vehicles frozen by a policy;
-    considered_from : the first step each vehicle was in a window; ess_state : storage energy at
-    the current step [kWh]; active : vehicles not rejected.
+    Attributes
+    ----------
+    ev
+        Committed EV power per vehicle and step [kW]
+    scheduled
+        Vehicles frozen by a policy
+    considered_from
+        The first step each vehicle was in a window
+    ess_state
+        Storage energy at the current step [kWh]
+    active
+        Vehicles not rejected.
     """
 
     ev: np.ndarray
@@ -118,7 +127,10 @@ class Policy(ABC):
 
 
 class Offline(Policy):
-    """One LP over the whole day with every arrival known in advance: the offline optimum."""
+    """One LP over the whole day with every arrival known in advance: the offline optimum.
+
+    It takes no parameters; it is the reference the rolling policies are measured against.
+    """
 
     name = "offline"
 
@@ -136,21 +148,37 @@ class Offline(Policy):
 class MPC(Policy):
     """Model predictive control over a rolling window (module docstring).
 
-    horizon, restart : the window's length and the period between restarts; admit : what a
-    vehicle arriving between restarts does until the next one: ``"auto"`` (default: "arrival"
-    while the day's arrival steps are at most ``arrivals_per_restart`` per regular restart, else
-    "immediate"), ``"arrival"`` (a window also starts at every step where a vehicle arrives, so
-    that every arrival is planned with everyone present; an LP per arrival step),
-    ``"immediate"`` (it charges at once, at its full
-    power within the capacity the committed plan leaves, and is re-optimised at the next restart:
-    no extra LP, for sites with an arrival every minute, where "arrival" would solve one LP a
-    minute) or ``"restart"`` (it waits, as in the thesis). Measured on the bundled real days
-    (evopt.station.real_days): "arrival" delivers 99.9-100 % of the offline optimum's energy,
-    "immediate" 95-99 %; on the thesis day (1000 arrivals) "arrival" takes 529 LPs and 78 s,
-    "immediate" 26 LPs and 2.6 s, which is what "auto" chooses there.
-    terminal : price and bound the energy deferred past the window (:class:`DeferredEnergy`) and
-    value the storage's end energy; ``False`` reproduces the plain window LP (deferred energy free).
-    segments : pieces of each terminal price curve.
+    Attributes
+    ----------
+    horizon
+        The window's length (default 3 h).
+    restart
+        The period between regular restarts (default 30 min).
+    admit
+        What a vehicle arriving between restarts does until the next one: ``"auto"`` (default:
+        "arrival" while the day's arrival steps are at most ``arrivals_per_restart`` per regular
+        restart, else "immediate"), ``"arrival"`` (a window also starts at every step where a
+        vehicle arrives, so that every arrival is planned with everyone present; an LP per arrival
+        step), ``"immediate"`` (it charges at once, at its full power within the capacity the
+        committed plan leaves, and is re-optimised at the next restart: no extra LP, for sites with
+        an arrival every minute, where "arrival" would solve one LP a minute) or ``"restart"`` (it
+        waits, as in the thesis). Measured on the bundled real days (evopt.station.real_days):
+        "arrival" delivers 99.9-100 % of the offline optimum's energy, "immediate" 95-99 %; on the
+        thesis day (1000 arrivals) "arrival" takes 529 LPs and 78 s, "immediate" 26 LPs and 2.6 s,
+        which is what "auto" chooses there.
+    terminal
+        Price and bound the energy deferred past the window (:class:`DeferredEnergy`) and value the
+        storage's end energy; ``False`` reproduces the plain window LP (deferred energy free).
+    arrivals_per_restart
+        With ``admit="auto"``: restart at arrivals while the day's arrival steps are at most this
+        many per regular restart (default 4).
+    segments
+        Pieces of each terminal price curve (default 6).
+    early_share
+        Scale of the early-charging hedge (:class:`EarlyCharging`; default 1: up to the day's price
+        spread per kWh, scaled by how tight the station is); 0 turns it off.
+    name
+        The policy's name in results (default ``"mpc"``).
     """
 
     horizon: str | pd.Timedelta = "3h"
@@ -221,9 +249,21 @@ class MPC(Policy):
 
 @dataclass
 class ThesisPolicy(Policy):
-    """The thesis's rolling policy (section 4.3): at each restart the vehicles that arrived since
-    the last one are scheduled within the optimisation period and frozen; what does not fit in
-    the period (horizon x power) is not delivered. Kept for the reproduction of Table 4.3."""
+    """The thesis's rolling policy (section 4.3), kept for the reproduction of Table 4.3.
+
+    At each restart the vehicles that arrived since the last one are scheduled within the
+    optimisation period and frozen; what does not fit in the period (horizon x power) is not
+    delivered.
+
+    Attributes
+    ----------
+    horizon
+        The optimisation period (default 3 h).
+    restart
+        The period between restarts (default 30 min).
+    name
+        The policy's name in results (default ``"thesis"``).
+    """
 
     horizon: str | pd.Timedelta = "3h"
     restart: str | pd.Timedelta = "30min"

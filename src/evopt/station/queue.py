@@ -50,11 +50,17 @@ ORDERS = ("energy", "fifo", "deadline")
 class QueueResult:
     """A simulated queue day.
 
-    steps : per step: time, queue_length, charging_count, power_kw, capacity_kw.
-    vehicles : per vehicle: arrival, departure, energy_kwh, start (first step charging), finish
-        (served), waiting_min (minutes queued), delivered_kwh, shortfall_kwh, status, reason.
-    summary : mean / P95 / max waiting [min], served share, energy owed [kWh].
-    power, states : time x vehicle_id power [kW] and state (``keep_power=True``).
+    Attributes
+    ----------
+    steps
+        Per step: time, queue_length, charging_count, power_kw, capacity_kw.
+    vehicles
+        Per vehicle: arrival, departure, energy_kwh, start (first step charging), finish (served),
+        waiting_min (minutes queued), delivered_kwh, shortfall_kwh, status, reason.
+    summary
+        Mean / P95 / max waiting [min], served share, energy owed [kWh].
+    power, states
+        Time x vehicle_id power [kW] and state (``keep_power=True``).
     """
 
     steps: pd.DataFrame
@@ -110,15 +116,37 @@ def _grid(vehicles: pd.DataFrame, resolution, start, end, capacity_kw):
 def run_queue(station: Station | float, vehicles: pd.DataFrame, *, order: str = "energy", aging: float = 0.1,
               backfill: bool = False, schedule: pd.DataFrame | None = None, capacity_kw: float | pd.Series | None = None,
               resolution: str | pd.Timedelta = "1min", start=None, end=None, keep_power: bool = False) -> QueueResult:
-    """Simulate the rule-based queue over a day (module docstring states the rule).
+    """Simulate the rule-based queue over a day (the module docstring states the rule).
 
-    station : a :class:`~evopt.station.Station` (its slots, slot_kw and capacity_kw = P_CS) or
-        just P_CS [kW] (then slots are unlimited and max_kw must be in the table).
-    vehicles : ``vehicle_id``, ``arrival``, ``departure``, ``energy_kwh`` [, ``max_kw``].
-    order, aging, backfill : the priority rule. schedule : an LP's ``ev_power`` (time x vehicle_id,
-        kW) for the combined mode: vehicles request their scheduled power (plus backlog) and the
-        queue decides who charges where the capacity binds. capacity_kw : P_CS, or a time series
-        of it (e.g. less PV than forecast); default the station's.
+    Parameters
+    ----------
+    station
+        A :class:`~evopt.station.Station` (its slots, slot_kw and capacity_kw = P_CS), or P_CS
+        alone [kW] (then slots are unlimited and ``max_kw`` must be in the table).
+    vehicles
+        ``vehicle_id``, ``arrival``, ``departure``, ``energy_kwh``, optional ``max_kw``.
+    order
+        The priority key's base: ``"energy"`` (remaining energy [kWh], small demands first: the
+        thesis's rule), ``"fifo"`` (arrival time) or ``"deadline"`` (departure time).
+    aging
+        The rate at which waiting lifts a queued vehicle [kWh/min for "energy", min/min otherwise;
+        default 0.1]: key = base - aging x minutes waited.
+    backfill
+        ``False`` (default): admission stops at the first vehicle that does not fit (strict order);
+        ``True``: that vehicle is skipped and later ones may fit (first fit).
+    schedule
+        An LP's ``ev_power`` (time x vehicle_id, kW) for the combined mode: vehicles request their
+        scheduled power (plus backlog) and the queue decides who charges where the capacity binds.
+    capacity_kw
+        P_CS [kW], or a time series of it (e.g. less PV than forecast); default the station's.
+    resolution, start, end
+        The step grid, as for :func:`evopt.schedule_day`.
+    keep_power
+        Keep the time x vehicle power and state tables (memory: two floats per vehicle and step).
+
+    Returns
+    -------
+    QueueResult
     """
     if order not in ORDERS:
         raise InputError(f"order must be one of {ORDERS}, got {order!r}")

@@ -98,7 +98,18 @@ def _path(base: Path, value: Any, where: str) -> Path:
 
 
 def load_scenario(path: str | Path) -> ScenarioSpec:
-    """Read and check a scenario file (module docstring)."""
+    """Read and check a scenario file (the module docstring lists its tables and keys).
+
+    Parameters
+    ----------
+    path
+        The scenario's TOML file; the files it names are relative to its folder.
+
+    Returns
+    -------
+    ScenarioSpec
+        The checked station, vehicles, series and policy, ready for :func:`run_scenario`.
+    """
     from ..io.sessions import read_acn, read_dundee
     from .real_days import tou_series
 
@@ -235,7 +246,19 @@ def _series_file(path: Path, zone: str | None, column: str) -> pd.DataFrame:
 
 
 def run_scenario(spec: ScenarioSpec | str | Path, **overrides):
-    """Schedule a scenario (a path or a :class:`ScenarioSpec`); ``overrides`` replace [policy] keys."""
+    """Schedule a scenario day.
+
+    Parameters
+    ----------
+    spec
+        A scenario file's path or a :class:`ScenarioSpec` (:func:`load_scenario`).
+    **overrides
+        Replace keys of the scenario's ``[policy]`` table (``policy="offline"``, ``v2g=True``, ...).
+
+    Returns
+    -------
+    ScheduleResult
+    """
     from .policies import MPC
     from .schedule import schedule_day, uncontrolled_day
 
@@ -257,8 +280,19 @@ def run_scenario(spec: ScenarioSpec | str | Path, **overrides):
 
 
 def write_example(folder: str | Path) -> list[Path]:
-    """Write a complete, runnable example scenario to ``folder``: a real ACN-Data day (its sessions as a
-    vehicles table), a time-of-use tariff and a site load file. Returns the files written."""
+    """Write a complete, runnable example scenario: a real ACN-Data day (its sessions as a vehicles
+    table), a time-of-use tariff and a site load file.
+
+    Parameters
+    ----------
+    folder
+        Where to write (created if missing; the example's files in it are replaced).
+
+    Returns
+    -------
+    list of Path
+        The files written, the scenario file first.
+    """
     from ..checks import check_output_dir
     from .real_days import PGE_EV_SUMMER, bundled_sessions, busiest_days
 

@@ -35,17 +35,26 @@ POLICIES = ("mpc", "offline", "single", "thesis")
 class ScheduleResult:
     """A scheduled (or simulated) day.
 
-    cost : total energy cost of the site [$] (= the sum of ``costs``).
-    costs : itemised [$]: load, ev, ess, pv (negative: PV avoids purchases), export_adjustment.
-    vehicles : per vehicle: arrival, departure, energy_kwh (demand), delivered_kwh, shortfall_kwh,
-        carried_kwh (still owed to a vehicle carried over past the day's end), late_kwh (missing
-        at a labelled vehicle's deadline, of what its stay can hold), start and finish
-        (first and last step it charged), cost (its energy at each step's price [$]), status
-        (served / partly served / carried over / rejected) and reason.
-    power : time-indexed flows [kW]: price_per_kwh, load_kw, pv_kw (used), ev_kw, ess_kw
-        (+ charging), net_kw (grid import, - export), ess_energy_kwh, and for optimised days
+    Attributes
+    ----------
+    cost
+        Total energy cost of the site [$] (= the sum of ``costs``).
+    costs
+        Itemised [$]: load, ev, ess, pv (negative: PV avoids purchases), export_adjustment.
+    vehicles
+        Per vehicle: arrival, departure, energy_kwh (demand), delivered_kwh, shortfall_kwh,
+        carried_kwh (still owed to a vehicle carried over past the day's end), late_kwh (missing at
+        a labelled vehicle's deadline, of what its stay can hold), start and finish (first and last
+        step it charged), cost (its energy at each step's price [$]), status (served / partly served
+        / carried over / rejected) and reason.
+    power
+        Time-indexed flows [kW]: price_per_kwh, load_kw, pv_kw (used), ev_kw, ess_kw (+ charging),
+        net_kw (grid import, - export), ess_energy_kwh, and for optimised days
         capacity_shadow_per_kwh (what a kWh more of station capacity would save, where P_CS binds).
-    ev_power : time x vehicle_id power [kW]. solves : one row per LP solved.
+    ev_power
+        Time x vehicle_id power [kW].
+    solves
+        One row per LP solved.
     """
 
     policy: str
@@ -307,29 +316,54 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
                  builders: list | None = None, past_end: str = "error", before_start: str = "error",
                  dayfirst: bool = False, date_format: str | None = None,
                  progress_label: str | None = None) -> ScheduleResult:
-    """Minimum-cost schedule of a station day (thesis 4.3; SPEC 5).
+    """Minimum-cost schedule of a station day (thesis 4.3).
 
-    station : :class:`~evopt.station.Station` (slots or port groups, capacity_kw, storage, grid limits).
-    vehicles : ``vehicle_id``, ``arrival``, ``departure``, ``energy_kwh``; optional ``max_kw``,
-        ``port`` (the station's port group), ``v2g_kwh`` (how far below its arrival energy a
-        vehicle may be discharged, default 0), ``headroom_kwh`` (how far above it may be charged in
-        between, default its demand), ``label`` and ``deadline`` (a labelled vehicle's demand is
-        due then, though it stays until departure).
-    series : time-indexed ``price_per_kwh`` [$/kWh], ``load_kw``, ``pv_kw`` at any resolution.
-    v2g : allow vehicles to discharge (bidirectional power within their floors and headroom).
-    policy : ``"mpc"`` (default), ``"offline"`` (alias ``"single"``), ``"thesis"``, or a
-        :class:`~evopt.station.policies.Policy`; ``horizon`` and ``restart`` configure the named
-        rolling policies (:mod:`evopt.station.policies`).
-    solver : cvxpy solver for the LPs (HiGHS by default; Clarabel is the fallback, and is tried
-        automatically if the first solver fails or is not optimal, which ``result.solves`` records).
-    solver_options : passed to the solver (default for HiGHS: presolve off, measured 2-9x faster
-        on this layout).
-    builders : extra constraint builders (see :mod:`evopt.station.builders`), built after the standard
-        ones in every LP, e.g. a demand charge; their cost terms are minimised with the energy cost.
-    past_end, before_start, dayfirst, date_format : vehicles departing after the day or plugged in
-        before it, and how time strings are read (:func:`evopt.station.model.prepare_day`).
-    progress, progress_label : a progress bar (default: on a terminal, for more than 8 windows) and
-        the work it names (default the policy's name).
+    Parameters
+    ----------
+    station
+        The :class:`~evopt.station.Station` (slots or port groups, capacity_kw, storage, grid limits).
+    vehicles
+        ``vehicle_id``, ``arrival``, ``departure``, ``energy_kwh``; optional ``max_kw``, ``port``
+        (the station's port group), ``v2g_kwh`` (how far below its arrival energy a vehicle may be
+        discharged, default 0), ``headroom_kwh`` (how far above it may be charged in between, default
+        its demand), ``label`` and ``deadline`` (a labelled vehicle's demand is due then, though it
+        stays until departure).
+    series
+        Time-indexed ``price_per_kwh`` [$/kWh], ``load_kw``, ``pv_kw``, at any resolution.
+    v2g
+        Allow vehicles to discharge (bidirectional power within their floors and headroom).
+    policy
+        ``"mpc"`` (default), ``"offline"`` (alias ``"single"``), ``"thesis"``, or a
+        :class:`~evopt.station.policies.Policy` object.
+    horizon, restart
+        The window length and the period between restarts of the named rolling policies
+        (default 3 h and 30 min; ignored for a policy object, which carries its own).
+    solver
+        The cvxpy solver for the LPs (HiGHS by default; Clarabel is the fallback, tried automatically
+        if the first solver fails or is not optimal, which ``result.solves`` records).
+    solver_options
+        Passed to the solver (default for HiGHS: presolve off, measured 2-9x faster on this layout).
+    resolution
+        The step length (default 1 min).
+    start, end
+        The day's first step and its end (default: the series' first timestamp and its last one plus
+        one series step).
+    progress, progress_label
+        A progress bar (default: on a terminal, for more than 8 windows) and the work it names
+        (default the policy's name).
+    builders
+        Extra constraint builders (:mod:`evopt.station.builders`), built after the standard ones in
+        every LP, e.g. a demand charge; their cost terms are minimised with the energy cost.
+    past_end, before_start
+        Vehicles that depart after the day's end or are plugged in before its start
+        (:func:`evopt.station.model.prepare_day`); both default to an error naming the vehicle.
+    dayfirst, date_format
+        How time strings are read: day-first dates are read only when asked.
+
+    Returns
+    -------
+    ScheduleResult
+        Costs, per-vehicle rows, power flows; ``summary``, ``plot()``, ``export()``.
     """
     pol = get_policy(policy, horizon=horizon, restart=restart)
     solver = check_solver(solver)
@@ -432,6 +466,19 @@ def uncontrolled_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFr
     If the plugged-in vehicles together ask for more than the station's capacity at a step, each
     gets the same share of what it asks (the rule-based queue of :func:`evopt.run_queue` is the
     alternative). The storage stays idle and PV is used as it comes.
+
+    Parameters
+    ----------
+    station, vehicles, series
+        As for :func:`schedule_day`.
+    resolution, start, end
+        The step grid, as for :func:`schedule_day`.
+    past_end, before_start, dayfirst, date_format
+        As for :func:`schedule_day`.
+
+    Returns
+    -------
+    ScheduleResult
     """
     day = prepare_day(station, vehicles, series, resolution=resolution, start=start, end=end, past_end=past_end,
                       before_start=before_start, dayfirst=dayfirst, date_format=date_format)

@@ -399,17 +399,27 @@ def trip_arrays(trip: pd.DataFrame | str, origin: str = "trip") -> tuple[np.ndar
 
 def simulate(vehicle: Vehicle | str, trip: pd.DataFrame | str, *, ambient_c: float | None = None,
              soc_start: float | None = None) -> SimulationResult:
-    """Simulate one trip with one vehicle.
+    """Simulate one trip with one vehicle (backward simulation, thesis 3.1).
 
     Parameters
     ----------
-    vehicle : a :class:`Vehicle` or the name/file of one (:func:`evopt.load_vehicle`).
-    trip : a trip DataFrame (:func:`evopt.vehicles.cycles.as_trip` columns) or a cycle name/CSV path.
+    vehicle
+        A :class:`Vehicle`, or the name or file of one (:func:`evopt.load_vehicle`).
+    trip
+        A trip DataFrame (:func:`evopt.vehicles.cycles.as_trip` columns: ``time_s``, ``speed_mps``,
+        optional ``grade``, ``wind_mps``), or a cycle name or CSV path.
+    ambient_c
+        Ambient temperature [degC]: adds the vehicle's HVAC load. None leaves HVAC off, as on a test
+        bench (the EPA dynamometer, the thesis's Table 3.2).
+    soc_start
+        State of charge at the start (0-1), for the recuperation taper at high charge
+        (``Vehicle.regen_taper_start_soc``); None: no taper.
 
     Returns
     -------
-    SimulationResult : totals (``energy_kwh``, ``distance_km``, ``kwh_per_km``, trace-miss count
-    and max shortfall) and the per-step table ``.steps``.
+    SimulationResult
+        Totals (``energy_kwh``, ``distance_km``, ``kwh_per_km``, trace-miss count and largest power
+        shortfall) and the per-step table ``.steps``.
     """
     veh = load_vehicle(vehicle)
     arrays = trip_arrays(trip)
@@ -445,7 +455,18 @@ def check_trip_for(veh: Vehicle, speed_mps: np.ndarray, origin: str = "trip") ->
 
 
 def simulate_many(pairs: Iterable[tuple[Vehicle | str, pd.DataFrame | str]]) -> list[SimulationResult]:
-    """Simulate many (vehicle, trip) pairs; each distinct trip is checked and converted once."""
+    """Simulate many (vehicle, trip) pairs; each distinct trip is checked and converted once.
+
+    Parameters
+    ----------
+    pairs
+        (vehicle, trip) pairs, each as :func:`simulate` takes them.
+
+    Returns
+    -------
+    list of SimulationResult
+        One result per pair, in order.
+    """
     cache: dict[int, tuple[tuple[np.ndarray, ...], object]] = {}
     vehicles: dict[str, Vehicle] = {}
     out = []

@@ -535,7 +535,18 @@ def list_vehicles() -> list[str]:
 
 
 def load_vehicle(name_or_path: str | Path | Vehicle) -> Vehicle:
-    """A bundled vehicle by name (see :func:`list_vehicles`) or a vehicle file by path."""
+    """A bundled vehicle by name (see :func:`list_vehicles`) or a vehicle file by path.
+
+    Parameters
+    ----------
+    name_or_path
+        A bundled name (``"bmw-i3-120ah"``), a TOML/JSON/YAML vehicle file, or a :class:`Vehicle`
+        (returned as it is).
+
+    Returns
+    -------
+    Vehicle
+    """
     if isinstance(name_or_path, Vehicle):
         return name_or_path
     text = str(name_or_path)
