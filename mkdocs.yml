@@ -2,6 +2,10 @@ site_name: evopt
 site_description: Energy requirement prediction and charging-station scheduling for electric vehicles
 docs_dir: docs
 strict: true
+validation:
+  links:
+    anchors: warn
+    unrecognized_links: warn
 theme:
   name: material
   features:
@@ -12,14 +16,18 @@ theme:
       primary: teal
 nav:
   - Home: index.md
+  - Quickstart: quickstart.md
   - Drivetrain: drivetrain.md
   - Real cars and real trips: real-data.md
   - Estimation: estimation.md
+  - Energy demand: demand.md
   - Station schedule: station.md
+  - Policies: policies.md
   - Charging queue: queue.md
   - Scenarios and the CLI: scenarios.md
   - HTTP service: service.md
   - Inputs and errors: inputs.md
+  - Problem zoo: zoo.md
   - Validation: validation.md
   - Gallery: gallery.md
   - API reference: api.md

@@ -18,7 +18,7 @@ from evopt.estimation.parameters import road_load_rows, trip_energies_kwh
 from evopt.estimation.state_estimation import estimate_states
 
 THESIS_TRUTH = {"sigma": 1.10, "f_rc": 0.0010, "f_aero": 0.7389}
-#: thesis Tables 3.4 / 3.5 / 3.6 relative errors to beat (SPEC 3)
+#: thesis Tables 3.4 / 3.5 / 3.6 relative errors to beat
 THESIS_ERR_3_4 = {"sigma": abs(1.11739 / 1.1 - 1), "f_rc": abs(0.00097 / 0.001 - 1), "f_aero": abs(0.73913 / 0.7389 - 1)}
 THESIS_ERR_3_5_FRC = abs(0.001081 / 0.001 - 1)
 THESIS_ERR_3_6 = {"sigma": abs(1.09 / 1.1 - 1), "f_rc": 0.05, "f_aero": abs(0.7387 / 0.7389 - 1)}
@@ -344,7 +344,7 @@ def test_noise_the_estimator_was_not_tuned_to():
 
 
 def test_stage_b_methods_agree_with_a_custom_f_rc_bound(logger_trip):
-    # SPEC 3: f_rc >= f_lo is q >= f_lo m in the exact form; both methods must honour it
+    # the exact form: f_rc >= f_lo is q >= f_lo m in the exact form; both methods must honour it
     veh, m, states = logger_trip
     seq = evopt.estimate_mass(m, veh, states=states, method="sequential", bounds={"f_rc": 0.012})
     lin = evopt.estimate_mass(m, veh, states=states, method="linear", bounds={"f_rc": 0.012})

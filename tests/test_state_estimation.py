@@ -60,7 +60,7 @@ def test_a_gps_gross_error_is_detected_and_identified():
 
 
 def test_a_power_gross_error_is_invisible_here_because_power_is_critical():
-    # each T[t] is measured by P[t] alone: its residual is zero whatever the error (SPEC 2 note);
+    # each T[t] is measured by P[t] alone: its residual is zero whatever the error;
     # the +500 N m of thesis Fig. 3.15 must be caught by the parameter stage instead
     m = synthesize_measurements("bmw-i3-120ah", "wltc_3b", seed=3, gross_errors=[GrossError(44, 50, 500.0)])
     est = estimate_states(m)

@@ -96,7 +96,7 @@ def wheel_work_balance(vehicle: Vehicle, trip: pd.DataFrame, steps: dict[str, np
     Over the speeds actually driven v_k (mean step speed vbar = (v_k + v_(k+1)) / 2), Newton's law
     with sigma gives exactly: sum F_wheel vbar dt = sigma m (v_N^2 - v_0^2) / 2 + sum (F_roll + F_aero
     + F_grade) vbar dt, because sigma m a vbar dt telescopes. The right-hand side is computed here
-    from the trip's grade and wind and the vehicle's constants alone (the force laws of SPEC 1),
+    from the trip's grade and wind and the vehicle's constants alone (the drivetrain model's force laws),
     not from the model's force columns; only the wheel force is the model's. A wrong vbar, a missing
     sigma or a force term on the wrong speed breaks it.
     """

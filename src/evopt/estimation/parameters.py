@@ -1,4 +1,4 @@
-"""Parameter estimation: road load, mass, and energy-only estimation (thesis 2.3, 3.4, Fig. 4.3; SPEC 3).
+"""Parameter estimation: road load, mass, and energy-only estimation (thesis 2.3, 3.4, Fig. 4.3).
 
 From the estimated states (torque T, mean wheel speed w, wheel radius r_d of each step k-1 -> k)
 the drivetrain model's force balance of every step is
@@ -570,7 +570,7 @@ def estimate_mass(measurements: Measurements | pd.DataFrame, vehicle: Vehicle | 
     names = ("mass_kg", "f_rc")
     lower = _lower(names, bounds)
     context = "stage B (mass, f_rc)"
-    # the linear form in (m, q = m (f_rc - f_lo)), exact: the bound f_rc >= f_lo is q >= 0 (SPEC 3:
+    # the linear form in (m, q = m (f_rc - f_lo)), exact: the bound f_rc >= f_lo is q >= 0 (the exact reformulation:
     # q >= f_lo m), and y = m (x1 + f_lo x2) + q x2. It also gives the rows kept after bad-data removal.
     f_lo = float(lower[1]) if lower is not None and np.isfinite(lower[1]) else 0.0
     lin_lower = None if lower is None else np.array([lower[0], 0.0 if np.isfinite(lower[1]) else -np.inf])

@@ -1,4 +1,4 @@
-"""Weighted least-squares state estimation of a trip (thesis 2.2, 3.3; SPEC section 2).
+"""Weighted least-squares state estimation of a trip (thesis 2.2, 3.3).
 
 States: wheel torque T[t] and wheel speed w[t] for every sample, and one wheel radius r_d for the
 trip (2N + 1). Measurements: power P[t] = T w, GPS speed v[t] = w r_d, wheel speed w_meas[t] = w

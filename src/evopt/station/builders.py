@@ -1,4 +1,4 @@
-"""Constraint builders: the station LP assembled from small, reusable units (SPEC 5, thesis 4.3).
+"""Constraint builders: the station LP assembled from small, reusable units (thesis 4.3).
 
 Each builder owns its variables, returns named cvxpy constraints, and contributes a flow to the
 site's net power [kW per step] and, if it has one, a cost term [$]. The station problem is

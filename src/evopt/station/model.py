@@ -1,4 +1,4 @@
-"""The charging station's description and the checked inputs of a scheduling day (SPEC 5).
+"""The charging station's description and the checked inputs of a scheduling day.
 
 :class:`Station` and :class:`Storage` hold validated data in the units their names say;
 :func:`prepare_day` turns the user's tables (vehicles, a time-indexed series at any resolution)

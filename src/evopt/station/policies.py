@@ -1,4 +1,4 @@
-"""Scheduling policies: objects that own their windows (thesis 4.3; SPEC 5).
+"""Scheduling policies: objects that own their windows (thesis 4.3).
 
 A policy says, for the rolling engine of :func:`evopt.station.schedule.schedule_day`:
 

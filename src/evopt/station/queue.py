@@ -1,4 +1,4 @@
-"""Rule-based charging queue with waiting-time priority (thesis 2.5, 4.4, 4.6.3, Fig. 4.1; SPEC 6).
+"""Rule-based charging queue with waiting-time priority (thesis 2.5, 4.4, 4.6.3, Fig. 4.1).
 
 When the plugged-in vehicles together ask for more power than the station's capacity P_CS, the
 queue decides who charges. The rule, exactly, at every step k (length dt):

@@ -1,4 +1,4 @@
-"""The thesis's test day (Table 4.1, tests 1.1-3.1 of Table 4.2) on documented data (SPEC 5).
+"""The thesis's test day (Table 4.1, tests 1.1-3.1 of Table 4.2) on documented data.
 
 Table 4.1: 600 slots of 7 kW, a 500 kWh / 100 kW storage, 09:00-22:00 at 1 minute, 1000
 vehicles. The thesis's load, PV and price curves are figures only, so the stand-ins are real
@@ -22,7 +22,7 @@ and energies. Choices the thesis does not state, and this scenario fixes (all pa
   in 30 minutes, leave after 1 hour ("vehicles which leave the station in 1 hour"); in tests
   1.1-2.1 they stay the 3 hours, as in the thesis where unlabelled vehicles are not deadline-bound.
 - V2G (tests 2.1, 3.1): a vehicle may be discharged ``v2g_kwh`` below its arrival energy
-  (default 0: never below what it arrived with, SPEC 5) and charged at most its demand above it.
+  (default 0: never below what it arrived with) and charged at most its demand above it.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Scheduling a station day: the rolling engine, the uncontrolled baseline, the result (SPEC 5).
+"""Scheduling a station day: the rolling engine, the uncontrolled baseline, the result.
 
 :func:`schedule_day` runs a policy (:mod:`evopt.station.policies`: ``"mpc"``, the default,
 ``"offline"``, ``"thesis"`` or a user's :class:`~evopt.station.policies.Policy`) over the day: at each

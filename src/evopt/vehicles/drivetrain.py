@@ -1,4 +1,4 @@
-"""Backward-simulation drivetrain model (thesis 2.1, 3.2; SPEC section 1).
+"""Backward-simulation drivetrain model (thesis 2.1, 3.2).
 
 From the reference speed trace, grade and wind, each step k -> k+1 computes the force at the
 wheel-road contact from the step's mean speed, carries it back through gearbox, motor and
@@ -326,7 +326,7 @@ def simulate_arrays(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, gra
             # battery terminals = motor shaft power + motor and inverter losses at the operating point
             shaft = p_trac / veh.eta_mech - p_regen * veh.eta_mech
             p = shaft + motor_loss_w(veh, torque, w_motor) + veh.aux_power_w
-        else:  # the thesis's constant efficiencies (SPEC 1)
+        else:  # the thesis's constant efficiencies
             eta_total = veh.eta_motor * veh.eta_mech * veh.eta_batt
             p = p_trac / eta_total - p_regen * eta_total + veh.aux_power_w
         return p + hvac, torque

@@ -158,7 +158,7 @@ class Vehicle:
     regen_min_speed_mps : below this mean step speed no energy is regenerated [m/s].
     brake_blending : how braking is shared: ``"regen_first"`` (the default: series blending as in
         production EVs, the driven axles brake first, up to tyre grip mu N and the motor envelope,
-        friction brakes take the rest) or ``"axle_load"`` (the thesis, SPEC 1: by the axles' normal
+        friction brakes take the rest) or ``"axle_load"`` (the thesis's: by the axles' normal
         loads with weight transfer, only the driven axles regenerate). Measured on the 60 real BMW
         i3 drives bundled with evopt: the car recuperated 33.1 kWh at its battery; the model with
         ``"regen_first"`` recovers 28.7 kWh of it (median trip 0.89 of the measured), with
