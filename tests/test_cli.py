@@ -137,14 +137,43 @@ def test_every_option_has_help_with_its_default():
 
     from evopt.cli import build_parser
 
-    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
-    for name, parser in sub.choices.items():
+    def walk(parser, name):
         for action in parser._actions:
-            if action.dest == "help" or isinstance(action, argparse._SubParsersAction):
-                continue
-            assert action.help, f"evopt {name} {action.option_strings or action.dest}: no help text"
-            if action.default not in (None, False) and not isinstance(action, argparse._StoreTrueAction):
-                assert "default" in action.help, f"evopt {name} {action.option_strings or action.dest}: default not said"
+            if isinstance(action, argparse._SubParsersAction):
+                for sub_name, sub_parser in action.choices.items():
+                    yield from walk(sub_parser, f"{name} {sub_name}".strip())
+            elif action.dest != "help" and name:  # the root's --version and -v are argparse's own
+                yield name, action
+
+    seen = set()
+    for name, action in walk(build_parser(), ""):
+        seen.add(name)
+        assert action.help, f"evopt {name} {action.option_strings or action.dest}: no help text"
+        if action.default not in (None, False) and not isinstance(action, argparse._StoreTrueAction):
+            assert "default" in action.help, f"evopt {name} {action.option_strings or action.dest}: default not said"
+    assert {"fleet characterise", "fleet schedule", "zoo run"} <= seen
+
+
+def test_fleet_commands_from_the_shell(tmp_path, capsys):
+    import json
+
+    from evopt.fleet import write_synthetic_fleet
+    from evopt.station.scenario_file import write_example
+
+    write_synthetic_fleet(tmp_path / "logs", vehicles=2, trips=6, seed=2)
+    assert main(["fleet", "characterise", str(tmp_path / "logs"), "--workers", "0", "--regen-cap-kw", "60",
+                 "--friction-decel-mps2", "9", "--json", "--out", str(tmp_path / "fleet.csv")]) == 0
+    out = json.loads(capsys.readouterr().out, parse_constant=lambda c: pytest.fail(f"not strict JSON: {c}"))
+    assert out["command"] == "fleet characterise" and out["result"]["ok"] == 2
+    assert len(pd.read_csv(tmp_path / "fleet.csv")) == 2
+    write_example(tmp_path / "days" / "jpl")
+    assert main(["fleet", "schedule", str(tmp_path / "days"), "--workers", "0", "--out", str(tmp_path / "res")]) == 0
+    assert "jpl" in capsys.readouterr().out
+    assert (tmp_path / "res" / "days.parquet").is_file()
+    assert main(["fleet", "schedule", str(tmp_path / "nowhere"), "--workers", "0"]) == 2
+    assert main(["fleet", "characterise", str(tmp_path / "logs"), "--scheduler", "localhost"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "scheduler" in err[1] and "Traceback" not in err[1]
 
 
 def test_verbose_logs_and_quiet_silences(capsys, tmp_path):

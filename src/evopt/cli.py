@@ -221,6 +221,47 @@ def _cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_fleet(args: argparse.Namespace) -> int:
+    from . import fleet
+
+    workers = args.workers
+    if args.fleet_command == "characterise":
+        out = check_output_file(args.out, "--out", [args.dir])
+        options = {}
+        if args.regen_cap_kw is not None:
+            options["regen_cap_w"] = 1e3 * args.regen_cap_kw
+        if args.friction_decel_mps2 is not None:
+            options["friction_decel_mps2"] = args.friction_decel_mps2
+        table = fleet.characterise(args.dir, args.vehicle, workers=workers, scheduler=args.scheduler, **options)
+        if out is not None:
+            table.to_parquet(out, index=False) if out.suffix == ".parquet" else table.to_csv(out, index=False)
+        ok = int((table.status == "ok").sum())
+        notes = [f"{len(table) - ok} vehicles refused, each with its reason"] if ok < len(table) else []
+        if args.json:
+            _json({"vehicles": table, "ok": ok, "refused": len(table) - ok}, notes)
+            return 0
+        cols = ["vehicle_id", "status", "trips", "sigma", "sigma_se", "road_load_a_n", "road_load_c_n_per_mps2",
+                "base_w", "trip_rel_sd"]
+        print(table[cols].to_string(index=False, float_format=lambda x: f"{x:.4g}"))
+        for row in table[table.status != "ok"].itertuples():
+            print(f"refused {row.vehicle_id}: {row.reason}")
+        return 0
+    out = check_output_dir(args.out, "--out") if args.out else None
+    res = fleet.schedule_days(args.dir, out=out, workers=workers, scheduler=args.scheduler)
+    days = res.days
+    if args.json:
+        _json({"days": days, "out": None if res.out is None else str(res.out)})
+        return 0
+    cols = [c for c in ("station_day", "status", "vehicles", "energy_delivered_kwh", "shortfall_kwh", "cost_ev",
+                        "cost", "seconds") if c in days]
+    print(days[cols].to_string(index=False, float_format=lambda x: f"{x:.2f}"))
+    for row in days[days.status != "ok"].itertuples():
+        print(f"{row.status} {row.station_day}: {row.reason}")
+    if res.out is not None:
+        print(f"wrote {res.out / 'days.parquet'} and {res.out / 'vehicles'}/station_day=*/")
+    return 0
+
+
 def _cmd_zoo(args: argparse.Namespace) -> int:
     from . import zoo
 
@@ -671,6 +712,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
     p.set_defaults(func=_cmd_queue)
 
+    p = sub.add_parser("fleet", help="scale-out on Dask: characterise a fleet's vehicles, schedule many station-days")
+    fsub = p.add_subparsers(dest="fleet_command", required=True)
+    cluster_help = {"workers": "Dask worker processes of a LocalCluster (default: one per core; 0: serial, in "
+                               "this process)",
+                    "scheduler": "address of a running Dask scheduler, e.g. tcp://10.0.0.5:8786, instead of a "
+                                 "LocalCluster"}
+    fc = fsub.add_parser("characterise", help="one row per vehicle: battery-side estimates, standard errors, flags",
+                         epilog="example: evopt fleet characterise logs/ --workers 2 --out fleet.csv  "
+                                "(logs/<vehicle_id>/<trip>.parquet|.csv, optional logs/vehicles.csv: vehicle_id,vehicle)")
+    fc.add_argument("dir", help="the fleet folder: one sub-folder of trip logs per vehicle")
+    fc.add_argument("--vehicle", default="generic-compact-ev",
+                    help="prior of vehicles vehicles.csv does not name (default generic-compact-ev)")
+    fc.add_argument("--workers", type=int, help=cluster_help["workers"])
+    fc.add_argument("--scheduler", help=cluster_help["scheduler"])
+    fc.add_argument("--regen-cap-kw", type=float, help="largest recuperated battery power [kW] (default: from the logs)")
+    fc.add_argument("--friction-decel-mps2", type=float,
+                    help="steps braking harder than this [m/s^2] are left out (default 1.3)")
+    fc.add_argument("--out", help="write the table here (.csv, or .parquet)")
+    fc.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
+    fs = fsub.add_parser("schedule", help="schedule every station-day scenario of a folder, one row per day",
+                         epilog="example: evopt fleet schedule days/ --workers 2 --out results/  "
+                                "(days/*.toml or days/*/scenario.toml)")
+    fs.add_argument("dir", help="a folder of scenario files (*.toml or */scenario.toml)")
+    fs.add_argument("--workers", type=int, help=cluster_help["workers"])
+    fs.add_argument("--scheduler", help=cluster_help["scheduler"])
+    fs.add_argument("--out", help="folder for days.parquet and the per-vehicle tables (vehicles/station_day=NAME/)")
+    fs.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
+    p.set_defaults(func=_cmd_fleet)
+
     p = sub.add_parser("zoo", help="the problem zoo")
     zsub = p.add_subparsers(dest="zoo_command", required=True)
     zl = zsub.add_parser("list", help="list instances")
@@ -712,7 +782,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     failure (one line; ``--debug`` shows the traceback), 130 interrupted (Ctrl-C).
     """
     args = build_parser().parse_args(argv)
-    _COMMAND[:] = [args.command] + ([args.zoo_command] if getattr(args, "zoo_command", None) else [])
+    _COMMAND[:] = [args.command] + [c for c in (getattr(args, "zoo_command", None),
+                                                 getattr(args, "fleet_command", None)) if c]
     debug = bool(getattr(args, "debug", False))
     args.verbose, args.quiet = int(getattr(args, "verbose", 0)), bool(getattr(args, "quiet", False))
     _configure_logging(args.verbose, args.quiet)
