@@ -26,6 +26,7 @@ nav:
   - Charging queue: queue.md
   - Scenarios and the CLI: scenarios.md
   - HTTP service: service.md
+  - Fleets and cities (Dask): fleet.md
   - Inputs and errors: inputs.md
   - Problem zoo: zoo.md
   - Validation: validation.md

@@ -42,7 +42,7 @@ def instance(n=600, steps=180, seed=0):
     return station, vehicles, series
 
 
-def direct_highspy(day, v2g: bool) -> float:
+def direct_highspy(day, v2g: bool, options: dict | None = None) -> float:
     """The single-window LP as one sparse model for highspy (variables: cells, shortfalls, cumulative)."""
     import highspy
 
@@ -81,6 +81,8 @@ def direct_highspy(day, v2g: bool) -> float:
     A = sp.vstack(rows).tocsc()
     h = highspy.Highs()
     h.setOptionValue("output_flag", False)
+    for key, value in (options or {}).items():
+        h.setOptionValue(key, value)
     lp = highspy.HighsLp()
     lp.num_col_, lp.num_row_ = A.shape[1], A.shape[0]
     lp.col_cost_, lp.col_lower_, lp.col_upper_ = cost, lower, upper

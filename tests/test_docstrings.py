@@ -22,12 +22,13 @@ CORE = [
     "station.scenario_file.load_scenario", "station.scenario_file.run_scenario", "station.scenario_file.write_example",
     "station.policies.MPC", "station.policies.Offline", "station.policies.ThesisPolicy",
     "station.model.Station", "station.model.Storage", "station.model.PortGroup",
+    "fleet.characterise.characterise", "fleet.days.schedule_days", "fleet.synthetic.write_synthetic_fleet",
 ]
 #: the modules docs/api.md renders
 MODULES = ["vehicles.vehicle", "vehicles.drivetrain", "vehicles.losses", "estimation.parameters",
            "estimation.battery_model", "estimation.state_estimation", "demand.prediction", "station.model",
            "station.policies", "station.builders", "station.schedule", "station.scenario_file", "io.sessions",
-           "io.trip_logs"]
+           "io.trip_logs", "fleet.characterise", "fleet.days", "fleet.synthetic"]
 
 
 @pytest.fixture(scope="module")

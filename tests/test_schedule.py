@@ -255,8 +255,10 @@ def test_the_capacity_shadow_price_is_the_displacement_cost():
     # a moves to 09:10 (0.1): one kWh more capacity at 09:30 would save 0.1 - 0.05 = 0.05 $
     station, vehicles, series = small_day()
     station = Station(slots=2, slot_kw=6.0, capacity_kw=6.0)
-    res = schedule_day(station, vehicles, series, policy="single")
+    res = schedule_day(station, vehicles, series, policy="single", solver="HIGHS")  # the LP's duals
     assert res.cost == pytest.approx(0.1 + 0.05 + 0.2, abs=1e-9)
+    # the flow (the default for this plain day) finds the same schedule's cost, without duals
+    assert schedule_day(station, vehicles, series, policy="single").cost == pytest.approx(res.cost, abs=1e-6)
     shadow = res.power.capacity_shadow_per_kwh
     at = (shadow.index >= T0 + pd.Timedelta("30min")) & (shadow.index < T0 + pd.Timedelta("40min"))
     np.testing.assert_allclose(shadow[at], 0.05, atol=1e-9)

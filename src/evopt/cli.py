@@ -659,7 +659,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "charges at once at full power (immediate) or waits (restart)")
     p.add_argument("--resolution", default="1min", help="step of the schedule (default 1min)")
     p.add_argument("--grid-import-kw", type=float, help="limit on the site's net grid import [kW] (default: none)")
-    p.add_argument("--solver", default="HIGHS", help="cvxpy LP solver (default HIGHS; Clarabel is the fallback)")
+    p.add_argument("--solver", help="MCF (the min-cost flow of a plain offline day), HIGHS or CLARABEL (default: "
+                                    "MCF where the day allows it, else HIGHS; Clarabel is the fallback)")
     p.add_argument("--past-end", choices=["error", "cut", "carry"], default="error",
                    help="a vehicle departing after the series' end: error (default), cut its stay at the end, "
                         "or carry what it still needs over to the next day")

@@ -533,6 +533,44 @@ def run_battery_side(scenario: dict[str, Any], folder: Path) -> Metrics:
     return out
 
 
+def run_fleet(scenario: dict[str, Any], folder: Path) -> Metrics:
+    """Kind ``fleet``: the scale-out's units, run on the serial path (the tests hold Dask's equal).
+
+    ``mode = "characterise"``: a synthetic fleet (:func:`evopt.fleet.write_synthetic_fleet` with
+    ``vehicles``, ``trips``, ``seed``) characterised by :func:`evopt.fleet.characterise`; metrics
+    ``ok`` (vehicles estimated), ``max_abs_z`` and ``z_sd`` (estimate - truth over its standard error,
+    every parameter of every vehicle) and ``coverage95`` (share with |z| < 1.96).
+    ``mode = "schedule_days"``: synthetic station-days (:func:`evopt.fleet.synthetic_station_day`,
+    ``sizes``, ``seed``) by :func:`evopt.fleet.schedule_days`; metrics ``cost_ev.K`` and
+    ``delivered_kwh.K`` of day K.
+    """
+    import tempfile
+
+    from . import fleet
+    from .fleet.synthetic import REGEN_CAP_W
+
+    inputs = scenario.get("inputs", {})
+    out: Metrics = {}
+    if inputs.get("mode", "characterise") == "characterise":
+        with tempfile.TemporaryDirectory() as tmp:
+            truth = fleet.write_synthetic_fleet(tmp, vehicles=int(inputs.get("vehicles", 6)),
+                                                trips=int(inputs.get("trips", 8)), seed=int(inputs.get("seed", 0)))
+            est = fleet.characterise(tmp, workers=0, regen_cap_w=REGEN_CAP_W, friction_decel_mps2=9.0)
+        est = est.set_index("vehicle_id")
+        names = list(truth.columns[1:])
+        z = ((est[names] - truth.set_index("vehicle_id")[names]) / est[[f"{n}_se" for n in names]].to_numpy()).to_numpy()
+        out.update(ok=float((est.status == "ok").sum()), max_abs_z=float(np.nanmax(np.abs(z))),
+                   z_sd=float(np.nanstd(z)), coverage95=float(np.nanmean(np.abs(z) < 1.96)))
+        return out
+    seed = int(inputs.get("seed", 0))
+    days = [fleet.synthetic_station_day(f"day-{k}", int(n), seed=seed) for k, n in enumerate(inputs["sizes"])]
+    res = fleet.schedule_days(days, workers=0)
+    for k, row in enumerate(res.days.itertuples()):
+        out[f"cost_ev.{k}"] = float(row.cost_ev)
+        out[f"delivered_kwh.{k}"] = float(row.energy_delivered_kwh)
+    return out
+
+
 #: problem kind -> function(scenario, folder) -> metrics
 KINDS: dict[str, Callable[[dict[str, Any], Path], Metrics]] = {
     "drivetrain": run_drivetrain,
@@ -549,6 +587,7 @@ KINDS: dict[str, Callable[[dict[str, Any], Path], Metrics]] = {
     "epa_dyno": run_epa_dyno,
     "real_day": run_real_day,
     "battery_side": run_battery_side,
+    "fleet": run_fleet,
 }
 
 

@@ -239,7 +239,11 @@ class EVFleet:
     limited: bool = True
     structural_kwh: Any = None  #: per vehicle: demand beyond dwell x power, short before any LP [kWh]
 
-    def build(self, ctx: Context) -> None:
+    def layout(self, ctx: Context) -> dict[str, np.ndarray]:
+        """The window's cells and limits as numpy arrays, before any cvxpy object: ``veh``, ``step``
+        (within the window) and ``n_i`` of the cells, their power bounds ``lower``/``upper`` [kW],
+        and per vehicle ``need`` [kWh] (after ``structural``, what no schedule can deliver),
+        ``later_kwh`` and ``leaves_inside``. :meth:`build` and the flow solver share it."""
         from .model import cell_fractions, plugged_steps
 
         v, dt = self.vehicles, ctx.dt
@@ -253,20 +257,32 @@ class EVFleet:
         frac = cell_fractions(v, veh, step + ctx.start)
         max_kw = v["max_kw"].to_numpy(float)
         v2g = (v["v2g"].to_numpy(bool) if "v2g" in v else np.zeros(len(v), bool)) & self.v2g
-        lower = np.where(v2g[veh], -max_kw[veh] * frac, 0.0)
-        self.cells = (veh, step, n_i)
         need = v["need_kwh"].to_numpy(float)
         inside = plugged_steps(v, ctx.start, ctx.stop)
         after = plugged_steps(v, ctx.stop, np.iinfo(np.int64).max)
         carried = v["carried_out"].to_numpy(bool) if "carried_out" in v else np.zeros(len(v), bool)
         # what the vehicle can take after this window at full power: the rest of its stay in the
         # day, and for a vehicle carried over past the day's end, without limit
-        self.later_kwh = np.where(carried, np.inf, max_kw * dt * after)
-        self.leaves_inside = (v["end_step"].to_numpy(int) <= ctx.stop) & ~carried
+        later = np.where(carried, np.inf, max_kw * dt * after)
         # what no schedule can deliver (dwell x power) is shortfall before any LP: kept out of the
         # LP, it cannot skew its scaling or its tolerances for the other vehicles
-        self.structural_kwh = np.maximum(need - max_kw * dt * inside - self.later_kwh, 0.0)
-        need = need - self.structural_kwh
+        structural = np.maximum(need - max_kw * dt * inside - later, 0.0)
+        return {"veh": veh, "step": step, "n_i": n_i, "v2g": v2g,
+                "lower": np.where(v2g[veh], -max_kw[veh] * frac, 0.0), "upper": max_kw[veh] * frac,
+                "need": need - structural, "structural": structural, "later_kwh": later,
+                "leaves_inside": (v["end_step"].to_numpy(int) <= ctx.stop) & ~carried}
+
+    def build(self, ctx: Context) -> None:
+        v, dt = self.vehicles, ctx.dt
+        lay = self.layout(ctx)
+        veh, step, n_i, v2g = lay["veh"], lay["step"], lay["n_i"], lay["v2g"]
+        n = len(veh)
+        max_kw = v["max_kw"].to_numpy(float)
+        lower = lay["lower"]
+        self.cells = (veh, step, n_i)
+        self.later_kwh, self.leaves_inside = lay["later_kwh"], lay["leaves_inside"]
+        self.structural_kwh = lay["structural"]
+        need = lay["need"]
         self.need = need
         if n == 0:
             self.power = np.zeros(0)
@@ -274,7 +290,7 @@ class EVFleet:
             self.energy = np.zeros(len(v))
             ctx.add_flow("ev", np.zeros(ctx.steps))
             return
-        p = cp.Variable(n, bounds=[lower, max_kw[veh] * frac], name="ev_kw")
+        p = cp.Variable(n, bounds=[lower, lay["upper"]], name="ev_kw")
         self.power = p
         S = sp.csr_matrix((np.ones(n), (step, np.arange(n))), shape=(ctx.steps, n))
         V = sp.csr_matrix((np.full(n, dt), (veh, np.arange(n))), shape=(len(v), n))

@@ -273,7 +273,7 @@ def run_scenario(spec: ScenarioSpec | str | Path, **overrides):
         horizon, restart = pol.pop("horizon", "3h"), pol.pop("restart", "30min")
         policy = MPC(horizon=horizon, restart=restart, admit=pol.pop("admit", "auto")) if name == "mpc" else name
         result = schedule_day(spec.station, spec.vehicles, spec.series, policy=policy, horizon=horizon,
-                              restart=restart, v2g=bool(pol.pop("v2g", False)), solver=pol.pop("solver", "HIGHS"),
+                              restart=restart, v2g=bool(pol.pop("v2g", False)), solver=pol.pop("solver", None),
                               **common)
     result.notes = list(spec.notes) + list(result.notes)
     return result

@@ -311,7 +311,7 @@ class _Progress:
 # The optimised day ---------------------------------------------------------------------------
 def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame, *, v2g: bool = False,
                  policy: "str | Policy" = "mpc", horizon: str | pd.Timedelta = "3h",
-                 restart: str | pd.Timedelta = "30min", solver: str = "HIGHS", solver_options: dict | None = None,
+                 restart: str | pd.Timedelta = "30min", solver: str | None = None, solver_options: dict | None = None,
                  resolution: str | pd.Timedelta = "1min", start=None, end=None, progress: bool | None = None,
                  builders: list | None = None, past_end: str = "error", before_start: str = "error",
                  dayfirst: bool = False, date_format: str | None = None,
@@ -339,8 +339,13 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
         The window length and the period between restarts of the named rolling policies
         (default 3 h and 30 min; ignored for a policy object, which carries its own).
     solver
-        The cvxpy solver for the LPs (HiGHS by default; Clarabel is the fallback, tried automatically
-        if the first solver fails or is not optimal, which ``result.solves`` records).
+        None (default): an offline day that is a transportation problem (no storage, V2G, deadlines,
+        grid limits, export price or extra builders) is solved as a minimum-cost flow
+        (:mod:`evopt.station.flow`, exact and 20-30x faster on large stations; no capacity shadow
+        prices), anything else by HiGHS. ``"MCF"`` asks for the flow (an error where it does not
+        apply); a cvxpy solver name (``"HIGHS"``, ``"CLARABEL"``) for the LPs, with Clarabel the
+        fallback, tried automatically if the first solver fails or is not optimal, which
+        ``result.solves`` records.
     solver_options
         Passed to the solver (default for HiGHS: presolve off, measured 2-9x faster on this layout).
     resolution
@@ -365,8 +370,14 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
     ScheduleResult
         Costs, per-vehicle rows, power flows; ``summary``, ``plot()``, ``export()``.
     """
+    from . import flow
+    from .policies import Offline
+
     pol = get_policy(policy, horizon=horizon, restart=restart)
-    solver = check_solver(solver)
+    want_flow = isinstance(solver, str) and solver.upper() == "MCF"
+    # LP options (a time limit, HiGHS settings) ask for the LP
+    auto = solver is None and solver_options is None
+    solver = "HIGHS" if want_flow else check_solver(solver, default="HIGHS")
     if solver_options is not None and not isinstance(solver_options, dict):
         raise InputError(f"solver_options must be a dict, got {type(solver_options).__name__}")
     day = prepare_day(station, vehicles, series, resolution=resolution, start=start, end=end, past_end=past_end,
@@ -388,6 +399,13 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
     H = pol.horizon_steps(day)
     extra = list(builders or [])
     extra_costs: dict[str, float] = {}
+    use_flow = False
+    if auto or want_flow:
+        why = flow.applicable(day, station, v2g=v2g, extra=extra, offline=isinstance(pol, Offline))
+        if want_flow and (why or not flow.available()):
+            raise InputError(f"solver='MCF': {why or 'OR-tools is not installed (pip install ortools)'}: "
+                             "the day is not a transportation problem; use the LP (solver=None or 'HIGHS')")
+        use_flow = why is None and flow.available()
     bar = _Progress(len(restarts), progress, progress_label or f"policy {pol.name}{' V2G' if v2g else ''}")
     for k, w0 in enumerate(restarts):
         w1 = min(int(w0) + H, T)
@@ -402,6 +420,17 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
         sub = pol.window_fleet(day, state, rows, int(w0), w1)
         ctx = Context(day=day, start=int(w0), stop=w1)
         fleet = EVFleet(sub, v2g=v2g)
+        if use_flow:
+            lay = fleet.layout(ctx)
+            cells, _, record = flow.solve_flow(lay, np.asarray(day.price[w0:w1], float), station.capacity_kw, dt,
+                                               w1 - w0)
+            ev_window = np.zeros((len(sub), w1 - w0))
+            ev_window[lay["veh"], lay["step"]] = cells
+            pol.commit(day, state, rows, ev_window, int(w0), w1, next_start)
+            shadow[w0:next_start] = np.nan  # the flow gives no duals (solver="HIGHS" does)
+            solves.append({"window_start": day.times[w0], "window_steps": w1 - w0, "vehicles": len(rows), **record})
+            bar.update(k + 1)
+            continue
         parts = [FixedLoad(), PV(curtailable=station.pv_curtailable), fleet]
         if v2g:
             parts.append(V2GLimits(fleet))
