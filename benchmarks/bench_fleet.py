@@ -41,10 +41,17 @@ def _timed_runs(run, same, units: int, label: str) -> tuple[float, float]:
     serial = time.perf_counter() - start
     rows = [("serial", serial, 1.0, [_peak_rss_mb()])]
     worker_overhead = scheduler_overhead = 0.0
+    import dask
+
+    from evopt.fleet._cluster import QUIET_WORKERS, warm_worker
+
     for n in (1, 2):
         t0 = time.perf_counter()
-        with distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                                      silence_logs=50) as cluster, distributed.Client(cluster) as client:
+        # the clusters evopt.fleet starts itself (workers=N), made here to time them without start-up
+        with dask.config.set(QUIET_WORKERS), \
+                distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                                         silence_logs=50) as cluster, distributed.Client(cluster) as client:
+            client.run(warm_worker)  # as evopt.fleet's own clusters do: imports at start-up
             startup = time.perf_counter() - t0
             start = time.perf_counter()
             got = run(client=client)
@@ -59,7 +66,7 @@ def _timed_runs(run, same, units: int, label: str) -> tuple[float, float]:
         rows.append((f"{n} worker{'s' if n > 1 else ''}", wall, serial / wall, peaks))
         if n == 1:
             worker_overhead = max(wall - serial, 0.0) / units
-        print(f"  (LocalCluster of {n}: {startup:.1f} s to start)")
+        print(f"  (LocalCluster of {n}: {startup:.1f} s to start, imports included)")
     print(f"{label}: {units} units")
     print(f"  {'run':10s} {'wall s':>8s} {'speed-up':>9s} {'s per unit':>11s}  peak RSS per worker [MB]")
     for name, wall, speedup, peaks in rows:
@@ -92,11 +99,11 @@ def bench_fleet(vehicles: int, trips: int) -> None:
               f"(tasks / workers, at least the scheduler's {100_000 * overhead:.0f} s)")
 
 
-def bench_city(days: int) -> None:
+def bench_city(days: int, policy: str = "offline") -> None:
     rng = np.random.default_rng(0)
     sizes = rng.integers(300, 1001, days)
-    items = [fleet.synthetic_station_day(f"site-{k:04d}", int(n), seed=k) for k, n in enumerate(sizes)]
-    print(f"city: {days} station-days of {sizes.min()}-{sizes.max()} vehicles (offline LP each, binding capacity)")
+    items = [fleet.synthetic_station_day(f"site-{k:04d}", int(n), seed=k, policy=policy) for k, n in enumerate(sizes)]
+    print(f"city: {days} station-days of {sizes.min()}-{sizes.max()} vehicles ({policy} policy, binding capacity)")
 
     def same(a, b):
         cols = [c for c in a.days.columns if c != "seconds"]
@@ -111,11 +118,12 @@ def main() -> None:
     parser.add_argument("--trips", type=int, default=10, help="trips per vehicle (default 10)")
     parser.add_argument("--days", type=int, default=200, help="station-days (default 200)")
     parser.add_argument("--job", choices=["fleet", "city", "both"], default="both", help="which job (default both)")
+    parser.add_argument("--policy", default="offline", help="the station-days' policy (default offline; mpc: rolling)")
     args = parser.parse_args()
     if args.job in ("fleet", "both"):
         bench_fleet(args.vehicles, args.trips)
     if args.job in ("city", "both"):
-        bench_city(args.days)
+        bench_city(args.days, args.policy)
 
 
 if __name__ == "__main__":

@@ -829,7 +829,8 @@ def test_cli_solver_fallback_is_reported(tmp_path, capsys, monkeypatch):
         return real(self, *args, solver=solver, **kwargs)
 
     monkeypatch.setattr(cp.Problem, "solve", highs_breaks)
-    rc, out, err = run_cli(schedule_argv(tmp_path), capsys)
+    # the LP asked for (this plain offline day would otherwise be solved as a min-cost flow)
+    rc, out, err = run_cli(schedule_argv(tmp_path, None, None, "--solver", "HIGHS"), capsys)
     assert rc == 0, err
     assert "note: solver fallback" in out and "HIGHS: RuntimeError: simulated solver crash" in out
 

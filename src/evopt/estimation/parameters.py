@@ -535,23 +535,8 @@ def estimate_mass(measurements: Measurements | pd.DataFrame, vehicle: Vehicle | 
     tol, max_iter
         The sequential method stops when a step changes m and f_rc by less than ``tol`` relative;
         not converging in ``max_iter`` steps is an error (``method="linear"`` is the exact form).
-    bounds
-        ``True`` for sigma >= 1, f_rc >= 0, f_aero >= 0 (m >= 0); ``False``; or a dict of lower bounds.
-    bad_data
-        Remove, while the chi-square test fails, the window with the largest normalised residual
-        above ``lnr_threshold`` (in standard deviations, default 3).
-    lnr_threshold
-        See ``bad_data``.
-    solver
-        The cvxpy solver (default Clarabel, with SCS as the fallback).
-    window_steps
-        Samples per regression window (default 10: one second at 10 Hz).
-    confidence
-        Of the confidence intervals (default 0.95).
-    scale
-        ``"estimated"`` multiplies the covariance by J/dof; ``"known"`` trusts the sensor sds.
-    max_rel_se
-        An estimate whose standard error exceeds this share of it is flagged (default 0.5).
+    bounds, bad_data, lnr_threshold, solver, window_steps, confidence, scale, max_rel_se
+        As for :func:`estimate_road_load`.
 
     Returns
     -------

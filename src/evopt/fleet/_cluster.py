@@ -13,6 +13,13 @@ from ..errors import InputError
 
 log = logging.getLogger("evopt.fleet")
 
+#: a worker's own housekeeping (the event loop's 20 ms tick, the statistical profiler, the memory
+#: monitor) takes the GIL from the task; measured on 3-second station-days, a worker ran them 16 %
+#: slower than the serial path with Dask's defaults and 9 % slower with these
+QUIET_WORKERS = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
+                 "distributed.worker.memory.monitor-interval": "1s",
+                 "distributed.admin.system-monitor.interval": "5s"}
+
 
 def _dask():
     try:
@@ -20,6 +27,15 @@ def _dask():
     except ImportError:  # pragma: no cover - the [fleet] extra
         raise InputError("evopt.fleet needs dask.distributed: pip install 'evopt-charge[fleet]'") from None
     return distributed
+
+
+def warm_worker() -> None:
+    """Import what the tasks run (evopt's station and estimation, cvxpy, the solvers) once per
+    worker, when the cluster starts, rather than inside the first task (about 2 s a worker)."""
+    import importlib
+
+    for name in ("evopt.station.schedule", "evopt.estimation.battery_model", "evopt.fleet.characterise"):
+        importlib.import_module(name)
 
 
 def check_cluster_args(workers: Any, scheduler: Any) -> None:
@@ -48,9 +64,13 @@ def client_for(workers: int | None, scheduler: str | None, client: Any = None) -
         raise InputError(f"workers = {workers!r} must be an integer >= 1 (0 runs serially)")
     # one thread a worker, and one BLAS thread: the LP and LS solvers hold the GIL
     env = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    with distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                                  silence_logs=logging.ERROR, env=env) as cluster, \
+    import dask
+
+    with dask.config.set(QUIET_WORKERS), \
+            distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                                     silence_logs=logging.ERROR, env=env) as cluster, \
             distributed.Client(cluster) as c:
+        c.run(warm_worker)
         yield c
 
 

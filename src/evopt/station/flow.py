@@ -11,8 +11,9 @@ bits, so the flow's optimum is the LP's to about 1e-7 relative (the tests hold i
 the LP on random days); each vehicle served but for that rounding has its cells scaled to deliver
 its need exactly.
 
-Measured on this machine (one core, one-minute day 09:00-22:00, capacity 0.15 x n x 7 kW): 4000
-vehicles in about 1.3 s against 37 s for HiGHS's simplex on the LP. The flow gives no capacity
+Measured on this machine (one core, one-minute day 09:00-22:00, capacity 0.15 x n x 7 kW,
+``benchmarks/bench_large_station.py``): 4000 vehicles in 1.3 s, where the same LP built directly
+for highspy takes 67 s by its dual simplex (and evopt's LP path took 40 s). The flow gives no capacity
 shadow prices; ``solver="HIGHS"`` does.
 """
 
