@@ -13,12 +13,16 @@ from ..errors import InputError
 
 log = logging.getLogger("evopt.fleet")
 
-#: a worker's own housekeeping (the event loop's 20 ms tick, the statistical profiler, the memory
-#: monitor) takes the GIL from the task; measured on 3-second station-days, a worker ran them 16 %
-#: slower than the serial path with Dask's defaults and 9 % slower with these
+#: Dask's nanny starts workers with MALLOC_TRIM_THRESHOLD_=65536, so that glibc hands freed memory
+#: back to the system at once; the allocation-heavy tasks here (cvxpy canonicalisation, pandas) then
+#: ran 10 % slower on a worker than in-process (4 MPC station-days: 12.0 s against 10.9 s), and at
+#: 128 MiB as fast (10.8 s); a task's memory is one vehicle's or one day's, so little is held back.
+#: A worker's own housekeeping (the event loop's 20 ms tick, the statistical profiler, the memory
+#: monitor) takes the GIL from the task too: 16 % slower with Dask's defaults, 9-13 % without it.
 QUIET_WORKERS = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
                  "distributed.worker.memory.monitor-interval": "1s",
-                 "distributed.admin.system-monitor.interval": "5s"}
+                 "distributed.admin.system-monitor.interval": "5s",
+                 "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": str(128 * 2**20)}
 
 
 def _dask():
