@@ -140,3 +140,32 @@ def test_scenario_files_as_station_days(tmp_path):
     res = fleet.schedule_days(tmp_path, workers=0)
     assert list(res.days.station_day) == ["a", "b"]
     assert abs(res.days.cost[0] - run_scenario(tmp_path / "a" / "scenario.toml").cost) < 1e-9
+
+
+def test_real_drives_through_the_fleet_path_give_the_direct_estimate(tmp_path):
+    # the 60 bundled real BMW i3 drives (TUM, battery V x I at 10 Hz, reduced to 1 s) as one
+    # vehicle's Parquet folder, its vehicle file named in vehicles.csv: the fleet row must be
+    # estimate_battery_model on the same logs (the serial estimator; the real-data accuracy is
+    # the validation's real-trip table)
+    from evopt.estimation.battery_model import PARAMETERS, estimate_battery_model
+    from evopt.io import list_trip_logs, load_trip_log
+    from evopt.validation import TUM_I3_MASS_KG
+
+    logs = [load_trip_log(name) for name in list_trip_logs()]
+    folder = tmp_path / "fleet" / "tum-i3"
+    folder.mkdir(parents=True)
+    for log in logs:
+        log.table.to_parquet(folder / f"{log.name}.parquet", index=False)
+    veh = evopt.load_vehicle("bmw-i3-120ah").replace(mass_kg=TUM_I3_MASS_KG)
+    veh.to_file(tmp_path / "fleet" / "i3.toml")
+    pd.DataFrame({"vehicle_id": ["tum-i3"], "vehicle": ["i3.toml"]}).to_csv(tmp_path / "fleet" / "vehicles.csv",
+                                                                           index=False)
+    row = fleet.characterise(tmp_path / "fleet", workers=0, leave_one_out=False).iloc[0]
+    direct = estimate_battery_model(logs, veh, leave_one_out=False)
+    assert row.status == "ok", row.reason
+    assert row.trips == len(logs) == 60 and row.windows == direct.windows
+    np.testing.assert_allclose(row[list(PARAMETERS)].to_numpy(float), direct.params.reindex(PARAMETERS).to_numpy(),
+                               rtol=1e-9)
+    assert row["flags"] == "; ".join(f"{k}: {v}" for k, v in sorted(direct.flags.items()))
+    # a real car: the road-load constant term is positive and the base load a few hundred watts
+    assert row.road_load_a_n > 0 and 100 < row.base_w < 2000

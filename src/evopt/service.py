@@ -22,7 +22,6 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Any, Literal
 
-import numpy as np
 import pandas as pd
 
 try:

@@ -58,14 +58,11 @@ def client_for(workers: int | None, scheduler: str | None, client: Any = None) -
         yield client
         return
     distributed = _dask()
-    check_cluster_args(workers, scheduler)
     if scheduler is not None:
         with distributed.Client(scheduler, timeout="20s") as c:
             yield c
         return
-    n = (os.cpu_count() or 1) if workers is None else workers
-    if not (isinstance(n, int) and n >= 1):
-        raise InputError(f"workers = {workers!r} must be an integer >= 1 (0 runs serially)")
+    n = (os.cpu_count() or 1) if workers is None else workers  # checked by the public entry points
     # one thread a worker, and one BLAS thread: the LP and LS solvers hold the GIL
     env = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     import dask
@@ -85,7 +82,6 @@ def run_tasks(fn: Callable, items: Sequence, *, workers: int | None, scheduler: 
     Results come back in the order of ``items``. A task whose worker dies is re-run (the
     scheduler's allowed failures, and ``retries=2`` for the task itself).
     """
-    check_cluster_args(workers, scheduler)
     items = list(items)
     if workers == 0 and scheduler is None and client is None:
         out = []

@@ -277,7 +277,6 @@ class EVFleet:
         lay = self.layout(ctx)
         veh, step, n_i, v2g = lay["veh"], lay["step"], lay["n_i"], lay["v2g"]
         n = len(veh)
-        max_kw = v["max_kw"].to_numpy(float)
         lower = lay["lower"]
         self.cells = (veh, step, n_i)
         self.later_kwh, self.leaves_inside = lay["later_kwh"], lay["leaves_inside"]

@@ -22,7 +22,7 @@ import pandas as pd
 
 from .builders import (DeadlineLabels, EVFleet, FixedLoad, Grid, PV, StationCapacity, StationProblem,
                        StorageUnit, Context, V2GLimits)
-from .model import Day, Station, cell_fractions, plugged_steps, prepare_day
+from .model import Day, Station, plugged_steps, prepare_day
 from .policies import SERVED_TOL_KWH, Policy, State, get_policy
 from ..checks import check_solver
 from ..errors import InputError
