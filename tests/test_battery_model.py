@@ -72,7 +72,7 @@ def test_a_log_that_stops_column_by_column_loses_only_its_tail(tmp_path):
     frame.loc[len(frame) - 3:, "Battery Voltage [V]"] = np.nan
     frame.to_csv(path, sep=";", encoding="latin-1", index=False)
     log = read_trip_log(path, dt_s=None)
-    assert len(log.table) == len(frame) - 3 and "3 trailing rows" in log.notes[0]
+    assert len(log.table) == len(frame) - 3 and any("3 trailing rows" in n for n in log.notes)
 
 
 def test_log_columns_are_checked():
@@ -85,7 +85,7 @@ def test_log_columns_are_checked():
 # The estimator on synthetic truth ------------------------------------------------------------
 TRUTH = pd.Series({"sigma": 1.08, "road_load_a_n": 140.0, "road_load_b_n_per_mps": 2.5, "road_load_c_n_per_mps2": 0.40,
                    "copper_w_per_nm2": 0.15, "conversion_loss": 0.05, "base_w": 350.0, "heating_w_per_k": 150.0,
-                   "cooling_w_per_k": 120.0, "warmup_j_per_k": 4.0e4})
+                   "cooling_w_per_k": 120.0, "warmup_j_per_k": 4.0e4, "payload_kg": 90.0})
 VEH = evopt.load_vehicle("bmw-i3-120ah").replace(mass_kg=1300.0)
 
 
@@ -105,13 +105,17 @@ def synthetic_logs(noise, seed=3):
     return logs
 
 
-def test_the_estimator_recovers_the_truth():
+@pytest.mark.parametrize("prior", ["default", None])
+def test_the_estimator_recovers_the_truth(prior):
     model = estimate_battery_model(synthetic_logs(lambda rng, n: rng.normal(0, 500.0, n)), VEH, regen_cap_w=60e3,
-                                   friction_decel_mps2=9.0)
+                                   friction_decel_mps2=9.0, prior=prior)
     z = (model.params - TRUTH) / np.sqrt(np.diag(model.covariance))
     assert (z.abs() < 3.5).all(), z
     assert abs(model.params["sigma"] / TRUTH["sigma"] - 1) < 0.01
+    assert abs(model.params["payload_kg"] - TRUTH["payload_kg"]) < 30.0
     assert not model.flags, model.flags
+    if prior is not None:  # the logs carry far more than the prior: its weight is small on every parameter
+        assert (model.prior_weight.dropna() < 0.2).all(), model.prior_weight
 
 
 def test_noise_it_was_not_tuned_to():
@@ -134,25 +138,33 @@ def test_a_prediction_interval_and_the_energy_are_consistent():
 def test_too_few_logs_or_no_power_are_refused():
     logs = synthetic_logs(lambda rng, n: rng.normal(0, 500.0, n))
     with pytest.raises(evopt.InputError, match="at least 2"):
-        estimate_battery_model(logs[:1], VEH)
+        estimate_battery_model(logs[:1], VEH, prior=None)
     bare = TripLog(logs[0].table.drop(columns="battery_power_w"), name="bare")
     with pytest.raises(evopt.InputError, match="bare: no battery_power_w"):
         estimate_battery_model([bare, logs[1]], VEH)
 
 
-def test_on_the_real_logs_the_estimates_say_what_the_model_cannot_separate():
-    # the real BMW i3 logs: the fit is usable (see the zoo's real_trips instance) but flags sigma,
-    # the sign that this model form confounds inertia and driveline losses on them
-    model = estimate_battery_model([load_trip_log(n) for n in list_trip_logs()[::3]],
-                                   VEH.replace(mass_kg=1270.0), leave_one_out=False)
-    assert set(model.params.index) == set(PARAMETERS)
-    assert "sigma" in model.flags and model.flags["sigma"].startswith("implausible")
+def test_on_the_real_logs_plain_least_squares_is_implausible_and_the_prior_is_not():
+    # the real BMW i3 logs: plain least squares lets the parameters absorb each other's errors (sigma far
+    # above what rotating parts give); with the priors every estimate is physical
+    logs = [load_trip_log(n) for n in list_trip_logs()[::3]]
+    veh = VEH.replace(mass_kg=1270.0)
+    plain = estimate_battery_model(logs, veh, leave_one_out=False, prior=None)
+    assert set(plain.params.index) == set(PARAMETERS)
+    assert plain.flags["sigma"].startswith("implausible")
+    model = estimate_battery_model(logs, veh, leave_one_out=False)
+    assert not any(v.startswith("implausible") for v in model.flags.values()), model.flags
+    assert 1.02 <= model.params["sigma"] <= 1.15
+    table = model.table()
+    assert {"prior_mean", "prior_sd", "prior_weight"} <= set(table.columns)
+    assert ((table.prior_weight.dropna() >= 0) & (table.prior_weight.dropna() <= 1)).all()
     assert isinstance(model, BatteryModel) and model.regen_cap_w > 20e3
 
 
 def test_the_ambient_temperature_adds_the_hvac_load_in_closed_form():
-    # HVAC at 5 degC: 637 W + 94.5 W/K x 13 K, drawn for the whole trip
-    veh = evopt.load_vehicle("bmw-i3-120ah")
+    # HVAC at 5 degC: the heating slope x 13 K, drawn for the whole trip (the road load held at its
+    # reference: here 5 degC, so that only the HVAC differs)
+    veh = evopt.load_vehicle("bmw-i3-120ah").replace(road_load_ref_c=5.0)
     cold, off = evopt.simulate(veh, "udds", ambient_c=5.0), evopt.simulate(veh, "udds")
     hvac_w = veh.hvac_base_w + veh.hvac_heating_w_per_k * (veh.hvac_heat_below_c - 5.0)
     assert cold.energy_j - off.energy_j == pytest.approx(hvac_w * off.duration_s, rel=1e-12)
@@ -176,7 +188,7 @@ def test_predict_demand_with_a_battery_model_gives_the_interval_of_one_drive():
 
 
 def test_battery_side_stage_b_recovers_a_trip_mass():
-    # the model learnt at 1300 kg; a trip driven with 200 kg more is generated by the same model at 1500 kg
+    # the model learnt at 1300 kg (+ its payload); a trip driven with 200 kg more is generated at 1500 kg (+ payload)
     logs = synthetic_logs(lambda rng, n: rng.normal(0, 500.0, n))
     model = estimate_battery_model(logs, VEH, regen_cap_w=60e3, friction_decel_mps2=9.0)
     heavy_veh = VEH.replace(mass_kg=1500.0)
@@ -189,7 +201,8 @@ def test_battery_side_stage_b_recovers_a_trip_mass():
     from evopt.estimation.battery_model import estimate_battery_mass
 
     est = estimate_battery_mass(log, model)
-    assert abs(est.mass_kg - 1500.0) < 3.5 * est.std_error_kg, (est.mass_kg, est.std_error_kg)
+    true_mass = 1500.0 + TRUTH["payload_kg"]  # the trip's whole moving mass: the vehicle and its payload
+    assert abs(est.mass_kg - true_mass) < 3.5 * est.std_error_kg, (est.mass_kg, est.std_error_kg)
     assert est.std_error_kg < 40.0 and not est.flags
     lo, hi = est.ci()
-    assert lo < 1500.0 < hi
+    assert lo < true_mass < hi

@@ -97,7 +97,7 @@ def test_a_vehicle_that_cannot_be_estimated_is_a_row_with_its_reason(tmp_path):
     (tmp_path / "ev00001" / "trip-000.parquet").write_bytes(b"not parquet")
     for f in sorted((tmp_path / "ev00000").glob("*.parquet"))[1:]:
         f.unlink()
-    rows = fleet.characterise(tmp_path, workers=0, **EST).set_index("vehicle_id")
+    rows = fleet.characterise(tmp_path, workers=0, prior=None, **EST).set_index("vehicle_id")
     assert list(rows.status) == ["refused", "refused"]
     assert "1 trip logs; at least 2" in rows.loc["ev00000", "reason"]
     assert "trip-000.parquet" in rows.loc["ev00001", "reason"]

@@ -436,5 +436,8 @@ def test_stage_c_on_the_real_i3_logs_agrees_with_the_epa_coast_down():
     epa = evopt.Vehicle.from_coastdown(veh, 129.0, 2.9553, 0.3962, test_mass_kg=1530.9).thesis_form()["f_rc"]
     lo, hi = est.ci.loc["f_rc"]
     assert lo < epa < hi, (lo, epa, hi)
-    assert "aux_power_w" in est.flags  # trips of similar length cannot separate a constant load
+    # the standby draw measured at standstill on the same logs (378 W), independent of the energies
+    lo_aux, hi_aux = est.ci.loc["aux_power_w"]
+    assert lo_aux < 380.0 < hi_aux, (lo_aux, hi_aux)
+    assert "convergence" not in est.flags
     assert 100.0 < est["hvac_heating_w_per_k"] < 300.0

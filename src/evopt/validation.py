@@ -53,7 +53,7 @@ def _vehicles(vehicles: Iterable[str | Vehicle] | None) -> list[Vehicle]:
     return [load_vehicle(v) for v in names]
 
 
-def validate_table(vehicles: Iterable[str | Vehicle] | None = None, *, cycle: str = "wltc_3b",
+def validate_table(vehicles: Iterable[str | Vehicle] | None = None, *, cycle: str = "wltc_3b", bench: bool = True,
                    **overrides: object) -> pd.DataFrame:
     """Reproduce thesis Table 3.2 on WLTC class 3b.
 
@@ -61,7 +61,10 @@ def validate_table(vehicles: Iterable[str | Vehicle] | None = None, *, cycle: st
     ----------
     vehicles : vehicles or their names; default the five thesis cars.
     cycle : the cycle (default WLTC class 3b, as the thesis).
-    **overrides : vehicle fields applied to every car alike (e.g. ``brake_blending="regen_first"``).
+    bench : the WLTP range is measured on a chassis dynamometer: simulate in test-bench mode (the
+        dynamometer standby draw ``bench_aux_power_w``, no HVAC); False: the road standby draw.
+    **overrides : vehicle fields applied to every car alike (e.g. ``brake_blending="regen_first"``),
+        after the bench mode.
 
     Returns
     -------
@@ -69,7 +72,10 @@ def validate_table(vehicles: Iterable[str | Vehicle] | None = None, *, cycle: st
     kWh/km x WLTP range, ``difference_pct`` against the manufacturer's usable kWh, the thesis's
     computed kWh and difference, and whether the row is within the thesis's 5 % bar.
     """
-    cars = [v.replace(**overrides) if overrides else v for v in _vehicles(vehicles)]
+    from .vehicles.population import bench as bench_mode
+
+    cars = [bench_mode(v) if bench else v for v in _vehicles(vehicles)]
+    cars = [v.replace(**overrides) if overrides else v for v in cars]
     trip = load_cycle(cycle)
     results = simulate_many((car, trip) for car in cars)
     rows = []
@@ -92,6 +98,41 @@ def validate_table(vehicles: Iterable[str | Vehicle] | None = None, *, cycle: st
             "thesis_difference_pct": thesis[2] if thesis else float("nan"),
             "trace_miss_count": res.trace_miss_count,
         })
+    return pd.DataFrame(rows)
+
+
+#: the thesis's model as its section 3.2 states it (reproduction mode): constant efficiencies, the
+#: axle-load braking split, 750 W of auxiliaries, a tyre-only rolling resistance
+THESIS_MODEL = {"drivetrain_losses": "constant", "brake_blending": "axle_load", "aux_power_w": 750.0, "f_rc": 0.004}
+
+
+def thesis_table_3_2_gap(vehicles: Iterable[str | Vehicle] | None = None) -> pd.DataFrame:
+    """Why thesis Table 3.2 cannot be reached with the thesis's stated model and the cars' public specs.
+
+    For each car: the thesis model's computed kWh (:data:`THESIS_MODEL`), the thesis's printed figure,
+    and what the model would need to print it: the auxiliary power at f_rc 0.004 (``aux_needed_w``,
+    negative: no auxiliary load is low enough) and the rolling-resistance constant at 750 W
+    (``f_rc_needed``; NaN: none in [0, 0.03] reaches it). One stated model reproduces the table only
+    if one setting serves every car.
+    """
+    from scipy.optimize import brentq
+
+    trip = load_cycle("wltc_3b")
+    rows = []
+    for car in _vehicles(vehicles):
+        thesis = THESIS_TABLE_3_2[car.name]
+        rng = car.wltp_range_km
+
+        def kwh(**kw: float) -> float:
+            return simulate_many([(car.replace(**{**THESIS_MODEL, **kw}), trip)])[0].kwh_per_km * rng
+
+        e750, e0 = kwh(), kwh(aux_power_w=0.0)
+        aux_needed = 750.0 * (thesis[1] - e0) / (e750 - e0)  # the energy is linear in the auxiliary power
+        gap = lambda f: kwh(f_rc=f) - thesis[1]  # noqa: E731
+        f_needed = brentq(gap, 0.0, 0.03, xtol=1e-7) if gap(0.0) < 0 < gap(0.03) else float("nan")
+        rows.append({"vehicle": car.name, "thesis_model_kwh": e750, "thesis_printed_kwh": thesis[1],
+                     "model_vs_printed_pct": 100 * (e750 / thesis[1] - 1), "aux_needed_w": aux_needed,
+                     "f_rc_needed": f_needed})
     return pd.DataFrame(rows)
 
 
@@ -125,15 +166,30 @@ def cycle_consumption_table(vehicles: Iterable[str | Vehicle] | None = None,
 TUM_I3_MASS_KG = 1195.0 + 75.0
 
 
-def real_trip_table(*, seed: int = 2024, confidence: float = 0.95, vehicle: str = "bmw-i3-120ah") -> pd.DataFrame:
+def _drive_only(log):
+    """A log whose battery power is the drive's alone (the logged HVAC power taken out)."""
+    from .io import TripLog
+
+    table = log.table.assign(battery_power_w=log.table.battery_power_w - log.table.hvac_power_w)
+    return TripLog(table=table.drop(columns=["hvac_power_w"]), name=log.name, notes=log.notes + ["HVAC taken out"])
+
+
+def real_trip_table(*, seed: int = 2024, confidence: float = 0.95, vehicle: str = "bmw-i3-120ah",
+                    drive_only: bool = False) -> pd.DataFrame:
     """Battery energy of the 60 bundled real BMW i3 trips, predicted from speed, altitude and ambient only.
 
     Two-fold cross-validation on a seeded split: the trips are shuffled (``seed``) into two halves;
-    each half is predicted by the battery-side model (:func:`evopt.estimation.battery_model.estimate_battery_model`)
-    estimated on the other, whose trip-level error comes from leaving each of its own trips out.
-    No power signal of a predicted trip is used. Beside it, the unfitted default model: the bundled
-    ``vehicle`` at the logging car's mass, simulated on the same trace at the logged ambient
-    temperature (evopt's defaults: HVAC from the ambient temperature, operating-point losses).
+    each half is predicted by the battery-side model (:func:`evopt.estimation.battery_model.estimate_battery_model`,
+    with its default priors) estimated on the other, whose trip-level error comes from leaving each of
+    its own trips out. No power signal of a predicted trip is used. Beside it, the unfitted default
+    model: the bundled ``vehicle`` at the logging car's mass, simulated on the same trace at the
+    logged ambient temperature (evopt's defaults: the chain losses, the road standby draw, HVAC and
+    the road load from the ambient temperature).
+
+    ``drive_only``: the logged HVAC power is taken out of every log (the drive's energy alone), the
+    estimator runs with ``hvac="off"`` and the default model without its HVAC law; the trip whose HVAC
+    channel logs more than the battery gave (TripA06) is left out.
+
     Columns: trip, fold, ambient_c, mean_speed_kph, distance_km, energy_kwh (measured), predicted_kwh,
     low_kwh, high_kwh, covered, rel_error, default_kwh, default_rel_error.
     """
@@ -143,12 +199,17 @@ def real_trip_table(*, seed: int = 2024, confidence: float = 0.95, vehicle: str 
 
     logs = [load_trip_log(n) for n in list_trip_logs()]
     veh = load_vehicle(vehicle).replace(mass_kg=TUM_I3_MASS_KG)
+    hvac = "on"
+    if drive_only:
+        logs = [_drive_only(log) for log in logs if log.table.hvac_power_w.mean() < log.table.battery_power_w.mean()]
+        veh = veh.replace(hvac_heating_w_per_k=0.0, hvac_cooling_w_per_k=0.0)
+        hvac = "off"
     order = np.random.default_rng(seed).permutation(len(logs))
     folds = [order[: len(logs) // 2], order[len(logs) // 2:]]
     rows = []
     for k, test in enumerate(folds):
         train = folds[1 - k]
-        model = estimate_battery_model([logs[i] for i in train], veh, confidence=confidence)
+        model = estimate_battery_model([logs[i] for i in train], veh, confidence=confidence, hvac=hvac)
         for i in test:
             log = logs[i]
             pred = model.predict(log, confidence=confidence)
@@ -161,12 +222,32 @@ def real_trip_table(*, seed: int = 2024, confidence: float = 0.95, vehicle: str 
             rows.append({"trip": log.name, "fold": k, "ambient_c": log.mean_ambient_c,
                          "mean_speed_kph": log.distance_km / dur_h, "distance_km": log.distance_km,
                          "energy_kwh": log.energy_kwh, "predicted_kwh": pred["energy_kwh"], "low_kwh": pred["low_kwh"],
-                         "high_kwh": pred["high_kwh"], "default_kwh": default.energy_kwh})
+                         "high_kwh": pred["high_kwh"], "default_kwh": default.energy_kwh,
+                         "flags": sum(v.startswith("implausible") for v in model.flags.values())})
     table = pd.DataFrame(rows).sort_values("trip").reset_index(drop=True)
     table["covered"] = (table.low_kwh <= table.energy_kwh) & (table.energy_kwh <= table.high_kwh)
     table["rel_error"] = table.predicted_kwh / table.energy_kwh - 1
     table["default_rel_error"] = table.default_kwh / table.energy_kwh - 1
     return table
+
+
+#: the seeds of the real-trip splits every statistical figure is reported over
+SPLIT_SEEDS = tuple(range(10))
+
+
+def real_trip_splits(seeds: Iterable[int] = SPLIT_SEEDS, *, drive_only: bool = False) -> pd.DataFrame:
+    """:func:`real_trip_table` over several seeded two-fold splits: one row per seed with mae_pct,
+    mean_error_pct, coverage_pct, the fitted models' implausibility flags (both folds) and the unfitted default's mae and
+    mean error; summarise with ``.agg(["mean", "min", "max"])``."""
+    rows = []
+    for seed in seeds:
+        t = real_trip_table(seed=seed, drive_only=drive_only)
+        rows.append({"seed": seed, "trips": len(t), "mae_pct": 100 * t.rel_error.abs().mean(),
+                     "mean_error_pct": 100 * t.rel_error.mean(), "coverage_pct": 100 * t.covered.mean(),
+                     "flags": int(t.groupby("fold").flags.first().sum()),
+                     "default_mae_pct": 100 * t.default_rel_error.abs().mean(),
+                     "default_mean_error_pct": 100 * t.default_rel_error.mean()})
+    return pd.DataFrame(rows)
 
 
 def real_trip_summary(table: pd.DataFrame) -> pd.DataFrame:
@@ -254,16 +335,18 @@ def epa_dyno_table(**overrides) -> pd.DataFrame:
     """Each EPA row simulated on UDDS and HWFET with its own road load and test mass, at the wall.
 
     The bundled car gives the drivetrain (efficiencies, envelope, traction); the road load and
-    mass are the EPA's; the battery energy is divided by the charger efficiency. Columns: vehicle,
+    mass are the EPA's; the standby draw is the dynamometer's (``bench_aux_power_w``, test-bench
+    mode); the battery energy is divided by the charger efficiency. Columns: vehicle,
     model_year, cycle, wall_kwh_per_100km, epa_kwh_per_100km, difference_pct. ``overrides`` are
     vehicle fields applied to every car alike.
     """
     from .vehicles.drivetrain import simulate
+    from .vehicles.population import bench
 
     rows = []
     for r in epa_road_load_table().itertuples():
         base = load_vehicle(EPA_BASE[r.vehicle.split()[0]])
-        veh = Vehicle.from_coastdown(base, r.a_n, r.b_n_per_mps, r.c_n_per_mps2, test_mass_kg=r.test_mass_kg)
+        veh = bench(Vehicle.from_coastdown(base, r.a_n, r.b_n_per_mps, r.c_n_per_mps2, test_mass_kg=r.test_mass_kg))
         veh = veh.replace(**overrides) if overrides else veh
         for cycle, mpge in (("udds", r.udds_mpge), ("hwfet", r.hwfet_mpge)):
             res = simulate(veh, cycle)

@@ -422,17 +422,20 @@ def run_load_sensitivity(scenario: dict[str, Any], folder: Path) -> Metrics:
 def run_real_trips(scenario: dict[str, Any], folder: Path) -> Metrics:
     """Kind ``real_trips``: :func:`evopt.validation.real_trip_table` on the bundled BMW i3 logs.
 
+    ``inputs.drive_only``: the drive's energy alone (the logged HVAC taken out, :func:`real_trip_table`).
     Metrics: ``mae``, ``mean_error``, ``coverage`` (of the prediction intervals), ``default_mae``,
     ``default_mean_error`` (the unfitted default model), ``mae.BIN`` and ``coverage.BIN`` per
     ambient and mean-speed bin of :func:`evopt.validation.real_trip_summary`, ``trips``, and
-    ``hvac_floor_mae`` (``.winter``, ``.summer``): :func:`evopt.validation.real_trip_hvac_floor`.
+    ``hvac_floor_mae`` (``.winter``, ``.summer``): :func:`evopt.validation.real_trip_hvac_floor`,
+    ``implausible_flags`` (of the two folds' fitted models).
     """
     from .validation import real_trip_hvac_floor, real_trip_summary, real_trip_table
 
     inputs = scenario.get("inputs", {})
-    table = real_trip_table(seed=int(inputs.get("seed", 2024)), confidence=float(inputs.get("confidence", 0.95)))
+    table = real_trip_table(seed=int(inputs.get("seed", 2024)), confidence=float(inputs.get("confidence", 0.95)),
+                            drive_only=bool(inputs.get("drive_only", False)))
     summary = real_trip_summary(table)
-    out: Metrics = {"trips": float(len(table))}
+    out: Metrics = {"trips": float(len(table)), "implausible_flags": float(table.groupby("fold").flags.first().sum())}
     for row in summary.itertuples():
         key = "" if row.by == "all" else f".{row.bin}"
         out[f"mae{key}"] = row.mae_pct / 100
@@ -487,6 +490,58 @@ def run_epa_dyno(scenario: dict[str, Any], folder: Path) -> Metrics:
     for row in rows.itertuples():
         for col in ("difference_pct", "wall_kwh_per_100km", "epa_kwh_per_100km"):
             out[f"{col}.{row.cycle}"] = float(getattr(row, col))
+    return out
+
+
+def run_epa_population(scenario: dict[str, Any], folder: Path) -> Metrics:
+    """Kind ``epa_population``: the bundled US EPA battery-electric population (test-bench mode).
+
+    ``inputs.mode = "defaults"``: every unflagged row with evopt's defaults as they are
+    (:func:`evopt.vehicles.population.epa_population_table`); ``"unseen_makes"``: each make predicted by
+    the chain defaults fitted on the other makes (:func:`evopt.vehicles.population.leave_one_make_out`);
+    ``"fit"``: the chain fit on every row. Metrics per cycle C (udds, hwfet): ``mae_pct.C``,
+    ``median_pct.C``, ``within_5pct.C`` (share of rows, %), ``rows.C``; with ``"fit"``: ``eta_traction``,
+    ``eta_regen``, ``bench_aux_power_w``; with ``"unseen_makes"`` also ``q025``, ``q975``, ``robust_sd``
+    (the unfitted spread).
+    """
+    from .vehicles import population as pop
+
+    mode = scenario.get("inputs", {}).get("mode", "defaults")
+    if mode == "fit":
+        return dict(pop.fit_chain(pop.population_features()))
+    if mode == "defaults":
+        table = pop.epa_population_table(**scenario.get("inputs", {}).get("overrides", {}))
+        error = table.difference_pct
+    elif mode == "unseen_makes":
+        table = pop.leave_one_make_out()
+        error = 100 * table.rel_error
+    else:
+        raise InputError(f"{folder.name}: inputs.mode must be 'defaults', 'unseen_makes' or 'fit', got {mode!r}")
+    out: Metrics = {}
+    for cycle in pop.CYCLES:
+        e = error[(table.cycle == cycle).to_numpy()]
+        out[f"mae_pct.{cycle}"] = float(e.abs().mean())
+        out[f"median_pct.{cycle}"] = float(e.median())
+        out[f"within_5pct.{cycle}"] = float(100 * (e.abs() <= 5).mean())
+        out[f"rows.{cycle}"] = float(len(e))
+    if mode == "unseen_makes":
+        out.update(pop.unfitted_spread(table))
+    return out
+
+
+def run_thesis_gap(scenario: dict[str, Any], folder: Path) -> Metrics:
+    """Kind ``thesis_gap``: :func:`evopt.validation.thesis_table_3_2_gap`. Metrics per car V:
+    ``thesis_model_kwh.V``, ``aux_needed_w.V``, ``f_rc_needed.V``; and ``f_rc_needed_spread`` (largest
+    over smallest f_rc needed: 1 if one setting served every car)."""
+    from .validation import thesis_table_3_2_gap
+
+    table = thesis_table_3_2_gap()
+    out: Metrics = {}
+    for row in table.itertuples():
+        out[f"thesis_model_kwh.{row.vehicle}"] = float(row.thesis_model_kwh)
+        out[f"aux_needed_w.{row.vehicle}"] = float(row.aux_needed_w)
+        out[f"f_rc_needed.{row.vehicle}"] = float(row.f_rc_needed)
+    out["f_rc_needed_spread"] = float(table.f_rc_needed.max() / table.f_rc_needed.min())
     return out
 
 
@@ -573,6 +628,8 @@ def run_fleet(scenario: dict[str, Any], folder: Path) -> Metrics:
 
 #: problem kind -> function(scenario, folder) -> metrics
 KINDS: dict[str, Callable[[dict[str, Any], Path], Metrics]] = {
+    "epa_population": run_epa_population,
+    "thesis_gap": run_thesis_gap,
     "drivetrain": run_drivetrain,
     "table_3_2": run_table_3_2,
     "state_estimation": run_state_estimation,

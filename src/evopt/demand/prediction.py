@@ -37,6 +37,7 @@ from ..estimation.measurements import Measurements
 from ..estimation.parameters import Characterisation, apply_estimates, characterise, known_params
 from ..estimation.state_estimation import estimate_states
 from ..units import M_PER_KM
+from ..vehicles.population import UNFITTED_SPREAD, unfitted_interval
 from ..vehicles.vehicle import Vehicle, load_vehicle
 
 GENERIC_VEHICLE = "generic-compact-ev"
@@ -162,7 +163,10 @@ def predict_demand(range_km: float | Sequence[float] | pd.DataFrame, vehicle: Ve
         the table gets ``energy_low_kwh`` / ``energy_high_kwh``, the prediction interval at
         ``confidence`` for one drive of that range.
     confidence
-        Of the prediction interval with ``battery_model`` (default 0.95).
+        Of the prediction interval (default 0.95): with ``battery_model``, from its parameters and
+        trip-level error; for a vehicle with no history (``source == "station_trips"``), from the
+        spread of the US EPA population around evopt's unfitted defaults on makes they were not
+        fitted on (:func:`evopt.vehicles.population.unfitted_interval`: -16 % / +32 % at 0.95).
     vehicle_ids
         Names for the ranges when ``range_km`` is a number or a list (default ``ev0``, ``ev1``, ...).
     **estimation
@@ -171,9 +175,13 @@ def predict_demand(range_km: float | Sequence[float] | pd.DataFrame, vehicle: Ve
     Returns
     -------
     DataFrame
-        ``vehicle_id``, ``range_km``, ``kwh_per_km``, ``energy_kwh`` (plus the uncertainty columns),
-        ready to be a station day's vehicles table once arrival and departure are added.
+        ``vehicle_id``, ``range_km``, ``kwh_per_km``, ``energy_kwh``, ``source``, ``method``;
+        ``energy_low_kwh`` / ``energy_high_kwh`` (the interval at ``confidence``; NaN where the
+        source gives none: a given kWh/km), plus the uncertainty columns; ready to be a station day's
+        vehicles table once arrival and departure are added.
     """
+    if not 0 < confidence < 1:
+        raise InputError(f"confidence = {confidence!r} must be in (0, 1)")
     if battery_model is not None:
         return _predict_with_battery_model(range_km, battery_model, station_trips, ambient_c, confidence, vehicle_ids)
     if method not in METHODS:
@@ -222,8 +230,14 @@ def predict_demand(range_km: float | Sequence[float] | pd.DataFrame, vehicle: Ve
         rec = {"vehicle_id": vid, "range_km": float(row["range_km"]), "kwh_per_km": rate,
                "energy_kwh": rate * float(row["range_km"]), "source": source,
                "method": "given" if source == "given" else method}
+        if source == "station_trips":
+            # no logs of this car: how far cars of makes the defaults never saw fall from them
+            low, high = unfitted_interval(rec["energy_kwh"], confidence)
+            rec["energy_low_kwh"], rec["energy_high_kwh"] = float(low), float(high)
         if uncertainty:
             sd_param = _consumption_sd(veh, trips, method, cov) if trips is not None else 0.0
+            if source == "station_trips":
+                sd_param = float(np.hypot(sd_param, UNFITTED_SPREAD["robust_sd"] * rate))
             spread = _trip_spread(veh, trips) if trips is not None and len(trips) > 1 else 0.0
             rec["kwh_per_km_sd"] = float(np.hypot(sd_param, spread))
             rec["energy_sd_kwh"] = rec["kwh_per_km_sd"] * rec["range_km"]

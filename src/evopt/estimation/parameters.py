@@ -404,9 +404,14 @@ def _result(stage: str, names: tuple[str, ...], p: np.ndarray, cov: np.ndarray, 
 
 
 def apply_estimates(vehicle: Vehicle, estimates: pd.Series | dict) -> Vehicle:
-    """A copy of ``vehicle`` with estimated parameters (sigma, f_rc, f_aero, mass_kg) put in."""
+    """A copy of ``vehicle`` with estimated parameters put in: sigma, f_rc, f_aero, mass_kg and the
+    auxiliary and HVAC terms (aux_power_w, hvac_heating_w_per_k, hvac_cooling_w_per_k)."""
     est = dict(estimates)
-    changes = {k: float(est[k]) for k in ("sigma", "f_rc", "mass_kg") if k in est}
+    changes = {k: float(est[k]) for k in ("sigma", "f_rc", "mass_kg", "aux_power_w", "hvac_heating_w_per_k",
+                                          "hvac_cooling_w_per_k") if k in est}
+    for k in ("aux_power_w", "hvac_heating_w_per_k", "hvac_cooling_w_per_k"):
+        if k in changes:
+            changes[k] = max(changes[k], 0.0)
     if "sigma" in changes:
         changes["sigma"] = max(changes["sigma"], 1.0)  # an estimate a hair below 1 is rounding
     if "f_rc" in changes:
@@ -636,7 +641,8 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
                          energy_sd_kwh: Sequence[float] | float | None = None, bounds: bool | dict = True,
                          solver: str | None = None, confidence: float = 0.95, tol: float = 1e-9,
                          max_iter: int = 50, scale: str = "known", max_rel_se: float = MAX_REL_SE,
-                         ambient_c: Sequence[float] | None = None) -> ParameterEstimate:
+                         ambient_c: Sequence[float] | None = None, hvac: str = "on",
+                         ftol: float = 1e-10) -> ParameterEstimate:
     """Stage C: parameters from trips' speed traces and the battery energy each used [kWh].
 
     Gauss-Newton on E_i(p) (the drivetrain model's battery energy of trip i), with H = dE/dp by central
@@ -644,6 +650,11 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
     Jacobian's rank and condition number are reported; a parameter combination the trips cannot
     identify (relative singular value below :data:`evopt.estimation.lsq.RANK_TOL`) raises an error
     naming the parameters involved, and one they identify only weakly is flagged.
+
+    A vehicle with a coast-down road load is projected onto the thesis form first when f_rc or
+    f_aero is estimated (:func:`known_params`), so that the estimates are what the returned vehicle
+    uses. A Gauss-Newton that stops at ``max_iter`` without converging says so in ``flags``
+    (key ``"convergence"``) and with an :class:`IdentifiabilityWarning`.
 
     Parameters
     ----------
@@ -668,9 +679,10 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
         The cvxpy solver (default Clarabel).
     confidence
         Of the confidence intervals (default 0.95).
-    tol, max_iter
-        Gauss-Newton stops when a step changes every parameter by less than ``tol`` relative, or after
-        ``max_iter`` steps.
+    tol, ftol, max_iter
+        Gauss-Newton stops when a step changes every parameter by less than ``tol`` relative, or when
+        two steps running lower the weighted cost by less than ``ftol`` relative; it gives up after
+        ``max_iter`` steps (and says so).
     scale
         ``"known"`` (default: trust ``energy_sd_kwh``; with a handful of trips J/dof is too noisy to
         estimate the scale) or ``"estimated"``.
@@ -679,19 +691,36 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
     ambient_c
         Each trip's ambient temperature [degC] (a TripLog's own mean by default), which adds the HVAC
         load; then the auxiliary and HVAC coefficients can be estimated too.
+    hvac
+        ``"on"`` (default: the HVAC load at each trip's ambient temperature, its coefficients held at
+        the vehicle's unless estimated) or ``"off"`` (no HVAC load and the road load at its reference
+        temperature, whatever the ambient: a dynamometer test, or logs whose HVAC draw is not in the
+        energy).
+
 
     Returns
     -------
     ParameterEstimate
+        ``vehicle`` carries every estimated value, the auxiliary and HVAC terms included.
     """
     veh = load_vehicle(vehicle)
     names = tuple(parameters)
     bad = [n for n in names if n not in _STAGE_C_PARAMS]
     if bad or not names or len(set(names)) != len(names):
         raise InputError(f"parameters {list(names)}: choose distinct names among {list(_STAGE_C_PARAMS)}")
+    if hvac not in ("on", "off"):
+        raise InputError(f"hvac = {hvac!r} must be 'on' or 'off'")
+    hvac_terms = [n for n in names if n.startswith("hvac_")]
+    if hvac == "off" and hvac_terms:
+        raise InputError(f"hvac='off' leaves no HVAC load to estimate {hvac_terms}; drop them or use hvac='on'")
+    if veh.has_coastdown and {"f_rc", "f_aero"} & set(names):
+        tf = known_params(veh)
+        veh = apply_estimates(veh, {"f_rc": tf["f_rc"], "f_aero": tf["f_aero"]})
     from ..io import TripLog
 
-    if ambient_c is None and trips and all(isinstance(t, TripLog) for t in trips):
+    if hvac == "off":
+        ambient_c = None
+    elif ambient_c is None and trips and all(isinstance(t, TripLog) for t in trips):
         ambient_c = [t.mean_ambient_c for t in trips]
     trips = [t.trip() if isinstance(t, TripLog) else t for t in trips]
     arrays = [trip_arrays(trip, origin=f"trip {i}") for i, trip in enumerate(trips)]
@@ -733,7 +762,7 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
 
     e_hat = model(p)
     cost = float(np.sum((w * (e - e_hat)) ** 2))
-    converged = False
+    converged = was_stalled = False
     for it in range(1, max_iter + 1):
         H = jacobian(p)
         step = solve_weighted(H, e - e_hat, w, names=names, lower=None if lower is None else lower - p,
@@ -747,10 +776,15 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
                 break
             lam *= 0.5
         moved = np.abs(trial - p)
+        gain = cost - c_trial
         p, e_hat, cost = trial, e_trial, c_trial
-        if np.all(moved <= tol * np.maximum(np.abs(p), 1e-12)):
+        # converged: the step no longer moves the parameters, or twice running no longer lowers the
+        # cost (a model with caps and thresholds is not smooth at the 1e-5 level: steps then dither)
+        stalled = gain <= ftol * max(cost, 1e-300)
+        if np.all(moved <= tol * np.maximum(np.abs(p), 1e-12)) or (stalled and was_stalled):
             converged = True
             break
+        was_stalled = stalled
     H = jacobian(p)
     nm = normal_matrix(H * w[:, None], names, context)  # identifiability and covariance at the solution
     rank = int(np.sum(nm.singular_values >= RANK_TOL))
@@ -767,6 +801,13 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
                            "singular_values": nm.singular_values}, lower=lower)
     res.rows["energy_kwh"] = e
     res.rows["model_kwh"] = e_hat
+    if not converged:
+        last = float(np.max(moved / np.maximum(np.abs(p), 1e-12)))
+        why = (f"did not converge in {max_iter} Gauss-Newton steps (the last moved a parameter by {last:.2g} "
+               f"relative, tol {tol:g}, and still lowered the cost by more than ftol {ftol:g}): the estimates "
+               "are the last iterate; raise max_iter or check the trips")
+        warnings.warn(f"{context}: {why}", IdentifiabilityWarning, stacklevel=2)
+        res = replace(res, flags={**res.flags, "convergence": why})
     return replace(res, rank=rank)
 
 

@@ -10,7 +10,7 @@ over its length, so energy and distance are conserved exactly (not averaged away
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +30,10 @@ class LogColumns:
     time, speed, voltage, current (or power): column names; ``speed_unit`` "kph" or "mps";
     ``current_sign``: +1 if the logged current is positive when discharging, -1 if negative
     (the TUM i3 logs: about -2 A at standstill); ``power_unit`` "w" or "kw". ``hvac``: columns
-    whose sum is the HVAC power, with ``hvac_unit``. ``sep``, ``encoding``: of the file.
+    whose sum is the HVAC power, with ``hvac_unit``. ``sep``, ``encoding``: of the file; ``sep=None``
+    (the default) sniffs the delimiter from the file's first lines among , ; tab and | and says in
+    the log's notes which it used. ``optional``: ``"required"`` (every optional column named here must
+    be in the file) or ``"if_present"`` (read those the file has, note those it lacks).
     """
 
     time: str = "time_s"
@@ -46,8 +49,9 @@ class LogColumns:
     hvac: tuple[str, ...] = ()
     hvac_unit: str = "w"
     torque: str | None = None
-    sep: str = ","
+    sep: str | None = None
     encoding: str = "utf-8"
+    optional: str = "required"
 
     def __post_init__(self) -> None:
         if self.speed_unit not in ("kph", "mps"):
@@ -58,6 +62,10 @@ class LogColumns:
             raise InputError("LogColumns: give voltage and current together (or a power column)")
         if self.voltage is None and self.power is None:
             raise InputError("LogColumns: a log needs battery voltage and current, or battery power")
+        if self.optional not in ("required", "if_present"):
+            raise InputError(f"LogColumns: optional = {self.optional!r} must be 'required' or 'if_present'")
+        if self.sep is not None and (not isinstance(self.sep, str) or len(self.sep) != 1):
+            raise InputError(f"LogColumns: sep = {self.sep!r} must be one character, or None to sniff it")
 
 
 #: the TUM "Battery and Heating Data in Real Driving Cycles" BMW i3 logs (10 Hz, ';', latin-1);
@@ -66,7 +74,7 @@ class LogColumns:
 TUM_I3 = LogColumns(time="Time [s]", speed="Velocity [km/h]", speed_unit="kph", voltage="Battery Voltage [V]",
                     current="Battery Current [A]", current_sign=-1, power=None, altitude="Elevation [m]",
                     ambient="Ambient Temperature [°C]", hvac=("Heating Power CAN [kW]", "AirCon Power [kW]"),
-                    hvac_unit="kw", torque="Motor Torque [Nm]", sep=";", encoding="latin-1")
+                    hvac_unit="kw", torque="Motor Torque [Nm]", encoding="latin-1")
 
 
 @dataclass
@@ -115,8 +123,34 @@ class TripLog:
         return out
 
 
-#: evopt's own column names: the bundled logs and any log already in SI
-EVOPT_LOG = LogColumns()
+#: evopt's own column names: the bundled logs and any log already in SI; the optional columns
+#: (altitude_m, ambient_c, hvac_power_w, motor_torque_nm) are read where the file has them
+EVOPT_LOG = LogColumns(altitude="altitude_m", ambient="ambient_c", hvac=("hvac_power_w",), torque="motor_torque_nm",
+                       optional="if_present")
+
+#: delimiters a log may use, in the order a tie is broken
+DELIMITERS = (",", ";", "\t", "|")
+
+
+def sniff_delimiter(head: str, origin: str = "log") -> str:
+    """The delimiter of a CSV from its first lines: the candidate (:data:`DELIMITERS`) that splits the
+    header into the most fields and every following line into as many; an error if none splits it."""
+    lines = [ln for ln in head.splitlines()[:50] if ln.strip()]
+    if len(lines) > 1 and not head.endswith("\n"):
+        lines = lines[:-1]  # the last line of a sample may be cut
+    if not lines:
+        raise InputError(f"{origin} is empty")
+    import csv
+
+    best, best_n = None, 1
+    for d in DELIMITERS:
+        counts = [len(row) for row in csv.reader(lines, delimiter=d)]
+        if counts[0] > best_n and all(c == counts[0] for c in counts[1:]):
+            best, best_n = d, counts[0]
+    if best is None:
+        raise InputError(f"{origin}: cannot tell the delimiter: no one of , ; tab | splits the header and the "
+                         "rows alike into two or more fields; give LogColumns(sep=...)")
+    return best
 _BUNDLED = "bmw_i3_tum"
 
 
@@ -189,16 +223,31 @@ def read_trip_log(path: str | Path, columns: LogColumns = TUM_I3, *, dt_s: float
     """
     path = Path(path)
     origin = str(path)
+    notes: list[str] = []
+    sep = columns.sep
+    if sep is None:
+        sep = sniff_delimiter(_head(path, columns.encoding), f"trip log {path}")
+        notes.append(f"delimiter {sep!r} sniffed from the file")
     if path.suffix == ".gz":
         try:
-            frame = pd.read_csv(path, sep=columns.sep, encoding=columns.encoding)
+            frame = pd.read_csv(path, sep=sep, encoding=columns.encoding)
         except (OSError, ValueError, UnicodeDecodeError) as exc:
             raise InputError(f"trip log {path} cannot be read: {exc}") from None
     else:
-        frame = read_csv(path, "trip log", sep=columns.sep, encoding=columns.encoding)
+        frame = read_csv(path, "trip log", sep=sep, encoding=columns.encoding)
     if len(frame) < 3:
         raise InputError(f"{origin}: a trip log needs at least 3 rows, got {len(frame)}")
-    notes: list[str] = []
+    if columns.optional == "if_present":
+        present = {str(c).strip().rstrip("]").rstrip() for c in frame.columns}
+        lacking = [c for c in (columns.altitude, columns.ambient, columns.torque, *columns.hvac)
+                   if c is not None and c.strip().rstrip("]").rstrip() not in present]
+        if lacking:
+            notes.append(f"optional columns not in the file: {', '.join(lacking)}")
+            drop = set(lacking)
+            columns = replace(columns, altitude=None if columns.altitude in drop else columns.altitude,
+                              ambient=None if columns.ambient in drop else columns.ambient,
+                              torque=None if columns.torque in drop else columns.torque,
+                              hvac=tuple(c for c in columns.hvac if c not in drop))
     t = _column(frame, columns.time, origin)
     v = _column(frame, columns.speed, origin) * (1 / 3.6 if columns.speed_unit == "kph" else 1.0)
     if columns.voltage is not None:
@@ -244,6 +293,26 @@ def read_trip_log(path: str | Path, columns: LogColumns = TUM_I3, *, dt_s: float
     table["speed_mps"] = table.speed_mps.clip(lower=0.0)
     log = TripLog(table=table, name=name or path.name.split(".")[0], notes=notes)
     return reduce_log(log, dt_s) if dt_s else log
+
+
+def _head(path: Path, encoding: str, size: int = 65536) -> str:
+    """The first ``size`` bytes of a (gzipped) text file, decoded leniently (for sniffing only)."""
+    import gzip
+
+    try:
+        if path.suffix == ".gz":
+            with gzip.open(path, "rb") as fh:
+                raw = fh.read(size)
+        else:
+            with open(path, "rb") as fh:
+                raw = fh.read(size)
+    except FileNotFoundError:
+        raise InputError(f"trip log {path} does not exist") from None
+    except IsADirectoryError:
+        raise InputError(f"trip log {path} is a directory, not a CSV file") from None
+    except (OSError, EOFError) as exc:
+        raise InputError(f"trip log {path} cannot be read: {exc}") from None
+    return raw.decode(encoding, errors="replace")
 
 
 def reduce_log(log: TripLog, dt_s: float = 1.0) -> TripLog:

@@ -86,9 +86,13 @@ def simulate_loop(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, grade
         p_wheel = f * vb
         w_m = vb / r * ig
         constant = veh.drivetrain_losses == "constant"
+        chain = veh.drivetrain_losses == "chain"
         if f > 0.0:
             t_m = f * r / (ig * veh.eta_mech)
-            p_batt = p_wheel / eta if constant else t_m * w_m + _loss(veh, t_m, w_m)
+            if chain:
+                p_batt = p_wheel / veh.eta_traction
+            else:
+                p_batt = p_wheel / eta if constant else t_m * w_m + _loss(veh, t_m, w_m)
             traction_work += p_wheel * dt
         elif f < 0.0:
             a = (v1 - v0) / dt
@@ -103,9 +107,12 @@ def simulate_loop(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, grade
             regen += p_regen * dt
             friction += (braking - p_regen) * dt
             t_m = -p_regen * veh.eta_mech / w_m if w_m > 0 else 0.0
-            p_batt = -p_regen * eta if constant else -p_regen * veh.eta_mech + _loss(veh, t_m, w_m)
+            if chain:
+                p_batt = -p_regen * veh.eta_regen
+            else:
+                p_batt = -p_regen * eta if constant else -p_regen * veh.eta_mech + _loss(veh, t_m, w_m)
         else:
-            p_batt = 0.0 if constant else _loss(veh, 0.0, w_m)
+            p_batt = 0.0 if (constant or chain) else _loss(veh, 0.0, w_m)
         energy += (p_batt + veh.aux_power_w) * dt
     return {
         "energy_j": energy, "distance_m": distance, "regen_j": regen, "friction_brake_j": friction,

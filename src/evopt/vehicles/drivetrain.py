@@ -41,22 +41,39 @@ def rolling_coefficient(f_rc: float, v_mps: np.ndarray | float) -> np.ndarray | 
     return f_rc * (1.0 + 0.036 * v_mps)
 
 
+def road_load_factors(veh: Vehicle, ambient_c: np.ndarray | float | None) -> tuple[np.ndarray | float, np.ndarray | float]:
+    """Factors on the rolling (A, B) and air-drag (C) parts of the road load at an ambient temperature [-].
+
+    The road load holds at ``veh.road_load_ref_c``; tyres roll harder in the cold by the ISO 28580
+    temperature correction, 1 / (1 + K_t (T - ref)), and air drag scales with the air density,
+    (273.15 + ref) / (273.15 + T). None (a test bench at reference conditions): (1, 1).
+    """
+    if ambient_c is None:
+        return 1.0, 1.0
+    t = np.asarray(ambient_c, dtype=float)
+    ref = veh.road_load_ref_c
+    return 1.0 / (1.0 + veh.tyre_rr_temp_coef_per_k * (t - ref)), (273.15 + ref) / (273.15 + t)
+
+
 def wheel_force_terms(veh: Vehicle, v_bar: np.ndarray, accel: np.ndarray, cos_t: np.ndarray,
-                      sin_t: np.ndarray, wind: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                      sin_t: np.ndarray, wind: np.ndarray,
+                      factors: tuple[np.ndarray | float, np.ndarray | float] = (1.0, 1.0)
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Inertial, rolling, aerodynamic and grade forces at the wheels [N] (thesis 2.2-2.5, 2.7).
 
     The road load is the vehicle's F = A + B v + C v^2 (:attr:`Vehicle.road_load`): with the thesis
     form, A + B v = m g f_rc (1 + 3.6 v / 100) and C = f_aero / 2 exactly. The "rolling" term is
     the part on the normal load, (A + B v) cos(theta); the "aero" term C (v + v_wind)|v + v_wind|.
     Rolling resistance acts only while the vehicle moves (v_bar > 0); the air-speed term keeps
-    the sign of (v + v_wind), so a tail wind faster than the vehicle pushes it.
+    the sign of (v + v_wind), so a tail wind faster than the vehicle pushes it. ``factors`` scale the
+    rolling and air parts (:func:`road_load_factors`, per step or one value).
     """
     moving = v_bar > 0.0
     inertia = veh.sigma * veh.mass_kg * accel
     a, b, c = veh.road_load  # F = A + B v + C v^2 (the thesis form maps onto it exactly)
-    rolling = np.where(moving, (a + b * v_bar) * cos_t, 0.0)
+    rolling = np.where(moving, factors[0] * (a + b * v_bar) * cos_t, 0.0)
     air = v_bar + wind
-    aero = np.where(moving, c * air * np.abs(air), 0.0)
+    aero = np.where(moving, factors[1] * c * air * np.abs(air), 0.0)
     grade = np.where(moving, veh.weight_n * sin_t, 0.0)
     return inertia, rolling, aero, grade
 
@@ -77,8 +94,9 @@ def tractive_force_limit(veh: Vehicle, v_bar: np.ndarray | float) -> np.ndarray 
 class _StepModel:
     """Scalar force model of one step, for the few steps where the trace is missed."""
 
-    def __init__(self, veh: Vehicle):
+    def __init__(self, veh: Vehicle, factors: tuple[np.ndarray, np.ndarray]):
         self.veh = veh
+        self.f_roll, self.f_air = factors
         self.sm = veh.sigma * veh.mass_kg
         self.mg = veh.weight_n
         self.rl_a, self.rl_b, self.rl_c = veh.road_load
@@ -88,7 +106,7 @@ class _StepModel:
         self.v_base = veh.motor_base_speed_radps * veh.wheel_radius_m / veh.gear_ratio
 
     def excess(self, v0: float, a: float, dt: float, cos_t: float, sin_t: float, wind: float,
-               slack: float = _SLACK) -> float:
+               slack: float = _SLACK, k: int = 0) -> float:
         """Required wheel force minus the envelope's limit [N] (> 0: infeasible); inf above top speed.
 
         ``slack`` (relative) lets a trace that touches the envelope count as followed; the
@@ -102,15 +120,15 @@ class _StepModel:
         if vb <= 0.0:
             return -np.inf
         air = vb + wind
-        force = (self.sm * (v1 - v0) / dt + (self.rl_a + self.rl_b * vb) * cos_t
-                 + self.rl_c * air * abs(air) + self.mg * sin_t)
+        force = (self.sm * (v1 - v0) / dt + self.f_roll[k] * (self.rl_a + self.rl_b * vb) * cos_t
+                 + self.f_air[k] * self.rl_c * air * abs(air) + self.mg * sin_t)
         if force <= 0.0:
             return force - 1.0  # braking or coasting: always within the envelope
         limit = self.f_ct if vb <= self.v_base else self.p_eff / vb
         return force - limit * (1.0 + slack)
 
     def limited_speed(self, v0: float, v_target: float, dt: float, cos_t: float, sin_t: float,
-                      wind: float) -> float:
+                      wind: float, k: int = 0) -> float:
         """Speed reached after one step at the envelope's limit (bisection on the acceleration).
 
         The bracket's lower end is always feasible and is what is returned, so the step never
@@ -118,11 +136,11 @@ class _StepModel:
         """
         a_hi = (v_target - v0) / dt
         a_lo = -v0 / dt  # come to rest: needs no traction unless on a steep climb
-        if self.excess(v0, a_lo, dt, cos_t, sin_t, wind, 0.0) > 0.0:
+        if self.excess(v0, a_lo, dt, cos_t, sin_t, wind, 0.0, k) > 0.0:
             return 0.0  # cannot hold speed at all (climb beyond the motor): stall
         for _ in range(_BISECTION_STEPS):
             mid = 0.5 * (a_lo + a_hi)
-            if self.excess(v0, mid, dt, cos_t, sin_t, wind, 0.0) > 0.0:
+            if self.excess(v0, mid, dt, cos_t, sin_t, wind, 0.0, k) > 0.0:
                 a_hi = mid
             else:
                 a_lo = mid
@@ -130,19 +148,19 @@ class _StepModel:
 
 
 def _actual_speed(veh: Vehicle, t: np.ndarray, v_ref: np.ndarray, cos_t: np.ndarray,
-                  sin_t: np.ndarray, wind: np.ndarray) -> np.ndarray:
+                  sin_t: np.ndarray, wind: np.ndarray, factors: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
     """Actual speed at every sample: the trace where the envelope allows it, else the limit."""
     dt = np.diff(t)
     v0, v1 = v_ref[:-1], v_ref[1:]
     v_bar = 0.5 * (v0 + v1)
-    forces = wheel_force_terms(veh, v_bar, (v1 - v0) / dt, cos_t, sin_t, wind)
+    forces = wheel_force_terms(veh, v_bar, (v1 - v0) / dt, cos_t, sin_t, wind, factors)
     force = forces[0] + forces[1] + forces[2] + forces[3]
     infeasible = ((force > 0.0) & (force > tractive_force_limit(veh, v_bar) * (1.0 + _SLACK))) | (
         v1 > veh.top_speed_mps * (1.0 + _SLACK))
     if not infeasible.any():
         return v_ref.copy()
     v = v_ref.copy()
-    model = _StepModel(veh)
+    model = _StepModel(veh, factors)
     n_steps = len(dt)
     k = int(np.argmax(infeasible))
     while k < n_steps:
@@ -150,11 +168,11 @@ def _actual_speed(veh: Vehicle, t: np.ndarray, v_ref: np.ndarray, cos_t: np.ndar
         while k < n_steps:
             ct, st, wd, step = float(cos_t[k]), float(sin_t[k]), float(wind[k]), float(dt[k])
             v_now, target = float(v[k]), float(v_ref[k + 1])
-            if model.excess(v_now, (target - v_now) / step, step, ct, st, wd) <= 0.0:
+            if model.excess(v_now, (target - v_now) / step, step, ct, st, wd, k=k) <= 0.0:
                 v[k + 1] = target
                 k += 1
                 break
-            v[k + 1] = model.limited_speed(v_now, target, step, ct, st, wd)
+            v[k + 1] = model.limited_speed(v_now, target, step, ct, st, wd, k)
             k += 1
         # back on the trace: the vectorised pass is valid again from step k on
         later = np.flatnonzero(infeasible[k:])
@@ -265,20 +283,26 @@ def simulate_arrays(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, gra
                     soc_start: float | None = None) -> SimulationResult:
     """:func:`simulate` on already checked float arrays (no validation; for batch use).
 
-    ``ambient_c`` [degC] (per sample, or one value) adds the HVAC load (:func:`hvac_power_w`);
-    None leaves HVAC off, as on a test bench. ``soc_start`` (0-1) tracks the state of charge for
+    ``ambient_c`` [degC] (per sample, or one value) adds the HVAC load (:func:`hvac_power_w`) and
+    moves the road load off its reference temperature (:func:`road_load_factors`); None leaves HVAC
+    off and the road load at its reference, as on a test bench. ``soc_start`` (0-1) tracks the state of charge for
     the recuperation taper at high charge (``Vehicle.regen_taper_start_soc``)."""
     t = time_s
     dt = np.diff(t)
     theta = np.arctan(0.5 * (grade[:-1] + grade[1:]))
     cos_t, sin_t = np.cos(theta), np.sin(theta)
     wind = 0.5 * (wind_mps[:-1] + wind_mps[1:])
-    v = _actual_speed(veh, t, speed_mps, cos_t, sin_t, wind)
+    amb_step = None
+    if ambient_c is not None:
+        amb = np.broadcast_to(np.asarray(ambient_c, dtype=float), time_s.shape)
+        amb_step = 0.5 * (amb[1:] + amb[:-1])
+    factors = tuple(np.broadcast_to(f, dt.shape) for f in road_load_factors(veh, amb_step))
+    v = _actual_speed(veh, t, speed_mps, cos_t, sin_t, wind, factors)
 
     v0, v1 = v[:-1], v[1:]
     v_bar = 0.5 * (v0 + v1)
     accel = (v1 - v0) / dt
-    f_inertia, f_roll, f_aero, f_grade = wheel_force_terms(veh, v_bar, accel, cos_t, sin_t, wind)
+    f_inertia, f_roll, f_aero, f_grade = wheel_force_terms(veh, v_bar, accel, cos_t, sin_t, wind, factors)
     force = f_inertia + f_roll + f_aero + f_grade
     ref_end = speed_mps[1:]
     shortfall = ref_end - v1
@@ -314,15 +338,14 @@ def simulate_arrays(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, gra
     regen_cap = t_limit * w_motor / veh.eta_mech
     p_regen_free = np.where(v_bar >= veh.regen_min_speed_mps, np.minimum(p_driven, regen_cap), 0.0)
     p_trac = np.where(traction, p_wheel, 0.0)
-    hvac = 0.0
-    if ambient_c is not None:
-        amb = np.broadcast_to(np.asarray(ambient_c, dtype=float), time_s.shape)
-        hvac = hvac_power_w(veh, 0.5 * (amb[1:] + amb[:-1]))
+    hvac = 0.0 if amb_step is None else hvac_power_w(veh, amb_step)
 
     def battery(p_regen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         torque = np.where(traction, force * veh.wheel_radius_m / (veh.gear_ratio * veh.eta_mech),
                           -np.divide(p_regen * veh.eta_mech, w_motor, out=np.zeros_like(w_motor), where=w_motor > 0))
-        if veh.drivetrain_losses == "operating_point":
+        if veh.drivetrain_losses == "chain":
+            p = p_trac / veh.eta_traction - p_regen * veh.eta_regen + veh.aux_power_w
+        elif veh.drivetrain_losses == "operating_point":
             # battery terminals = motor shaft power + motor and inverter losses at the operating point
             shaft = p_trac / veh.eta_mech - p_regen * veh.eta_mech
             p = shaft + motor_loss_w(veh, torque, w_motor) + veh.aux_power_w
@@ -409,8 +432,10 @@ def simulate(vehicle: Vehicle | str, trip: pd.DataFrame | str, *, ambient_c: flo
         A trip DataFrame (:func:`evopt.vehicles.cycles.as_trip` columns: ``time_s``, ``speed_mps``,
         optional ``grade``, ``wind_mps``), or a cycle name or CSV path.
     ambient_c
-        Ambient temperature [degC]: adds the vehicle's HVAC load. None leaves HVAC off, as on a test
-        bench (the EPA dynamometer, the thesis's Table 3.2).
+        Ambient temperature [degC]: adds the vehicle's HVAC load and moves the road load off its
+        reference temperature. None leaves HVAC off, as on a test bench (the EPA dynamometer, the
+        thesis's Table 3.2). A trip table with an ``ambient_c`` column (per sample) is used as it is;
+        give the temperature once, in the column or here, not both.
     soc_start
         State of charge at the start (0-1), for the recuperation taper at high charge
         (``Vehicle.regen_taper_start_soc``); None: no taper.
@@ -424,8 +449,15 @@ def simulate(vehicle: Vehicle | str, trip: pd.DataFrame | str, *, ambient_c: flo
     veh = load_vehicle(vehicle)
     arrays = trip_arrays(trip)
     check_trip_for(veh, arrays[1], origin=trip if isinstance(trip, str) else "trip")
-    if ambient_c is not None and not (isinstance(ambient_c, (int, float, np.floating)) and -60 < ambient_c < 60):
+    if ambient_c is not None and (isinstance(ambient_c, bool)
+                                  or not (isinstance(ambient_c, (int, float, np.floating)) and -60 < ambient_c < 60)):
         raise InputError(f"ambient_c = {ambient_c!r} must be a temperature in degC within (-60, 60)")
+    column = trip_ambient_c(trip)
+    if column is not None:
+        if ambient_c is not None:
+            raise InputError("trip: column 'ambient_c' and the argument ambient_c both give the ambient "
+                             "temperature; keep one")
+        ambient_c = column
     if soc_start is not None:
         if not (isinstance(soc_start, (int, float, np.floating)) and 0.0 <= soc_start <= 1.0):
             raise InputError(f"soc_start = {soc_start!r} must be a state of charge in [0, 1]")
@@ -441,6 +473,23 @@ def simulate(vehicle: Vehicle | str, trip: pd.DataFrame | str, *, ambient_c: flo
                          f"not overcome its road load and grade from row {start}; check mass_kg ({veh.mass_kg:g} kg), "
                          "the motor limits and the grade")
     return result
+
+
+def trip_ambient_c(trip: pd.DataFrame | str, origin: str = "trip") -> np.ndarray | None:
+    """The ``ambient_c`` column of a trip table, checked [degC per sample]; None if it has none.
+
+    A value that is not a number, or is outside (-60, 60) degC, is an error naming its row (a
+    temperature in kelvin or Fahrenheit would otherwise pass silently).
+    """
+    if not isinstance(trip, pd.DataFrame) or "ambient_c" not in trip.columns:
+        return None
+    values = pd.to_numeric(trip["ambient_c"], errors="coerce").to_numpy(dtype=float)
+    bad = np.flatnonzero(~(np.isfinite(values) & (values > -60) & (values < 60)))
+    if len(bad):
+        k = int(bad[0])
+        raise InputError(f"{origin}: column 'ambient_c' is {trip['ambient_c'].iloc[k]!r} at row {k}: it must be a "
+                         "temperature in degC within (-60, 60) at every row (kelvin or Fahrenheit?)")
+    return values
 
 
 def check_trip_for(veh: Vehicle, speed_mps: np.ndarray, origin: str = "trip") -> None:

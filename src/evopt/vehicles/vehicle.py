@@ -26,8 +26,8 @@ from ..units import G_MPS2, J_PER_KWH, M_PER_KM, key_to_si
 Traction = Literal["FWD", "RWD", "4WD"]
 TRACTIONS: tuple[str, ...] = ("FWD", "RWD", "4WD")
 BrakeBlending = Literal["axle_load", "regen_first"]
-DrivetrainLosses = Literal["operating_point", "constant"]
-DRIVETRAIN_LOSSES: tuple[str, ...] = ("operating_point", "constant")
+DrivetrainLosses = Literal["chain", "operating_point", "constant"]
+DRIVETRAIN_LOSSES: tuple[str, ...] = ("chain", "operating_point", "constant")
 BRAKE_BLENDINGS: tuple[str, ...] = ("axle_load", "regen_first")
 
 #: Values no public source gives for a particular car, shared by every bundled car.
@@ -49,10 +49,32 @@ SHARED_DEFAULTS: dict[str, float] = {
     "eta_motor": 0.90,
     "eta_mech": 0.97,
     "eta_batt": 0.97,
-    # auxiliary base load with HVAC off: the median battery power of the bundled BMW i3 logs at
-    # standstill with HVAC below 50 W, 378 W (1140 samples, interquartile range 336-487 W); the
-    # thesis's 750 W (section 3.5.1) is the reproduction value
+    # standby draw on the road with HVAC off (12 V systems, pumps, fans, electronics): the median
+    # battery power of the bundled BMW i3 logs at standstill with HVAC below 50 W, 378 W (1140 samples,
+    # interquartile range 336-487 W); the thesis's 750 W (section 3.5.1) is the reproduction value
     "aux_power_w": 380.0,
+    # standby draw on a chassis dynamometer (test-bench mode, evopt.validation): the time term of the
+    # "chain" fit over the US EPA population (below); a car on a dyno runs no lights, no infotainment
+    "bench_aux_power_w": 96.4,
+    # drivetrain_losses = "chain" (the default): wheel-to-battery efficiency of traction (gear, motor,
+    # inverter, battery discharge) and of recuperation (the same chain backwards, battery charge
+    # acceptance included), each one number for every car: a non-negative least-squares fit of the
+    # unadjusted UDDS and HWFET results at the wall of the 365 unflagged rows of the US EPA Test Car List
+    # bundled with evopt (battery-electric cars, 25 makes, model years 2011-2023, both cycles, every
+    # row its own coast-down road load, test weight, motor rating and driven axles; charger efficiency
+    # 0.88 as below; tools/fit_population_defaults.py). Leaving each make out of the fit in turn moves
+    # the predictions of that make's cars by a median 0.3 % (docs/validation.md). Losses that scale with
+    # the torque or the motor speed (copper, iron) were tried in the same fit and took no weight on
+    # cars it had not seen: the car-to-car spread is each car's own efficiency (the same car's UDDS and
+    # HWFET errors correlate 0.88), which the prediction interval of an unfitted car reports
+    "eta_traction": 0.8956,
+    "eta_regen": 0.7067,
+    # the coast-down road load holds at the SAE J1263 reference conditions (20 degC); at another
+    # ambient temperature T (simulate(..., ambient_c=...)) rolling resistance (A, B) scales by
+    # 1 / (1 + K_t (T - 20)) with the ISO 28580 tyre temperature coefficient K_t = 0.008 /K of
+    # passenger-car (C1) tyres, and air drag (C) by the air density, (273.15 + 20) / (273.15 + T)
+    "road_load_ref_c": 20.0,
+    "tyre_rr_temp_coef_per_k": 0.008,
     # CG height of a passenger car (no car publishes it)
     "cg_height_m": 0.55,
     # regenerative braking fades out below walking pace; below this speed friction brakes only
@@ -69,14 +91,16 @@ SHARED_DEFAULTS: dict[str, float] = {
     "loss_copper_share": 0.0755,
     "loss_iron_share": 0.0222,
     "loss_standby_share": 0.00089,
-    # HVAC when the ambient temperature is known (simulate(..., ambient_c=...)): a base load plus
-    # heating below 18 degC and cooling above 24 degC, from the logged heating + air-conditioning
-    # power of the bundled BMW i3 drives (59 trip means weighted by duration, TripA06's implausible
-    # heating left out; non-negative least squares): 637 W + 94.5 W/K below + 68.4 W/K above; the
-    # trips scatter about it by 593 W rms (drivers choose)
-    "hvac_base_w": 637.0,
-    "hvac_heating_w_per_k": 94.5,
-    "hvac_cooling_w_per_k": 68.4,
+    # HVAC when the ambient temperature is known (simulate(..., ambient_c=...)): zero in the comfort
+    # band 18-24 degC, heating below and cooling above it, linear in the degrees (hvac_base_w is 0: the
+    # standby draw is aux_power_w, the same with or without HVAC). The slopes are fitted on the only
+    # HVAC logs there are, the 59 bundled BMW i3 drives with a working HVAC channel (mean heating +
+    # air-conditioning power per drive, weighted by duration, non-negative least squares,
+    # tools/fit_population_defaults.py): 140.6 W/K below, 194.3 W/K above. The 17 drives inside the
+    # band still drew a median 559 W (fans, dehumidifying): a driver's choice that no ambient law tells
+    "hvac_base_w": 0.0,
+    "hvac_heating_w_per_k": 140.6,
+    "hvac_cooling_w_per_k": 194.3,
     "hvac_heat_below_c": 18.0,
     "hvac_cool_above_c": 24.0,
     # AC wall to battery, charging losses included: 88 %, the middle of the 85-90 % measured for
@@ -179,9 +203,17 @@ class Vehicle:
     hvac_base_w, hvac_heating_w_per_k, hvac_cooling_w_per_k, hvac_heat_below_c, hvac_cool_above_c :
         the HVAC load at an ambient temperature T [W, W/K, degC]: base + heating (below - T)+ +
         cooling (T - above)+, added when the simulation is given an ambient temperature.
-    drivetrain_losses : ``"operating_point"`` (default: battery power = motor shaft power + motor
-        and inverter losses by torque and speed, :func:`evopt.vehicles.losses.motor_loss_w`; the gear
-        keeps ``eta_mech``) or ``"constant"`` (the thesis: eta_motor eta_mech eta_batt both ways).
+    drivetrain_losses : ``"chain"`` (default: traction draws wheel power / ``eta_traction`` from the
+        battery, recuperation returns ``eta_regen`` x the wheel power the driven axles recover; both
+        fitted across the US EPA population, :data:`SHARED_DEFAULTS`), ``"operating_point"`` (battery
+        power = motor shaft power + motor and inverter losses by torque and speed,
+        :func:`evopt.vehicles.losses.motor_loss_w`, measured on the BMW i3 logs; the gear keeps
+        ``eta_mech``) or ``"constant"`` (the thesis: eta_motor eta_mech eta_batt both ways).
+    eta_traction, eta_regen : wheel-to-battery efficiencies of traction and of recuperation
+        (``drivetrain_losses="chain"``) (0, 1].
+    road_load_ref_c, tyre_rr_temp_coef_per_k : the road load holds at ``road_load_ref_c`` [degC];
+        with an ambient temperature T, A and B scale by 1 / (1 + K_t (T - ref)) (tyres, ISO 28580) and
+        C by the air density (273.15 + ref) / (273.15 + T).
     loss_copper_share, loss_iron_share, loss_standby_share : the loss model's coefficients as
         shares of the motor's rated power (see :data:`SHARED_DEFAULTS`).
     secondary_motor_share : on a car with two motors, the share (0-1) of the combined power and
@@ -223,7 +255,11 @@ class Vehicle:
     road_load_b_n_per_mps: float | None = None
     road_load_c_n_per_mps2: float | None = None
     charger_efficiency: float = SHARED_DEFAULTS["charger_efficiency"]
-    drivetrain_losses: DrivetrainLosses = "operating_point"
+    drivetrain_losses: DrivetrainLosses = "chain"
+    eta_traction: float = SHARED_DEFAULTS["eta_traction"]
+    eta_regen: float = SHARED_DEFAULTS["eta_regen"]
+    road_load_ref_c: float = SHARED_DEFAULTS["road_load_ref_c"]
+    tyre_rr_temp_coef_per_k: float = SHARED_DEFAULTS["tyre_rr_temp_coef_per_k"]
     loss_copper_share: float = SHARED_DEFAULTS["loss_copper_share"]
     loss_iron_share: float = SHARED_DEFAULTS["loss_iron_share"]
     loss_standby_share: float = SHARED_DEFAULTS["loss_standby_share"]
@@ -265,7 +301,7 @@ class Vehicle:
                 raise bad(name, "must be a finite number >= 0")
         if not 1.0 <= number("sigma") < 3.0:
             raise bad("sigma", "must be in [1, 3): the rotational-inertia factor adds to the mass")
-        for name in ("eta_motor", "eta_mech", "eta_batt"):
+        for name in ("eta_motor", "eta_mech", "eta_batt", "eta_traction", "eta_regen"):
             if not 0.0 < number(name) <= 1.0:
                 raise bad(name, "must be an efficiency in (0, 1]")
         if not 0.0 <= number("front_static_share") <= 1.0:
@@ -309,6 +345,10 @@ class Vehicle:
                 raise bad("regen_taper_start_soc", "needs regen_max_w, the limit it tapers")
             if not 0.0 <= number("regen_taper_start_soc") < number("regen_taper_end_soc") <= 1.0:
                 raise bad("regen_taper_start_soc", "must be below regen_taper_end_soc, both in [0, 1]")
+        if not -40.0 <= number("road_load_ref_c") <= 50.0:
+            raise bad("road_load_ref_c", "must be a temperature in [-40, 50] degC")
+        if not 0.0 <= number("tyre_rr_temp_coef_per_k") < 0.02:
+            raise bad("tyre_rr_temp_coef_per_k", "must be in [0, 0.02) per K (ISO 28580: 0.006-0.010)")
         if not 0.0 < number("charger_efficiency") <= 1.0:
             raise bad("charger_efficiency", "must be an efficiency in (0, 1]")
 

@@ -1,0 +1,232 @@
+"""Cars in general: the US EPA battery-electric population, the "chain" defaults fitted on it, and how far
+an unfitted prediction can be trusted.
+
+The bundled US EPA Test Car List rows (``data/vehicles/epa_bev_population.csv``: 198 configurations of 25
+makes, model years 2011-2023, UDDS and HWFET at the wall) give each car's own coast-down road load, test
+weight, motor rating and driven axles. Every row becomes a vehicle on the generic compact drivetrain with
+those values (:func:`population_vehicle`) and is simulated in test-bench mode: no HVAC, the road load at
+its reference, the dynamometer standby draw (``bench_aux_power_w``). With ``drivetrain_losses="chain"``
+the battery energy of a cycle is linear in the three defaults,
+
+    E_batt = E_traction / eta_traction - eta_regen E_recoverable + P_standby t,
+
+where E_traction is the positive wheel energy and E_recoverable the braking energy the driven axles can
+recover within the motor envelope and above the low-speed cut-off; :func:`fit_chain` fits them by
+non-negative least squares on the relative errors at the wall. :func:`leave_one_make_out` refits without
+each make in turn and predicts that make's cars: the error a car of a make the defaults never saw should
+expect, which is what :data:`UNFITTED_SPREAD` reports and :func:`evopt.predict_demand` turns into the
+interval of a car with no logs.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from importlib import resources
+
+import numpy as np
+import pandas as pd
+from scipy.optimize import nnls
+
+from ..errors import InputError
+from ..units import J_PER_KWH
+from .cycles import load_cycle
+from .drivetrain import simulate_arrays, trip_arrays
+from .vehicle import SHARED_DEFAULTS, Vehicle, load_vehicle
+
+#: EPA drive-system codes -> evopt's traction
+DRIVES = {"FWD": "FWD", "RWD": "RWD", "AWD": "4WD", "4WD": "4WD", "4WD(part-time)": "4WD"}
+#: the EPA's wall-to-battery link used in the fit (SHARED_DEFAULTS["charger_efficiency"])
+CYCLES = ("udds", "hwfet")
+
+#: Relative error of an unfitted car's cycle energy, measured / predicted - 1, over the EPA population
+#: with each make predicted by defaults fitted without it (:func:`leave_one_make_out`, both cycles):
+#: quantiles 2.5 % / 50 % / 97.5 % and the robust sd of log(measured / predicted). Recomputed from the
+#: bundled table by the tests; :func:`unfitted_interval` uses it.
+UNFITTED_SPREAD: dict[str, float] = {"q025": -0.1626, "q50": -0.0025, "q975": 0.3168, "robust_sd": 0.0956}
+
+
+def epa_population(*, include_flagged: bool = False) -> pd.DataFrame:
+    """The bundled US EPA battery-electric rows (provenance in ``data/vehicles/SOURCES.md``).
+
+    Parameters
+    ----------
+    include_flagged
+        Keep the rows the table's own quality flags mark (judged data errors, a test value far from
+        the label, atypical vehicles); default False.
+
+    Returns
+    -------
+    DataFrame
+        One row per configuration and cycle: make, model, model_year, config_id, etw_kg, a_n,
+        b_n_per_mps, c_n_per_mps2, cycle, wall_kwh_per_100km, motor_kw, drive, quality_flag, ...
+    """
+    with resources.files("evopt").joinpath("data", "vehicles", "epa_bev_population.csv").open("r") as fh:
+        table = pd.read_csv(fh)
+    if not include_flagged:
+        table = table[table.quality_flag.isna()]
+    return table.reset_index(drop=True)
+
+
+def population_vehicle(row: pd.Series | dict, base: Vehicle | str = "generic-compact-ev") -> Vehicle:
+    """One EPA row as a vehicle: ``base``'s drivetrain with the row's road load, test weight, motor and axles.
+
+    A negative published B (18 configurations) is kept as 0 with A and C as published (a coast-down
+    fit's trade between B and the others; the model needs B >= 0). A missing motor rating keeps
+    ``base``'s. The torque limit follows from the rating at ``base``'s base speed.
+    """
+    veh = load_vehicle(base)
+    drive = str(row["drive"])
+    if drive not in DRIVES:
+        raise InputError(f"EPA row {row.get('config_id', '?')}: drive {drive!r} is not one of {sorted(DRIVES)}")
+    kw = float(row["motor_kw"]) if pd.notna(row["motor_kw"]) else veh.motor_max_power_w / 1e3
+    power = kw * 1e3
+    return veh.replace(name=str(row.get("config_id", "epa-row")), mass_kg=float(row["etw_kg"]),
+                       road_load_a_n=float(row["a_n"]), road_load_b_n_per_mps=max(float(row["b_n_per_mps"]), 0.0),
+                       road_load_c_n_per_mps2=float(row["c_n_per_mps2"]), motor_max_power_w=power,
+                       motor_max_torque_nm=power / veh.motor_base_speed_radps, traction=DRIVES[drive],
+                       # HWFET reaches 27 m/s; a car slower than the generic one would only miss the trace
+                       top_speed_mps=max(veh.top_speed_mps, 40.0))
+
+
+def bench(veh: Vehicle) -> Vehicle:
+    """``veh`` as on a chassis dynamometer: the bench standby draw instead of the road's."""
+    return veh.replace(aux_power_w=SHARED_DEFAULTS["bench_aux_power_w"])
+
+
+@lru_cache(maxsize=4)
+def _features(include_flagged: bool, base: str) -> pd.DataFrame:
+    table = epa_population(include_flagged=include_flagged)
+    cycles = {c: trip_arrays(load_cycle(c)) for c in CYCLES}
+    rows = []
+    for _, r in table.iterrows():
+        veh = population_vehicle(r, base).replace(drivetrain_losses="chain", eta_traction=1.0, eta_regen=1.0,
+                                                  aux_power_w=0.0)
+        res = simulate_arrays(veh, *cycles[r.cycle])
+        a = res.arrays
+        rows.append({"traction_j": float(np.sum(np.maximum(a["wheel_power_w"], 0.0) * a["dt_s"])),
+                     "recoverable_j": res.regen_j, "duration_s": res.duration_s, "distance_m": res.distance_m,
+                     "trace_miss_count": res.trace_miss_count})
+    feats = pd.DataFrame(rows)
+    wall_j = table.wall_kwh_per_100km.to_numpy() / 100.0 * feats.distance_m.to_numpy() / 1e3 * J_PER_KWH
+    return pd.concat([table, feats], axis=1).assign(wall_j=wall_j)
+
+
+def population_features(*, include_flagged: bool = False, base: str = "generic-compact-ev") -> pd.DataFrame:
+    """:func:`epa_population` with each row's cycle terms [J, s]: traction_j (positive wheel energy),
+    recoverable_j (what the driven axles can recuperate), duration_s, distance_m, and wall_j (measured)."""
+    return _features(include_flagged, base).copy()
+
+
+def _design(feats: pd.DataFrame, charger_efficiency: float) -> tuple[np.ndarray, np.ndarray]:
+    X = np.column_stack([feats.traction_j, -feats.recoverable_j, feats.duration_s]) / charger_efficiency
+    return X, feats.wall_j.to_numpy()
+
+
+def fit_chain(feats: pd.DataFrame, *, charger_efficiency: float = SHARED_DEFAULTS["charger_efficiency"]) -> dict[str, float]:
+    """eta_traction, eta_regen and the bench standby draw [W] that fit ``feats`` best (relative errors,
+    non-negative least squares, every row weighing the same)."""
+    X, y = _design(feats, charger_efficiency)
+    if len(y) < 3:
+        raise InputError(f"fit_chain: {len(y)} rows cannot fit 3 coefficients")
+    theta, _ = nnls(X / y[:, None], np.ones(len(y)))
+    if theta[0] <= 0:
+        raise InputError("fit_chain: the rows give no traction energy")
+    return {"eta_traction": float(1.0 / theta[0]), "eta_regen": float(theta[1]), "bench_aux_power_w": float(theta[2])}
+
+
+def predict_wall_j(feats: pd.DataFrame, coef: dict[str, float], *,
+                   charger_efficiency: float = SHARED_DEFAULTS["charger_efficiency"]) -> np.ndarray:
+    """Wall energy of each row [J] with the chain coefficients ``coef``."""
+    X, _ = _design(feats, charger_efficiency)
+    return X @ np.array([1.0 / coef["eta_traction"], coef["eta_regen"], coef["bench_aux_power_w"]])
+
+
+def leave_one_make_out(feats: pd.DataFrame | None = None) -> pd.DataFrame:
+    """Each make predicted by the chain defaults fitted on the other makes (both cycles).
+
+    Returns ``feats`` with predicted_wall_j, rel_error (predicted / measured - 1) and the coefficients
+    of the fit that predicted each row.
+    """
+    feats = population_features() if feats is None else feats
+    out = feats.copy()
+    out["predicted_wall_j"] = np.nan
+    for key in ("eta_traction", "eta_regen", "bench_aux_power_w"):
+        out[key] = np.nan
+    for make in feats.make.unique():
+        held = (feats.make == make).to_numpy()
+        coef = fit_chain(feats[~held])
+        out.loc[held, "predicted_wall_j"] = predict_wall_j(feats[held], coef)
+        for key, value in coef.items():
+            out.loc[held, key] = value
+    out["rel_error"] = out.predicted_wall_j / out.wall_j - 1
+    return out
+
+
+def unfitted_spread(table: pd.DataFrame | None = None) -> dict[str, float]:
+    """:data:`UNFITTED_SPREAD` computed from a leave-one-make-out table (default: the bundled population)."""
+    table = leave_one_make_out() if table is None else table
+    ratio = 1.0 / (1.0 + table.rel_error.to_numpy())  # measured / predicted
+    log_r = np.log(ratio)
+    mad = float(np.median(np.abs(log_r - np.median(log_r))))
+    q = np.quantile(ratio - 1.0, [0.025, 0.5, 0.975])
+    return {"q025": float(q[0]), "q50": float(q[1]), "q975": float(q[2]), "robust_sd": 1.4826 * mad}
+
+
+def unfitted_interval(energy_kwh: float | np.ndarray, confidence: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
+    """The interval [kWh] of an energy predicted for a car with no logs, from the population spread.
+
+    At 0.95 the empirical 2.5 % and 97.5 % quantiles of measured / predicted over unseen makes
+    (:data:`UNFITTED_SPREAD`); at another level the log-normal with the population's robust sd.
+    """
+    from scipy import stats
+
+    if not 0 < confidence < 1:
+        raise InputError(f"confidence = {confidence!r} must be in (0, 1)")
+    e = np.asarray(energy_kwh, dtype=float)
+    if abs(confidence - 0.95) < 1e-12:
+        return e * (1 + UNFITTED_SPREAD["q025"]), e * (1 + UNFITTED_SPREAD["q975"])
+    z = float(stats.norm.ppf(0.5 + confidence / 2))
+    s = UNFITTED_SPREAD["robust_sd"]
+    return e * np.exp(-z * s), e * np.exp(z * s)
+
+
+def epa_population_table(**overrides: object) -> pd.DataFrame:
+    """Every unflagged EPA row simulated with evopt's defaults (bench mode), against its measured result.
+
+    ``overrides`` are vehicle fields applied to every car (e.g. ``drivetrain_losses="operating_point"``).
+    Columns: make, model, model_year, cycle, motor_kw, drive, wall_kwh_per_100km (measured),
+    model_kwh_per_100km, difference_pct (model / measured - 1, in %), within_5pct.
+    """
+    table = epa_population()
+    cycles = {c: trip_arrays(load_cycle(c)) for c in CYCLES}
+    model = []
+    for _, r in table.iterrows():
+        veh = bench(population_vehicle(r))
+        veh = veh.replace(**overrides) if overrides else veh
+        res = simulate_arrays(veh, *cycles[r.cycle])
+        model.append(res.energy_kwh / veh.charger_efficiency / res.distance_km * 100.0)
+    out = table[["make", "model", "model_year", "config_id", "cycle", "motor_kw", "drive", "wall_kwh_per_100km"]].copy()
+    out["model_kwh_per_100km"] = model
+    out["difference_pct"] = 100.0 * (out.model_kwh_per_100km / out.wall_kwh_per_100km - 1.0)
+    out["within_5pct"] = out.difference_pct.abs() <= 5.0
+    return out
+
+
+def population_summary(table: pd.DataFrame, error: str = "difference_pct") -> pd.DataFrame:
+    """Mean |error|, median error and share within 5 % by cycle, and by cycle and era, motor rating,
+    drive, make. ``error`` is the column in % (``difference_pct``), or ``rel_error`` (relative)."""
+    t = table.copy()
+    t["_e"] = t[error] * (100.0 if error == "rel_error" else 1.0)
+    t["era"] = pd.cut(t.model_year, [2010, 2015, 2018, 2020, 2023], labels=["2011-15", "2016-18", "2019-20", "2021-23"])
+    t["rating"] = pd.cut(t.motor_kw.fillna(105.0), [0, 120, 200, 300, 450, 5000],
+                         labels=["< 120 kW", "120-200 kW", "200-300 kW", "300-450 kW", "> 450 kW"])
+    rows = []
+    groups = [("all", None), ("era", "era"), ("motor rating", "rating"), ("drive", "drive"), ("make", "make")]
+    for by, col in groups:
+        for cycle, g in t.groupby("cycle", sort=True):
+            parts = [("all", g)] if col is None else list(g.groupby(col, observed=True))
+            for name, h in parts:
+                rows.append({"by": by, "group": str(name), "cycle": cycle, "rows": len(h),
+                             "mae_pct": float(h._e.abs().mean()), "median_pct": float(h._e.median()),
+                             "within_5pct": float(100.0 * (h._e.abs() <= 5.0).mean())})
+    return pd.DataFrame(rows)
