@@ -216,3 +216,69 @@ def test_the_battery_model_takes_fixed_terms_and_hvac_off():
     assert (model.table().loc[["payload_kg", "heating_w_per_k"], "flag"] == "fixed").all()
     with pytest.raises(evopt.InputError, match="unknown parameters"):
         estimate_battery_model(logs, veh, fixed={"drag": 1.0})
+
+
+def test_one_published_figure_calibrates_the_car_exactly():
+    from evopt.vehicles.drivetrain import simulate
+
+    veh = pop.calibrate_to_figure("nissan-leaf-40kwh", "hwfet", 14.83, origin="EPA")
+    res = simulate(pop.bench(veh), "hwfet")
+    assert res.energy_kwh / veh.charger_efficiency / res.distance_km * 100 == pytest.approx(14.83, rel=1e-10)
+    assert veh.sources["eta_traction"].startswith(pop.CALIBRATED) and pop.spread_for(veh) is pop.CALIBRATED_SPREAD
+    assert pop.spread_for(evopt.load_vehicle("nissan-leaf-40kwh")) is pop.UNFITTED_SPREAD
+    out = evopt.predict_demand([100.0], veh, station_trips=["udds"])
+    e = out.energy_kwh.iloc[0]
+    assert out.energy_high_kwh.iloc[0] == pytest.approx(e * (1 + pop.CALIBRATED_SPREAD["q975"]), rel=1e-12)
+    with pytest.raises(evopt.InputError, match="would need eta_traction"):
+        pop.calibrate_to_figure("nissan-leaf-40kwh", "hwfet", 5.0)
+    with pytest.raises(evopt.InputError, match="is it Wh/km, or MPGe"):
+        pop.calibrate_to_figure("nissan-leaf-40kwh", "hwfet", 140.0 * 10)
+    with pytest.raises(evopt.InputError, match="'chain' losses"):
+        pop.calibrate_to_figure(evopt.load_vehicle("nissan-leaf-40kwh").replace(drivetrain_losses="constant"),
+                                "hwfet", 14.83)
+
+
+def test_the_calibrated_spread_is_what_the_population_gives():
+    spread = pop.calibrated_spread()
+    for key, value in pop.CALIBRATED_SPREAD.items():
+        assert spread[key] == pytest.approx(value, abs=0.005), key
+    assert spread["pairs"] == 360
+
+
+def test_the_three_car_file_from_one_figure_each():
+    # out of sample (BMW and Tesla are not in the bundled population): every row's other cycle within 5 %
+    from evopt.validation import epa_dyno_cross_table
+
+    cross = epa_dyno_cross_table()
+    assert len(cross) == 20 and (cross.difference_pct.abs() <= 5.0).all(), cross
+    assert cross.eta_traction.between(0.8, 1.0).all()
+
+
+def test_stage_c_with_a_prior_is_map_and_says_the_prior_weight():
+    from evopt.estimation.parameters import stage_c_prior, trip_energies_kwh
+
+    coast, cycles, ambient = _stage_c_case()
+    arrays = [trip_arrays(c) for c in cycles]
+    truth = coast.replace(sigma=1.08, aux_power_w=500.0)
+    energies = trip_energies_kwh(truth, arrays, ambient)
+    # a second formulation of the MAP: scipy least squares on the data and prior residuals together
+    from scipy.optimize import least_squares
+
+    prior = {"sigma": (1.065, 0.035), "aux_power_w": (380.0, 200.0)}
+    sd = 0.01 * np.abs(energies) + 0.05
+
+    def residuals(q):
+        model = trip_energies_kwh(coast.replace(sigma=float(q[0]), aux_power_w=float(q[1])), arrays, ambient)
+        return np.r_[(energies - model) / sd, (q[0] - 1.065) / 0.035, (q[1] - 380.0) / 200.0]
+
+    ref = least_squares(residuals, x0=[1.065, 380.0], x_scale=[0.01, 10.0], xtol=1e-12, ftol=1e-14)
+    est = evopt.estimate_from_energy(cycles, energies, coast, parameters=("sigma", "aux_power_w"),
+                                     ambient_c=ambient, prior=prior)
+    assert est["sigma"] == pytest.approx(ref.x[0], rel=1e-5)
+    assert est["aux_power_w"] == pytest.approx(ref.x[1], rel=1e-4)
+    weights = est.details["prior_weight"]
+    assert set(weights) == {"sigma", "aux_power_w"} and all(0 < w < 1 for w in weights.values())
+    assert set(stage_c_prior(coast)) == {"sigma", "f_rc", "f_aero", "mass_kg", "aux_power_w",
+                                         "hvac_heating_w_per_k", "hvac_cooling_w_per_k"}
+    with pytest.raises(evopt.InputError, match="unknown parameters"):
+        evopt.estimate_from_energy(cycles, energies, coast, parameters=("sigma",), prior={"drag": (1, 1)})

@@ -35,7 +35,7 @@ def test_every_known_miss_has_a_band():
 
 @pytest.mark.parametrize("inst", MISSES, ids=[i.name for i in MISSES])
 def test_a_known_miss_outside_its_band_fails(inst):
-    metrics = zoo.KINDS[inst.kind](inst.scenario, inst.folder)
+    metrics = zoo._seeded_metrics(inst) if "seeds" in inst.scenario else zoo.KINDS[inst.kind](inst.scenario, inst.folder)
     assert zoo.evaluate(inst, metrics)[0] == "known-miss"
     for check in (c for c in inst.reference["check"] if c.get("expect") == "miss"):
         lo, hi = check["band"]

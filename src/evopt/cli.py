@@ -110,19 +110,27 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
-    from .validation import (TABLE_3_2_TOLERANCE_PCT, cycle_consumption_table, epa_dyno_table, real_trip_summary,
-                             real_trip_hvac_floor, real_trip_table, validate_table)
+    from .validation import (TABLE_3_2_TOLERANCE_PCT, cycle_consumption_table, epa_dyno_table,
+                             real_trip_hvac_floor, real_trip_splits, thesis_table_3_2_gap, validate_table)
+    from .vehicles import population
 
     overrides = {"brake_blending": args.brake_blending} if args.brake_blending else {}
     table = validate_table(**overrides)
+    gap = thesis_table_3_2_gap()
     cycles = cycle_consumption_table(**overrides)
     dyno = epa_dyno_table(**overrides)
-    trips = real_trip_summary(real_trip_table()) if args.real_trips else None
+    pop_defaults = population.population_summary(population.epa_population_table(**overrides))
+    pop_unseen = population.population_summary(population.leave_one_make_out(), error="rel_error")
+    splits = real_trip_splits() if args.real_trips else None
+    drive = real_trip_splits(drive_only=True) if args.real_trips else None
     floor = real_trip_hvac_floor() if args.real_trips else None
     if args.json:
-        out = {"table_3_2": table, "cycles": cycles, "epa_dyno": dyno}
-        if trips is not None:
-            out["real_trips"] = trips
+        out = {"table_3_2": table, "table_3_2_thesis_gap": gap, "cycles": cycles, "epa_dyno": dyno,
+               "epa_population_defaults": pop_defaults, "epa_population_unseen_makes": pop_unseen,
+               "unfitted_spread": population.UNFITTED_SPREAD}
+        if splits is not None:
+            out["real_trips_splits"] = splits
+            out["real_trips_drive_only_splits"] = drive
             out["real_trips_hvac_floor"] = floor
         _json(out)
         return 0
@@ -130,26 +138,39 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
     blending = args.brake_blending or Vehicle.__dataclass_fields__["brake_blending"].default
     print(f"Thesis Table 3.2: WLTC class 3b battery kWh/km x WLTP range vs usable battery "
-          f"(brake blending: {blending}; bar {TABLE_3_2_TOLERANCE_PCT:g} %)")
+          f"(test-bench mode, brake blending: {blending}; bar {TABLE_3_2_TOLERANCE_PCT:g} %)")
     _print_frame(table)
     inside = int(table["within_5pct"].sum())
     print(f"{inside} of {len(table)} cars within {TABLE_3_2_TOLERANCE_PCT:g} %; "
           f"worst {table['difference_pct'].abs().max():.2f} % (thesis worst 4.44 %)\n")
-    print("US EPA dynamometer: UDDS and HWFET with the EPA's own road load and test mass, at the wall, "
+    print("What the thesis's stated model would need to print its Table 3.2, car by car (no one setting serves all):")
+    _print_frame(gap, "{:.4g}")
+    print("\nUS EPA dynamometer: UDDS and HWFET with the EPA's own road load and test mass, at the wall, "
           "against the EPA's unadjusted results (bar 5 %)")
     _print_frame(dyno, "{:.2f}")
+    cols = ["by", "group", "cycle", "rows", "mae_pct", "median_pct", "within_5pct"]
+    keep = ["all", "era", "motor rating"]
+    print("\nUS EPA population (bundled, 25 makes): every car with its own road load, at the defaults (in sample)")
+    _print_frame(pop_defaults[pop_defaults.by == "all"][cols], "{:.2f}")
+    print("each make predicted by defaults fitted without it (bars: 80 % within 5 %, mean |error| <= 4 %)")
+    _print_frame(pop_unseen[pop_unseen.by.isin(keep)][cols], "{:.2f}")
+    spread = population.UNFITTED_SPREAD
+    print(f"a car with no logs: 95 % of unseen cars within {100 * spread['q025']:+.1f} % / {100 * spread['q975']:+.1f} % "
+          "of the prediction (the interval evopt predict gives it)")
     print()
     print("kWh/100 km on UDDS and HWFET (battery side) beside US EPA label figures (wall, derated)")
     _print_frame(cycles.pivot(index="vehicle", columns="cycle").reset_index(), "{:.2f}")
-    if trips is not None:
-        print("\n60 real BMW i3 drives: battery energy from speed, altitude and ambient temperature only "
-              "(battery-side model estimated on the other half of the trips; bar 4 %, coverage 92-98 %)")
-        _print_frame(trips, "{:.2f}")
+    if splits is not None:
+        print("\n60 real BMW i3 drives: battery energy from speed, altitude and ambient temperature only, over 10 "
+              "seeded two-fold splits (bars: mean |error| <= 6 % on every split, coverage 90-98 %, no implausible flag)")
+        _print_frame(splits, "{:.2f}")
+        _print_frame(splits.drop(columns="seed").agg(["mean", "min", "max"]).reset_index(), "{:.2f}")
+        print("the drive alone (logged HVAC taken out; bar 4 %):")
+        _print_frame(drive.drop(columns="seed").agg(["mean", "min", "max"]).reset_index(), "{:.2f}")
         print(f"HVAC floor: the logged HVAC energy predicted from the ambient temperature alone misses by "
               f"{100 * floor['mae']:.1f} % of the trip energy on average ({100 * floor['mae_winter']:.1f} % below "
               f"10 C, {100 * floor['mae_summer']:.1f} % above; {floor['trips']} trips, {floor['excluded']} with a "
-              "broken HVAC channel left out); with warm-up, duration, speed or quadratic ambient terms it is 7.9-8.3 %: "
-              "a model of the drive alone does not beat it from these inputs")
+              "broken HVAC channel left out)")
     return 0
 
 
@@ -576,10 +597,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--brake-blending", choices=["axle_load", "regen_first"], help="braking split (default: the vehicle's, regen_first)")
     p.set_defaults(func=_cmd_simulate)
 
-    p = sub.add_parser("validate", help="thesis Table 3.2, the US EPA dynamometer results and (--real-trips) 60 real drives")
+    p = sub.add_parser("validate", help="thesis Table 3.2, the US EPA dynamometer results and population, and "
+                                        "(--real-trips) 60 real drives")
     p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
     p.add_argument("--real-trips", action="store_true",
-                   help="also predict the 60 bundled real BMW i3 drives (two-fold, about 5 s)")
+                   help="also predict the 60 bundled real BMW i3 drives over 10 seeded two-fold splits, whole "
+                        "trip and drive alone (about 2.5 min)")
     p.add_argument("--brake-blending", choices=["axle_load", "regen_first"], help="braking split for every car (default: each vehicle's, regen_first)")
     p.set_defaults(func=_cmd_validate)
 

@@ -8,6 +8,7 @@ shared defaults (no per-car factor), beside the thesis's own computed figures.
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Iterable
 
 import numpy as np
@@ -193,6 +194,13 @@ def real_trip_table(*, seed: int = 2024, confidence: float = 0.95, vehicle: str 
     Columns: trip, fold, ambient_c, mean_speed_kph, distance_km, energy_kwh (measured), predicted_kwh,
     low_kwh, high_kwh, covered, rel_error, default_kwh, default_rel_error.
     """
+    # the same split is asked for by the zoo, the docs and the CLI in one process: computed once
+    return _real_trip_table(int(seed), float(confidence), str(vehicle), bool(drive_only)).copy()
+
+
+@lru_cache(maxsize=64)
+def _real_trip_table(seed: int, confidence: float, vehicle: str, drive_only: bool) -> pd.DataFrame:
+    """The uncached :func:`real_trip_table`."""
     from .estimation.battery_model import estimate_battery_model
     from .vehicles.drivetrain import simulate_arrays
     from .io import list_trip_logs, load_trip_log
@@ -223,7 +231,7 @@ def real_trip_table(*, seed: int = 2024, confidence: float = 0.95, vehicle: str 
                          "mean_speed_kph": log.distance_km / dur_h, "distance_km": log.distance_km,
                          "energy_kwh": log.energy_kwh, "predicted_kwh": pred["energy_kwh"], "low_kwh": pred["low_kwh"],
                          "high_kwh": pred["high_kwh"], "default_kwh": default.energy_kwh,
-                         "flags": sum(v.startswith("implausible") for v in model.flags.values())})
+                         "implausible_flags": sum(v.startswith("implausible") for v in model.flags.values())})
     table = pd.DataFrame(rows).sort_values("trip").reset_index(drop=True)
     table["covered"] = (table.low_kwh <= table.energy_kwh) & (table.energy_kwh <= table.high_kwh)
     table["rel_error"] = table.predicted_kwh / table.energy_kwh - 1
@@ -244,7 +252,7 @@ def real_trip_splits(seeds: Iterable[int] = SPLIT_SEEDS, *, drive_only: bool = F
         t = real_trip_table(seed=seed, drive_only=drive_only)
         rows.append({"seed": seed, "trips": len(t), "mae_pct": 100 * t.rel_error.abs().mean(),
                      "mean_error_pct": 100 * t.rel_error.mean(), "coverage_pct": 100 * t.covered.mean(),
-                     "flags": int(t.groupby("fold").flags.first().sum()),
+                     "implausible_flags": int(t.groupby("fold").implausible_flags.first().sum()),
                      "default_mae_pct": 100 * t.default_rel_error.abs().mean(),
                      "default_mean_error_pct": 100 * t.default_rel_error.mean()})
     return pd.DataFrame(rows)
@@ -354,4 +362,31 @@ def epa_dyno_table(**overrides) -> pd.DataFrame:
             epa = KWH_PER_GALLON_E / mpge / (M_PER_MILE / 1000) * 100
             rows.append({"vehicle": r.vehicle.split(";")[0], "model_year": r.model_year.split(" (")[0], "cycle": cycle,
                          "wall_kwh_per_100km": wall, "epa_kwh_per_100km": epa, "difference_pct": 100 * (wall / epa - 1)})
+    return pd.DataFrame(rows)
+
+
+def epa_dyno_cross_table() -> pd.DataFrame:
+    """Each EPA row of the three-car file with its eta_traction calibrated to one cycle's measured result,
+    predicting the other cycle (:func:`evopt.vehicles.population.calibrate_to_figure`).
+
+    Columns: vehicle, model_year, calibrated_on, cycle (predicted), wall_kwh_per_100km,
+    epa_kwh_per_100km, difference_pct, eta_traction.
+    """
+    from .vehicles.drivetrain import simulate
+    from .vehicles.population import bench, calibrate_to_figure
+
+    rows = []
+    for r in epa_road_load_table().itertuples():
+        base = load_vehicle(EPA_BASE[r.vehicle.split()[0]])
+        veh = Vehicle.from_coastdown(base, r.a_n, r.b_n_per_mps, r.c_n_per_mps2, test_mass_kg=r.test_mass_kg)
+        epa = {c: KWH_PER_GALLON_E / m / (M_PER_MILE / 1000) * 100 for c, m in (("udds", r.udds_mpge),
+                                                                               ("hwfet", r.hwfet_mpge))}
+        for src, dst in (("hwfet", "udds"), ("udds", "hwfet")):
+            cal = calibrate_to_figure(veh, src, epa[src], origin="EPA Test Car List")
+            res = simulate(bench(cal), dst)
+            wall = res.energy_kwh / cal.charger_efficiency / res.distance_km * 100
+            rows.append({"vehicle": r.vehicle.split(";")[0], "model_year": r.model_year.split(" (")[0],
+                         "calibrated_on": src, "cycle": dst, "wall_kwh_per_100km": wall,
+                         "epa_kwh_per_100km": epa[dst], "difference_pct": 100 * (wall / epa[dst] - 1),
+                         "eta_traction": cal.eta_traction})
     return pd.DataFrame(rows)

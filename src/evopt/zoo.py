@@ -435,7 +435,7 @@ def run_real_trips(scenario: dict[str, Any], folder: Path) -> Metrics:
     table = real_trip_table(seed=int(inputs.get("seed", 2024)), confidence=float(inputs.get("confidence", 0.95)),
                             drive_only=bool(inputs.get("drive_only", False)))
     summary = real_trip_summary(table)
-    out: Metrics = {"trips": float(len(table)), "implausible_flags": float(table.groupby("fold").flags.first().sum())}
+    out: Metrics = {"trips": float(len(table)), "implausible_flags": float(table.groupby("fold").implausible_flags.first().sum())}
     for row in summary.itertuples():
         key = "" if row.by == "all" else f".{row.bin}"
         out[f"mae{key}"] = row.mae_pct / 100
@@ -499,7 +499,10 @@ def run_epa_population(scenario: dict[str, Any], folder: Path) -> Metrics:
     ``inputs.mode = "defaults"``: every unflagged row with evopt's defaults as they are
     (:func:`evopt.vehicles.population.epa_population_table`); ``"unseen_makes"``: each make predicted by
     the chain defaults fitted on the other makes (:func:`evopt.vehicles.population.leave_one_make_out`);
-    ``"fit"``: the chain fit on every row. Metrics per cycle C (udds, hwfet): ``mae_pct.C``,
+    ``"fit"``: the chain fit on every row; ``"one_figure"``: each configuration calibrated to one cycle's
+    result predicting the other (:func:`evopt.vehicles.population.calibrated_spread`: ``mae``,
+    ``within_5pct``, ``q025``, ``q975``, ``robust_sd``); ``"three_cars_one_figure"``: the same on the
+    three-car file (:func:`evopt.validation.epa_dyno_cross_table`: ``max_abs_difference_pct``). Metrics per cycle C (udds, hwfet): ``mae_pct.C``,
     ``median_pct.C``, ``within_5pct.C`` (share of rows, %), ``rows.C``; with ``"fit"``: ``eta_traction``,
     ``eta_regen``, ``bench_aux_power_w``; with ``"unseen_makes"`` also ``q025``, ``q975``, ``robust_sd``
     (the unfitted spread).
@@ -509,6 +512,14 @@ def run_epa_population(scenario: dict[str, Any], folder: Path) -> Metrics:
     mode = scenario.get("inputs", {}).get("mode", "defaults")
     if mode == "fit":
         return dict(pop.fit_chain(pop.population_features()))
+    if mode == "one_figure":
+        return {k: float(v) for k, v in pop.calibrated_spread().items()}
+    if mode == "three_cars_one_figure":
+        from .validation import epa_dyno_cross_table
+
+        cross = epa_dyno_cross_table()
+        return {"max_abs_difference_pct": float(cross.difference_pct.abs().max()),
+                "mean_abs_difference_pct": float(cross.difference_pct.abs().mean()), "rows": float(len(cross))}
     if mode == "defaults":
         table = pop.epa_population_table(**scenario.get("inputs", {}).get("overrides", {}))
         error = table.difference_pct
@@ -516,7 +527,8 @@ def run_epa_population(scenario: dict[str, Any], folder: Path) -> Metrics:
         table = pop.leave_one_make_out()
         error = 100 * table.rel_error
     else:
-        raise InputError(f"{folder.name}: inputs.mode must be 'defaults', 'unseen_makes' or 'fit', got {mode!r}")
+        raise InputError(f"{folder.name}: inputs.mode must be 'defaults', 'unseen_makes', 'fit', 'one_figure' or "
+                         f"'three_cars_one_figure', got {mode!r}")
     out: Metrics = {}
     for cycle in pop.CYCLES:
         e = error[(table.cycle == cycle).to_numpy()]

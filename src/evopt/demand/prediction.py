@@ -37,7 +37,7 @@ from ..estimation.measurements import Measurements
 from ..estimation.parameters import Characterisation, apply_estimates, characterise, known_params
 from ..estimation.state_estimation import estimate_states
 from ..units import M_PER_KM
-from ..vehicles.population import UNFITTED_SPREAD, unfitted_interval
+from ..vehicles.population import spread_for, unfitted_interval
 from ..vehicles.vehicle import Vehicle, load_vehicle
 
 GENERIC_VEHICLE = "generic-compact-ev"
@@ -166,7 +166,8 @@ def predict_demand(range_km: float | Sequence[float] | pd.DataFrame, vehicle: Ve
         Of the prediction interval (default 0.95): with ``battery_model``, from its parameters and
         trip-level error; for a vehicle with no history (``source == "station_trips"``), from the
         spread of the US EPA population around evopt's unfitted defaults on makes they were not
-        fitted on (:func:`evopt.vehicles.population.unfitted_interval`: -16 % / +32 % at 0.95).
+        fitted on (:func:`evopt.vehicles.population.unfitted_interval`), narrower for a vehicle
+        calibrated to one published figure (:func:`evopt.vehicles.population.calibrate_to_figure`).
     vehicle_ids
         Names for the ranges when ``range_km`` is a number or a list (default ``ev0``, ``ev1``, ...).
     **estimation
@@ -232,12 +233,12 @@ def predict_demand(range_km: float | Sequence[float] | pd.DataFrame, vehicle: Ve
                "method": "given" if source == "given" else method}
         if source == "station_trips":
             # no logs of this car: how far cars of makes the defaults never saw fall from them
-            low, high = unfitted_interval(rec["energy_kwh"], confidence)
+            low, high = unfitted_interval(rec["energy_kwh"], confidence, spread_for(veh))
             rec["energy_low_kwh"], rec["energy_high_kwh"] = float(low), float(high)
         if uncertainty:
             sd_param = _consumption_sd(veh, trips, method, cov) if trips is not None else 0.0
             if source == "station_trips":
-                sd_param = float(np.hypot(sd_param, UNFITTED_SPREAD["robust_sd"] * rate))
+                sd_param = float(np.hypot(sd_param, spread_for(veh)["robust_sd"] * rate))
             spread = _trip_spread(veh, trips) if trips is not None and len(trips) > 1 else 0.0
             rec["kwh_per_km_sd"] = float(np.hypot(sd_param, spread))
             rec["energy_sd_kwh"] = rec["kwh_per_km_sd"] * rec["range_km"]

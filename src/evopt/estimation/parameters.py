@@ -629,6 +629,20 @@ def _with(veh: Vehicle, names: Sequence[str], p: np.ndarray) -> Vehicle:
     return out
 
 
+def stage_c_prior(vehicle: Vehicle) -> dict[str, tuple[float, float]]:
+    """Stage C's priors, name -> (mean, sd), centred on the vehicle's own values: sigma 1.065 +- 0.035;
+    f_rc and f_aero (thesis form) with the US EPA population's spread of A and C (21 %, 24 %); the mass
+    +- 100 kg; the standby draw +- 200 W; the HVAC slopes +- 100 % (at least 50 W/K)."""
+    from .battery_model import POPULATION_SPREAD
+
+    k = known_params(vehicle)
+    return {"sigma": (1.065, 0.035), "f_rc": (k["f_rc"], POPULATION_SPREAD["a_rel_sd"] * k["f_rc"]),
+            "f_aero": (k["f_aero"], POPULATION_SPREAD["c_rel_sd"] * k["f_aero"]), "mass_kg": (k["mass_kg"], 100.0),
+            "aux_power_w": (vehicle.aux_power_w, 200.0),
+            "hvac_heating_w_per_k": (vehicle.hvac_heating_w_per_k, max(vehicle.hvac_heating_w_per_k, 50.0)),
+            "hvac_cooling_w_per_k": (vehicle.hvac_cooling_w_per_k, max(vehicle.hvac_cooling_w_per_k, 50.0))}
+
+
 def trip_energies_kwh(vehicle: Vehicle, trips: Sequence[tuple], ambient_c: Sequence[float | None] | None = None) -> np.ndarray:
     """Battery energy of each trip [kWh] (trips as checked arrays from :func:`as_trip`; an ambient
     temperature per trip [degC] adds the HVAC load)."""
@@ -642,7 +656,8 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
                          solver: str | None = None, confidence: float = 0.95, tol: float = 1e-9,
                          max_iter: int = 50, scale: str = "known", max_rel_se: float = MAX_REL_SE,
                          ambient_c: Sequence[float] | None = None, hvac: str = "on",
-                         ftol: float = 1e-10) -> ParameterEstimate:
+                         ftol: float = 1e-10, prior: dict[str, tuple[float, float]] | str | None = None
+                         ) -> ParameterEstimate:
     """Stage C: parameters from trips' speed traces and the battery energy each used [kWh].
 
     Gauss-Newton on E_i(p) (the drivetrain model's battery energy of trip i), with H = dE/dp by central
@@ -696,6 +711,11 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
         the vehicle's unless estimated) or ``"off"`` (no HVAC load and the road load at its reference
         temperature, whatever the ambient: a dynamometer test, or logs whose HVAC draw is not in the
         energy).
+    prior
+        None (default: the trips alone, as the thesis), ``"default"`` (:func:`stage_c_prior`), or
+        name -> (mean, sd) Gaussian priors: the estimate is then the maximum a posteriori one, each
+        prior one more row (p - mean) / sd in every Gauss-Newton step, and
+        ``details["prior_weight"]`` says how much of each estimate is the prior's (0-1).
 
 
     Returns
@@ -744,6 +764,23 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
     lower = _lower(names, bounds)
     lo_valid = np.array([LOWER_BOUNDS[n] for n in names])  # the vehicle itself refuses values below these
     context = f"stage C ({', '.join(names)})"
+    if isinstance(prior, str):
+        if prior != "default":
+            raise InputError(f"prior = {prior!r} must be 'default', a dict name -> (mean, sd) or None")
+        prior = stage_c_prior(veh)
+    prior = dict(prior or {})
+    extra = sorted(set(prior) - set(_STAGE_C_PARAMS))
+    if extra:
+        raise InputError(f"prior: unknown parameters {extra}; known: {list(_STAGE_C_PARAMS)}")
+    with_prior = [j for j, n in enumerate(names) if n in prior]
+    mu = np.array([float(prior[names[j]][0]) for j in with_prior])
+    sd_p = np.array([float(prior[names[j]][1]) for j in with_prior])
+    if not (np.isfinite(mu).all() and np.isfinite(sd_p).all() and (sd_p > 0).all()):
+        raise InputError("prior: every (mean, sd) must be finite with sd > 0")
+    P = np.eye(len(names))[with_prior]
+
+    def prior_cost(q: np.ndarray) -> float:
+        return float(np.sum(((q[with_prior] - mu) / sd_p) ** 2)) if with_prior else 0.0
 
     def model(q: np.ndarray) -> np.ndarray:
         return trip_energies_kwh(_with(veh, names, q), arrays, ambient_c)
@@ -760,36 +797,62 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
             H[:, j] = (model(up) - model(dn)) / (up[j] - dn[j])
         return H
 
-    e_hat = model(p)
-    cost = float(np.sum((w * (e - e_hat)) ** 2))
-    converged = was_stalled = False
-    for it in range(1, max_iter + 1):
-        H = jacobian(p)
-        step = solve_weighted(H, e - e_hat, w, names=names, lower=None if lower is None else lower - p,
-                              solver=solver, context=context)
-        lam = 1.0
-        while True:
-            trial = np.maximum(p + lam * step.p, lo_valid)
-            e_trial = model(trial)
-            c_trial = float(np.sum((w * (e - e_trial)) ** 2))
-            if c_trial <= cost * (1 + 1e-12) or lam < 1e-6:
+    def augmented(H: np.ndarray, r: np.ndarray, q: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if not with_prior:
+            return H, r, w
+        return np.vstack([H, P]), np.concatenate([r, mu - q[with_prior]]), np.concatenate([w, 1.0 / sd_p])
+
+    def gauss_newton(p: np.ndarray, w: np.ndarray):
+        e_hat = model(p)
+        cost = float(np.sum((w * (e - e_hat)) ** 2)) + prior_cost(p)
+        converged = was_stalled = False
+        for it in range(1, max_iter + 1):
+            H = jacobian(p)
+            Ha, ra, wa = augmented(H, e - e_hat, p, w)
+            step = solve_weighted(Ha, ra, wa, names=names, lower=None if lower is None else lower - p,
+                                  solver=solver, context=context)
+            lam = 1.0
+            while True:
+                trial = np.maximum(p + lam * step.p, lo_valid)
+                e_trial = model(trial)
+                c_trial = float(np.sum((w * (e - e_trial)) ** 2)) + prior_cost(trial)
+                if c_trial <= cost * (1 + 1e-12) or lam < 1e-6:
+                    break
+                lam *= 0.5
+            moved = np.abs(trial - p)
+            gain = cost - c_trial
+            p, e_hat, cost = trial, e_trial, c_trial
+            # converged: the step no longer moves the parameters, or twice running no longer lowers the
+            # cost (a model with caps and thresholds is not smooth at the 1e-5 level: steps then dither)
+            stalled = gain <= ftol * max(cost, 1e-300)
+            if np.all(moved <= tol * np.maximum(np.abs(p), 1e-12)) or (stalled and was_stalled):
+                converged = True
                 break
-            lam *= 0.5
-        moved = np.abs(trial - p)
-        gain = cost - c_trial
-        p, e_hat, cost = trial, e_trial, c_trial
-        # converged: the step no longer moves the parameters, or twice running no longer lowers the
-        # cost (a model with caps and thresholds is not smooth at the 1e-5 level: steps then dither)
-        stalled = gain <= ftol * max(cost, 1e-300)
-        if np.all(moved <= tol * np.maximum(np.abs(p), 1e-12)) or (stalled and was_stalled):
-            converged = True
-            break
-        was_stalled = stalled
+            was_stalled = stalled
+        return p, e_hat, cost, it, converged, step, moved
+
+    p, e_hat, cost, it, converged, step, moved = gauss_newton(p, w)
+    if with_prior and scale == "estimated":
+        # the trips' noise scale from their residuals, then the MAP again with the trips weighed by it:
+        # the prior's sd is absolute, the trips' is relative to the scale
+        dof0 = len(e) - len(names) + len(with_prior)
+        if dof0 > 0:
+            s2 = max(float(np.sum((w * (e - e_hat)) ** 2)) / dof0, 1e-12)
+            w = w / np.sqrt(s2)
+            p, e_hat, cost, it2, converged, step, moved = gauss_newton(p, w)
+            it += it2
     H = jacobian(p)
-    nm = normal_matrix(H * w[:, None], names, context)  # identifiability and covariance at the solution
+    Ha, _, wa = augmented(H, e - e_hat, p, w)
+    nm = normal_matrix(Ha * wa[:, None], names, context)  # identifiability and covariance at the solution
     rank = int(np.sum(nm.singular_values >= RANK_TOL))
-    dof = len(e) - len(names)
-    cov = nm.covariance * (_scale(cost, dof, scale) if dof > 0 else 1.0)
+    data_cost = float(np.sum((w * (e - e_hat)) ** 2))
+    # the share of each estimate's posterior precision that its prior gives
+    prior_weight = {names[j]: float(nm.covariance[j, j] / sd_p[k] ** 2) for k, j in enumerate(with_prior)}
+    dof = len(e) - (len(names) - sum(prior_weight.values()))
+    if with_prior:  # the trips are already weighed by their scale (or it is known)
+        cov = nm.covariance
+    else:
+        cov = nm.covariance * (_scale(data_cost, dof, scale) if dof > 0 else 1.0)
     fit = Fit(p=p, cov_unscaled=nm.covariance, residuals=e - e_hat, normalised=w * (e - e_hat),
               leverage=np.full(len(e), np.nan), J=cost, objective=cost, status=step.status, solver=step.solver,
               at_bound=step.at_bound if lower is not None else np.zeros(len(names), bool),
@@ -798,9 +861,14 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
     res = _result("C", names, p, cov, fit, np.ones(len(e), bool), rows, pd.DataFrame(columns=["start_s", "end_s"]),
                   veh, loss="squared", confidence=confidence, iterations=it, max_rel_se=max_rel_se,
                   details={"converged": converged, "energies_kwh": e_hat, "jacobian": H,
-                           "singular_values": nm.singular_values}, lower=lower)
+                           "singular_values": nm.singular_values, "prior": prior, "prior_weight": prior_weight},
+                  lower=lower)
     res.rows["energy_kwh"] = e
     res.rows["model_kwh"] = e_hat
+    for name, weight in prior_weight.items():
+        if weight > 0.5 and name not in res.flags:
+            res = replace(res, flags={**res.flags, name: f"mostly the prior's: the trips moved it little "
+                                                         f"(prior weight {weight:.2f})"})
     if not converged:
         last = float(np.max(moved / np.maximum(np.abs(p), 1e-12)))
         why = (f"did not converge in {max_iter} Gauss-Newton steps (the last moved a parameter by {last:.2g} "

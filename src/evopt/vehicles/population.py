@@ -172,22 +172,33 @@ def unfitted_spread(table: pd.DataFrame | None = None) -> dict[str, float]:
     return {"q025": float(q[0]), "q50": float(q[1]), "q975": float(q[2]), "robust_sd": 1.4826 * mad}
 
 
-def unfitted_interval(energy_kwh: float | np.ndarray, confidence: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
+def unfitted_interval(energy_kwh: float | np.ndarray, confidence: float = 0.95,
+                      spread: dict[str, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The interval [kWh] of an energy predicted for a car with no logs, from the population spread.
 
     At 0.95 the empirical 2.5 % and 97.5 % quantiles of measured / predicted over unseen makes
-    (:data:`UNFITTED_SPREAD`); at another level the log-normal with the population's robust sd.
+    (``spread``, default :data:`UNFITTED_SPREAD`; :data:`CALIBRATED_SPREAD` for a car calibrated to
+    one published figure); at another level the log-normal with the population's robust sd.
     """
     from scipy import stats
 
     if not 0 < confidence < 1:
         raise InputError(f"confidence = {confidence!r} must be in (0, 1)")
+    spread = UNFITTED_SPREAD if spread is None else spread
     e = np.asarray(energy_kwh, dtype=float)
     if abs(confidence - 0.95) < 1e-12:
-        return e * (1 + UNFITTED_SPREAD["q025"]), e * (1 + UNFITTED_SPREAD["q975"])
+        return e * (1 + spread["q025"]), e * (1 + spread["q975"])
     z = float(stats.norm.ppf(0.5 + confidence / 2))
-    s = UNFITTED_SPREAD["robust_sd"]
+    s = spread["robust_sd"]
     return e * np.exp(-z * s), e * np.exp(z * s)
+
+
+def spread_for(vehicle: Vehicle) -> dict[str, float]:
+    """The population spread that applies to a vehicle with no logs: :data:`CALIBRATED_SPREAD` when its
+    eta_traction was calibrated to a published figure (:func:`calibrate_to_figure`), else
+    :data:`UNFITTED_SPREAD`."""
+    calibrated = str(vehicle.sources.get("eta_traction", "")).startswith(CALIBRATED)
+    return CALIBRATED_SPREAD if calibrated else UNFITTED_SPREAD
 
 
 def epa_population_table(**overrides: object) -> pd.DataFrame:
@@ -230,3 +241,92 @@ def population_summary(table: pd.DataFrame, error: str = "difference_pct") -> pd
                              "mae_pct": float(h._e.abs().mean()), "median_pct": float(h._e.median()),
                              "within_5pct": float(100.0 * (h._e.abs() <= 5.0).mean())})
     return pd.DataFrame(rows)
+
+
+# One published figure ------------------------------------------------------------------------
+#: Relative error (measured / predicted - 1) of a car's other cycle once its eta_traction is calibrated
+#: to one published cycle figure (:func:`calibrate_to_figure`), over the bundled EPA population (each
+#: configuration's HWFET fixing its UDDS and the reverse, pooled): quantiles 2.5 / 50 / 97.5 % and the
+#: robust sd of the log ratio. Recomputed from the bundled table by the tests (:func:`calibrated_spread`).
+CALIBRATED_SPREAD: dict[str, float] = {"q025": -0.0946, "q50": 0.0, "q975": 0.1020, "robust_sd": 0.0516}
+#: what vehicle.sources["eta_traction"] says after :func:`calibrate_to_figure`
+CALIBRATED = "calibrated to a published figure"
+
+
+def _eta_for(traction_j: float, recoverable_j: float, duration_s: float, battery_j: float, veh: Vehicle) -> float:
+    return traction_j / (battery_j + veh.eta_regen * recoverable_j - veh.aux_power_w * duration_s)
+
+
+def calibrate_to_figure(vehicle: Vehicle | str, cycle: str | pd.DataFrame, wall_kwh_per_100km: float, *,
+                        origin: str = "") -> Vehicle:
+    """``vehicle`` with the eta_traction that reproduces one published consumption figure.
+
+    A car's own figure on one cycle (an EPA UDDS or HWFET result, a WLTP consumption), at the wall,
+    measured on a chassis dynamometer, fixes the one number a published spec sheet lacks: how
+    efficient its drivetrain is. The cycle is simulated in test-bench mode; the energy is linear in
+    1 / eta_traction, so the value is exact. Over the bundled EPA population one cycle's figure
+    predicts the other cycle within :data:`CALIBRATED_SPREAD` (measured), against
+    :data:`UNFITTED_SPREAD` without it.
+
+    Parameters
+    ----------
+    vehicle
+        A vehicle (``drivetrain_losses="chain"``) or its name.
+    cycle
+        The cycle the figure is for: a name (``"udds"``, ``"hwfet"``, ``"wltc_3b"``) or a trip table.
+    wall_kwh_per_100km
+        The published figure at the wall [kWh/100 km] (charging losses included, as the EPA and WLTP
+        state it).
+    origin
+        Where the figure comes from, kept in ``sources["eta_traction"]``.
+
+    Returns
+    -------
+    Vehicle
+        With ``eta_traction`` calibrated and ``sources["eta_traction"]`` saying so.
+    """
+    veh = load_vehicle(vehicle)
+    if veh.drivetrain_losses != "chain":
+        raise InputError(f"calibrate_to_figure: vehicle {veh.name!r} has drivetrain_losses = "
+                         f"{veh.drivetrain_losses!r}; the calibration sets eta_traction of the 'chain' losses")
+    if isinstance(wall_kwh_per_100km, bool) or not (isinstance(wall_kwh_per_100km, (int, float, np.floating))
+                                                    and 3.0 < wall_kwh_per_100km < 200.0):
+        raise InputError(f"calibrate_to_figure: wall_kwh_per_100km = {wall_kwh_per_100km!r} must be a consumption "
+                         "in kWh/100 km within (3, 200) (is it Wh/km, or MPGe?)")
+    test = bench(veh)
+    arrays = trip_arrays(cycle)
+    res = simulate_arrays(test.replace(eta_traction=1.0), *arrays)
+    traction_j = float(np.sum(np.maximum(res.arrays["wheel_power_w"], 0.0) * res.arrays["dt_s"]))
+    battery_j = wall_kwh_per_100km / 100.0 * res.distance_m / 1e3 * J_PER_KWH * veh.charger_efficiency
+    eta = _eta_for(traction_j, res.regen_j, res.duration_s, battery_j, test)
+    if not 0.5 <= eta <= 1.0:
+        raise InputError(f"calibrate_to_figure: {wall_kwh_per_100km:g} kWh/100 km on {cycle if isinstance(cycle, str) else 'the trip'} "
+                         f"would need eta_traction = {eta:.3g} for vehicle {veh.name!r}, outside [0.5, 1]: is the figure "
+                         "for this car, at the wall and unadjusted (not a label's derated value)?")
+    note = f"{CALIBRATED}: {wall_kwh_per_100km:g} kWh/100 km on {cycle if isinstance(cycle, str) else 'a trip'}"
+    return veh.replace(eta_traction=float(eta), sources={**veh.sources, "eta_traction": note + (f" ({origin})" if origin else "")})
+
+
+def calibrated_spread(feats: pd.DataFrame | None = None) -> dict[str, float]:
+    """:data:`CALIBRATED_SPREAD` from the population: each configuration's eta_traction from one cycle,
+    its other cycle predicted (both directions, pooled); also ``mae`` and ``within_5pct`` (share)."""
+    feats = population_features() if feats is None else feats
+    veh = bench(load_vehicle("generic-compact-ev"))
+    eta_ch = veh.charger_efficiency
+    by = feats.set_index(["config_id", "cycle"])
+    ratios = []
+    for cfg in feats.config_id.unique():
+        if (cfg, "udds") not in by.index or (cfg, "hwfet") not in by.index:
+            continue
+        for src, dst in (("hwfet", "udds"), ("udds", "hwfet")):
+            a, b = by.loc[(cfg, src)], by.loc[(cfg, dst)]
+            eta = _eta_for(a.traction_j, a.recoverable_j, a.duration_s, a.wall_j * eta_ch, veh)
+            predicted = (b.traction_j / eta - veh.eta_regen * b.recoverable_j + veh.aux_power_w * b.duration_s) / eta_ch
+            ratios.append(b.wall_j / predicted)
+    r = np.array(ratios)
+    log_r = np.log(r)
+    q = np.quantile(r - 1.0, [0.025, 0.5, 0.975])
+    err = 1.0 / r - 1.0  # predicted / measured - 1
+    return {"q025": float(q[0]), "q50": float(q[1]), "q975": float(q[2]),
+            "robust_sd": 1.4826 * float(np.median(np.abs(log_r - np.median(log_r)))),
+            "mae": float(np.mean(np.abs(err))), "within_5pct": float(np.mean(np.abs(err) <= 0.05)), "pairs": len(r)}
