@@ -5,6 +5,7 @@ import matplotlib
 matplotlib.use("Agg")
 
 import pandas as pd
+import pytest
 
 import evopt
 from evopt.cli import main
@@ -185,3 +186,20 @@ def test_verbose_logs_and_quiet_silences(capsys, tmp_path):
     assert "evopt: offline: 1 windows, " in err
     assert main(["-q", "schedule", str(tmp_path / "scenario.toml"), "--policy", "offline"]) == 0
     assert capsys.readouterr().err == ""
+
+
+def test_predict_with_a_published_figure_calibrates_and_narrows(capsys):
+    from evopt.vehicles.population import CALIBRATED_SPREAD, UNFITTED_SPREAD, calibrate_to_figure
+
+    assert main(["predict", "--range-km", "100", "--vehicle", "nissan-leaf-40kwh", "--figure", "hwfet=14.83",
+                 "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)["result"][0]
+    leaf = calibrate_to_figure("nissan-leaf-40kwh", "hwfet", 14.83)
+    expected = evopt.predict_demand([100.0], leaf, station_trips=["wltc_3b"]).energy_kwh.iloc[0]
+    assert out["energy_kwh"] == pytest.approx(expected, rel=1e-12)
+    assert out["energy_high_kwh"] / out["energy_kwh"] - 1 == pytest.approx(CALIBRATED_SPREAD["q975"], rel=1e-9)
+    assert main(["predict", "--range-km", "100", "--json"]) == 0
+    plain = json.loads(capsys.readouterr().out)["result"][0]
+    assert plain["energy_high_kwh"] / plain["energy_kwh"] - 1 == pytest.approx(UNFITTED_SPREAD["q975"], rel=1e-9)
+    assert main(["predict", "--range-km", "100", "--figure", "hwfet"]) == 2
+    assert "CYCLE=KWH_PER_100KM" in capsys.readouterr().err

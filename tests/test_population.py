@@ -282,3 +282,31 @@ def test_stage_c_with_a_prior_is_map_and_says_the_prior_weight():
                                          "hvac_heating_w_per_k", "hvac_cooling_w_per_k"}
     with pytest.raises(evopt.InputError, match="unknown parameters"):
         evopt.estimate_from_energy(cycles, energies, coast, parameters=("sigma",), prior={"drag": (1, 1)})
+
+
+def test_stage_a_with_a_prior_tends_to_the_data_and_to_the_prior_in_its_limits():
+    i3 = evopt.load_vehicle("bmw-i3-120ah")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", evopt.IdentifiabilityWarning)
+        trip = evopt.synthesize_measurements(i3, "wltc_3b", seed=1)
+        plain = evopt.estimate_road_load(trip, i3, scale="known")
+        vague = evopt.estimate_road_load(trip, i3, scale="known", prior={"sigma": (1.065, 1e3)})
+        tight = evopt.estimate_road_load(trip, i3, scale="known", prior={"sigma": (1.2, 1e-7)})
+    assert vague["sigma"] == pytest.approx(plain["sigma"], rel=1e-8)
+    assert vague.details["prior_weight"]["sigma"] < 1e-6
+    assert tight["sigma"] == pytest.approx(1.2, rel=1e-6) and tight.details["prior_weight"]["sigma"] > 0.999
+
+
+def test_stage_a_with_the_default_prior_answers_where_the_trip_alone_cannot():
+    # 600 s at a constant 72 km/h: no acceleration, so the trip alone cannot tell sigma (an error);
+    # with the priors, sigma is the prior's and says so
+    i3 = evopt.load_vehicle("bmw-i3-120ah")
+    t = np.arange(0, 601.0)
+    cruise = pd.DataFrame({"time_s": t, "speed_mps": 20.0})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", evopt.IdentifiabilityWarning)
+        meas = evopt.synthesize_measurements(i3, cruise, seed=0)
+        with pytest.raises(evopt.InputError, match="sigma"):
+            evopt.estimate_road_load(meas, i3)
+        est = evopt.estimate_road_load(meas, i3, prior="default")
+    assert est["sigma"] == pytest.approx(1.065, abs=0.01) and est.details["prior_weight"]["sigma"] > 0.95

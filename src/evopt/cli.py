@@ -377,8 +377,26 @@ def _cmd_predict(args: argparse.Namespace) -> int:
         # with nothing known about the driving, the typical trip is the type-approval cycle
         trips = ["wltc_3b"]
         notes.append("typical trip: the WLTC class 3b cycle (give --station-trips or --history for your own)")
-    table = predict_demand(ranges, args.vehicle, history=history, station_trips=trips,
+    vehicle = args.vehicle
+    if args.figure:
+        from .vehicles.population import calibrate_to_figure
+
+        cycle, _, value = args.figure.partition("=")
+        try:
+            figure = float(value)
+        except ValueError:
+            raise InputError(f"--figure {args.figure!r}: give CYCLE=KWH_PER_100KM, e.g. hwfet=14.8") from None
+        vehicle = calibrate_to_figure(vehicle or "generic-compact-ev", cycle, figure, origin="--figure")
+        notes.append(f"eta_traction {vehicle.eta_traction:.4f}: calibrated to {figure:g} kWh/100 km on {cycle}")
+    table = predict_demand(ranges, vehicle, history=history, station_trips=trips,
                            kwh_per_km=args.kwh_per_km, method=args.method, uncertainty=args.uncertainty)
+    if "energy_low_kwh" in table and table.source.eq("station_trips").any():
+        from .vehicles.population import CALIBRATED_SPREAD, UNFITTED_SPREAD
+
+        spread = CALIBRATED_SPREAD if args.figure else UNFITTED_SPREAD
+        which = "cars calibrated to one published figure" if args.figure else "cars of makes the defaults never saw"
+        notes.append(f"interval (95 %): {100 * spread['q025']:+.1f} % / {100 * spread['q975']:+.1f} %, the spread of "
+                     f"the US EPA population's {which}")
     if args.out:
         table.to_csv(args.out, index=False)
     if args.json:
@@ -638,6 +656,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--demand", help="CSV with vehicle_id, range_km [, vehicle]")
     p.add_argument("--vehicle", help="vehicle or generic parameters (default generic-compact-ev)")
     p.add_argument("--kwh-per-km", type=float, help="a known consumption [kWh/km] instead of simulating")
+    p.add_argument("--figure", metavar="CYCLE=KWH_PER_100KM",
+                   help="the car's own published consumption on one cycle at the wall (e.g. hwfet=14.8, "
+                        "wltc_3b=16.1): calibrates its drivetrain efficiency and narrows the interval")
     p.add_argument("--station-trips", nargs="+",
                    help="trips recorded near the station (cycle names or CSVs; default, with no --history: wltc_3b)")
     p.add_argument("--history", nargs="+", help="the vehicle's own measured trips (CSV)")

@@ -329,11 +329,13 @@ def implausible(name: str, value: float, prior: Vehicle | None) -> str:
 
 def _robust_fit(A: np.ndarray, y: np.ndarray, var: np.ndarray, names: tuple[str, ...], *, lower, loss, huber_m,
                 solver, bad_data: bool, lnr_threshold: float, context: str, rows: pd.DataFrame,
-                col_var: np.ndarray | None = None, max_removals: int = 50) -> tuple[Fit, np.ndarray, pd.DataFrame]:
+                col_var: np.ndarray | None = None, max_removals: int = 50,
+                prior: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> tuple[Fit, np.ndarray, pd.DataFrame]:
     """Solve; with ``bad_data`` remove the row of largest normalised residual while chi2 fails.
 
     ``col_var`` (rows x parameters): noise variance of each regressor, for the errors-in-variables
-    correction of the squared loss.
+    correction of the squared loss. ``prior`` (P, mean, sd): rows P p ~ mean +- sd appended to every
+    solve (never removed as bad data); the returned fit's residuals, leverage and J are the data's.
     """
     keep = np.ones(len(y), dtype=bool)
     removed = []
@@ -342,9 +344,17 @@ def _robust_fit(A: np.ndarray, y: np.ndarray, var: np.ndarray, names: tuple[str,
         correction = None
         if col_var is not None and loss == "squared":
             correction = np.diag(np.sum(col_var[keep] / var[keep][:, None], axis=0))
-        fit = solve_weighted(A[keep], y[keep], 1.0 / np.sqrt(var[keep]), names=names, lower=lower, loss=loss,
+        A_k, y_k, w_k = A[keep], y[keep], 1.0 / np.sqrt(var[keep])
+        if prior is not None:
+            A_k, y_k, w_k = np.vstack([A_k, prior[0]]), np.concatenate([y_k, prior[1]]), np.concatenate([w_k, 1 / prior[2]])
+        fit = solve_weighted(A_k, y_k, w_k, names=names, lower=lower, loss=loss,
                              huber_m=huber_m, solver=solver, context=context, correction=correction,
                              leverage=bad_data and loss == "squared")
+        if prior is not None:
+            n = int(keep.sum())
+            normalised = fit.normalised[:n]
+            fit = replace(fit, residuals=fit.residuals[:n], normalised=normalised, leverage=fit.leverage[:n],
+                          J=float(normalised @ normalised))
         dof = keep.sum() - len(names)
         threshold = float(stats.chi2.ppf(0.99, max(dof, 1)))
         if not bad_data or loss != "squared" or fit.J <= threshold:
@@ -453,8 +463,14 @@ def estimate_road_load(measurements: Measurements | pd.DataFrame, vehicle: Vehic
                        states: StateEstimate | None = None, bounds: bool | dict = True, loss: str = "squared",
                        huber_m: float = 1.345, bad_data: bool = True, lnr_threshold: float = 3.0,
                        solver: str | None = None, window_steps: int = WINDOW_STEPS, confidence: float = 0.95,
-                       scale: str = "estimated", max_rel_se: float = MAX_REL_SE) -> ParameterEstimate:
+                       scale: str = "estimated", max_rel_se: float = MAX_REL_SE,
+                       prior: dict[str, tuple[float, float]] | str | None = None) -> ParameterEstimate:
     """Stage A: sigma, f_rc and f_aero [kg/m] of one trip, with the vehicle's mass known.
+
+    With ``prior`` (``"default"``: :func:`stage_c_prior`'s sigma, f_rc and f_aero; or name -> (mean,
+    sd)) the estimate is the maximum a posteriori one: one more row per prior in the same LS problem,
+    the rows' noise scale estimated first when ``scale="estimated"``; ``details["prior_weight"]``
+    says how much of each estimate is the prior's (0-1).
 
     Parameters
     ----------
@@ -504,13 +520,47 @@ def estimate_road_load(measurements: Measurements | pd.DataFrame, vehicle: Vehic
     var = (rows["force_var"] + (veh.sigma * m) ** 2 * rows["dv_var"]).to_numpy()
     col_var = np.zeros_like(A)
     col_var[:, 0] = m * m * rows["dv_var"].to_numpy()
-    fit, keep, removed = _robust_fit(A, y, var, names, lower=_lower(names, bounds), loss=loss, huber_m=huber_m,
-                                     solver=solver, bad_data=bad_data, lnr_threshold=lnr_threshold,
-                                     context="stage A (sigma, f_rc, f_aero)", rows=rows, col_var=col_var)
+    prior_rows, weights = _prior_rows(prior, names, veh), {}
+    options = dict(lower=_lower(names, bounds), loss=loss, huber_m=huber_m, solver=solver, bad_data=bad_data,
+                   lnr_threshold=lnr_threshold, context="stage A (sigma, f_rc, f_aero)", rows=rows)
+    fit, keep, removed = _robust_fit(A, y, var, names, col_var=col_var, prior=prior_rows, **options)
     dof = keep.sum() - len(names)
-    cov = fit.cov_unscaled * (_scale(fit.J, dof, scale) if loss == "squared" else 1.0)
+    if prior_rows is None:
+        cov = fit.cov_unscaled * (_scale(fit.J, dof, scale) if loss == "squared" else 1.0)
+    else:
+        if scale == "estimated" and loss == "squared":
+            # the rows' noise scale from the data, then the MAP with the rows weighed by it (the prior's
+            # sd is absolute)
+            s2 = _scale(fit.J, dof + len(prior_rows[1]), scale)
+            fit, keep, removed = _robust_fit(A, y, var * s2, names, col_var=col_var * s2, prior=prior_rows, **options)
+        cov = fit.cov_unscaled
+        picked = np.argmax(prior_rows[0], axis=1)
+        weights = {names[j]: float(min(cov[j, j] / sd ** 2, 1.0)) for j, sd in zip(picked, prior_rows[2])}
     return _result("A", names, fit.p, cov, fit, keep, rows, removed, veh, loss=loss, confidence=confidence,
-                   iterations=1, max_rel_se=max_rel_se, details={"known": {"mass_kg": m}}, lower=_lower(names, bounds))
+                   iterations=1, max_rel_se=max_rel_se,
+                   details={"known": {"mass_kg": m}, "prior_weight": weights}, lower=_lower(names, bounds))
+
+
+def _prior_rows(prior: dict | str | None, names: Sequence[str], veh: Vehicle
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """(P, mean, sd) of the priors on ``names`` (``"default"``: :func:`stage_c_prior`), or None."""
+    if prior is None:
+        return None
+    if isinstance(prior, str):
+        if prior != "default":
+            raise InputError(f"prior = {prior!r} must be 'default', a dict name -> (mean, sd) or None")
+        prior = {k: v for k, v in stage_c_prior(veh).items() if k in names}
+    extra = sorted(set(prior) - set(names))
+    if extra:
+        raise InputError(f"prior: unknown parameters {extra}; this stage estimates {list(names)}")
+    if not prior:
+        return None
+    picked = [j for j, n in enumerate(names) if n in prior]
+    mean = np.array([float(prior[names[j]][0]) for j in picked])
+    sd = np.array([float(prior[names[j]][1]) for j in picked])
+    if not (np.isfinite(mean).all() and np.isfinite(sd).all() and (sd > 0).all()):
+        raise InputError("prior: every (mean, sd) must be finite with sd > 0")
+    return np.eye(len(names))[picked], mean, sd
 
 
 # Stage B ----------------------------------------------------------------------------------
