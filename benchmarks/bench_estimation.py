@@ -104,6 +104,22 @@ def bench_coverage(reps: int) -> bool:
     return ok
 
 
+def bench_battery_map() -> bool:
+    """The battery-side MAP fit (priors, noise scale re-estimated) against plain least squares on the
+    same 30 real drives; target: at most 3x (the MAP solves 4 small LS problems per linearisation)."""
+    from evopt.estimation.battery_model import estimate_battery_model
+    from evopt.io import list_trip_logs, load_trip_log
+
+    logs = [load_trip_log(n) for n in list_trip_logs()[::2]]
+    veh = evopt.load_vehicle("bmw-i3-120ah").replace(mass_kg=1270.0)
+    t_map = median_time(lambda: estimate_battery_model(logs, veh, leave_one_out=False), 3)
+    t_ls = median_time(lambda: estimate_battery_model(logs, veh, leave_one_out=False, prior=None), 3)
+    ratio = t_map / t_ls
+    print(f"battery-side fit, 30 real drives: MAP {t_map * 1e3:.0f} ms, plain LS {t_ls * 1e3:.0f} ms -> ratio "
+          f"{ratio:.2f} (target 3)")
+    return ratio <= 3.0
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--coverage", action="store_true", help="run the 200-replication Monte Carlo")
@@ -111,6 +127,7 @@ def main() -> int:
     args = parser.parse_args()
     ok = bench_state_estimation()
     ok &= bench_stage_a_solve()
+    ok &= bench_battery_map()
     if args.coverage:
         ok &= bench_coverage(args.reps)
     print("\nall targets met" if ok else "\nTARGET MISSED")

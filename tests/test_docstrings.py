@@ -23,9 +23,10 @@ CORE = [
     "station.policies.MPC", "station.policies.Offline", "station.policies.ThesisPolicy",
     "station.model.Station", "station.model.Storage", "station.model.PortGroup",
     "fleet.characterise.characterise", "fleet.days.schedule_days", "fleet.synthetic.write_synthetic_fleet",
+    "vehicles.population.calibrate_to_figure", "vehicles.population.epa_population",
 ]
 #: the modules docs/api.md renders
-MODULES = ["vehicles.vehicle", "vehicles.drivetrain", "vehicles.losses", "estimation.parameters",
+MODULES = ["vehicles.vehicle", "vehicles.drivetrain", "vehicles.losses", "vehicles.population", "estimation.parameters",
            "estimation.battery_model", "estimation.state_estimation", "demand.prediction", "station.model",
            "station.policies", "station.builders", "station.schedule", "station.scenario_file", "io.sessions",
            "io.trip_logs", "fleet.characterise", "fleet.days", "fleet.synthetic"]

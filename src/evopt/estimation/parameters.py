@@ -504,6 +504,8 @@ def estimate_road_load(measurements: Measurements | pd.DataFrame, vehicle: Vehic
         ``"estimated"`` multiplies the covariance by J/dof; ``"known"`` trusts the sensor sds.
     max_rel_se
         An estimate whose standard error exceeds this share of it is flagged (default 0.5).
+    prior
+        None (default: the trip alone, as the thesis), ``"default"`` or name -> (mean, sd): see above.
 
     Returns
     -------
