@@ -310,3 +310,19 @@ def test_stage_a_with_the_default_prior_answers_where_the_trip_alone_cannot():
             evopt.estimate_road_load(meas, i3)
         est = evopt.estimate_road_load(meas, i3, prior="default")
     assert est["sigma"] == pytest.approx(1.065, abs=0.01) and est.details["prior_weight"]["sigma"] > 0.95
+
+
+def test_stage_b_with_a_mass_prior_is_exact_in_the_linear_form():
+    i3 = evopt.load_vehicle("bmw-i3-120ah")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", evopt.IdentifiabilityWarning)
+        trip = evopt.synthesize_measurements(i3.replace(mass_kg=i3.mass_kg + 150.0), "wltc_3b", seed=2)
+        plain = evopt.estimate_mass(trip, i3, method="linear", scale="known")
+        vague = evopt.estimate_mass(trip, i3, method="linear", scale="known", prior={"mass_kg": (1400.0, 1e6)})
+        tight = evopt.estimate_mass(trip, i3, method="linear", scale="known", prior={"mass_kg": (1400.0, 1e-6)})
+    assert vague["mass_kg"] == pytest.approx(plain["mass_kg"], rel=1e-8)
+    assert tight["mass_kg"] == pytest.approx(1400.0, rel=1e-7) and tight.details["prior_weight"]["mass_kg"] > 0.999
+    with pytest.raises(evopt.InputError, match="needs method='linear'"):
+        evopt.estimate_mass(trip, i3, prior="default")
+    with pytest.raises(evopt.InputError, match="mass_kg only"):
+        evopt.estimate_mass(trip, i3, method="linear", prior={"f_rc": (0.007, 0.001)})

@@ -571,8 +571,13 @@ def estimate_mass(measurements: Measurements | pd.DataFrame, vehicle: Vehicle | 
                   bounds: bool | dict = True, bad_data: bool = True, lnr_threshold: float = 3.0,
                   solver: str | None = None, window_steps: int = WINDOW_STEPS, confidence: float = 0.95,
                   scale: str = "estimated", tol: float = 1e-12, max_iter: int = 50,
-                  max_rel_se: float = MAX_REL_SE) -> ParameterEstimate:
+                  max_rel_se: float = MAX_REL_SE, prior: dict[str, tuple[float, float]] | str | None = None
+                  ) -> ParameterEstimate:
     """Stage B: mass m [kg] and f_rc of one trip, with sigma and f_aero known (from ``vehicle``).
+
+    ``prior`` on the mass (``"default"``: the vehicle's mass +- 100 kg, or ``{"mass_kg": (mean, sd)}``)
+    makes the estimate the maximum a posteriori one; it is exact in the linear form only (a prior on m
+    is one row there), so it needs ``method="linear"``; ``details["prior_weight"]`` says its share.
 
     Parameters
     ----------
@@ -594,6 +599,8 @@ def estimate_mass(measurements: Measurements | pd.DataFrame, vehicle: Vehicle | 
         not converging in ``max_iter`` steps is an error (``method="linear"`` is the exact form).
     bounds, bad_data, lnr_threshold, solver, window_steps, confidence, scale, max_rel_se
         As for :func:`estimate_road_load`.
+    prior
+        None (default), ``"default"`` or ``{"mass_kg": (mean, sd)}``: see above.
 
     Returns
     -------
@@ -618,11 +625,28 @@ def estimate_mass(measurements: Measurements | pd.DataFrame, vehicle: Vehicle | 
     lin_lower = None if lower is None else np.array([lower[0], 0.0 if np.isfinite(lower[1]) else -np.inf])
     col_var = np.zeros((len(y), 2))
     col_var[:, 0] = veh.sigma ** 2 * rows["dv_var"].to_numpy()
-    fit, keep, removed = _robust_fit(np.column_stack([x1 + f_lo * x2, x2]), y, var, ("mass_kg", "q"), lower=lin_lower,
-                                     loss="squared", huber_m=1.345, solver=solver, bad_data=bad_data,
-                                     lnr_threshold=lnr_threshold, context=context, rows=rows, col_var=col_var)
+    if isinstance(prior, str) and prior == "default":
+        prior = {"mass_kg": stage_c_prior(veh)["mass_kg"]}
+    prior_rows = _prior_rows(prior, names, veh)
+    if prior_rows is not None:
+        if method != "linear":
+            raise InputError(f"{context}: a prior needs method='linear' (the exact form, where a prior on the "
+                             "mass is one row)")
+        if prior_rows[0][:, 1].any():
+            raise InputError(f"{context}: stage B takes a prior on mass_kg only (f_rc = q / m is not linear)")
+    B = np.column_stack([x1 + f_lo * x2, x2])
+    options = dict(lower=lin_lower, loss="squared", huber_m=1.345, solver=solver, bad_data=bad_data,
+                   lnr_threshold=lnr_threshold, context=context, rows=rows)
+    fit, keep, removed = _robust_fit(B, y, var, ("mass_kg", "q"), col_var=col_var, prior=prior_rows, **options)
     dof = keep.sum() - 2
     s2 = _scale(fit.J, dof, scale)
+    weights = {}
+    if prior_rows is not None:
+        if scale == "estimated":  # the rows' scale first; the prior's sd is absolute
+            fit, keep, removed = _robust_fit(B, y, var * s2, ("mass_kg", "q"), col_var=col_var * s2, prior=prior_rows,
+                                             **options)
+        s2 = 1.0
+        weights = {"mass_kg": float(min(fit.cov_unscaled[0, 0] / prior_rows[2][0] ** 2, 1.0))}
     if method == "linear":
         m_hat, q_hat = fit.p
         jac = np.array([[1.0, 0.0], [-q_hat / m_hat ** 2, 1.0 / m_hat]])  # d(m, f_rc)/d(m, q)
@@ -658,7 +682,7 @@ def estimate_mass(measurements: Measurements | pd.DataFrame, vehicle: Vehicle | 
     return _result("B", names, p, cov, at_bound_fit if method == "linear" else fit, keep, rows, removed, veh,
                    loss="squared", confidence=confidence, iterations=iterations, max_rel_se=max_rel_se,
                    details={"known": {"sigma": veh.sigma, "f_aero": known["f_aero"]}, "method": method,
-                            "q": float(p[0] * p[1])}, lower=lower)
+                            "q": float(p[0] * p[1]), "prior_weight": weights}, lower=lower)
 
 
 def _check_rows(rows: pd.DataFrame, names: Sequence[str], context: str) -> None:
