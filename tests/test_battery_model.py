@@ -85,13 +85,15 @@ def test_log_columns_are_checked():
 # The estimator on synthetic truth ------------------------------------------------------------
 TRUTH = pd.Series({"sigma": 1.08, "road_load_a_n": 140.0, "road_load_b_n_per_mps": 2.5, "road_load_c_n_per_mps2": 0.40,
                    "copper_w_per_nm2": 0.15, "conversion_loss": 0.05, "base_w": 350.0, "heating_w_per_k": 150.0,
-                   "cooling_w_per_k": 120.0, "warmup_j_per_k": 4.0e4, "payload_kg": 90.0})
+                   "cooling_w_per_k": 120.0, "warmup_j_per_k": 4.0e4, "cold_loss_per_k": 0.0,
+                   "payload_kg": 90.0})
 VEH = evopt.load_vehicle("bmw-i3-120ah").replace(mass_kg=1300.0)
 
 
-def synthetic_logs(noise, seed=3):
+def synthetic_logs(noise, seed=3, truth=TRUTH):
     """Logs whose battery power is the model's own with known parameters, plus noise: the estimator
     must invert them (a consistency check of the implementation, not of the model)."""
+    TRUTH = truth
     rng = np.random.default_rng(seed)
     logs = []
     for k, (cycle, ambient) in enumerate([("wltc_3b", 2.0), ("udds", 10.0), ("hwfet", 20.0), ("us06", 30.0),
@@ -109,7 +111,7 @@ def synthetic_logs(noise, seed=3):
 def test_the_estimator_recovers_the_truth(prior):
     model = estimate_battery_model(synthetic_logs(lambda rng, n: rng.normal(0, 500.0, n)), VEH, regen_cap_w=60e3,
                                    friction_decel_mps2=9.0, prior=prior)
-    z = (model.params - TRUTH) / np.sqrt(np.diag(model.covariance))
+    z = ((model.params - TRUTH) / np.sqrt(np.diag(model.covariance))).drop(list(model.fixed))
     assert (z.abs() < 3.5).all(), z
     assert abs(model.params["sigma"] / TRUTH["sigma"] - 1) < 0.01
     assert abs(model.params["payload_kg"] - TRUTH["payload_kg"]) < 30.0
@@ -122,7 +124,7 @@ def test_noise_it_was_not_tuned_to():
     # heavy-tailed (Laplace) noise at twice the scale: the estimated scale keeps the intervals honest
     model = estimate_battery_model(synthetic_logs(lambda rng, n: rng.laplace(0, 700.0, n), seed=11), VEH,
                                    regen_cap_w=60e3, friction_decel_mps2=9.0)
-    z = (model.params - TRUTH) / np.sqrt(np.diag(model.covariance))
+    z = ((model.params - TRUTH) / np.sqrt(np.diag(model.covariance))).drop(list(model.fixed))
     assert (z.abs() < 4.0).all(), z
 
 
@@ -206,3 +208,19 @@ def test_battery_side_stage_b_recovers_a_trip_mass():
     assert est.std_error_kg < 40.0 and not est.flags
     lo, hi = est.ci()
     assert lo < true_mass < hi
+
+
+def test_with_the_hvac_taken_out_the_drives_cold_loss_is_estimated():
+    # the drive's energy alone (hvac="off"): its loss grows by c_cold per kelvin below 20 degC
+    truth = TRUTH.copy()
+    truth[["heating_w_per_k", "cooling_w_per_k", "warmup_j_per_k"]] = 0.0
+    truth["cold_loss_per_k"] = 0.004
+    logs = synthetic_logs(lambda rng, n: rng.normal(0, 500.0, n), truth=truth)
+    model = estimate_battery_model(logs, VEH, regen_cap_w=60e3, friction_decel_mps2=9.0, hvac="off")
+    z = (model.params - truth) / np.sqrt(np.diag(model.covariance)).clip(1e-300)
+    free = [n for n in PARAMETERS if n not in model.fixed]
+    assert (z[free].abs() < 3.5).all(), z
+    assert model.params["cold_loss_per_k"] == pytest.approx(0.004, abs=0.001)
+    # with the HVAC estimated, the heating slope carries the cold: the drive's cold loss is held at 0
+    assert estimate_battery_model(logs, VEH, regen_cap_w=60e3, friction_decel_mps2=9.0,
+                                  leave_one_out=False).fixed["cold_loss_per_k"] == 0.0

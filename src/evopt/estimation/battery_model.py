@@ -3,13 +3,16 @@
 What real users log is speed, battery voltage x current, altitude and ambient temperature, not
 wheel power. The battery power of a step (mean speed v, acceleration a, grade theta, ambient T) is
 
-    P_batt = v (sigma m a + A + B v + C v^2 + m g sin(theta))       wheel power, traction and regeneration
+    P_batt = v (sigma (m + dm) a + f_r (A + B v) + f_a C v^2 + (m + dm) g sin(theta))   wheel power
              + k1 T_m^2                                            copper losses (motor torque T_m)
+             + (c_conv + c_cold max(20 - T, 0)) |P_wheel|          conversion losses, more in the cold
              + p0 + h_heat max(T_heat - T, 0) + h_cool max(T - T_cool, 0)   auxiliaries and HVAC
              + w_up max(T_heat - T, 0) / 600 s in a trip's first 600 s         the cabin's warm-up [J/K]
 
-with m known. It is linear in p = (sigma, A, B, C, k1, c_conv, p0, h_heat, h_cool, w_up) (c_conv: a
-conversion loss proportional to |wheel power|), so the estimator is one
+with m known, a payload dm beyond it, and the road load at the ambient temperature (f_r, f_a: the
+simulation's ISO 28580 tyre and air-density factors). It is linear in p = (sigma, A, B, C, k1,
+c_conv, p0, h_heat, h_cool, w_up, c_cold, dm) once the torque and the payload's inertia are taken at
+the previous iterate, so the estimator is one
 weighted linear least-squares problem (a cvxpy problem, :func:`evopt.estimation.lsq.solve_weighted`) over
 windows of consecutive steps (sums of the balance over ``window_s``, so that the time alignment of
 power and speed does not matter inside a window). Losses linear in motor speed (k2 w, k3 w^2: bearing
@@ -46,7 +49,7 @@ from ..vehicles.drivetrain import road_load_factors
 from ..vehicles.vehicle import Vehicle, load_vehicle
 
 PARAMETERS = ("sigma", "road_load_a_n", "road_load_b_n_per_mps", "road_load_c_n_per_mps2", "copper_w_per_nm2",
-              "conversion_loss", "base_w", "heating_w_per_k", "cooling_w_per_k", "warmup_j_per_k", "payload_kg")
+              "conversion_loss", "base_w", "heating_w_per_k", "cooling_w_per_k", "warmup_j_per_k", "cold_loss_per_k", "payload_kg")
 #: the cabin's warm-up (heating degrees x J/K) is spread over the first WARMUP_S of a trip
 WARMUP_S = 600.0
 #: heating below, cooling above these ambient temperatures [degC] (cabin comfort band)
@@ -203,6 +206,8 @@ def _columns(s: Steps, veh: Vehicle, params: pd.Series) -> np.ndarray:
         np.abs(force * s.v) * moving,
         np.ones_like(s.v),
         np.maximum(HEAT_BELOW_C - s.ambient, 0.0), np.maximum(s.ambient - COOL_ABOVE_C, 0.0), warm,
+        # the drive's own losses grow in the cold (battery resistance, lubricants): per kelvin below 20 degC
+        np.abs(force * s.v) * moving * np.maximum(20.0 - s.ambient, 0.0),
         # the payload beyond the vehicle's mass: its inertia (at the current sigma) and its weight on the grade
         (params["sigma"] * s.a + G_MPS2 * s.sin) * s.v])
 
@@ -213,7 +218,7 @@ def nominal_params(vehicle: Vehicle) -> pd.Series:
     return pd.Series({"sigma": vehicle.sigma, "road_load_a_n": a,
                       "road_load_b_n_per_mps": b, "road_load_c_n_per_mps2": c,
                       "copper_w_per_nm2": 0.0, "conversion_loss": 0.0, "base_w": vehicle.aux_power_w, "heating_w_per_k": 0.0,
-                      "cooling_w_per_k": 0.0, "warmup_j_per_k": 0.0, "payload_kg": 0.0})
+                      "cooling_w_per_k": 0.0, "warmup_j_per_k": 0.0, "cold_loss_per_k": 0.0, "payload_kg": 0.0})
 
 
 #: the US EPA battery-electric population bundled with evopt (365 unflagged configurations): robust
@@ -262,14 +267,14 @@ def default_prior(vehicle: Vehicle) -> BatteryPrior:
     mean = pd.Series({"sigma": 1.065, "road_load_a_n": a, "road_load_b_n_per_mps": b, "road_load_c_n_per_mps2": c,
                       "copper_w_per_nm2": k_cu, "conversion_loss": 0.15, "base_w": vehicle.aux_power_w,
                       "heating_w_per_k": vehicle.hvac_heating_w_per_k, "cooling_w_per_k": vehicle.hvac_cooling_w_per_k,
-                      "warmup_j_per_k": 0.0, "payload_kg": 0.0})
+                      "warmup_j_per_k": 0.0, "cold_loss_per_k": 0.0, "payload_kg": 0.0})
     sd = pd.Series({"sigma": 0.035, "road_load_a_n": POPULATION_SPREAD["a_rel_sd"] * a,
                     "road_load_b_n_per_mps": POPULATION_SPREAD["b_sd_per_mg"] * mg,
                     "road_load_c_n_per_mps2": POPULATION_SPREAD["c_rel_sd"] * c, "copper_w_per_nm2": max(k_cu, 1e-3),
                     "conversion_loss": 0.10, "base_w": 200.0,
                     "heating_w_per_k": max(vehicle.hvac_heating_w_per_k, 50.0),
                     "cooling_w_per_k": max(vehicle.hvac_cooling_w_per_k, 50.0), "warmup_j_per_k": np.inf,
-                    "payload_kg": 100.0})
+                    "cold_loss_per_k": 0.005, "payload_kg": 100.0})
     source = {"sigma": "single-reduction EVs (1.03-1.10)",
               "road_load_a_n": "the vehicle's road load, US EPA population spread",
               "road_load_b_n_per_mps": "the vehicle's road load, US EPA population spread",
@@ -277,7 +282,8 @@ def default_prior(vehicle: Vehicle) -> BatteryPrior:
               "copper_w_per_nm2": "operating-point copper loss scaled to the motor (BMW i3 logs)",
               "conversion_loss": "chain defaults (US EPA population)", "base_w": "aux_power_w (BMW i3 standstill)",
               "heating_w_per_k": "SHARED_DEFAULTS (BMW i3 HVAC logs)", "cooling_w_per_k": "SHARED_DEFAULTS (BMW i3 HVAC logs)",
-              "warmup_j_per_k": "none", "payload_kg": "the vehicle's mass, +- a passenger or luggage"}
+              "warmup_j_per_k": "none", "cold_loss_per_k": "0 +- 0.5 %/K (cells and lubricants in the cold)",
+              "payload_kg": "the vehicle's mass, +- a passenger or luggage"}
     return BatteryPrior(mean=mean, sd=sd, source=source)
 
 
@@ -352,8 +358,10 @@ def estimate_battery_model(logs: Sequence[TripLog], vehicle: Vehicle | str, *, w
     fixed
         Parameters held at given values, by name (:data:`PARAMETERS`), e.g. ``{"warmup_j_per_k": 0}``.
     hvac
-        ``"on"`` (default: the HVAC terms are estimated) or ``"off"`` (heating, cooling and warm-up
-        held at 0: a dynamometer log, or logs at one ambient temperature, which cannot tell them).
+        ``"on"`` (default: the HVAC terms are estimated, the drive's own cold loss held at 0: the heating
+        slope carries it) or ``"off"`` (heating, cooling and warm-up held at 0: a dynamometer log, logs
+        at one ambient temperature, or logs whose HVAC power is taken out; the drive's cold loss
+        ``cold_loss_per_k`` is then estimated).
 
     Returns
     -------
@@ -373,6 +381,10 @@ def estimate_battery_model(logs: Sequence[TripLog], vehicle: Vehicle | str, *, w
     if hvac == "off":
         for name in HVAC_PARAMETERS:
             fixed.setdefault(name, 0.0)
+    else:
+        # with the HVAC from the ambient temperature the cold's cost to the drive and to the cabin are one
+        # column up to the drive's power: the heating slope carries both (the logs cannot part them)
+        fixed.setdefault("cold_loss_per_k", 0.0)
     if len(fixed) == len(PARAMETERS):
         raise InputError("fixed: every parameter is fixed; nothing is left to estimate")
     if isinstance(prior, str):
@@ -498,7 +510,7 @@ HVAC_PARAMETERS = ("heating_w_per_k", "cooling_w_per_k", "warmup_j_per_k")
 PLAUSIBLE = {"sigma": (1.0, 1.2), "road_load_a_n": (0.3, 3.0), "road_load_b_n_per_mps": (-5e-4, 1.5e-3),
              "road_load_c_n_per_mps2": (0.5, 2.0), "copper_w_per_nm2": (0.0, 5.0), "conversion_loss": (0.0, 0.4),
              "base_w": (0.0, 3000.0), "heating_w_per_k": (0.0, 1000.0), "cooling_w_per_k": (0.0, 1000.0),
-             "warmup_j_per_k": (0.0, 1e6), "payload_kg": (-0.3, 0.6)}
+             "warmup_j_per_k": (0.0, 1e6), "cold_loss_per_k": (-0.002, 0.02), "payload_kg": (-0.3, 0.6)}
 #: why a value outside PLAUSIBLE is not physical
 _REASONS = {"sigma": "rotating parts add 3-10 % to a car's inertia, never less than nothing",
             "road_load_a_n": "tyres and driveline drag of cars",
@@ -508,6 +520,7 @@ _REASONS = {"sigma": "rotating parts add 3-10 % to a car's inertia, never less t
             "conversion_loss": "a recuperation efficiency of 0.6-1 (1 - conversion loss)",
             "base_w": "standby draws of cars", "heating_w_per_k": "a cabin heater's slope",
             "cooling_w_per_k": "an air conditioner's slope", "warmup_j_per_k": "the heat capacity of a cabin",
+            "cold_loss_per_k": "a drive losing up to 2 % more of its power per kelvin of cold",
             "payload_kg": "a payload of -0.3 to 0.6 x the vehicle's mass: is the mass right?"}
 
 
@@ -539,7 +552,7 @@ def _flags(params: pd.Series, cov: pd.DataFrame, veh: Vehicle, fit, fixed=None,
                 flags[name] = f"mostly the prior's: the logs moved it little (prior weight {weight:.2f})"
             continue
         if se[j] > 0.5 * abs(value) and name not in ("heating_w_per_k", "cooling_w_per_k", "road_load_b_n_per_mps",
-                                                     "warmup_j_per_k", "payload_kg"):
+                                                     "warmup_j_per_k", "payload_kg", "cold_loss_per_k"):
             flags[name] = f"not identified by these logs: standard error {se[j]:.3g} for {value:.3g}"
     return flags
 

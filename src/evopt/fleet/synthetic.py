@@ -25,7 +25,8 @@ from ..vehicles.vehicle import load_vehicle
 #: the base truth (a compact car's battery side) the vehicles are drawn around
 BASE = pd.Series({"sigma": 1.08, "road_load_a_n": 140.0, "road_load_b_n_per_mps": 2.5, "road_load_c_n_per_mps2": 0.40,
                   "copper_w_per_nm2": 0.15, "conversion_loss": 0.05, "base_w": 350.0, "heating_w_per_k": 150.0,
-                  "cooling_w_per_k": 120.0, "warmup_j_per_k": 4.0e4, "payload_kg": 80.0})
+                  "cooling_w_per_k": 120.0, "warmup_j_per_k": 4.0e4, "cold_loss_per_k": 0.0,
+                  "payload_kg": 80.0})
 #: the recuperation limit of the synthetic cars [W]
 REGEN_CAP_W = 60e3
 CYCLES = ("wltc_3b", "udds", "hwfet", "us06", "nedc")
