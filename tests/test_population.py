@@ -326,3 +326,8 @@ def test_stage_b_with_a_mass_prior_is_exact_in_the_linear_form():
         evopt.estimate_mass(trip, i3, prior="default")
     with pytest.raises(evopt.InputError, match="mass_kg only"):
         evopt.estimate_mass(trip, i3, method="linear", prior={"f_rc": (0.007, 0.001)})
+
+
+def test_the_spread_left_is_the_cars_own():
+    # the claim the defaults' provenance rests on: a car's errors on the two cycles move together
+    assert pop.cycle_error_correlation() > 0.8

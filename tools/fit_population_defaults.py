@@ -68,6 +68,11 @@ def extra_terms() -> None:
               "+ iron x rating": np.column_stack([base, x.v2 * x.kw]),
               "+ drive standby (t moving)": np.column_stack([base, x.t_moving]),
               "+ standby x rating^0.5": np.column_stack([base, x.t_moving * np.sqrt(x.kw)])}
+    # the motor kind (an induction motor has no magnets: other part-load losses) and the era, as published
+    kind = feats.fe_vehicle.fillna("").str.contains("Induct|Async|Asynch|3-Phase", case=False).to_numpy(float)
+    early = (feats.model_year < 2016).to_numpy(float)
+    trials["+ induction motor (traction, standby)"] = np.column_stack([base, feats.traction_j * kind, x.t_moving * kind])
+    trials["+ era before 2016 (traction)"] = np.column_stack([base, feats.traction_j * early])
     print("2. other loss terms, errors on unseen makes (leave one make out):")
     for name, X in trials.items():
         Xn = X / y[:, None]
@@ -110,4 +115,6 @@ if __name__ == "__main__":
     cv = chain_fit()
     extra_terms()
     print("3. UNFITTED_SPREAD =", {k: round(v, 4) for k, v in P.unfitted_spread(cv).items()})
+    print(f"   a car's UDDS and HWFET errors correlate {P.cycle_error_correlation(cv):.2f} across configurations: "
+          "the spread is the cars' own efficiency")
     hvac_law()

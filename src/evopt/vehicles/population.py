@@ -330,3 +330,12 @@ def calibrated_spread(feats: pd.DataFrame | None = None) -> dict[str, float]:
     return {"q025": float(q[0]), "q50": float(q[1]), "q975": float(q[2]),
             "robust_sd": 1.4826 * float(np.median(np.abs(log_r - np.median(log_r)))),
             "mae": float(np.mean(np.abs(err))), "within_5pct": float(np.mean(np.abs(err) <= 0.05)), "pairs": len(r)}
+
+
+def cycle_error_correlation(table: pd.DataFrame | None = None) -> float:
+    """Correlation across configurations of a car's UDDS and HWFET errors (``rel_error`` of a
+    :func:`leave_one_make_out` table, default the bundled population): near 1, the errors are the
+    cars' own efficiencies, which a car's own figure or logs must tell."""
+    table = leave_one_make_out() if table is None else table
+    both = table.pivot_table(index="config_id", columns="cycle", values="rel_error").dropna()
+    return float(np.corrcoef(both["udds"], both["hwfet"])[0, 1])

@@ -62,11 +62,13 @@ SHARED_DEFAULTS: dict[str, float] = {
     # unadjusted UDDS and HWFET results at the wall of the 365 unflagged rows of the US EPA Test Car List
     # bundled with evopt (battery-electric cars, 25 makes, model years 2011-2023, both cycles, every
     # row its own coast-down road load, test weight, motor rating and driven axles; charger efficiency
-    # 0.88 as below; tools/fit_population_defaults.py). Leaving each make out of the fit in turn moves
-    # the predictions of that make's cars by a median 0.3 % (docs/validation.md). Losses that scale with
-    # the torque or the motor speed (copper, iron) were tried in the same fit and took no weight on
-    # cars it had not seen: the car-to-car spread is each car's own efficiency (the same car's UDDS and
-    # HWFET errors correlate 0.88), which the prediction interval of an unfitted car reports
+    # 0.88 as below; tools/fit_population_defaults.py). Leaving each make out of the fit in turn keeps
+    # eta_traction within 0.883-0.913 and eta_regen within 0.682-0.773. Losses that scale with the
+    # torque or the motor speed (copper, iron) and a drive standby, with or without the motor rating,
+    # the motor kind and the era were tried in the same fit; none lowered the error on makes left out of
+    # it by more than 0.1 point on either cycle (the script prints the trials): the car-to-car spread is
+    # each car's own efficiency (the same car's UDDS and HWFET errors correlate 0.88), which the
+    # prediction interval of an unfitted car reports (evopt.vehicles.population.UNFITTED_SPREAD)
     "eta_traction": 0.8956,
     "eta_regen": 0.7067,
     # the coast-down road load holds at the SAE J1263 reference conditions (20 degC); at another
