@@ -606,7 +606,8 @@ def run_fleet(scenario: dict[str, Any], folder: Path) -> Metrics:
     ``mode = "characterise"``: a synthetic fleet (:func:`evopt.fleet.write_synthetic_fleet` with
     ``vehicles``, ``trips``, ``seed``) characterised by :func:`evopt.fleet.characterise`; metrics
     ``ok`` (vehicles estimated), ``max_abs_z`` and ``z_sd`` (estimate - truth over its standard error,
-    every parameter of every vehicle) and ``coverage95`` (share with |z| < 1.96).
+    every parameter of every vehicle) and ``coverage95`` (share with |z| < 1.96); ``prior`` =
+    ``"default"`` or ``"none"`` (the data alone: frequentist coverage needs no prior, or the true one).
     ``mode = "schedule_days"``: synthetic station-days (:func:`evopt.fleet.synthetic_station_day`,
     ``sizes``, ``seed``) by :func:`evopt.fleet.schedule_days`; metrics ``cost_ev.K`` and
     ``delivered_kwh.K`` of day K.
@@ -622,12 +623,15 @@ def run_fleet(scenario: dict[str, Any], folder: Path) -> Metrics:
         with tempfile.TemporaryDirectory() as tmp:
             truth = fleet.write_synthetic_fleet(tmp, vehicles=int(inputs.get("vehicles", 6)),
                                                 trips=int(inputs.get("trips", 8)), seed=int(inputs.get("seed", 0)))
-            est = fleet.characterise(tmp, workers=0, regen_cap_w=REGEN_CAP_W, friction_decel_mps2=9.0)
+            prior = inputs.get("prior", "default")
+            est = fleet.characterise(tmp, workers=0, regen_cap_w=REGEN_CAP_W, friction_decel_mps2=9.0,
+                                     prior=None if prior == "none" else prior)
         est = est.set_index("vehicle_id")
         names = list(truth.columns[1:])
         z = ((est[names] - truth.set_index("vehicle_id")[names]) / est[[f"{n}_se" for n in names]].to_numpy()).to_numpy()
-        out.update(ok=float((est.status == "ok").sum()), max_abs_z=float(np.nanmax(np.abs(z))),
-                   z_sd=float(np.nanstd(z)), coverage95=float(np.nanmean(np.abs(z) < 1.96)))
+        z = z[np.isfinite(z)]  # a parameter held fixed (the drive's cold loss with the HVAC estimated) has no z
+        out.update(ok=float((est.status == "ok").sum()), max_abs_z=float(np.max(np.abs(z))),
+                   z_sd=float(np.std(z)), coverage95=float(np.mean(np.abs(z) < 1.96)), values=float(z.size))
         return out
     seed = int(inputs.get("seed", 0))
     days = [fleet.synthetic_station_day(f"day-{k}", int(n), seed=seed) for k, n in enumerate(inputs["sizes"])]
