@@ -224,3 +224,34 @@ def test_with_the_hvac_taken_out_the_drives_cold_loss_is_estimated():
     # with the HVAC estimated, the heating slope carries the cold: the drive's cold loss is held at 0
     assert estimate_battery_model(logs, VEH, regen_cap_w=60e3, friction_decel_mps2=9.0,
                                   leave_one_out=False).fixed["cold_loss_per_k"] == 0.0
+
+
+def test_the_map_intervals_cover_truths_drawn_from_the_prior():
+    # statistical: when the truth is drawn from the prior, the posterior's 95 % intervals must cover it
+    # at about 95 % (a Bayesian estimator's calibration); 3 short noisy logs per vehicle, so the prior
+    # carries real weight; 12 seeds x 10 parameters with a prior (warm-up and cold loss held)
+    from evopt.estimation.battery_model import default_prior
+
+    prior = default_prior(VEH)
+    names = [n for n in PARAMETERS if np.isfinite(prior.sd.get(n, np.inf)) and n != "cold_loss_per_k"]
+    z_all, weights = [], []
+    for seed in range(12):
+        rng = np.random.default_rng(100 + seed)
+        truth = TRUTH.copy()
+        truth["warmup_j_per_k"], truth["cold_loss_per_k"] = 0.0, 0.0
+        for n in names:  # positive where physics needs it: a truncated draw
+            while True:
+                value = rng.normal(prior.mean[n], prior.sd[n])
+                if value > (1.0 if n == "sigma" else 0.0 if n != "payload_kg" else -200.0):
+                    break
+            truth[n] = value
+        logs = synthetic_logs(lambda r, k: r.normal(0, 1500.0, k), seed=seed, truth=truth)[:3]
+        model = estimate_battery_model(logs, VEH, regen_cap_w=60e3, friction_decel_mps2=9.0, leave_one_out=False,
+                                       fixed={"warmup_j_per_k": 0.0})
+        se = np.sqrt(np.diag(model.covariance.loc[names, names]))
+        z_all.append((model.params[names] - truth[names]).to_numpy() / se)
+        weights.append(model.prior_weight[names].to_numpy())
+    z = np.concatenate(z_all)
+    assert 0.85 <= np.mean(np.abs(z) < 1.96) <= 1.0, np.mean(np.abs(z) < 1.96)
+    assert 0.7 < np.std(z) < 1.3, np.std(z)
+    assert np.mean(np.concatenate(weights)) > 0.2  # the prior did matter here
