@@ -96,3 +96,25 @@ def test_days_that_are_not_transportation_problems_use_the_lp():
         evopt.schedule_day(with_storage, vehicles, series, policy="offline", solver="MCF")
     res = evopt.schedule_day(station, vehicles, series, policy="offline")
     assert res.power.capacity_shadow_per_kwh.isna().all()  # no duals from the flow
+
+
+def test_the_flow_never_exceeds_a_vehicles_power_or_the_stations_capacity():
+    # issue 20's defect: one vehicle at 7 kW for 6 h asking exactly 42 kWh peaked at 7.000002 kW (cells
+    # rounded up, then scaled up to the need); limits are hard, the last 1e-7 kWh of a need is not
+    t0 = pd.Timestamp("2025-03-03 08:00")
+    idx = pd.date_range(t0, periods=8 * 60, freq="1min")
+    series = pd.DataFrame({"price_per_kwh": np.linspace(0.1, 0.3, len(idx)), "load_kw": 0.0, "pv_kw": 0.0}, index=idx)
+    vehicles = pd.DataFrame({"vehicle_id": ["ev0"], "arrival": [t0 + pd.Timedelta("30min")],
+                             "departure": [t0 + pd.Timedelta("390min")], "energy_kwh": [42.0], "max_kw": [7.0]})
+    res = evopt.schedule_day(evopt.Station(slots=1, slot_kw=7.0, capacity_kw=50.0), vehicles, series,
+                             policy="offline", resolution="1min")
+    assert list(res.solves.solver) == ["MCF"]
+    assert res.power_long().power_kw.max() <= 7.0
+    assert res.vehicles.delivered_kwh.iloc[0] == pytest.approx(42.0, rel=1e-7)
+    for case in CASES:
+        station, vehicles, series = random_day(**case)
+        day = evopt.schedule_day(station, vehicles, series, policy="offline",
+                                 resolution=f"{case.get('resolution_min', 5)}min", past_end="cut")
+        long = day.power_long().merge(vehicles[["vehicle_id", "max_kw"]], on="vehicle_id")
+        assert (long.power_kw <= np.minimum(long.max_kw, 11.0) * (1 + 1e-12)).all(), case
+        assert (day.power.ev_kw <= station.capacity_kw * (1 + 1e-12)).all(), case

@@ -9,7 +9,7 @@ simplex (OR-tools' ``SimpleMinCostFlow``) solves exactly in integers. Energies a
 units of 1e-7 kWh and prices in integer units fine enough that the flow's total cost fits in 64
 bits, so the flow's optimum is the LP's to about 1e-7 relative (the tests hold it to 1e-6 against
 the LP on random days); each vehicle served but for that rounding has its cells scaled to deliver
-its need exactly.
+its need (to within the rounding where a cell or a step is at its limit: limits are never exceeded).
 
 Measured on this machine (one core, one-minute day 09:00-22:00, capacity 0.15 x n x 7 kW,
 ``benchmarks/bench_large_station.py``): 4000 vehicles in 1.3 s, where the same LP built directly
@@ -62,7 +62,8 @@ def solve_flow(layout: dict[str, np.ndarray], price: np.ndarray, capacity_kw: fl
     veh, step, upper, need = layout["veh"], layout["step"], layout["upper"], layout["need"]
     nv = len(need)
     unit = ENERGY_UNIT_KWH
-    cell_cap = np.round(upper * dt_h / unit).astype(np.int64)
+    # floors: a cell or a step never carries more than its limit, whatever the rounding
+    cell_cap = np.floor(upper * dt_h / unit * (1 + 1e-12)).astype(np.int64)
     supply = np.round(np.maximum(need, 0.0) / unit).astype(np.int64)
     step_cap = np.full(steps, int(np.floor(capacity_kw * dt_h / unit)), dtype=np.int64)
     # the cost unit: as fine as 64-bit totals allow (the flow's cost is at most supply x |price|)
@@ -83,10 +84,15 @@ def solve_flow(layout: dict[str, np.ndarray], price: np.ndarray, capacity_kw: fl
     cells = flow.flows(arcs)[:len(veh)].astype(float)
     got = np.bincount(veh, weights=cells, minlength=nv)
     power = cells * unit / dt_h
-    # a vehicle served but for the units' rounding (at most one unit a cell) gets exactly its need
+    # a vehicle served but for the units' rounding (at most one unit a cell) gets its need: scaled to
+    # it, but never past a cell's power limit or a step's capacity (the limits are hard, the last
+    # 1e-7 kWh of a need is not)
     full = got >= supply - layout["n_i"] - 1
     ratio = np.where(full & (got > 0), need / np.maximum(got * unit, 1e-300), 1.0)
-    power *= ratio[veh]
+    power = np.minimum(power * ratio[veh], upper)
+    per_step = np.bincount(step, weights=power, minlength=steps)
+    over = np.where(per_step > capacity_kw, capacity_kw / np.maximum(per_step, 1e-300), 1.0)
+    power = power * over[step]
     short = np.where(full, 0.0, np.maximum(need - got * unit, 0.0))
     record = {"solver": "MCF", "status": "optimal", "seconds": time.perf_counter() - start, "fallback_from": None}
     return power, short, record
