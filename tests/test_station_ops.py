@@ -318,3 +318,35 @@ def test_cli_sessions_reads_the_bundled_logs(capsys, tmp_path):
     rc = main(["sessions", str(data / "dundee_cp-data-mar-may-2018.csv.gz"), "--format", "acn"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "not ACN-Data JSON" in err[0]
+
+
+def _flat_day(seed, n=40, cap=35.0):
+    rng = np.random.default_rng(seed)
+    t0 = pd.Timestamp("2025-03-03 06:00")
+    idx = pd.date_range(t0, periods=16 * 12, freq="5min")
+    series = pd.DataFrame({"price_per_kwh": 0.2, "load_kw": 0.0, "pv_kw": 0.0}, index=idx)
+    arrive = t0 + pd.to_timedelta(rng.integers(0, 12 * 60, n), "min")
+    depart = np.minimum(arrive + pd.to_timedelta(rng.integers(60, 8 * 60, n), "min"), idx[-1] + pd.Timedelta("5min"))
+    hours = (depart - arrive).total_seconds() / 3600
+    vehicles = pd.DataFrame({"vehicle_id": [f"v{i}" for i in range(n)], "arrival": arrive, "departure": depart,
+                             "energy_kwh": np.minimum(rng.uniform(5, 40, n), 7.0 * hours * 0.95), "max_kw": 7.0})
+    return evopt.Station(slots=n, slot_kw=7.0, capacity_kw=cap), vehicles, series
+
+
+@pytest.mark.parametrize("shape", ["flat", "falling"])
+def test_energy_first_does_not_depend_on_the_price_shape(shape):
+    # issue 20's defect: at a flat or falling price the rolling window deferred energy past its end at no
+    # cost and lost it to later arrivals (measured before the fix on seeds 0-9: 0.953-1.000 of the offline
+    # energy, median 0.975, flat or falling, against 1.000 with a 0.001 $/kWh ramp; after it, flat 1.000 on
+    # every seed, falling 0.9935-1.000: a falling price is worth deferring for, within the hedge's weight).
+    # The reference is the offline optimum of the same day
+    ratios = []
+    for seed in range(10 if shape == "flat" else 4):
+        station, vehicles, series = _flat_day(seed)
+        if shape == "falling":
+            series["price_per_kwh"] = 0.3 - 0.1 * np.linspace(0, 1, len(series))
+        kw = dict(resolution="5min", past_end="cut", progress=False)
+        off = evopt.schedule_day(station, vehicles, series, policy="offline", **kw)
+        mpc = evopt.schedule_day(station, vehicles, series, policy="mpc", **kw)
+        ratios.append(mpc.vehicles.delivered_kwh.sum() / off.vehicles.delivered_kwh.sum())
+    assert min(ratios) >= (0.999 if shape == "flat" else 0.99), ratios

@@ -451,10 +451,11 @@ class EarlyCharging:
     """A tie-break for the rolling policies: of equally priced steps, the earlier is preferred.
 
     Adds ``weight`` x (step / window length) $/kWh to each kWh of one-way (not V2G) EV energy,
-    at most ``weight``
-    (default 1e-4 $/kWh, far below any tariff's steps): an online schedule that does not know the
-    next arrivals then charges now rather than later at the same price, which keeps capacity
-    free for those arrivals. The offline optimum does not need it.
+    at most ``weight`` (default 1e-4 $/kWh, far below any tariff's steps), and ``weight`` to each kWh
+    a vehicle staying past the window defers beyond it (as a reward of ``weight`` on what it takes
+    inside): an online schedule that does not know the next arrivals then charges now rather than
+    later at the same price, inside the window or past it, which keeps capacity free for those
+    arrivals whatever the price's shape. The offline optimum does not need it.
     """
 
     fleet: EVFleet
@@ -473,8 +474,12 @@ class EarlyCharging:
         one_way = ~fl.v2g_cells if fl.v2g_cells is not None else np.ones(len(veh), bool)
         if not one_way.any():
             return
-        ctx.costs["early_charging"] = (self.weight * ctx.dt / max(ctx.steps, 1)) * (
-            np.where(one_way, step, 0).astype(float) @ fl.power)
+        # the ramp's top on energy deferred past the window: a kWh a staying vehicle takes now earns
+        # back ``weight``, so deferring never beats charging now at the same price (at flat or falling
+        # prices the window otherwise pushes energy past its end at no cost, and loses it to later arrivals)
+        stays = ~fl.leaves_inside[veh]
+        ramp = step.astype(float) / max(ctx.steps, 1) - stays
+        ctx.costs["early_charging"] = (self.weight * ctx.dt) * (np.where(one_way, ramp, 0.0) @ fl.power)
 
     def values(self, ctx: Context) -> dict[str, Any]:
         return {}
