@@ -225,6 +225,12 @@ def nominal_params(vehicle: Vehicle) -> pd.Series:
 #: relative spread of the coast-down A and C, and the spread of B / (m g) (median 1.4e-4, 2.5-97.5 %
 #: -4e-5 .. 3e-4 s/m); tools/fit_population_defaults.py prints them
 POPULATION_SPREAD = {"a_rel_sd": 0.21, "b_sd_per_mg": 1.5e-4, "c_rel_sd": 0.24}
+#: the priors every estimator shares: sigma (single-reduction EVs, 1.03-1.10), the standby draw's and the
+#: mass's (or payload's) sd, and the HVAC slopes' sd (+-100 %, at least this)
+PRIOR_SIGMA = (1.065, 0.035)
+PRIOR_STANDBY_SD_W = 200.0
+PRIOR_MASS_SD_KG = 100.0
+PRIOR_HVAC_MIN_SD_W_PER_K = 50.0
 
 
 @dataclass(frozen=True)
@@ -264,17 +270,18 @@ def default_prior(vehicle: Vehicle) -> BatteryPrior:
     a, b, c = vehicle.road_load
     mg = vehicle.mass_kg * G_MPS2
     k_cu = vehicle.loss_copper_share * vehicle.motor_max_power_w / vehicle.motor_max_torque_nm ** 2
-    mean = pd.Series({"sigma": 1.065, "road_load_a_n": a, "road_load_b_n_per_mps": b, "road_load_c_n_per_mps2": c,
+    mean = pd.Series({"sigma": PRIOR_SIGMA[0], "road_load_a_n": a, "road_load_b_n_per_mps": b, "road_load_c_n_per_mps2": c,
                       "copper_w_per_nm2": k_cu, "conversion_loss": 0.15, "base_w": vehicle.aux_power_w,
                       "heating_w_per_k": vehicle.hvac_heating_w_per_k, "cooling_w_per_k": vehicle.hvac_cooling_w_per_k,
                       "warmup_j_per_k": 0.0, "cold_loss_per_k": 0.0, "payload_kg": 0.0})
-    sd = pd.Series({"sigma": 0.035, "road_load_a_n": POPULATION_SPREAD["a_rel_sd"] * a,
+    sd = pd.Series({"sigma": PRIOR_SIGMA[1], "road_load_a_n": POPULATION_SPREAD["a_rel_sd"] * a,
                     "road_load_b_n_per_mps": POPULATION_SPREAD["b_sd_per_mg"] * mg,
                     "road_load_c_n_per_mps2": POPULATION_SPREAD["c_rel_sd"] * c, "copper_w_per_nm2": max(k_cu, 1e-3),
-                    "conversion_loss": 0.10, "base_w": 200.0,
-                    "heating_w_per_k": max(vehicle.hvac_heating_w_per_k, 50.0),
-                    "cooling_w_per_k": max(vehicle.hvac_cooling_w_per_k, 50.0), "warmup_j_per_k": np.inf,
-                    "cold_loss_per_k": 0.005, "payload_kg": 100.0})
+                    "conversion_loss": 0.10, "base_w": PRIOR_STANDBY_SD_W,
+                    "heating_w_per_k": max(vehicle.hvac_heating_w_per_k, PRIOR_HVAC_MIN_SD_W_PER_K),
+                    "cooling_w_per_k": max(vehicle.hvac_cooling_w_per_k, PRIOR_HVAC_MIN_SD_W_PER_K),
+                    "warmup_j_per_k": np.inf,
+                    "cold_loss_per_k": 0.005, "payload_kg": PRIOR_MASS_SD_KG})
     source = {"sigma": "single-reduction EVs (1.03-1.10)",
               "road_load_a_n": "the vehicle's road load, US EPA population spread",
               "road_load_b_n_per_mps": "the vehicle's road load, US EPA population spread",

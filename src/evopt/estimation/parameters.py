@@ -709,14 +709,16 @@ def stage_c_prior(vehicle: Vehicle) -> dict[str, tuple[float, float]]:
     """Stage C's priors, name -> (mean, sd), centred on the vehicle's own values: sigma 1.065 +- 0.035;
     f_rc and f_aero (thesis form) with the US EPA population's spread of A and C (21 %, 24 %); the mass
     +- 100 kg; the standby draw +- 200 W; the HVAC slopes +- 100 % (at least 50 W/K)."""
-    from .battery_model import POPULATION_SPREAD
+    from .battery_model import (POPULATION_SPREAD, PRIOR_HVAC_MIN_SD_W_PER_K, PRIOR_MASS_SD_KG, PRIOR_SIGMA,
+                                PRIOR_STANDBY_SD_W)
 
     k = known_params(vehicle)
-    return {"sigma": (1.065, 0.035), "f_rc": (k["f_rc"], POPULATION_SPREAD["a_rel_sd"] * k["f_rc"]),
-            "f_aero": (k["f_aero"], POPULATION_SPREAD["c_rel_sd"] * k["f_aero"]), "mass_kg": (k["mass_kg"], 100.0),
-            "aux_power_w": (vehicle.aux_power_w, 200.0),
-            "hvac_heating_w_per_k": (vehicle.hvac_heating_w_per_k, max(vehicle.hvac_heating_w_per_k, 50.0)),
-            "hvac_cooling_w_per_k": (vehicle.hvac_cooling_w_per_k, max(vehicle.hvac_cooling_w_per_k, 50.0))}
+    low = PRIOR_HVAC_MIN_SD_W_PER_K
+    return {"sigma": PRIOR_SIGMA, "f_rc": (k["f_rc"], POPULATION_SPREAD["a_rel_sd"] * k["f_rc"]),
+            "f_aero": (k["f_aero"], POPULATION_SPREAD["c_rel_sd"] * k["f_aero"]),
+            "mass_kg": (k["mass_kg"], PRIOR_MASS_SD_KG), "aux_power_w": (vehicle.aux_power_w, PRIOR_STANDBY_SD_W),
+            "hvac_heating_w_per_k": (vehicle.hvac_heating_w_per_k, max(vehicle.hvac_heating_w_per_k, low)),
+            "hvac_cooling_w_per_k": (vehicle.hvac_cooling_w_per_k, max(vehicle.hvac_cooling_w_per_k, low))}
 
 
 def trip_energies_kwh(vehicle: Vehicle, trips: Sequence[tuple], ambient_c: Sequence[float | None] | None = None) -> np.ndarray:
@@ -840,20 +842,15 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
     lower = _lower(names, bounds)
     lo_valid = np.array([LOWER_BOUNDS[n] for n in names])  # the vehicle itself refuses values below these
     context = f"stage C ({', '.join(names)})"
-    if isinstance(prior, str):
-        if prior != "default":
-            raise InputError(f"prior = {prior!r} must be 'default', a dict name -> (mean, sd) or None")
-        prior = stage_c_prior(veh)
-    prior = dict(prior or {})
-    extra = sorted(set(prior) - set(_STAGE_C_PARAMS))
-    if extra:
-        raise InputError(f"prior: unknown parameters {extra}; known: {list(_STAGE_C_PARAMS)}")
-    with_prior = [j for j, n in enumerate(names) if n in prior]
-    mu = np.array([float(prior[names[j]][0]) for j in with_prior])
-    sd_p = np.array([float(prior[names[j]][1]) for j in with_prior])
-    if not (np.isfinite(mu).all() and np.isfinite(sd_p).all() and (sd_p > 0).all()):
-        raise InputError("prior: every (mean, sd) must be finite with sd > 0")
-    P = np.eye(len(names))[with_prior]
+    if isinstance(prior, dict):
+        extra = sorted(set(prior) - set(_STAGE_C_PARAMS))
+        if extra:
+            raise InputError(f"prior: unknown parameters {extra}; known: {list(_STAGE_C_PARAMS)}")
+        prior = {k: v for k, v in prior.items() if k in names}  # a prior on a held parameter has no row
+    rows_p = _prior_rows(prior, names, veh)
+    P, mu, sd_p = rows_p if rows_p is not None else (np.zeros((0, len(names))), np.zeros(0), np.zeros(0))
+    with_prior = [int(j) for j in np.argmax(P, axis=1)] if len(mu) else []
+    prior = {names[j]: (float(m), float(sd)) for j, m, sd in zip(with_prior, mu, sd_p)}
 
     def prior_cost(q: np.ndarray) -> float:
         return float(np.sum(((q[with_prior] - mu) / sd_p) ** 2)) if with_prior else 0.0
