@@ -4,9 +4,11 @@ Two formats:
 
 - :func:`read_acn`: ACN-Data JSON (the Caltech Adaptive Charging Network's API records: a list,
   or a dict with ``_items``). Times are RFC 1123 strings in GMT; each record's ``timezone`` is
-  the site's, and the table is in that zone. The driver's own inputs (``userInputs``: kWhRequested,
-  requestedDeparture; the latest revision counts) become ``requested_kwh``, a ``label`` and a
-  ``deadline`` (the requested departure, when it is before the car actually left).
+  the site's, and the table is in that zone. The driver's own inputs (``userInputs``; the latest
+  revision counts) become ``requested_kwh``, ``requested_departure``, ``miles_requested``,
+  ``wh_per_mile`` and ``minutes_available``, with ``user_id`` (the account; None for a guest), and
+  ``done_charging`` (doneChargingTime: when the car stopped drawing, inside the stay, else NaT). A
+  ``label`` and ``deadline`` mark the requested departure when it is before the car actually left.
 - :func:`read_dundee`: the Dundee City Council CSV (one row per charging event: CP ID,
   Connector, Start/End Date dd/mm/yyyy and Time in local UK time, Total kWh, Site, Model).
 
@@ -196,10 +198,22 @@ def read_acn(path: str | Path, *, energy: str = "delivered", l2_kw: float = ACN_
             report.append((k, sid, "refused", "no kWhRequested from the driver (energy='requested')"))
             continue
         zones.add(rec.get("timezone"))
+        done = when(rec.get("doneChargingTime"), k, sid, "doneChargingTime")
+
+        def number(key):
+            x = latest.get(key) if latest else None
+            return float(x) if isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x) else np.nan
+
+        user = rec.get("userID")
         rows.append({"row": k, "vehicle_id": sid, "arrival": arr, "departure": dep, "delivered_kwh": float(delivered),
-                     "requested_kwh": float(requested) if isinstance(requested, (int, float)) else np.nan,
+                     "requested_kwh": number("kWhRequested"),
                      "requested_departure": req_dep if isinstance(req_dep, pd.Timestamp) else pd.NaT,
-                     "space": str(rec.get("spaceID", "")), "done": rec.get("doneChargingTime")})
+                     "miles_requested": number("milesRequested"), "wh_per_mile": number("WhPerMile"),
+                     "minutes_available": number("minutesAvailable"),
+                     "user_id": str(user) if user not in (None, "") else None,
+                     "space": str(rec.get("spaceID", "")),
+                     # a done time outside the stay is a logging artefact: the car drew until it left
+                     "done_charging": done if isinstance(done, pd.Timestamp) and arr < done <= dep else pd.NaT})
     zones.discard(None)
     if len(zones) > 1:
         raise InputError(f"{path}: sessions from several time zones {sorted(zones)}: read one site at a time")
@@ -207,7 +221,7 @@ def read_acn(path: str | Path, *, energy: str = "delivered", l2_kw: float = ACN_
     if not rows:
         return SessionLog(vehicles=_empty_vehicles(), report=_report_frame(report), source=str(path), zone=zone)
     t = pd.DataFrame(rows)
-    for col in ("arrival", "departure", "requested_departure"):
+    for col in ("arrival", "departure", "requested_departure", "done_charging"):
         t[col] = pd.to_datetime(t[col], utc=True)
         if zone:
             t[col] = t[col].dt.tz_convert(zone)
@@ -241,7 +255,8 @@ def read_acn(path: str | Path, *, energy: str = "delivered", l2_kw: float = ACN_
     for i in np.flatnonzero(no_input.to_numpy()):
         report.append((int(t.row.iat[i]), t.vehicle_id.iat[i], "kept, changed", "no driver inputs: unlabelled"))
     vehicles = t[["vehicle_id", "arrival", "departure", "energy_kwh", "max_kw", "port", "label", "deadline",
-                  "delivered_kwh", "requested_kwh", "space", "row"]].reset_index(drop=True)
+                  "delivered_kwh", "requested_kwh", "requested_departure", "miles_requested", "wh_per_mile",
+                  "minutes_available", "done_charging", "user_id", "space", "row"]].reset_index(drop=True)
     notes = [f"{len(dc_spaces)} DC space(s) {sorted(dc_spaces)} (mean power above {DC_MEAN_KW:g} kW)"]
     return SessionLog(vehicles=vehicles, report=_report_frame(sorted(report, key=lambda r: r[0])), source=str(path),
                       zone=zone, notes=notes)
