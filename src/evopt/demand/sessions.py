@@ -214,7 +214,8 @@ class SessionPredictor(ABC):
         zone = sessions["arrival"].dt.tz
 
         def stamp(h):
-            return pd.Series(pd.to_datetime(np.round(h * 3.6e12).astype("int64"), utc=True).tz_convert(zone),
+            # to the second: a prediction is not finer than that
+            return pd.Series(pd.to_datetime(np.round(h * 3600).astype("int64"), unit="s", utc=True).tz_convert(zone),
                              index=sessions.index)
 
         out = pd.DataFrame(index=sessions.index)

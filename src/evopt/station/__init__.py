@@ -7,14 +7,20 @@
   end to the rest of the day (:class:`Offline`, :class:`MPC`, :class:`ThesisPolicy`);
 - :mod:`evopt.station.schedule`: the rolling engine :func:`schedule_day`, the uncontrolled
   baseline and :class:`ScheduleResult`;
+- :mod:`evopt.station.unfolding`: sessions as they unfold (plans on what is known, a day on what is true);
+- :mod:`evopt.station.peers`: least laxity first, earliest deadline first, round robin, the ACN's
+  adaptive scheduler; :mod:`evopt.station.value`: the value-of-prediction table on real days;
 - :mod:`evopt.station.queue`: the rule-based queue; :mod:`evopt.station.scenarios`: the thesis day.
 """
 
 from .model import Day, PortGroup, Station, Storage, check_vehicles, prepare_day
-from .policies import MPC, Offline, Policy, ThesisPolicy, get_policy
+from .policies import MPC, IntervalMPC, Offline, Policy, ThesisPolicy, get_policy
+from .peers import AdaptiveChargingACN, EarliestDeadlineFirst, LeastLaxityFirst, RoundRobin
+from .unfolding import with_known
 from .schedule import ScheduleResult, schedule_day, uncontrolled_day
 from .queue import QueueResult, run_queue
 
 __all__ = ["Station", "Storage", "PortGroup", "Day", "prepare_day", "check_vehicles",
-           "Policy", "Offline", "MPC", "ThesisPolicy", "get_policy",
+           "Policy", "Offline", "MPC", "IntervalMPC", "ThesisPolicy", "get_policy",
+           "LeastLaxityFirst", "EarliestDeadlineFirst", "RoundRobin", "AdaptiveChargingACN", "with_known",
            "schedule_day", "uncontrolled_day", "ScheduleResult", "run_queue", "QueueResult"]

@@ -578,6 +578,53 @@ class DeadlineLabels:
         return {"late_kwh": late}
 
 
+#: weight of a kWh of a vehicle's secured energy (the low end of its interval, by the early end of
+#: its departure) missing: on top of its weight of 1 as energy, so securing comes before filling
+SECURE_WEIGHT = 1.0
+
+
+@dataclass
+class SecuredEnergy:
+    """Each vehicle's ``secure_kwh`` (total, delivered before the window included) by its
+    ``secure_step``: the low end of its energy interval by the early end of its departure
+    interval, which the interval-aware policy secures before filling towards the high end.
+
+    A step beyond the window becomes a target inside it: what the steps between the window's end and
+    the secure step cannot deliver at full power. Missing secured energy is ``unsecured_kwh``,
+    minimised with the shortfalls at :data:`SECURE_WEIGHT`.
+    """
+
+    fleet: EVFleet
+    weight: float = SECURE_WEIGHT
+    name: str = "secured"
+
+    def build(self, ctx: Context) -> None:
+        from .model import plugged_steps
+
+        fl = self.fleet
+        v = fl.vehicles
+        if "secure_kwh" not in v or not isinstance(fl.power, cp.Variable):
+            return
+        veh, step, _ = fl.cells
+        due_abs = v["secure_step"].to_numpy(int)
+        delivered = v["delivered_kwh"].to_numpy(float) if "delivered_kwh" in v else np.zeros(len(v))
+        owed = np.clip(v["secure_kwh"].to_numpy(float) - delivered, 0.0, None)
+        later = v["max_kw"].to_numpy(float) * ctx.dt * plugged_steps(v, ctx.stop, due_abs)
+        target = np.minimum(np.maximum(owed - later, 0.0), fl.need)
+        rows = np.flatnonzero(target > 1e-9)
+        if not len(rows):
+            return
+        due = due_abs - ctx.start
+        cells = np.flatnonzero(step < due[veh])
+        Vd = sp.csr_matrix((np.full(len(cells), ctx.dt), (veh[cells], cells)), shape=(len(v), len(veh)))
+        missing = cp.Variable(len(rows), bounds=[np.zeros(len(rows)), target[rows]], name="unsecured_kwh")
+        ctx.add_constraint("secured.by_early_departure", (Vd @ fl.power)[rows] + missing >= target[rows])
+        ctx.penalties["secured.missing"] = self.weight * cp.sum(missing)
+
+    def values(self, ctx: Context) -> dict[str, Any]:
+        return {}
+
+
 # Site limits -------------------------------------------------------------------------------
 @dataclass
 class StationCapacity:

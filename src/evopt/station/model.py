@@ -419,6 +419,17 @@ def prepare_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame, 
     zone = times.tz
     for col in ("arrival", "departure") + (("deadline",) if "deadline" in v.columns else ()):
         v[col] = align_zone(v[col], zone, f"vehicles: {col}")
+    for col in ("known_departure", "known_departure_early", "known_departure_late"):
+        # what the operator knows of a departure (evopt.station.unfolding): NaT is allowed in the interval
+        if col in v.columns:
+            given = v[col].notna()
+            if not given.any():
+                v[col] = pd.Series(pd.NaT, index=v.index, dtype=v["departure"].dtype)
+                continue
+            ids = v["vehicle_id"][given].tolist()
+            got = parse_times(v[col][given], f"vehicles: {col}", ids, dayfirst=dayfirst, date_format=date_format)
+            got.index = v.index[given]
+            v[col] = align_zone(got, zone, f"vehicles: {col}").reindex(v.index)
     dt_h = res / pd.Timedelta(hours=1)
     t0 = times[0]
     horizon_end = times[-1] + res

@@ -86,6 +86,9 @@ class Policy(ABC):
     and committing until the next restart (MPC's)."""
 
     name = "policy"
+    #: with known values apart from the truth (evopt.station.unfolding): restart at once when the
+    #: plan meets the truth (a car leaves, fills up or outstays what was known)
+    replans = False
 
     @abstractmethod
     def restarts(self, day: Day) -> np.ndarray:
@@ -112,6 +115,11 @@ class Policy(ABC):
 
     def builders(self, day: Day, state: State, fleet, w0: int, w1: int) -> list:
         return []
+
+    def plan(self, day: Day, state: State, fleet: pd.DataFrame, w0: int, w1: int) -> np.ndarray | None:
+        """The window's EV power [kW] (vehicles x steps) from a rule, or None (default) for the
+        station LP built from the builders. A policy that plans itself leaves storage idle."""
+        return None
 
     def storage_terminal(self, day: Day, w1: int) -> tuple[np.ndarray, np.ndarray] | None:
         return None
@@ -190,6 +198,7 @@ class MPC(Policy):
     segments: int = 6
     early_share: float = 1.0
     name: str = "mpc"
+    replans = True
 
     def __post_init__(self) -> None:
         if self.admit not in ("auto", "immediate", "arrival", "restart"):
@@ -245,6 +254,26 @@ class MPC(Policy):
         kwh = np.full(len(rest), s.power_kw * day.dt_h * s.charge_efficiency)
         price, seg = _cheapest_segments(rest / s.charge_efficiency, kwh, self.segments)
         return price, seg
+
+
+@dataclass
+class IntervalMPC(MPC):
+    """MPC on intervals: secure the low end of each vehicle's energy interval by the early end of its
+    departure interval (:class:`~evopt.station.builders.SecuredEnergy`, first), then fill towards the
+    high end by the late end as capacity and price allow. Needs the ``known_*`` interval columns
+    (:mod:`evopt.station.unfolding`); with the truth alone it is MPC. Attributes as :class:`MPC`,
+    but ``early_share`` defaults to 10: with departures known only as intervals, energy deferred is
+    energy a car may leave without (``benchmarks/value_of_prediction.py --early-share`` prints the
+    measurement that chose it on the bundled ACN days)."""
+
+    early_share: float = 10.0
+    name: str = "interval-mpc"
+    plans_on = "interval"
+
+    def builders(self, day: Day, state: State, fleet, w0: int, w1: int) -> list:
+        from .builders import SecuredEnergy
+
+        return super().builders(day, state, fleet, w0, w1) + [SecuredEnergy(fleet)]
 
 
 @dataclass

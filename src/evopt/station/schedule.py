@@ -24,6 +24,7 @@ from .builders import (DeadlineLabels, EVFleet, FixedLoad, Grid, PV, StationCapa
                        StorageUnit, Context, V2GLimits)
 from .model import Day, Station, plugged_steps, prepare_day
 from .policies import SERVED_TOL_KWH, Policy, State, get_policy
+from .unfolding import Beliefs, clamp_to_truth, first_surprise, has_known
 from ..checks import check_solver
 from ..errors import InputError
 
@@ -315,7 +316,7 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
                  resolution: str | pd.Timedelta = "1min", start=None, end=None, progress: bool | None = None,
                  builders: list | None = None, past_end: str = "error", before_start: str = "error",
                  dayfirst: bool = False, date_format: str | None = None,
-                 progress_label: str | None = None) -> ScheduleResult:
+                 progress_label: str | None = None, overstay: str | pd.Timedelta = "1h") -> ScheduleResult:
     """Minimum-cost schedule of a station day (thesis 4.3).
 
     Parameters
@@ -327,7 +328,9 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
         (the station's port group), ``v2g_kwh`` (how far below its arrival energy a vehicle may be
         discharged, default 0), ``headroom_kwh`` (how far above it may be charged in between, default
         its demand), ``label`` and ``deadline`` (a labelled vehicle's demand is due then, though it
-        stays until departure).
+        stays until departure). With ``known_departure`` and ``known_energy_kwh`` (and optionally their
+        intervals) the policy plans on those and the day runs on the truth
+        (:mod:`evopt.station.unfolding`).
     series
         Time-indexed ``price_per_kwh`` [$/kWh], ``load_kw``, ``pv_kw``, at any resolution.
     v2g
@@ -364,6 +367,9 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
         (:func:`evopt.station.model.prepare_day`); both default to an error naming the vehicle.
     dayfirst, date_format
         How time strings are read: day-first dates are read only when asked.
+    overstay
+        With known values: how much longer a car still there past its known (late) departure, or
+        still drawing past its known (high) energy, is expected to stay or draw (default 1 h).
 
     Returns
     -------
@@ -387,6 +393,8 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
     v = day.vehicles
     T, dt, nv = day.steps, day.dt_h, len(v)
     day.vehicles = v = v.assign(v2g=v2g, need_kwh=v["energy_kwh"].to_numpy(float), delivered_kwh=0.0)
+    unfold = has_known(v)
+    beliefs = Beliefs.of(day, overstay) if unfold else None
     state = State(ev=np.zeros((nv, T)), scheduled=np.zeros(nv, bool), considered_from=v["first_step"].to_numpy(int).copy(),
                   active=(v["status"] != "rejected").to_numpy(), v2g=v2g)
     ess_kw, ess_energy, pv_used = np.zeros(T), np.zeros(T), day.pv_kw.copy()
@@ -407,26 +415,50 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
                              "the day is not a transportation problem; use the LP (solver=None or 'HIGHS')")
         use_flow = why is None and flow.available()
     bar = _Progress(len(restarts), progress, progress_label or f"policy {pol.name}{' V2G' if v2g else ''}")
-    for k, w0 in enumerate(restarts):
+    restarts = [int(r) for r in restarts]
+    replans = unfold and getattr(pol, "replans", False)
+    k = -1
+    while k + 1 < len(restarts):
+        k += 1
+        w0 = restarts[k]
         w1 = min(int(w0) + H, T)
         next_start = int(restarts[k + 1]) if k + 1 < len(restarts) else T
         if next_start > w1:
             raise InputError(f"policy {pol.name}: the window from step {w0} ends at {w1}, before the next restart "
                              f"at {next_start}: the horizon must be at least the restart period")
-        rows = pol.select(day, state, int(w0))
+        # the policy plans on what is known at w0; the engine keeps what is true
+        view = beliefs.at(int(w0), state.delivered_kwh(dt), getattr(pol, "plans_on", "point") == "interval") \
+            if unfold else day
+        rows = pol.select(view, state, int(w0))
         new = rows[~seen[rows]]
         state.considered_from[new] = np.maximum(state.considered_from[new], w0)
         seen[rows] = True
-        sub = pol.window_fleet(day, state, rows, int(w0), w1)
-        ctx = Context(day=day, start=int(w0), stop=w1)
+        sub = pol.window_fleet(view, state, rows, int(w0), w1)
+        ctx = Context(day=view, start=int(w0), stop=w1)
         fleet = EVFleet(sub, v2g=v2g)
+        t_plan = time.perf_counter()
+        planned = pol.plan(view, state, sub, int(w0), w1)
+        if planned is not None:
+            next_start = _replan_at(day, view, planned, rows, state, int(w0), next_start, restarts, k, replans)
+            pol.commit(view, state, rows, planned, int(w0), w1, next_start)
+            if unfold:
+                clamp_to_truth(day, state.ev, int(w0), next_start)
+            shadow[w0:next_start] = np.nan
+            solves.append({"window_start": day.times[w0], "window_steps": w1 - w0, "vehicles": len(rows),
+                           "solver": pol.name, "status": "planned by the policy",
+                           "seconds": time.perf_counter() - t_plan})
+            bar.update(k + 1)
+            continue
         if use_flow:
             lay = fleet.layout(ctx)
             cells, _, record = flow.solve_flow(lay, np.asarray(day.price[w0:w1], float), station.capacity_kw, dt,
                                                w1 - w0)
             ev_window = np.zeros((len(sub), w1 - w0))
             ev_window[lay["veh"], lay["step"]] = cells
-            pol.commit(day, state, rows, ev_window, int(w0), w1, next_start)
+            next_start = _replan_at(day, view, ev_window, rows, state, int(w0), next_start, restarts, k, replans)
+            pol.commit(view, state, rows, ev_window, int(w0), w1, next_start)
+            if unfold:
+                clamp_to_truth(day, state.ev, int(w0), next_start)
             shadow[w0:next_start] = np.nan  # the flow gives no duals (solver="HIGHS" does)
             solves.append({"window_start": day.times[w0], "window_steps": w1 - w0, "vehicles": len(rows), **record})
             bar.update(k + 1)
@@ -440,9 +472,9 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
             # the day's final energy must stay reachable: charging at full power after this window
             reachable = storage.final_kwh - storage.power_kw * storage.charge_efficiency * dt * (T - w1)
             parts.append(StorageUnit(storage, initial_kwh=state.ess_state, final_kwh=max(reachable, storage.min_kwh),
-                                     terminal=pol.storage_terminal(day, w1), target_kwh=storage.final_kwh))
-        parts.extend(pol.builders(day, state, fleet, int(w0), w1))
-        parts.append(StationCapacity(station.capacity_kw, base_ev_kw=pol.base_ev_kw(day, state, int(w0), w1)))
+                                     terminal=pol.storage_terminal(view, w1), target_kwh=storage.final_kwh))
+        parts.extend(pol.builders(view, state, fleet, int(w0), w1))
+        parts.append(StationCapacity(station.capacity_kw, base_ev_kw=pol.base_ev_kw(view, state, int(w0), w1)))
         if station.grid_import_kw is not None or station.grid_export_kw is not None or day.export_price is not None:
             parts.append(Grid(station.grid_import_kw, station.grid_export_kw, day.export_price))
         parts.extend(extra)
@@ -452,7 +484,10 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
         for name, term in ctx.costs.items():
             if name in extra_names(extra, ctx):
                 extra_costs[name] = extra_costs.get(name, 0.0) + float(term.value)
-        pol.commit(day, state, rows, vals["ev_power_kw"], int(w0), w1, next_start)
+        next_start = _replan_at(day, view, vals["ev_power_kw"], rows, state, int(w0), next_start, restarts, k, replans)
+        pol.commit(view, state, rows, vals["ev_power_kw"], int(w0), w1, next_start)
+        if unfold:
+            clamp_to_truth(day, state.ev, int(w0), next_start)
         if storage is not None:
             span = next_start - w0
             ess_kw[w0:next_start] = vals["ess_kw"][:span]
@@ -469,6 +504,8 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
              sum(s.get("seconds") or 0.0 for s in solves))
     result = _finish(day, name, state.ev, ess_kw, ess_energy, pv_used, solves, v2g,
                      state.considered_from if rolling else None)
+    if unfold:
+        _report_known(result, day)
     result.power["capacity_shadow_per_kwh"] = shadow
     if extra_costs:
         # cost terms of extra builders: exact for one window; for rolling policies the sum over the
@@ -478,6 +515,37 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
         if rolling:
             result.notes.append(f"extra builder costs {sorted(extra_costs)} are summed over the windows' plans")
     return result
+
+
+def _replan_at(day: Day, view: Day, plan: np.ndarray, rows: np.ndarray, state: State, w0: int, next_start: int,
+               restarts: list[int], k: int, replans: bool) -> int:
+    """Where the committed part of a plan ends: ``next_start``, or earlier where the plan meets the
+    truth (a restart is inserted there) for a policy that re-plans."""
+    if not replans:
+        return next_start
+    s = first_surprise(day, view, plan, rows, state.delivered_kwh(day.dt_h), w0, next_start)
+    if s < next_start:
+        restarts.insert(k + 1, s)
+    return s
+
+
+def _report_known(result: ScheduleResult, day: Day) -> None:
+    """The known values beside the truth in the per-vehicle table, and why a car was short of them."""
+    v = day.vehicles
+    t = result.vehicles
+    t["known_energy_kwh"] = v["known_energy_kwh"].to_numpy(float)
+    t["known_departure"] = pd.Series(v["known_departure"].array, index=t.index)
+    # what it got of what was known: min(delivered, known) / known
+    known = t.known_energy_kwh.to_numpy(float)
+    t["shortfall_vs_known_kwh"] = np.clip(known - t.delivered_kwh.to_numpy(float), 0.0, None) \
+        * (t.status != "rejected").to_numpy() + np.where(t.status == "rejected", known, 0.0)
+    short = (t.status == "partly served").to_numpy()
+    early = short & (v["departure"] < v["known_departure"]).to_numpy()
+    more = short & (known + 1e-9 < v["energy_kwh"].to_numpy(float))
+    why = np.where(early, "left before its known departure " + t.known_departure.astype(str) + "; ",
+                   "") + np.where(more, "needed more than the known " + pd.Series(known).map("{:.3f}".format)
+                                  + " kWh; ", "")
+    t["reason"] = np.where(short, why + t.reason.astype(str), t.reason)
 
 
 def extra_names(extra: list, ctx: Context) -> set[str]:

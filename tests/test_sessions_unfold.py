@@ -1,0 +1,301 @@
+"""Issue 20: session predictors, sessions as they unfold, the peers, the value of prediction."""
+
+from __future__ import annotations
+
+import gzip
+import json
+from importlib import resources
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy.optimize import linprog
+
+from evopt.demand.sessions import (Blend, SiteHistory, StatedInputs, UserHistory, prediction_errors,
+                                   rolling_predictions)
+from evopt.errors import InputError
+from evopt.station import Station, schedule_day, uncontrolled_day
+from evopt.station.peers import (AdaptiveChargingACN, EarliestDeadlineFirst, LeastLaxityFirst, RoundRobin,
+                                 _water_fill)
+from evopt.station.policies import MPC, IntervalMPC
+from evopt.station.real_days import bundled_sessions
+from evopt.station.unfolding import with_known
+
+T0 = pd.Timestamp("2024-03-04 00:00")
+
+
+def flat_series(hours: float = 24, price: float = 0.3, step: str = "15min") -> pd.DataFrame:
+    idx = pd.date_range(T0, T0 + pd.Timedelta(hours=hours), freq=step, inclusive="left")
+    return pd.DataFrame({"price_per_kwh": price, "load_kw": 0.0, "pv_kw": 0.0}, index=idx)
+
+
+# Predictors on synthetic users with a known truth -------------------------------------------------
+def synthetic_sessions(seed: int, users: int = 12, days: int = 40, sd_kwh: float = 2.0) -> pd.DataFrame:
+    """Commuters: each user arrives every weekday at a habitual time, stays a habitual time, and takes
+    a habitual energy plus Gaussian noise of ``sd_kwh``; the stated inputs say nothing of it (energy
+    uniform in 5-80 kWh, departure 2-14 h after arrival)."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    mu = rng.uniform(8, 30, users)
+    stay = rng.uniform(4, 9, users)
+    clock = rng.uniform(7, 10, users)
+    for d in range(days):
+        day = T0 + pd.Timedelta(days=d)
+        for u in range(users):
+            arr = day + pd.Timedelta(hours=clock[u] + rng.normal(0, 0.2))
+            dep = arr + pd.Timedelta(hours=stay[u] + rng.normal(0, 0.25))
+            e = max(mu[u] + rng.normal(0, sd_kwh), 0.5)
+            rows.append({"vehicle_id": f"{d}-{u}", "user_id": f"u{u}", "arrival": arr, "departure": dep,
+                         "energy_kwh": e, "requested_kwh": rng.uniform(5, 80),
+                         "requested_departure": arr + pd.Timedelta(hours=rng.uniform(2, 14)), "port": "l2"})
+    return pd.DataFrame(rows)
+
+
+def test_user_history_recovers_the_users_habits_over_ten_seeds():
+    # known truth: a user's energy is its habit + N(0, 2 kWh); the median of past sessions estimates the
+    # habit, so the mean |error| tends to 2 sqrt(2/pi) = 1.596 kWh (plus the median's own error,
+    # ~sqrt(pi/2) 2 / sqrt(n) with n >= 14 past sessions); the 80 % interval covers about 80 %
+    mae, cov, dep = [], [], []
+    for seed in range(10):
+        s = synthetic_sessions(seed)
+        e = prediction_errors(rolling_predictions(s, UserHistory()), "all").iloc[0]
+        mae.append(e.energy_mae_kwh)
+        cov.append(e.energy_coverage)
+        dep.append(e.departure_mae_h)
+    mae, cov, dep = np.array(mae), np.array(cov), np.array(dep)
+    closed = 2 * np.sqrt(2 / np.pi)
+    assert closed * 0.95 < mae.mean() < closed * 1.12, mae
+    assert mae.std() < 0.15
+    assert 0.72 < cov.mean() < 0.88 and cov.min() > 0.65, cov
+    # the departure: habit + N(0, 0.2) arrival + N(0, 0.25) stay; by stay the error is N(0, 0.25): 0.2 h
+    assert 0.25 * np.sqrt(2 / np.pi) * 0.9 < dep.mean() < 0.25 * np.sqrt(2 / np.pi) * 1.25, dep
+
+
+def test_stated_inputs_are_what_the_driver_said_and_the_blend_learns_to_ignore_noise():
+    s = synthetic_sessions(3)
+    r = rolling_predictions(s, StatedInputs()).set_index("vehicle_id")
+    said = s.set_index("vehicle_id").loc[r.index]
+    np.testing.assert_allclose(r.pred_energy_kwh, said.requested_kwh, rtol=1e-12)
+    np.testing.assert_allclose((r.pred_departure - said.requested_departure) / pd.Timedelta(hours=1), 0.0,
+                               atol=1 / 3600)
+    # stated inputs independent of the truth: the blend puts (almost) no weight on them
+    b = Blend().fit(s[s.arrival < T0 + pd.Timedelta(days=30)])
+    assert b.energy_weights[0] <= 0.05 and b.departure_weights[0] <= 0.05
+
+
+def test_predictions_use_only_the_past():
+    # the day's predictions do not change when every later session is removed
+    s = synthetic_sessions(1)
+    day = T0 + pd.Timedelta(days=25)
+    full = rolling_predictions(s, UserHistory(), days=[day])
+    cut = rolling_predictions(s[s.arrival < day + pd.Timedelta(days=1)], UserHistory(), days=[day])
+    pd.testing.assert_frame_equal(full, cut)
+
+
+def test_site_history_by_arrival_hour_on_a_two_population_site():
+    # mornings take 20 kWh, evenings 5 kWh: a session is predicted from its own hour's neighbours
+    rows = []
+    for d in range(30):
+        for h, e in ((8, 20.0), (19, 5.0)):
+            for k in range(3):
+                arr = T0 + pd.Timedelta(days=d, hours=h, minutes=10 * k)
+                rows.append({"vehicle_id": f"{d}-{h}-{k}", "arrival": arr, "departure": arr + pd.Timedelta(hours=2),
+                             "energy_kwh": e})
+    s = pd.DataFrame(rows)
+    r = rolling_predictions(s, SiteHistory())
+    morning = r.arrival.dt.hour == 8
+    np.testing.assert_allclose(r.pred_energy_kwh[morning], 20.0)
+    np.testing.assert_allclose(r.pred_energy_kwh[~morning], 5.0)
+
+
+def test_predictor_errors_on_the_acn_months():
+    # issue 20's target: the per-user predictor at most half the stated inputs' mean |error| on energy
+    # and departure; the stated errors recomputed here from the raw JSON (not evopt's reader)
+    v = bundled_sessions("acn").vehicles
+    user = prediction_errors(rolling_predictions(v, "user"), "all").iloc[0]
+    stated = rolling_predictions(v, "stated")
+    raw_path = resources.files("evopt").joinpath("data", "charging", "acn_site0002_2021-05_2021-07_sessions.json.gz")
+    raw = json.loads(gzip.decompress(raw_path.read_bytes()))
+    by_id = {r["sessionID"]: r for r in raw}
+    err_e, err_d = [], []
+    for sid in stated.vehicle_id:
+        rec = by_id[sid]
+        ui = rec.get("userInputs")
+        if not ui:
+            continue
+        last = max(ui, key=lambda u: pd.Timestamp(u["modifiedAt"]))
+        err_e.append(abs(last["kWhRequested"] - rec["kWhDelivered"]))
+        err_d.append(abs((pd.Timestamp(last["requestedDeparture"]) - pd.Timestamp(rec["disconnectTime"]))
+                         / pd.Timedelta(hours=1)))
+    has = stated.vehicle_id.map(lambda i: bool(by_id[i].get("userInputs"))).to_numpy()
+    ours = prediction_errors(stated[has], "all").iloc[0]
+    assert ours.energy_mae_kwh == pytest.approx(np.mean(err_e), rel=1e-9)
+    assert ours.departure_mae_h == pytest.approx(np.mean(err_d), abs=1e-3)
+    assert user.energy_mae_kwh <= 0.5 * np.mean(err_e)
+    assert user.departure_mae_h <= 0.5 * np.mean(err_d)
+    # measured 5.6 kWh and 1.33 h with 80 % intervals covering 0.80 / 0.80; bands of about +-15 %
+    assert 4.8 < user.energy_mae_kwh < 6.5 and 1.1 < user.departure_mae_h < 1.55
+    assert 0.74 < user.energy_coverage < 0.86 and 0.74 < user.departure_coverage < 0.86
+
+
+def test_a_predictor_must_be_fitted():
+    with pytest.raises(InputError, match="fit"):
+        UserHistory().predict(synthetic_sessions(0).head(3))
+
+
+# Sessions as they unfold ------------------------------------------------------------------------------
+def one_car(energy: float, stay_h: float, known_energy: float, known_stay_h: float, max_kw: float = 7.0):
+    arr = T0 + pd.Timedelta(hours=8)
+    return pd.DataFrame({"vehicle_id": ["a"], "arrival": [arr], "departure": [arr + pd.Timedelta(hours=stay_h)],
+                         "energy_kwh": [energy], "max_kw": [max_kw], "known_energy_kwh": [known_energy],
+                         "known_departure": [arr + pd.Timedelta(hours=known_stay_h)]})
+
+
+@pytest.mark.parametrize("policy", ["mpc", "offline", "thesis"])
+def test_a_car_takes_what_it_needs_and_nothing_after_it_leaves(policy):
+    st = Station(slots=2, slot_kw=7.0, capacity_kw=20.0)
+    # it says 40 kWh and 10 h; it needs 12 kWh and leaves after 5 h: it takes 12 kWh, never after leaving
+    res = schedule_day(st, one_car(12.0, 5.0, 40.0, 10.0), flat_series(), policy=policy)
+    row = res.vehicles.iloc[0]
+    assert row.delivered_kwh == pytest.approx(12.0, abs=1e-6)
+    assert row.status == "served"
+    assert res.ev_power["a"][T0 + pd.Timedelta(hours=13):].abs().max() <= 1e-9
+    # it says 5 kWh but needs 30 and stays 6 h: the rolling policy learns it still draws
+    res = schedule_day(st, one_car(30.0, 6.0, 5.0, 6.0), flat_series(), policy="mpc")
+    assert res.vehicles.delivered_kwh.iat[0] == pytest.approx(30.0, abs=1e-6)
+    # it says 8 h and leaves after 3 h with 30 kWh to take at 7 kW: at most 21 kWh whatever the plan
+    res = schedule_day(st, one_car(30.0, 3.0, 30.0, 8.0), flat_series(), policy="mpc")
+    assert res.vehicles.delivered_kwh.iat[0] <= 21.0 + 1e-6
+    assert res.vehicles.shortfall_vs_known_kwh.iat[0] == pytest.approx(30.0 - res.vehicles.delivered_kwh.iat[0])
+    assert "left before its known departure" in res.vehicles.reason.iat[0]
+
+
+def random_day(seed: int, n: int = 25):
+    rng = np.random.default_rng(seed)
+    arr = T0 + pd.to_timedelta(rng.uniform(6, 14, n), unit="h")
+    stay = rng.uniform(1, 8, n)
+    v = pd.DataFrame({"vehicle_id": [f"v{i}" for i in range(n)], "arrival": arr,
+                      "departure": arr + pd.to_timedelta(stay, unit="h"), "energy_kwh": rng.uniform(2, 30, n),
+                      "max_kw": 7.0})
+    hour = np.arange(96) / 4
+    price = np.where((hour >= 14) & (hour < 21), 0.7, 0.4)
+    series = flat_series().assign(price_per_kwh=price)
+    return v, series
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_known_equal_to_the_truth_reproduces_the_plain_run(seed):
+    # a second path to the same schedule: the unfolding engine with known == truth against the engine without
+    v, series = random_day(seed)
+    st = Station(slots=40, slot_kw=7.0, capacity_kw=45.0)
+    known = v.assign(known_energy_kwh=v.energy_kwh, known_departure=v.departure)
+    for pol in ("offline", "mpc"):
+        a = schedule_day(st, v, series, policy=pol, resolution="15min")
+        b = schedule_day(st, known, series, policy=pol, resolution="15min")
+        assert b.vehicles.delivered_kwh.sum() == pytest.approx(a.vehicles.delivered_kwh.sum(), abs=1e-5)
+        assert b.costs["ev"] == pytest.approx(a.costs["ev"], abs=1e-5)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_no_online_policy_beats_the_offline_energy(seed):
+    # the offline optimum with the truth maximises energy first: no policy on any information delivers more
+    v, series = random_day(seed)
+    st = Station(slots=40, slot_kw=7.0, capacity_kw=40.0)
+    best = schedule_day(st, v, series, policy="offline", resolution="15min").vehicles.delivered_kwh.sum()
+    rng = np.random.default_rng(seed + 100)
+    known = v.assign(known_energy_kwh=v.energy_kwh * rng.uniform(0.5, 2, len(v)),
+                     known_departure=v.departure + pd.to_timedelta(rng.normal(0, 1.5, len(v)), unit="h"),
+                     known_energy_low_kwh=v.energy_kwh * 0.4, known_energy_high_kwh=v.energy_kwh * 2.2,
+                     known_departure_early=v.arrival + pd.Timedelta(minutes=30),
+                     known_departure_late=v.departure + pd.Timedelta(hours=3))
+    for pol in (MPC(), IntervalMPC(), LeastLaxityFirst(), EarliestDeadlineFirst(), RoundRobin()):
+        res = schedule_day(st, known, series, policy=pol, resolution="15min")
+        assert res.vehicles.delivered_kwh.sum() <= best + 1e-5, pol.name
+        assert res.power.ev_kw.max() <= 40.0 + 1e-6
+        assert (res.vehicles.delivered_kwh <= v.energy_kwh + 1e-6).all()
+
+
+def test_known_columns_are_checked():
+    st = Station(slots=2, slot_kw=7.0, capacity_kw=20.0)
+    v = one_car(12.0, 5.0, 40.0, 10.0).drop(columns=["known_departure"])
+    with pytest.raises(InputError, match="known_energy_kwh without known_departure"):
+        schedule_day(st, v, flat_series())
+    v = one_car(12.0, 5.0, -1.0, 10.0)
+    with pytest.raises(InputError, match="known_energy_kwh of vehicle 'a'"):
+        schedule_day(st, v, flat_series())
+
+
+# Peers -----------------------------------------------------------------------------------------------
+def test_water_fill_closed_form():
+    # asks 1, 2, 10, 10 share 15: the two small asks are met, the rest split equally (6 each)
+    np.testing.assert_allclose(_water_fill(np.array([10.0, 1.0, 10.0, 2.0]), 15.0), [6.0, 1.0, 6.0, 2.0])
+    np.testing.assert_allclose(_water_fill(np.array([3.0, 4.0]), 10.0), [3.0, 4.0])
+
+
+def test_edf_and_llf_serve_the_urgent_car_first():
+    # capacity for one car: a leaves at 10:00 needing 7 kWh (laxity 1 h), b at 12:00 needing 7 (3 h)
+    arr = T0 + pd.Timedelta(hours=8)
+    v = pd.DataFrame({"vehicle_id": ["b", "a"], "arrival": [arr, arr],
+                      "departure": [arr + pd.Timedelta(hours=4), arr + pd.Timedelta(hours=2)],
+                      "energy_kwh": [7.0, 7.0], "max_kw": 7.0})
+    st = Station(slots=2, slot_kw=7.0, capacity_kw=7.0)
+    for pol in (EarliestDeadlineFirst(), LeastLaxityFirst()):
+        res = schedule_day(st, v, flat_series(), policy=pol, resolution="15min").ev_power
+        # a charges 08:00-09:00 at 7 kW, then b
+        assert res["a"][arr:arr + pd.Timedelta(minutes=45)].min() == pytest.approx(7.0)
+        assert res["b"][arr:arr + pd.Timedelta(minutes=45)].max() == pytest.approx(0.0)
+    rr = schedule_day(st, v, flat_series(), policy=RoundRobin(), resolution="15min").ev_power
+    assert rr["a"][arr] == pytest.approx(3.5) and rr["b"][arr] == pytest.approx(3.5)
+
+
+def test_rules_with_room_are_uncontrolled_charging():
+    v, series = random_day(5)
+    st = Station(slots=40, slot_kw=7.0, capacity_kw=500.0)
+    free = uncontrolled_day(st, v, series, resolution="15min").vehicles.delivered_kwh.to_numpy()
+    for pol in (LeastLaxityFirst(), EarliestDeadlineFirst(), RoundRobin()):
+        got = schedule_day(st, v, series, policy=pol, resolution="15min").vehicles.delivered_kwh.to_numpy()
+        np.testing.assert_allclose(got, free, atol=1e-9)
+
+
+def test_acn_adaptive_first_plan_against_a_direct_lp():
+    # the QP's plan against scipy's LP of the quick-charge utility (the 1e-12 regulariser changes its
+    # value by less than 1e-8): same utility, same energy
+    v, series = random_day(2, n=8)
+    # every stay whole steps (the direct LP has no partial steps)
+    v = v.assign(arrival=T0 + pd.Timedelta(hours=8))
+    v = v.assign(departure=v.arrival + (v.departure - v.arrival).dt.round("15min").clip(lower=pd.Timedelta("15min")))
+    st = Station(slots=20, slot_kw=7.0, capacity_kw=20.0)
+    from evopt.station.model import prepare_day
+    from evopt.station.policies import State
+
+    day = prepare_day(st, v, series, resolution="15min")
+    fleet = day.vehicles.assign(need_kwh=day.vehicles.energy_kwh)
+    w0 = int(fleet.first_step.min())
+    pol = AdaptiveChargingACN()
+    plan = pol.plan(day, State(np.zeros((len(v), day.steps)), np.zeros(len(v), bool), np.zeros(len(v), int),
+                               np.ones(len(v), bool)), fleet, w0, day.steps)
+    end = fleet.end_step.to_numpy()
+    T = int(end.max()) - w0
+    cells = [(i, t) for i in range(len(v)) for t in range(T) if w0 + t < end[i]]
+    c = -np.array([(T - t) / T for _, t in cells])
+    A, b = [], []
+    for i in range(len(v)):
+        A.append([0.25 if j == i else 0.0 for j, _ in cells])
+        b.append(fleet.need_kwh.iat[i])
+    for t in range(T):
+        A.append([1.0 if s == t else 0.0 for _, s in cells])
+        b.append(20.0)
+    lp = linprog(c, A_ub=np.array(A), b_ub=np.array(b), bounds=[(0, 7.0)] * len(cells), method="highs")
+    ours = sum((T - t) / T * plan[i, t] for i, t in cells)
+    assert ours == pytest.approx(-lp.fun, rel=1e-6)
+    assert plan.sum() * 0.25 == pytest.approx(sum(lp.x) * 0.25, rel=1e-6)
+
+
+# Real sessions ----------------------------------------------------------------------------------------
+def test_with_known_needs_the_same_index():
+    s = synthetic_sessions(0)
+    p = UserHistory().fit(s.iloc[:200]).predict(s.iloc[200:210])
+    with pytest.raises(InputError, match="indexed"):
+        with_known(s.iloc[:10], p)
+    k = with_known(s.iloc[200:210], p)
+    assert (k.known_energy_kwh == p.energy_kwh).all() and (k.known_departure == p.departure).all()
