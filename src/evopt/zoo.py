@@ -642,6 +642,69 @@ def run_fleet(scenario: dict[str, Any], folder: Path) -> Metrics:
     return out
 
 
+def run_session_predictors(scenario: dict[str, Any], folder: Path) -> Metrics:
+    """Kind ``session_predictors``: the session predictors (:mod:`evopt.demand.sessions`) rolled day
+    by day over a bundled log (inputs: source, predictors, warmup_days). Metrics per predictor P:
+    ``energy_mae_kwh.P``, ``departure_mae_h.P``, ``energy_coverage.P``, ``departure_coverage.P`` (all
+    sessions predicted), ``sessions.P``; and ``energy_mae_ratio`` / ``departure_mae_ratio`` of the
+    second predictor listed to the first, and the first's errors on the sessions with driver inputs
+    (``stated_only_energy_mae_kwh``, ``stated_only_departure_mae_h``)."""
+    from .demand.sessions import prediction_errors, rolling_predictions
+    from .station.real_days import bundled_sessions
+
+    inputs = scenario["inputs"]
+    v = bundled_sessions(inputs["source"]).vehicles
+    names = list(inputs["predictors"])
+    out: Metrics = {}
+    errs = {}
+    for name in names:
+        rolled = rolling_predictions(v, name, warmup_days=int(inputs.get("warmup_days", 14)))
+        e = prediction_errors(rolled, "all").iloc[0]
+        errs[name] = e
+        for k in ("energy_mae_kwh", "departure_mae_h", "energy_coverage", "departure_coverage", "sessions"):
+            out[f"{k}.{name}"] = float(e[k])
+        if name == "stated" and "requested_kwh" in v:
+            said = v.set_index("vehicle_id").requested_kwh.notna()
+            only = prediction_errors(rolled[rolled.vehicle_id.map(said).to_numpy()], "all").iloc[0]
+            out["stated_only_energy_mae_kwh"] = float(only.energy_mae_kwh)
+            out["stated_only_departure_mae_h"] = float(only.departure_mae_h)
+    if len(names) >= 2:
+        a, b = errs[names[0]], errs[names[1]]
+        out["energy_mae_ratio"] = float(b.energy_mae_kwh / a.energy_mae_kwh)
+        out["departure_mae_ratio"] = float(b.departure_mae_h / a.departure_mae_h)
+    return out
+
+
+def run_session_day(scenario: dict[str, Any], folder: Path) -> Metrics:
+    """Kind ``session_day``: one real day of the value-of-prediction table
+    (:func:`evopt.station.value.session_day`; inputs: source, date, site, resolution, predictors,
+    policies, capacity_share). Metrics: ``offline_delivered_kwh``, ``energy_ratio.I.P`` and
+    ``cost_per_kwh_ratio.I.P`` for information I and policy P, ``max_online_energy_ratio`` (the
+    most any row but the offline one delivers, against it) and ``margin.I.P.J.Q`` (energy_ratio of
+    I.P less that of J.Q) for the pairs listed in ``margins`` ([I, P, J, Q] each)."""
+    import pandas as pd
+
+    from .station.real_days import bundled_sessions
+    from .station.value import default_policies, session_day
+
+    inputs = scenario["inputs"]
+    log = bundled_sessions(inputs["source"])
+    every = default_policies()
+    policies = {k: every[k] for k in inputs.get("policies", list(every))}
+    date = pd.Timestamp(inputs["date"]).tz_localize(log.zone)
+    t = session_day(log, date, site=inputs.get("site"), predictors=tuple(inputs.get("predictors", ("stated", "user"))),
+                    policies=policies, capacity_share=float(inputs.get("capacity_share", 0.5)),
+                    resolution=inputs.get("resolution", "5min"))
+    out: Metrics = {"offline_delivered_kwh": float(t.delivered_kwh.iat[0]), "sessions": float(t.sessions.iat[0])}
+    for r in t.itertuples():
+        out[f"energy_ratio.{r.information}.{r.policy}"] = float(r.energy_ratio)
+        out[f"cost_per_kwh_ratio.{r.information}.{r.policy}"] = float(r.cost_per_kwh_ratio)
+    out["max_online_energy_ratio"] = float(t.energy_ratio.iloc[1:].max())
+    for i, p, j, q in inputs.get("margins", []):
+        out[f"margin.{i}.{p}.{j}.{q}"] = out[f"energy_ratio.{i}.{p}"] - out[f"energy_ratio.{j}.{q}"]
+    return out
+
+
 #: problem kind -> function(scenario, folder) -> metrics
 KINDS: dict[str, Callable[[dict[str, Any], Path], Metrics]] = {
     "epa_population": run_epa_population,
@@ -661,6 +724,8 @@ KINDS: dict[str, Callable[[dict[str, Any], Path], Metrics]] = {
     "real_day": run_real_day,
     "battery_side": run_battery_side,
     "fleet": run_fleet,
+    "session_predictors": run_session_predictors,
+    "session_day": run_session_day,
 }
 
 
