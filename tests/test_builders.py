@@ -24,12 +24,25 @@ def test_storage_dynamics_and_bounds_hold_for_a_hand_trajectory():
     ctx = Context(day=d, start=0, stop=d.steps)
     unit = StorageUnit(Storage(10.0, 4.0, min_kwh=1.0, max_kwh=9.0, initial_kwh=5.0), initial_kwh=5.0, final_kwh=5.0)
     unit.build(ctx)
-    energy, power = unit._vars["energy"], unit._vars["power"]
-    power.value = np.array([4.0, 4.0, -4.0, -4.0])          # +1 kWh per 15 min, then back
+    # with the throughput tie-break a lossless storage has charge and discharge parts too
+    energy, charge, discharge = unit._vars["energy"], unit._vars["charge"], unit._vars["discharge"]
+    charge.value = np.array([4.0, 4.0, 0.0, 0.0])           # +1 kWh per 15 min, then back
+    discharge.value = np.array([0.0, 0.0, 4.0, 4.0])
     energy.value = np.array([5.0, 6.0, 7.0, 6.0, 5.0])
     assert ctx.constraints["ess.dynamics"].value()
     energy.value = np.array([5.0, 6.0, 7.5, 6.0, 5.0])      # breaks the dynamics at step 2
     assert not ctx.constraints["ess.dynamics"].value()
+    # the throughput is priced: 2 kWh in and 2 kWh out (4 kW x 2 steps of 15 min each way) at 1e-5 per kWh
+    assert ctx.costs["ess_throughput"].value == pytest.approx(4 * 1e-5)
+    # without the tie-break a lossless storage is one signed power
+    ctx = Context(day=d, start=0, stop=d.steps)
+    unit = StorageUnit(Storage(10.0, 4.0, min_kwh=1.0, max_kwh=9.0, initial_kwh=5.0), initial_kwh=5.0,
+                       final_kwh=5.0, throughput_cost=0.0)
+    unit.build(ctx)
+    energy, power = unit._vars["energy"], unit._vars["power"]
+    power.value = np.array([4.0, 4.0, -4.0, -4.0])
+    energy.value = np.array([5.0, 6.0, 7.0, 6.0, 5.0])
+    assert ctx.constraints["ess.dynamics"].value() and "ess_throughput" not in ctx.costs
 
 
 def test_v2g_cumulative_energy_ties_power_to_its_floor():

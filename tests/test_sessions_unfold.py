@@ -299,3 +299,54 @@ def test_with_known_needs_the_same_index():
         with_known(s.iloc[:10], p)
     k = with_known(s.iloc[200:210], p)
     assert (k.known_energy_kwh == p.energy_kwh).all() and (k.known_departure == p.departure).all()
+
+
+# Physically sane plans: the throughput tie-break -------------------------------------------------------
+def tie_day(v2g_kwh: float = 10.0):
+    rng = np.random.default_rng(1)
+    n = 20
+    arr = T0 + pd.to_timedelta(rng.uniform(6, 14, n), unit="h")
+    v = pd.DataFrame({"vehicle_id": [f"v{i}" for i in range(n)], "arrival": arr,
+                      "departure": arr + pd.to_timedelta(rng.uniform(2, 8, n), unit="h"),
+                      "energy_kwh": rng.uniform(5, 30, n), "max_kw": 7.0, "v2g_kwh": v2g_kwh})
+    from evopt.station import Storage
+
+    st = Station(slots=40, slot_kw=7.0, capacity_kw=45.0,
+                 storage=Storage(energy_kwh=200, power_kw=50, initial_kwh=100, final_kwh=100))
+    return st, v
+
+
+@pytest.mark.parametrize("v2g", [False, True])
+def test_at_a_flat_price_nothing_cycles_and_the_cost_is_the_same(v2g, monkeypatch):
+    # at a flat price any storage cycle back to its start energy and any vehicle-to-vehicle transfer cost
+    # nothing: the tie-break's optimum has none (throughput 0, closed form), at the cost of the plan
+    # without it (the same LP with the tie-break at 0, a second solve)
+    import evopt.station.builders as b
+
+    st, v = tie_day()
+    res = schedule_day(st, v, flat_series(), policy="offline", v2g=v2g, resolution="15min")
+    ev = res.ev_power.to_numpy()
+    assert res.power.ess_kw.abs().max() <= 1e-7
+    assert np.minimum(np.clip(ev, 0, None).sum(axis=1), -np.clip(ev, None, 0).sum(axis=1)).max() <= 1e-7
+    monkeypatch.setattr(b, "THROUGHPUT_COST", 0.0)
+    free = schedule_day(st, v, flat_series(), policy="offline", v2g=v2g, resolution="15min")
+    assert free.power.ess_kw.abs().sum() > 1.0  # without it the LP does cycle (what the issue saw)
+    assert res.cost == pytest.approx(free.cost, rel=1e-9, abs=1e-9)
+    assert res.vehicles.delivered_kwh.sum() == pytest.approx(free.vehicles.delivered_kwh.sum(), rel=1e-9)
+
+
+def test_the_tie_break_keeps_arbitrage_that_pays(monkeypatch):
+    # a price of 0.1 then 0.5: the storage buys low and sells high (it pays 0.4/kWh, 40000 x the tie-break);
+    # the cost differs from the plan without the tie-break by at most the tie-break on its throughput
+    import evopt.station.builders as b
+
+    st, v = tie_day(v2g_kwh=0.0)
+    hour = np.arange(96) / 4
+    series = flat_series().assign(price_per_kwh=np.where(hour < 12, 0.1, 0.5), load_kw=40.0)
+    res = schedule_day(st, v, series, policy="offline", resolution="15min")
+    through = res.power.ess_kw.abs().sum() * 0.25
+    assert through >= 100.0  # it charges in the cheap half and discharges in the dear one
+    monkeypatch.setattr(b, "THROUGHPUT_COST", 0.0)
+    free = schedule_day(st, v, series, policy="offline", resolution="15min")
+    assert -1e-6 <= res.cost - free.cost <= 1e-5 * through + 1e-6
+    assert free.power.ess_kw.abs().sum() * 0.25 >= through - 1e-6

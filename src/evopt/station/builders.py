@@ -151,6 +151,8 @@ class StorageUnit:
     initial_kwh: float
     final_kwh: float | None = None
     name: str = "ess"
+    #: the tie-break among equal-cost plans [$/kWh charged or discharged] (:data:`THROUGHPUT_COST`)
+    throughput_cost: float | None = None
     #: terminal value: (price per stored kWh, stored kWh) pieces of restoring ``target_kwh`` after the window
     terminal: tuple[np.ndarray, np.ndarray] | None = None
     target_kwh: float | None = None
@@ -164,7 +166,8 @@ class StorageUnit:
         if self.final_kwh is not None:
             lo[-1] = max(lo[-1], self.final_kwh)
         energy = cp.Variable(T + 1, bounds=[lo, hi], name="ess_energy_kwh")
-        if s.lossless:
+        eps = THROUGHPUT_COST if self.throughput_cost is None else float(self.throughput_cost)
+        if s.lossless and eps == 0:
             power = cp.Variable(T, bounds=[np.full(T, -s.power_kw), np.full(T, s.power_kw)], name="ess_kw")
             ctx.add_constraint("ess.dynamics", energy[1:] == energy[:-1] + dt * power)
             self._vars = {"energy": energy, "power": power}
@@ -177,6 +180,10 @@ class StorageUnit:
                 s.charge_efficiency * charge - discharge / s.discharge_efficiency))
             self._vars = {"energy": energy, "charge": charge, "discharge": discharge}
             ctx.add_flow("ess", charge - discharge)
+            if eps > 0:
+                # of plans that cost the same, the one that cycles the battery least (at a flat price a
+                # lossless storage otherwise flips between full charge and full discharge for nothing)
+                ctx.costs["ess_throughput"] = (eps * dt) * cp.sum(charge + discharge)
         if self.terminal is not None and self.target_kwh is not None and len(self.terminal[0]):
             # energy below the target at the window's end must be bought back later, in the
             # cheapest steps left: a storage then sells now only above what buying back will cost
@@ -195,6 +202,15 @@ class StorageUnit:
             c, d = _value(v["charge"]), _value(v["discharge"])
             power, both = c - d, np.minimum(c, d)
         return {"ess_kw": power, "ess_energy_kwh": energy[1:], "ess_simultaneous_kwh": float(both.sum() * ctx.dt)}
+
+
+#: the tie-break among equal-cost plans: a cost of 1e-5 per kWh a storage charges or discharges and
+#: per kWh a vehicle discharges for V2G (in the tariff's currency). Of plans that cost the same, the
+#: LP then picks the one that moves the least energy through batteries: no storage flipping between
+#: +P and -P at a flat price, no vehicle discharging into another at the same cost. It is 3e-5 of a
+#: 0.30/kWh tariff, above the solvers' tolerances (1e-7) and far below any price step, and it is
+#: left out of the reported costs (which come from the flows).
+THROUGHPUT_COST = 1e-5
 
 
 # EV fleet ----------------------------------------------------------------------------------
@@ -493,6 +509,8 @@ class V2GLimits:
 
     fleet: EVFleet
     name: str = "v2g"
+    #: the tie-break [$/kWh discharged] (:data:`THROUGHPUT_COST`)
+    throughput_cost: float | None = None
 
     def build(self, ctx: Context) -> None:
         fl = self.fleet
@@ -517,6 +535,14 @@ class V2GLimits:
         D = sp.csr_matrix((vals, (rows, cols)), shape=(m, m))
         P = sp.csr_matrix((np.full(m, dt), (np.arange(m), cells)), shape=(m, len(veh)))
         ctx.add_constraint("v2g.cumulative_energy", D @ e == P @ p)
+        eps = THROUGHPUT_COST if self.throughput_cost is None else float(self.throughput_cost)
+        if eps > 0:
+            # the discharged part of each V2G cell, at the tie-break's cost: equal-cost plans in which
+            # one vehicle discharges into another are not picked over the one that does not
+            out = cp.Variable(m, bounds=[np.zeros(m), v["max_kw"].to_numpy(float)[owner]],
+                              name="v2g_discharge_kw")
+            ctx.add_constraint("v2g.discharge_part", out >= -p[cells])
+            ctx.costs["v2g_throughput"] = (eps * dt) * cp.sum(out)
 
     def values(self, ctx: Context) -> dict[str, Any]:
         return {}

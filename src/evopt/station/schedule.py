@@ -550,7 +550,8 @@ def _report_known(result: ScheduleResult, day: Day) -> None:
 
 def extra_names(extra: list, ctx: Context) -> set[str]:
     """Cost terms that the user's extra builders added (the standard ones are recomputed from the flows)."""
-    standard = {"export_adjustment", "deferred_energy", "ess_terminal", "early_charging"}
+    standard = {"export_adjustment", "deferred_energy", "ess_terminal", "early_charging", "ess_throughput",
+                "v2g_throughput"}
     return {n for n in ctx.costs if n not in standard} if extra else set()
 
 
