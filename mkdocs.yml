@@ -23,6 +23,7 @@ nav:
   - Energy demand: demand.md
   - Station schedule: station.md
   - Policies: policies.md
+  - Sessions and predictions: sessions.md
   - Charging queue: queue.md
   - Scenarios and the CLI: scenarios.md
   - HTTP service: service.md

@@ -133,3 +133,12 @@ def test_predict_and_queue(server):
     r = httpx.post(server + "/queue", json=body)
     assert r.status_code == 200, r.text
     assert r.json()["vehicles"][0]["delivered_kwh"] == pytest.approx(3.5)
+
+
+def test_the_tariffs_currency_in_the_response(server):
+    body = {**day_body(), "currency": "gbp"}
+    r = httpx.post(server + "/schedule", json=body, timeout=60)
+    assert r.status_code == 200 and r.json()["summary"]["currency"] == "GBP"
+    assert httpx.post(server + "/schedule", json=day_body(), timeout=60).json()["summary"]["currency"] is None
+    r = httpx.post(server + "/schedule", json={**day_body(), "currency": "pounds"}, timeout=60)
+    assert r.status_code == 422 and "ISO 4217" in r.json()["detail"]

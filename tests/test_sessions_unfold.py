@@ -350,3 +350,46 @@ def test_the_tie_break_keeps_arbitrage_that_pays(monkeypatch):
     free = schedule_day(st, v, series, policy="offline", resolution="15min")
     assert -1e-6 <= res.cost - free.cost <= 1e-5 * through + 1e-6
     assert free.power.ess_kw.abs().sum() * 0.25 >= through - 1e-6
+
+
+# Currency on the tariff -----------------------------------------------------------------------------------
+def test_the_currency_goes_from_the_tariff_to_the_result_json_and_plot(tmp_path):
+    # (the service's: tests/test_service.py)
+    import json as _json
+    import subprocess
+    import sys
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from evopt.station.real_days import tou_series
+    from evopt.station.scenarios import thesis_series
+
+    assert thesis_series().attrs["currency"] == "AUD"
+    series = tou_series(T0, T0 + pd.Timedelta(hours=24), resolution="15min")
+    assert series.attrs["currency"] == "USD"
+    v = one_car(12.0, 5.0, 12.0, 5.0).drop(columns=["known_energy_kwh", "known_departure"])
+    st = Station(slots=2, slot_kw=7.0, capacity_kw=20.0)
+    res = schedule_day(st, v, series, resolution="15min")
+    assert res.currency == "USD" and res.summary["currency"] == "USD" and "USD" in repr(res)
+    assert schedule_day(st, v, series, resolution="15min", currency="eur").currency == "EUR"
+    assert uncontrolled_day(st, v, series, resolution="15min").currency == "USD"
+    fig = res.plot()
+    assert "USD" in fig.axes[0].get_title() and "USD/kWh" in fig.axes[-1].get_ylabel()
+    with pytest.raises(InputError, match="three-letter ISO 4217"):
+        schedule_day(st, v, series, resolution="15min", currency="dollars")
+    # the CLI: a scenario file's [tariff] currency in the JSON and the printed costs; a bad one exits 2
+    from evopt.station.scenario_file import write_example
+
+    folder = tmp_path / "ex"
+    write_example(folder)
+    toml = folder / "scenario.toml"
+    out = subprocess.run([sys.executable, "-m", "evopt", "schedule", str(toml), "--json"], capture_output=True,
+                         text=True, check=True)
+    assert _json.loads(out.stdout)["result"]["summary"]["currency"] == "USD"
+    out = subprocess.run([sys.executable, "-m", "evopt", "schedule", str(toml), "--currency", "AUD"],
+                         capture_output=True, text=True, check=True)
+    assert "cost_ev" in out.stdout and [l for l in out.stdout.splitlines() if "cost_ev" in l][0].endswith(" AUD")
+    bad = subprocess.run([sys.executable, "-m", "evopt", "schedule", str(toml), "--currency", "12"],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "ISO 4217" in bad.stderr

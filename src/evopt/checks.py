@@ -14,6 +14,8 @@ file, column, row, key or vehicle) and, where it can, the likely fix. Nothing he
 
 from __future__ import annotations
 
+import re
+
 import json
 import math
 import os
@@ -170,6 +172,15 @@ def parse_timestamp(value: Any, what: str) -> pd.Timestamp:
     if isinstance(value, pd.Timestamp):
         return value
     return _parse_one(value, what, pd.Timestamp, "time (ISO 8601, e.g. '2025-01-31 09:00')")
+
+
+def check_currency(value: Any, what: str = "currency") -> str | None:
+    """A tariff's currency as an ISO 4217 code (three letters, e.g. ``"USD"``, ``"AUD"``), or None."""
+    if value is None or (isinstance(value, str) and not value.strip()):
+        return None
+    if not isinstance(value, str) or not re.fullmatch(r"[A-Za-z]{3}", value.strip()):
+        raise InputError(f"{what} = {value!r} must be a three-letter ISO 4217 code such as 'USD', 'EUR' or 'AUD'")
+    return value.strip().upper()
 
 
 def check_solver(name: Any, default: str | None = None) -> str:

@@ -420,8 +420,10 @@ def _cmd_day(args: argparse.Namespace) -> int:
     if args.out:
         table.to_csv(args.out, index=False)
     fallbacks = _fallbacks(table.attrs["results"].values())
+    currency = next(iter(table.attrs["results"].values())).currency
     if args.json:
-        _json({"scenario": sc.notes, "policy": args.policy, "table": table, "solver_fallbacks": fallbacks})
+        _json({"scenario": sc.notes, "policy": args.policy, "currency": currency, "table": table,
+               "solver_fallbacks": fallbacks})
     else:
         print(f"Thesis Table 4.3 on the documented Table 4.1 scenario (policy {args.policy!r}, seed {args.seed}):")
         for note in sc.notes:
@@ -429,7 +431,7 @@ def _cmd_day(args: argparse.Namespace) -> int:
         _print_frame(table, "{:.3f}")
         order = " > ".join(table.sort_values("cost", ascending=False)["test"])
         print(f"order of costs: {order} (thesis: 1.1 > 1.2 > 3.1 > 2.1)")
-        print("Costs are in AUD (AEMO NSW1 prices of 2025-01-31) for the whole site (mall load less PV plus EV), "
+        print(f"Costs are in {currency} (AEMO NSW1 prices of 2025-01-31) for the whole site (mall load less PV plus EV), "
               "the thesis's in its own day's market and currency: the two days differ, so compare the ratios to "
               "test 1.1, not the costs.")
         for line in fallbacks:
@@ -481,6 +483,10 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
             raise InputError("a scenario file describes the station, series and fleet: give it alone "
                              "(no SERIES, --slots or --slot-kw)")
         spec = load_scenario(args.vehicles)
+        if args.currency:
+            from .checks import check_currency
+
+            spec.series.attrs["currency"] = check_currency(args.currency, "--currency")
         overrides = {k: v for k, v in (("name", args.policy_given), ("v2g", True if args.v2g else None)) if v}
         res = run_scenario(spec, **overrides)
         return _schedule_output(args, res, out)
@@ -496,7 +502,7 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
     station = Station(slots=args.slots, slot_kw=args.slot_kw, capacity_kw=args.capacity_kw, storage=storage,
                       grid_import_kw=args.grid_import_kw)
     time_opts = dict(past_end=args.past_end, before_start=args.before_start, dayfirst=args.dayfirst,
-                     date_format=args.date_format)
+                     date_format=args.date_format, currency=args.currency)
     args.policy = args.policy_given or "mpc"
     if args.policy == "uncontrolled":
         res = uncontrolled_day(station, vehicles, series, resolution=args.resolution, **time_opts)
@@ -523,8 +529,12 @@ def _schedule_output(args: argparse.Namespace, res, out) -> int:
         _json({"summary": res.summary, "costs": res.costs.to_dict(), "vehicles": res.vehicles,
                "notes": res.notes, "solver_fallbacks": fallbacks})
     else:
+        cur = f" {res.currency}" if res.currency else ""
         for key, value in res.summary.items():
-            print(f"{key:>22}: {value:.6g}" if isinstance(value, float) else f"{key:>22}: {value}")
+            if key == "currency":
+                continue
+            unit = cur if key.startswith("cost") else ""
+            print(f"{key:>22}: {value:.6g}{unit}" if isinstance(value, float) else f"{key:>22}: {value}")
         for note in res.notes:
             print(f"note: {note}")
         for line in fallbacks:
@@ -705,6 +715,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grid-import-kw", type=float, help="limit on the site's net grid import [kW] (default: none)")
     p.add_argument("--solver", help="MCF (the min-cost flow of a plain offline day), HIGHS or CLARABEL (default: "
                                     "MCF where the day allows it, else HIGHS; Clarabel is the fallback)")
+    p.add_argument("--currency", help="the tariff's currency, ISO 4217 (e.g. USD, EUR, AUD), shown with every cost "
+                                      "(default: the scenario file's [tariff] currency, else none)")
     p.add_argument("--past-end", choices=["error", "cut", "carry"], default="error",
                    help="a vehicle departing after the series' end: error (default), cut its stay at the end, "
                         "or carry what it still needs over to the next day")

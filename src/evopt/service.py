@@ -94,6 +94,7 @@ class ScheduleIn(_Model):
     zone: str | None = None
     resolution: str = "5min"
     policy: PolicyIn = PolicyIn()
+    currency: str | None = Field(default=None, description="the tariff's currency, ISO 4217 (e.g. USD)")
 
 
 class WindowIn(_Model):
@@ -103,6 +104,7 @@ class WindowIn(_Model):
     prices: list[PricePoint] = Field(description="the forecast over the horizon")
     horizon: str = "3h"
     resolution: str = "5min"
+    currency: str | None = Field(default=None, description="the tariff's currency, ISO 4217 (e.g. USD)")
 
 
 class QueueIn(_Model):
@@ -216,7 +218,8 @@ def create_app() -> FastAPI:
         series = (_series(body.prices, body.zone) if body.prices is not None
                   else tou_series(start, end, tariff=tuple(body.tou), resolution=body.resolution))
         station, vehicles, pol = _station(body.station), _vehicles(body.vehicles), body.policy
-        common = dict(resolution=body.resolution, start=start, end=end, past_end=pol.past_end)
+        common = dict(resolution=body.resolution, start=start, end=end, past_end=pol.past_end,
+                      currency=body.currency)
         if pol.name == "uncontrolled":
             res = uncontrolled_day(station, vehicles, series, **common)
         else:
@@ -236,7 +239,7 @@ def create_app() -> FastAPI:
         # (a stay beyond it is cut there: the forecast ends there)
         res = schedule_day(_station(body.station), vehicles, series, policy="offline", resolution=body.resolution,
                            start=now.tz_convert(series.index.tz) if now.tz else now, end=end,
-                           before_start="carry", past_end="cut", progress=False)
+                           before_start="carry", past_end="cut", progress=False, currency=body.currency)
         first = res.ev_power.iloc[0]
         return {**_payload(res), "setpoints_kw": {str(k): float(v) for k, v in first.items()},
                 "plan": json_safe(res.power_long())}

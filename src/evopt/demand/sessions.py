@@ -21,7 +21,8 @@ returns, per session, ``energy_kwh``, ``energy_low_kwh``, ``energy_high_kwh``, `
 calibrated the same way, by time (split-conformal): the predictor is refitted on the history before
 each of the history's last ``calibration_days`` days and its out-of-sample errors on that day are
 collected; the interval is the point moved by their quantiles (energy as a ratio, departure as a
-shift in hours), so it says how far this predictor has really been off at this site.
+shift in hours), per kind of port where it has :data:`GROUP_MIN` of them, so it says how far this
+predictor has really been off at this site.
 :func:`rolling_predictions` runs a predictor day by day, each day fitted only on the sessions that
 ended before it; :func:`prediction_errors` gives the errors and coverages by month.
 """
@@ -42,6 +43,8 @@ from ..errors import InputError
 M_PER_MILE = 1609.344
 #: the shortest stay a prediction gives [h] (one 5-minute step)
 MIN_STAY_H = 5 / 60
+#: the calibration sessions a kind of port needs for its own interval (else the pooled one)
+GROUP_MIN = 30
 #: energy is compared as log((x + E0) / (y + E0)) so that a 0 kWh session stays finite [kWh]
 ENERGY_OFFSET_KWH = 1.0
 OUT_COLUMNS = ("energy_kwh", "energy_low_kwh", "energy_high_kwh", "departure", "departure_early", "departure_late",
@@ -150,6 +153,8 @@ class SessionPredictor(ABC):
     name: str = "predictor"
     _energy_q: tuple[float, float] = field(default=(0.0, 0.0), init=False, repr=False)
     _departure_q: tuple[float, float] = field(default=(0.0, 0.0), init=False, repr=False)
+    #: per kind of port (site|port) with enough calibration sessions: (energy q, departure q)
+    _group_q: dict = field(default_factory=dict, init=False, repr=False)
     fitted_on: dict = field(default_factory=dict, init=False, repr=False)
 
     # what each predictor implements, on arrays ------------------------------------------------
@@ -171,16 +176,36 @@ class SessionPredictor(ABC):
     def _fit(self, h: _Sessions) -> "SessionPredictor":
         if not 0 < self.level < 1:
             raise InputError(f"{self.name}: level = {self.level!r} must be in (0, 1)")
-        e_err, d_err = self._calibration_errors(h)
-        self._set_quantiles(e_err, d_err)
+        e_err, d_err, groups = self._calibration_errors(h)
+        self._set_quantiles(e_err, d_err, groups)
         self._fit_point(h)
         self.fitted_on = {"sessions": len(h), "calibration_sessions": len(e_err)}
         return self
 
-    def _set_quantiles(self, e_err: np.ndarray, d_err: np.ndarray) -> None:
+    def _set_quantiles(self, e_err: np.ndarray, d_err: np.ndarray, groups: np.ndarray | None = None) -> None:
+        """The errors' quantiles, pooled, and per kind of port where it has :data:`GROUP_MIN` calibration
+        sessions: a DC session's stay is mispredicted differently from a workplace Level 2 one's."""
         a = (1 - self.level) / 2
         self._energy_q = tuple(np.quantile(e_err, [a, 1 - a])) if len(e_err) else (0.0, 0.0)
         self._departure_q = tuple(np.quantile(d_err, [a, 1 - a])) if len(d_err) else (0.0, 0.0)
+        self._group_q = {}
+        if groups is not None and len(np.unique(groups)) > 1:
+            for g in np.unique(groups):
+                k = groups == g
+                if k.sum() >= GROUP_MIN:
+                    self._group_q[g] = (tuple(np.quantile(e_err[k], [a, 1 - a])),
+                                        tuple(np.quantile(d_err[k], [a, 1 - a])))
+
+    def _quantiles(self, groups: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Per session: energy (lo, hi) and departure (lo, hi) error quantiles, by its kind of port."""
+        n = len(groups)
+        out = [np.full(n, self._energy_q[0]), np.full(n, self._energy_q[1]),
+               np.full(n, self._departure_q[0]), np.full(n, self._departure_q[1])]
+        for g, (eq, dq) in self._group_q.items():
+            k = groups == g
+            for arr, val in zip(out, (*eq, *dq)):
+                arr[k] = val
+        return tuple(out)
 
     def _calibration_days(self, h: _Sessions):
         """(history before the day, the day's sessions) for the history's last calibration days."""
@@ -189,16 +214,17 @@ class SessionPredictor(ABC):
             if past.sum() >= 10:
                 yield h.take(past), h.take(h.day == d)
 
-    def _calibration_errors(self, h: _Sessions) -> tuple[np.ndarray, np.ndarray]:
-        e_err, d_err = [], []
+    def _calibration_errors(self, h: _Sessions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        e_err, d_err, groups = [], [], []
         for past, today in self._calibration_days(h):
             self._fit_point(past)
             p = self._predict_point(today)
             e_err.append(_log_ratio(today.energy, p.energy))
             d_err.append(today.departure - _floor_departure(today, p.departure))
+            groups.append(today.group)
         if not e_err:
-            return np.array([]), np.array([])
-        return np.concatenate(e_err), np.concatenate(d_err)
+            return np.array([]), np.array([]), np.array([], dtype=object)
+        return np.concatenate(e_err), np.concatenate(d_err), np.concatenate(groups)
 
     def predict(self, sessions: pd.DataFrame) -> pd.DataFrame:
         """Point and interval per session (module docstring), indexed like ``sessions``."""
@@ -208,7 +234,8 @@ class SessionPredictor(ABC):
         s = _Sessions.of(sessions)
         p = self._predict_point(s)
         e = np.clip(p.energy, 0.0, None)
-        lo, hi = np.exp(self._energy_q[0]), np.exp(self._energy_q[1])
+        e_lo, e_hi, d_lo, d_hi = self._quantiles(s.group)
+        lo, hi = np.exp(e_lo), np.exp(e_hi)
         dep = _floor_departure(s, p.departure)
         floor = s.arrival + MIN_STAY_H
         zone = sessions["arrival"].dt.tz
@@ -223,8 +250,8 @@ class SessionPredictor(ABC):
         out["energy_low_kwh"] = np.clip((e + ENERGY_OFFSET_KWH) * lo - ENERGY_OFFSET_KWH, 0.0, e)
         out["energy_high_kwh"] = np.maximum((e + ENERGY_OFFSET_KWH) * hi - ENERGY_OFFSET_KWH, e)
         out["departure"] = stamp(dep)
-        out["departure_early"] = stamp(np.maximum(dep + min(self._departure_q[0], 0.0), floor))
-        out["departure_late"] = stamp(dep + max(self._departure_q[1], 0.0))
+        out["departure_early"] = stamp(np.maximum(dep + np.minimum(d_lo, 0.0), floor))
+        out["departure_late"] = stamp(dep + np.maximum(d_hi, 0.0))
         out["basis"] = p.basis
         return out
 
@@ -455,7 +482,7 @@ class Blend(SessionPredictor):
 
     def _fit(self, h: _Sessions) -> "Blend":
         n = len(self.predictors)
-        truth_e, truth_s, pts_e, pts_s = [], [], [], []
+        truth_e, truth_s, pts_e, pts_s, groups = [], [], [], [], []
         for past, today in self._calibration_days(h):
             ps = []
             for p in self.predictors:
@@ -463,6 +490,7 @@ class Blend(SessionPredictor):
                 ps.append(p._predict_point(today))
             truth_e.append(today.energy)
             truth_s.append(today.departure - today.arrival)
+            groups.append(today.group)
             pts_e.append(np.column_stack([q.energy for q in ps]))
             pts_s.append(np.column_stack([_floor_departure(today, q.departure) - today.arrival for q in ps]))
         grid = np.array([w for w in itertools.product(np.linspace(0, 1, 21), repeat=n) if abs(sum(w) - 1) < 1e-9])
@@ -471,7 +499,8 @@ class Blend(SessionPredictor):
             pe, pst = np.vstack(pts_e), np.vstack(pts_s)
             self.energy_weights = grid[np.argmin(np.abs(pe @ grid.T - te[:, None]).mean(axis=0))]
             self.departure_weights = grid[np.argmin(np.abs(pst @ grid.T - ts[:, None]).mean(axis=0))]
-            self._set_quantiles(_log_ratio(te, pe @ self.energy_weights), ts - pst @ self.departure_weights)
+            self._set_quantiles(_log_ratio(te, pe @ self.energy_weights), ts - pst @ self.departure_weights,
+                                np.concatenate(groups))
         else:
             self.energy_weights = self.departure_weights = np.full(n, 1 / n)
         self._fit_point(h)

@@ -267,8 +267,17 @@ class IntervalMPC(MPC):
     measurement that chose it on the bundled ACN days)."""
 
     early_share: float = 10.0
+    #: the departure the plan fills by: "early" (default, the interval's early end, then the known
+    #: departure once it has passed) or "point" (the known departure; the low end is still secured
+    #: by the early end)
+    departure: str = "early"
     name: str = "interval-mpc"
     plans_on = "interval"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.departure not in ("early", "point"):
+            raise InputError(f"IntervalMPC: departure = {self.departure!r} must be 'early' or 'point'")
 
     def builders(self, day: Day, state: State, fleet, w0: int, w1: int) -> list:
         from .builders import SecuredEnergy

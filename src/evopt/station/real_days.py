@@ -41,14 +41,21 @@ def bundled_sessions(name: str) -> SessionLog:
 
 
 def tou_series(start: pd.Timestamp, end: pd.Timestamp, tariff=PGE_EV_SUMMER,
-               resolution: str = "5min") -> pd.DataFrame:
-    """A price series [$/kWh] from a time-of-use tariff over [start, end) in ``start``'s zone (no load, no PV)."""
+               resolution: str = "5min", currency: str | None = None) -> pd.DataFrame:
+    """A price series [per kWh] from a time-of-use tariff over [start, end) in ``start``'s zone (no
+    load, no PV); ``attrs["currency"]`` is ``currency``, or USD for the default (PG&E) tariff."""
     times = pd.date_range(start, end, freq=resolution, inclusive="left")
     hour = times.hour + times.minute / 60
     price = np.full(len(times), np.nan)
     for h0, h1, p in tariff:
         price[(hour >= h0) & (hour < h1)] = p
-    return pd.DataFrame({"price_per_kwh": price, "load_kw": 0.0, "pv_kw": 0.0}, index=times)
+    out = pd.DataFrame({"price_per_kwh": price, "load_kw": 0.0, "pv_kw": 0.0}, index=times)
+    from ..checks import check_currency
+
+    cur = check_currency(currency) if currency is not None else ("USD" if tariff is PGE_EV_SUMMER else None)
+    if cur:
+        out.attrs["currency"] = cur
+    return out
 
 
 def busiest_days(log: SessionLog, n: int, *, weekdays: bool = True, site: str | None = None) -> list[pd.Timestamp]:

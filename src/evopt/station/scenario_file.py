@@ -13,8 +13,9 @@ energy_kwh = 50.0
 power_kw = 20.0
 
 [tariff]                       # a series file, or a time-of-use table
-tou = [[0, 7, 0.369], [7, 14, 0.481], [14, 21, 0.725], [21, 24, 0.369]]   # [start hour, end hour, $/kWh]
+tou = [[0, 7, 0.369], [7, 14, 0.481], [14, 21, 0.725], [21, 24, 0.369]]   # [start hour, end hour, price/kWh]
 # file = "prices.csv"          # time, price_per_kwh [, load_kw, pv_kw]
+currency = "USD"               # optional: ISO 4217, shown with every cost
 
 [load]                         # optional: file = "load.csv" (time, load_kw)
 [pv]                           # optional: file = "pv.csv" (time, pv_kw)
@@ -147,7 +148,10 @@ def load_scenario(path: str | Path) -> ScenarioSpec:
 
     # the series: a tariff file or table, then load and PV
     tariff = _table(data, "tariff", name)
-    _unknown(tariff, {"file", "tou"}, f"{name} [tariff]")
+    _unknown(tariff, {"file", "tou", "currency"}, f"{name} [tariff]")
+    from ..checks import check_currency
+
+    currency = check_currency(tariff.get("currency"), f"{name} [tariff] currency")
     if ("file" in tariff) == ("tou" in tariff):
         raise InputError(f"{name} [tariff]: give exactly one of file (a price series) or tou (a time-of-use table)")
     if "tou" in tariff:
@@ -168,6 +172,9 @@ def load_scenario(path: str | Path) -> ScenarioSpec:
         for col in ("load_kw", "pv_kw"):
             if col not in series:
                 series[col] = 0.0
+    series.attrs.pop("currency", None)
+    if currency:
+        series.attrs["currency"] = currency
     for section, col in (("load", "load_kw"), ("pv", "pv_kw")):
         part = _table(data, section, name)
         _unknown(part, {"file"}, f"{name} [{section}]")
@@ -318,7 +325,8 @@ capacity_kw = 40.0            # a binding site limit for EV charging [kW]
 grid_import_kw = 150.0        # the site's grid connection [kW]
 {ports}
 [tariff]
-tou = [{tou}]                 # PG&E Schedule EV, summer [start hour, end hour, $/kWh]
+tou = [{tou}]                 # PG&E Schedule EV, summer [start hour, end hour, USD/kWh]
+currency = "USD"
 
 [load]
 file = "load.csv"

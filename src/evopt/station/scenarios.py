@@ -75,7 +75,9 @@ def thesis_series(day: str = "2025-01-31", *, open_time: str = "09:00", close_ti
     index = price.index.union(load.index).union(pv.index)
     frame = pd.DataFrame({"price_per_kwh": price["price_per_kwh"], "load_kw": load_kw,
                           "pv_kw": pv["pv_share"] * pv_peak_kw}).reindex(index).ffill()
-    return frame[(frame.index >= t0) & (frame.index < t1)]
+    out = frame[(frame.index >= t0) & (frame.index < t1)].copy()
+    out.attrs["currency"] = "AUD"  # AEMO's NSW1 spot price is in Australian dollars
+    return out
 
 
 def thesis_day(seed: int = 2024, *, vehicles: int = 1000, slots: int = 600, slot_kw: float = 7.0,

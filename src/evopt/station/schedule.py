@@ -67,12 +67,14 @@ class ScheduleResult:
     solves: pd.DataFrame
     v2g: bool = False
     notes: list[str] = field(default_factory=list)
+    #: the tariff's currency (ISO 4217), in which every cost is; None if the tariff did not say
+    currency: str | None = None
 
     @property
     def summary(self) -> dict:
         """Headline figures (plain Python): cost_ev is the EV charging's own, apart from the site's."""
         v = self.vehicles
-        return {"policy": self.policy, "v2g": self.v2g, "cost": self.cost, **{f"cost_{k}": float(x) for k, x in self.costs.items()},
+        return {"policy": self.policy, "v2g": self.v2g, "currency": self.currency, "cost": self.cost, **{f"cost_{k}": float(x) for k, x in self.costs.items()},
                 "vehicles": len(v), "served": int((v.status == "served").sum()),
                 "partly_served": int((v.status == "partly served").sum()), "rejected": int((v.status == "rejected").sum()),
                 "energy_delivered_kwh": float(v.delivered_kwh.sum()), "shortfall_kwh": float(v.shortfall_kwh.sum()),
@@ -84,7 +86,8 @@ class ScheduleResult:
         return (f"ScheduleResult(policy={s['policy']!r}, v2g={s['v2g']}, vehicles={s['vehicles']} "
                 f"(served {s['served']}, partly {s['partly_served']}, rejected {s['rejected']}), "
                 f"delivered={s['energy_delivered_kwh']:.2f} kWh, shortfall={s['shortfall_kwh']:.2f} kWh, "
-                f"cost_ev={s.get('cost_ev', float('nan')):.2f}, cost={s['cost']:.2f}, solves={s['solves']})")
+                f"cost_ev={s.get('cost_ev', float('nan')):.2f}, cost={s['cost']:.2f}{' ' + self.currency if self.currency else ''}, "
+                f"solves={s['solves']})")
 
     def power_long(self) -> pd.DataFrame:
         """The EV power as a tidy long table: time, vehicle_id, power_kw (cells with power only)."""
@@ -154,8 +157,9 @@ class ScheduleResult:
         ax.set_ylabel("power [kW]")
         ax.legend(loc="upper left", fontsize=8, ncol=3)
         s = self.summary
+        cur = f" {self.currency}" if self.currency else ""
         ax.set_title(title or f"{self.policy} schedule{' with V2G' if self.v2g else ''}: EV charging cost "
-                              f"{s['cost_ev']:,.2f}, {s['energy_delivered_kwh']:,.1f} kWh delivered, "
+                              f"{s['cost_ev']:,.2f}{cur}, {s['energy_delivered_kwh']:,.1f} kWh delivered, "
                               f"{s['shortfall_kwh']:,.1f} kWh short")
         # what the plugged-in vehicles are still owed, step by step
         v = self.vehicles
@@ -170,7 +174,7 @@ class ScheduleResult:
             axes[2].plot(p.index, p.ess_energy_kwh, color="C2")
             axes[2].set_ylabel("storage energy [kWh]")
         axes[-1].step(p.index, p.price_per_kwh, where="post", color="C3")
-        axes[-1].set_ylabel("price [per kWh]")
+        axes[-1].set_ylabel(f"price [{self.currency or 'per'}{'/' if self.currency else ' '}kWh]")
         zone = p.index.tz
         axes[-1].xaxis.set_major_formatter(mdates.DateFormatter("%H:%M", tz=zone))
         axes[-1].set_xlabel(f"local time ({zone})" if zone is not None else "time")
@@ -316,7 +320,8 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
                  resolution: str | pd.Timedelta = "1min", start=None, end=None, progress: bool | None = None,
                  builders: list | None = None, past_end: str = "error", before_start: str = "error",
                  dayfirst: bool = False, date_format: str | None = None,
-                 progress_label: str | None = None, overstay: str | pd.Timedelta = "1h") -> ScheduleResult:
+                 progress_label: str | None = None, overstay: str | pd.Timedelta = "1h",
+                 currency: str | None = None) -> ScheduleResult:
     """Minimum-cost schedule of a station day (thesis 4.3).
 
     Parameters
@@ -370,6 +375,9 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
     overstay
         With known values: how much longer a car still there past its known (late) departure, or
         still drawing past its known (high) energy, is expected to stay or draw (default 1 h).
+    currency
+        The tariff's currency (ISO 4217, e.g. ``"USD"``); default ``series.attrs["currency"]`` if the
+        series carries one (the bundled tariffs do), else None. Carried to the result, its JSON and plots.
 
     Returns
     -------
@@ -380,6 +388,7 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
     from .policies import Offline
 
     pol = get_policy(policy, horizon=horizon, restart=restart)
+    cur = _currency(currency, series)
     want_flow = isinstance(solver, str) and solver.upper() == "MCF"
     # LP options (a time limit, HiGHS settings) ask for the LP
     auto = solver is None and solver_options is None
@@ -427,8 +436,7 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
             raise InputError(f"policy {pol.name}: the window from step {w0} ends at {w1}, before the next restart "
                              f"at {next_start}: the horizon must be at least the restart period")
         # the policy plans on what is known at w0; the engine keeps what is true
-        view = beliefs.at(int(w0), state.delivered_kwh(dt), getattr(pol, "plans_on", "point") == "interval") \
-            if unfold else day
+        view = beliefs.at(int(w0), state.delivered_kwh(dt), _interval_mode(pol)) if unfold else day
         rows = pol.select(view, state, int(w0))
         new = rows[~seen[rows]]
         state.considered_from[new] = np.maximum(state.considered_from[new], w0)
@@ -504,6 +512,7 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
              sum(s.get("seconds") or 0.0 for s in solves))
     result = _finish(day, name, state.ev, ess_kw, ess_energy, pv_used, solves, v2g,
                      state.considered_from if rolling else None)
+    result.currency = cur
     if unfold:
         _report_known(result, day)
     result.power["capacity_shadow_per_kwh"] = shadow
@@ -515,6 +524,20 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
         if rolling:
             result.notes.append(f"extra builder costs {sorted(extra_costs)} are summed over the windows' plans")
     return result
+
+
+def _interval_mode(pol) -> bool | str:
+    """How a policy plans on known intervals: False (on the points), True (the early departure) or "point"."""
+    if getattr(pol, "plans_on", "point") != "interval":
+        return False
+    return "point" if getattr(pol, "departure", "early") == "point" else True
+
+
+def _currency(currency, series) -> str | None:
+    from ..checks import check_currency
+
+    given = currency if currency is not None else getattr(series, "attrs", {}).get("currency")
+    return check_currency(given, "currency" if currency is not None else "series.attrs['currency']")
 
 
 def _replan_at(day: Day, view: Day, plan: np.ndarray, rows: np.ndarray, state: State, w0: int, next_start: int,
@@ -558,7 +581,7 @@ def extra_names(extra: list, ctx: Context) -> set[str]:
 def uncontrolled_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame, *,
                      resolution: str | pd.Timedelta = "1min", start=None, end=None, past_end: str = "error",
                      before_start: str = "error", dayfirst: bool = False,
-                     date_format: str | None = None) -> ScheduleResult:
+                     date_format: str | None = None, currency: str | None = None) -> ScheduleResult:
     """The baseline (thesis test 1.1): every vehicle charges at full power from arrival until served.
 
     If the plugged-in vehicles together ask for more than the station's capacity at a step, each
@@ -571,13 +594,14 @@ def uncontrolled_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFr
         As for :func:`schedule_day`.
     resolution, start, end
         The step grid, as for :func:`schedule_day`.
-    past_end, before_start, dayfirst, date_format
+    past_end, before_start, dayfirst, date_format, currency
         As for :func:`schedule_day`.
 
     Returns
     -------
     ScheduleResult
     """
+    cur = _currency(currency, series)
     day = prepare_day(station, vehicles, series, resolution=resolution, start=start, end=end, past_end=past_end,
                       before_start=before_start, dayfirst=dayfirst, date_format=date_format)
     v = day.vehicles
@@ -602,6 +626,7 @@ def uncontrolled_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFr
     storage = station.storage
     ess_energy = np.full(day.steps, storage.initial_kwh if storage is not None else 0.0)
     result = _finish(day, "uncontrolled", ev, np.zeros(day.steps), ess_energy, day.pv_kw.copy(), [], False)
+    result.currency = cur
     if station.storage is not None and station.storage.final_kwh > station.storage.initial_kwh + 1e-9:
         result.notes.append("the idle storage ends below its required final energy")
     return result

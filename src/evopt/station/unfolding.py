@@ -115,7 +115,7 @@ class Beliefs:
                    low_energy=np.minimum(energy_of("known_energy_low_kwh", known_energy), known_energy),
                    known_last_frac=known_last_frac)
 
-    def at(self, w0: int, delivered: np.ndarray, interval: bool = False) -> Day:
+    def at(self, w0: int, delivered: np.ndarray, interval: bool | str = False) -> Day:
         """The day as known at step ``w0``, with ``delivered`` [kWh] so far per vehicle.
 
         With ``interval`` the plan's energy is the interval's high end and its departure the early
@@ -128,7 +128,7 @@ class Beliefs:
         full = delivered >= energy - FULL_TOL_KWH
         later = np.where(self.late_end > w0, self.late_end, w0 + self.overstay_steps)
         end = np.where(self.known_end > w0, self.known_end, later)
-        if interval:
+        if interval and interval != "point":
             # plan as if the car leaves at the early end of its interval, then at its known departure
             end = np.where(self.early_end > w0, self.early_end, end)
         end = np.where(gone, true_end, np.minimum(end, self.day.steps))
