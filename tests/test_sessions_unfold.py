@@ -393,3 +393,49 @@ def test_the_currency_goes_from_the_tariff_to_the_result_json_and_plot(tmp_path)
     bad = subprocess.run([sys.executable, "-m", "evopt", "schedule", str(toml), "--currency", "12"],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "ISO 4217" in bad.stderr
+
+
+# ACN-Sim as the independent simulator --------------------------------------------------------------------
+def gridded_acn_day(date: str = "2021-07-22"):
+    """A bundled ACN day with every stay shrunk to whole 5-minute periods (arrival up, departure down), so
+    that ACN-Sim's periods and evopt's steps hold the same stays."""
+    from evopt.io.sessions import SessionLog
+    from evopt.station.real_days import tou_series
+
+    log = bundled_sessions("acn")
+    d = pd.Timestamp(date).tz_localize(log.zone)
+    v = log.day(d).assign(label=False).drop(columns=["deadline"])
+    v = v.assign(arrival=v.arrival.dt.ceil("5min"), departure=v.departure.dt.floor("5min"))
+    v = v[v.departure > v.arrival].reset_index(drop=True)
+    # a car that took more than its shrunk stay holds at full power is owed only what it holds
+    hold = v.max_kw * (v.departure - v.arrival) / pd.Timedelta(hours=1)
+    v = v.assign(energy_kwh=np.minimum(v.energy_kwh, hold))
+    series = tou_series(d, d + pd.Timedelta(hours=36), resolution="5min")
+    groups = SessionLog(vehicles=v, report=log.report, source="", zone=log.zone).port_groups()
+    free = uncontrolled_day(Station(ports=tuple(groups)), v, series, resolution="5min", past_end="cut")
+    cap = 0.5 * float(free.power.ev_kw.max())
+    return v, series, Station(ports=tuple(groups), capacity_kw=cap), d
+
+
+def test_acnsim_runs_the_same_day_as_evopt():
+    # the same sessions, the same capacity and the same rules in two simulators: ACN-Sim (acnportal's own
+    # sorting algorithms, its own battery and network model) and evopt's engine with its peers
+    pytest.importorskip("acnportal")
+    from evopt.station import acnsim
+
+    v, series, st, d = gridded_acn_day()
+    opts = dict(resolution="5min", past_end="cut")
+    best = schedule_day(st, v, series, policy="offline", **opts).vehicles.delivered_kwh.sum()
+    algos = acnsim.acnportal_algorithms()
+    for name, ours in (("llf", LeastLaxityFirst()), ("edf", EarliestDeadlineFirst()), ("round-robin", RoundRobin())):
+        theirs = acnsim.acnsim_day(v, st.capacity_kw, d, algos[name]).delivered_kwh.sum()
+        mine = schedule_day(st, v, series, policy=ours, **opts).vehicles.delivered_kwh.sum()
+        # measured: 242.017 / 242.018, 241.947 / 241.948, 223.792 / 223.804 kWh; ACN-Sim's round robin
+        # hands out 1 A increments where evopt water-fills exactly
+        assert theirs == pytest.approx(mine, rel=1e-4 if name != "round-robin" else 1e-3), name
+        assert theirs <= best * (1 + 1e-4), name  # evopt's offline optimum bounds ACN-Sim's runs too
+    # evopt's MPC inside ACN-Sim as an algorithm: within 1 % of the offline optimum, never above it
+    algo = acnsim.evopt_algorithm(series, st.capacity_kw, policy=MPC(horizon="48h", restart="48h"))
+    inside = acnsim.acnsim_day(v, st.capacity_kw, d, algo).delivered_kwh.sum()
+    mpc = schedule_day(st, v, series, policy="mpc", **opts).vehicles.delivered_kwh.sum()
+    assert inside == pytest.approx(mpc, rel=1e-4) and inside <= best * (1 + 1e-6)
