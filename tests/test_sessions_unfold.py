@@ -439,3 +439,20 @@ def test_acnsim_runs_the_same_day_as_evopt():
     inside = acnsim.acnsim_day(v, st.capacity_kw, d, algo).delivered_kwh.sum()
     mpc = schedule_day(st, v, series, policy="mpc", **opts).vehicles.delivered_kwh.sum()
     assert inside == pytest.approx(mpc, rel=1e-4) and inside <= best * (1 + 1e-6)
+
+
+def test_the_cli_predicts_a_log(tmp_path):
+    import json as _json
+    import subprocess
+    import sys
+
+    log = resources.files("evopt").joinpath("data", "charging", "acn_site0002_2021-05_2021-07_sessions.json.gz")
+    csv = tmp_path / "pred.csv"
+    out = subprocess.run([sys.executable, "-m", "evopt", "sessions", str(log), "--format", "acn", "--predict", "user",
+                          "--predictions", str(csv), "--json"], capture_output=True, text=True, check=True)
+    months = _json.loads(out.stdout)["result"]["prediction_errors"]
+    assert [m["month"] for m in months] == ["2021-05", "2021-06", "2021-07"]
+    assert sum(m["sessions"] for m in months) == len(pd.read_csv(csv)) == 1077
+    bad = subprocess.run([sys.executable, "-m", "evopt", "sessions", str(log), "--format", "acn", "--predictions",
+                          str(csv)], capture_output=True, text=True)
+    assert bad.returncode == 2 and "--predict" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1

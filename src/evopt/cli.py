@@ -200,6 +200,9 @@ def _cmd_sessions(args: argparse.Namespace) -> int:
 
     out = check_output_file(args.out, "--out", [args.log])
     rep = check_output_file(args.report, "--report", [args.log])
+    pred_out = check_output_file(args.predictions, "--predictions", [args.log])
+    if pred_out is not None and not args.predict:
+        raise InputError("--predictions needs --predict NAME (the predictor whose output to write)")
     if args.format == "acn":
         if args.site:
             raise InputError("--site is for the dundee format (ACN-Data files hold one site)")
@@ -212,10 +215,19 @@ def _cmd_sessions(args: argparse.Namespace) -> int:
         log.report.to_csv(rep, index=False)
     refused = log.refused
     reasons = refused.reason.str.replace(r"[-\d.:]+", "#", regex=True).value_counts()
+    errors = None
+    if args.predict:
+        from .demand.sessions import prediction_errors, rolling_predictions
+
+        rolled = rolling_predictions(log.vehicles, args.predict)
+        errors = prediction_errors(rolled, "month")
+        if pred_out is not None:
+            rolled.to_csv(pred_out, index=False)
     if args.json:
         _json({"summary": log.summary(), "zone": log.zone, "notes": log.notes,
                "refused_by_reason": reasons.to_dict(),
-               "ports": [{"name": g.name, "count": g.count, "kw": g.kw} for g in log.port_groups()]})
+               "ports": [{"name": g.name, "count": g.count, "kw": g.kw} for g in log.port_groups()],
+               **({"prediction_errors": errors.reset_index()} if errors is not None else {})})
         return 0
     for key, value in log.summary().items():
         print(f"{key:>8}: {value}")
@@ -226,6 +238,9 @@ def _cmd_sessions(args: argparse.Namespace) -> int:
         print(f"ports {g.name}: {g.count} in use at most, {g.kw:g} kW")
     for reason, count in reasons.head(12).items():
         print(f"refused {count:5d} x {reason}")
+    if errors is not None:
+        print(f"predictor {args.predict!r}, each day fitted on the sessions that ended before it:")
+        _print_frame(errors.reset_index(), "{:.3f}")
     return 0
 
 
@@ -751,6 +766,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="acn: the energy each vehicle needs: kWhDelivered (default) or the driver's kWhRequested")
     p.add_argument("--out", help="write the vehicles table (CSV) here, for evopt schedule")
     p.add_argument("--report", help="write the per-row report (CSV) here")
+    p.add_argument("--predict", choices=["stated", "site", "user", "range", "blend"],
+                   help="predict every day's sessions (after a 14-day warm-up) from the sessions that ended before "
+                        "it, and print the predictor's errors and interval coverage by month")
+    p.add_argument("--predictions", help="with --predict: write each session's truth and prediction (CSV) here")
     p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
     p.set_defaults(func=_cmd_sessions)
 

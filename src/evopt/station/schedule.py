@@ -43,10 +43,12 @@ class ScheduleResult:
     costs
         Itemised [$]: load, ev, ess, pv (negative: PV avoids purchases), export_adjustment.
     vehicles
-        Per vehicle: arrival, departure, energy_kwh (demand), delivered_kwh, shortfall_kwh,
+        Per vehicle: arrival, departure, energy_kwh (demand; with known values, the true one), delivered_kwh,
+        shortfall_kwh (against the true demand), with known values known_energy_kwh, known_departure and
+        shortfall_vs_known_kwh (against what was known),
         carried_kwh (still owed to a vehicle carried over past the day's end), late_kwh (missing at
         a labelled vehicle's deadline, of what its stay can hold), start and finish (first and last
-        step it charged), cost (its energy at each step's price [$]), status (served / partly served
+        step it charged), cost (its energy at each step's price, in the tariff's currency), status (served / partly served
         / carried over / rejected) and reason.
     power
         Time-indexed flows [kW]: price_per_kwh, load_kw, pv_kw (used), ev_kw, ess_kw (+ charging),
@@ -79,7 +81,10 @@ class ScheduleResult:
                 "partly_served": int((v.status == "partly served").sum()), "rejected": int((v.status == "rejected").sum()),
                 "energy_delivered_kwh": float(v.delivered_kwh.sum()), "shortfall_kwh": float(v.shortfall_kwh.sum()),
                 "peak_ev_kw": float(self.power.ev_kw.max()), "solves": len(self.solves),
-                "solve_seconds": float(self.solves.seconds.sum()) if len(self.solves) else 0.0}
+                "solve_seconds": float(self.solves.seconds.sum()) if len(self.solves) else 0.0,
+                **({"known_energy_kwh": float(v.known_energy_kwh.sum()),
+                    "shortfall_vs_known_kwh": float(v.shortfall_vs_known_kwh.sum())}
+                   if "known_energy_kwh" in v else {})}
 
     def __repr__(self) -> str:
         s = self.summary
