@@ -94,6 +94,8 @@ def main(argv: list[str]) -> int:
             "site-quickstart": (f"http://127.0.0.1:{site_port}/quickstart/",
                                 ["data:image/png;base64", "ScheduleResult(", "md-nav"]),
             "site-policies": (f"http://127.0.0.1:{site_port}/policies/", ["data:image/png;base64", "of offline"]),
+            "site-sessions": (f"http://127.0.0.1:{site_port}/sessions/",
+                              ["user history / stated inputs", "interval-mpc", "tie-break 1e-05"]),
             "site-api": (f"http://127.0.0.1:{site_port}/api/", ["schedule_day", "Parameters", "doc-section"]),
             "service-docs": (f"http://127.0.0.1:{api_port}/docs",
                              ["swagger-ui", "opblock", "/schedule", "/window", "/queue", "/predict", "/simulate",
