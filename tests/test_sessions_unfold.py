@@ -208,11 +208,17 @@ def test_no_online_policy_beats_the_offline_energy(seed):
                      known_energy_low_kwh=v.energy_kwh * 0.4, known_energy_high_kwh=v.energy_kwh * 2.2,
                      known_departure_early=v.arrival + pd.Timedelta(minutes=30),
                      known_departure_late=v.departure + pd.Timedelta(hours=3))
-    for pol in (MPC(), IntervalMPC(), LeastLaxityFirst(), EarliestDeadlineFirst(), RoundRobin()):
+    for pol in (MPC(), IntervalMPC(), IntervalMPC(departure="point"), LeastLaxityFirst(), EarliestDeadlineFirst(),
+                RoundRobin()):
         res = schedule_day(st, known, series, policy=pol, resolution="15min")
         assert res.vehicles.delivered_kwh.sum() <= best + 1e-5, pol.name
         assert res.power.ev_kw.max() <= 40.0 + 1e-6
         assert (res.vehicles.delivered_kwh <= v.energy_kwh + 1e-6).all()
+
+
+def test_interval_mpc_checks_its_departure_rule():
+    with pytest.raises(InputError, match="departure = 'late'"):
+        IntervalMPC(departure="late")
 
 
 def test_known_columns_are_checked():
