@@ -14,10 +14,22 @@ def test_zoo_is_not_empty():
     assert len(INSTANCES) >= 15
 
 
+#: metrics of the known-miss instances, computed once: the band test below perturbs the same numbers
+_METRICS: dict = {}
+
+
+def _metrics(inst):
+    if inst.name not in _METRICS:
+        _METRICS[inst.name] = zoo.instance_metrics(inst)
+    return _METRICS[inst.name]
+
+
 @pytest.mark.parametrize("inst", INSTANCES, ids=[i.name for i in INSTANCES])
 def test_instance(inst):
     assert inst.reference.get("how"), f"{inst.name}: reference.toml must say how the reference was obtained"
-    status, results = zoo.run_instance(inst)
+    miss = any(c.get("expect") == "miss" for c in inst.reference.get("check", []))
+    status, results = zoo.run_instance(inst, _metrics(inst) if miss and "expect_error" not in inst.reference
+                                       else None)
     failures = [f"{r.metric} = {r.value!r}, reference {r.reference}" for r in results if not r.passed]
     assert zoo.status_ok(status), f"{inst.name}: {status}: {failures}"
     if status == "known-miss":
@@ -35,7 +47,7 @@ def test_every_known_miss_has_a_band():
 
 @pytest.mark.parametrize("inst", MISSES, ids=[i.name for i in MISSES])
 def test_a_known_miss_outside_its_band_fails(inst):
-    metrics = zoo._seeded_metrics(inst) if "seeds" in inst.scenario else zoo.KINDS[inst.kind](inst.scenario, inst.folder)
+    metrics = _metrics(inst)
     assert zoo.evaluate(inst, metrics)[0] == "known-miss"
     for check in (c for c in inst.reference["check"] if c.get("expect") == "miss"):
         lo, hi = check["band"]

@@ -925,8 +925,9 @@ def _seeded_metrics(inst: "Instance") -> Metrics:
     return out
 
 
-def run_instance(inst: Instance) -> tuple[str, list[CheckResult]]:
-    """Run one instance; returns its status and one result per check."""
+def run_instance(inst: Instance, metrics: Metrics | None = None) -> tuple[str, list[CheckResult]]:
+    """Run one instance; returns its status and one result per check. ``metrics`` already computed by
+    :func:`instance_metrics` are evaluated as they are (the instance is not run again)."""
     if inst.kind not in KINDS:
         raise InputError(f"zoo instance {inst.name}: unknown kind {inst.kind!r}; known: {sorted(KINDS)}")
     validate_reference(inst)
@@ -943,8 +944,14 @@ def run_instance(inst: Instance) -> tuple[str, list[CheckResult]]:
             return ("pass" if ok else "FAIL"), [result]
         return "FAIL", [CheckResult(inst.name, inst.kind, "raises InputError", 0.0, f"contains {expected_error!r}",
                                     1.0, False, time.perf_counter() - start)]
-    metrics = _seeded_metrics(inst) if "seeds" in inst.scenario else KINDS[inst.kind](inst.scenario, inst.folder)
+    if metrics is None:
+        metrics = instance_metrics(inst)
     return evaluate(inst, metrics, time.perf_counter() - start)
+
+
+def instance_metrics(inst: Instance) -> Metrics:
+    """The metrics of one instance (its kind's function, over its seeds if it has them)."""
+    return _seeded_metrics(inst) if "seeds" in inst.scenario else KINDS[inst.kind](inst.scenario, inst.folder)
 
 
 def status_ok(status: str) -> bool:
