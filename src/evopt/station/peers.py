@@ -53,7 +53,9 @@ class _StepRule(Policy):
         return 1
 
     def priority(self, day: Day, fleet: pd.DataFrame, w0: int, limit: np.ndarray, need: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
+        """Smaller goes first; the base rule is first come, first served (the plug-in step)."""
+        first = fleet["plug_step"] if "plug_step" in fleet else fleet["first_step"]
+        return first.to_numpy(float)
 
     def plan(self, day: Day, state: State, fleet: pd.DataFrame, w0: int, w1: int) -> np.ndarray:
         limit, need = _rates(day, fleet, w0)
