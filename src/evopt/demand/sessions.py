@@ -47,6 +47,8 @@ MIN_STAY_H = 5 / 60
 GROUP_MIN = 30
 #: energy is compared as log((x + E0) / (y + E0)) so that a 0 kWh session stays finite [kWh]
 ENERGY_OFFSET_KWH = 1.0
+#: the levels of the quantile columns ``predict(..., quantiles=True)`` adds (energy_q10_kwh, departure_q10, ...)
+QUANTILE_LEVELS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
 OUT_COLUMNS = ("energy_kwh", "energy_low_kwh", "energy_high_kwh", "departure", "departure_early", "departure_late",
                "basis")
 
@@ -155,6 +157,10 @@ class SessionPredictor(ABC):
     _departure_q: tuple[float, float] = field(default=(0.0, 0.0), init=False, repr=False)
     #: per kind of port (site|port) with enough calibration sessions: (energy q, departure q)
     _group_q: dict = field(default_factory=dict, init=False, repr=False)
+    #: the errors' quantiles at QUANTILE_LEVELS: pooled (energy, departure) and per kind of port
+    _qs: tuple = field(default=(np.zeros(len(QUANTILE_LEVELS)), np.zeros(len(QUANTILE_LEVELS))), init=False,
+                       repr=False)
+    _group_qs: dict = field(default_factory=dict, init=False, repr=False)
     fitted_on: dict = field(default_factory=dict, init=False, repr=False)
 
     # what each predictor implements, on arrays ------------------------------------------------
@@ -188,13 +194,17 @@ class SessionPredictor(ABC):
         a = (1 - self.level) / 2
         self._energy_q = tuple(np.quantile(e_err, [a, 1 - a])) if len(e_err) else (0.0, 0.0)
         self._departure_q = tuple(np.quantile(d_err, [a, 1 - a])) if len(d_err) else (0.0, 0.0)
-        self._group_q = {}
+        levels = list(QUANTILE_LEVELS)
+        zero = np.zeros(len(levels))
+        self._qs = (np.quantile(e_err, levels) if len(e_err) else zero, np.quantile(d_err, levels) if len(d_err) else zero)
+        self._group_q, self._group_qs = {}, {}
         if groups is not None and len(np.unique(groups)) > 1:
             for g in np.unique(groups):
                 k = groups == g
                 if k.sum() >= GROUP_MIN:
                     self._group_q[g] = (tuple(np.quantile(e_err[k], [a, 1 - a])),
                                         tuple(np.quantile(d_err[k], [a, 1 - a])))
+                    self._group_qs[g] = (np.quantile(e_err[k], levels), np.quantile(d_err[k], levels))
 
     def _quantiles(self, groups: np.ndarray) -> tuple[np.ndarray, ...]:
         """Per session: energy (lo, hi) and departure (lo, hi) error quantiles, by its kind of port."""
@@ -226,8 +236,11 @@ class SessionPredictor(ABC):
             return np.array([]), np.array([]), np.array([], dtype=object)
         return np.concatenate(e_err), np.concatenate(d_err), np.concatenate(groups)
 
-    def predict(self, sessions: pd.DataFrame) -> pd.DataFrame:
-        """Point and interval per session (module docstring), indexed like ``sessions``."""
+    def predict(self, sessions: pd.DataFrame, quantiles: bool = False) -> pd.DataFrame:
+        """Point and interval per session (module docstring), indexed like ``sessions``; with
+        ``quantiles`` also the calibrated quantiles at :data:`QUANTILE_LEVELS` (``energy_q10_kwh``, ...,
+        ``departure_q10``, ...: the point moved by the errors' quantiles, as the interval's ends are),
+        which scenario planning reads (:class:`evopt.station.ScenarioMPC`)."""
         if not self.fitted_on:
             raise InputError(f"{self.name}: call fit(history) before predict")
         _need(sessions, ("arrival",), self.name)
@@ -253,6 +266,16 @@ class SessionPredictor(ABC):
         out["departure_early"] = stamp(np.maximum(dep + np.minimum(d_lo, 0.0), floor))
         out["departure_late"] = stamp(dep + np.maximum(d_hi, 0.0))
         out["basis"] = p.basis
+        if quantiles:
+            eq = np.tile(self._qs[0], (len(s), 1))
+            dq = np.tile(self._qs[1], (len(s), 1))
+            for g, (ge, gd) in self._group_qs.items():
+                k = s.group == g
+                eq[k], dq[k] = ge, gd
+            for j, lv in enumerate(QUANTILE_LEVELS):
+                tag = f"q{round(100 * lv):02d}"
+                out[f"energy_{tag}_kwh"] = np.clip((e + ENERGY_OFFSET_KWH) * np.exp(eq[:, j]) - ENERGY_OFFSET_KWH, 0.0, None)
+                out[f"departure_{tag}"] = stamp(np.maximum(dep + dq[:, j], floor))
         return out
 
 

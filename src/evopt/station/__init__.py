@@ -14,13 +14,13 @@
 """
 
 from .model import Day, PortGroup, Station, Storage, check_vehicles, prepare_day
-from .policies import MPC, IntervalMPC, Offline, Policy, ThesisPolicy, get_policy
+from .policies import MPC, IntervalMPC, Offline, Policy, ScenarioMPC, ThesisPolicy, get_policy
 from .peers import AdaptiveChargingACN, EarliestDeadlineFirst, LeastLaxityFirst, RoundRobin
 from .unfolding import with_known
 from .schedule import ScheduleResult, schedule_day, uncontrolled_day
 from .queue import QueueResult, run_queue
 
 __all__ = ["Station", "Storage", "PortGroup", "Day", "prepare_day", "check_vehicles",
-           "Policy", "Offline", "MPC", "IntervalMPC", "ThesisPolicy", "get_policy",
+           "Policy", "Offline", "MPC", "IntervalMPC", "ScenarioMPC", "ThesisPolicy", "get_policy",
            "LeastLaxityFirst", "EarliestDeadlineFirst", "RoundRobin", "AdaptiveChargingACN", "with_known",
            "schedule_day", "uncontrolled_day", "ScheduleResult", "run_queue", "QueueResult"]

@@ -651,6 +651,64 @@ class SecuredEnergy:
         return {}
 
 
+@dataclass
+class ScenarioEnergy:
+    """Expected energy over each vehicle's (departure, energy) scenarios: a vehicle with scenarios
+    ``scenario_end`` (end steps on the day grid), ``scenario_kwh`` (total energy, delivered before the
+    window included) and ``scenario_p`` (probabilities, :meth:`evopt.station.unfolding.Beliefs.scenarios`)
+    is short, in scenario s, of what it has not received by that scenario's end: ``missing_kwh``,
+    at least the scenario's energy less what the window delivers by then and what the steps between the
+    window's end and that end could deliver at full power. The expected missing energy,
+    ``weight`` x sum_s p_s missing_s, replaces the fleet's own shortfall (the fleet's need is the highest
+    scenario's): the LP serves the most energy in expectation, then at least cost.
+    """
+
+    fleet: EVFleet
+    weight: float = 1.0
+    name: str = "scenarios"
+
+    def build(self, ctx: Context) -> None:
+        from .model import plugged_steps
+
+        fl = self.fleet
+        v = fl.vehicles
+        if "scenario_end" not in v or not isinstance(fl.power, cp.Variable):
+            return
+        ends = np.stack(v["scenario_end"].to_numpy()).astype(int)
+        kwh = np.stack(v["scenario_kwh"].to_numpy()).astype(float)
+        p = np.stack(v["scenario_p"].to_numpy()).astype(float)
+        n, k = ends.shape
+        delivered = v["delivered_kwh"].to_numpy(float) if "delivered_kwh" in v else np.zeros(n)
+        owed = np.clip(kwh - delivered[:, None], 0.0, None)
+        later = v["max_kw"].to_numpy(float)[:, None] * ctx.dt * plugged_steps(
+            v.loc[v.index.repeat(k)], ctx.stop, ends.ravel()).reshape(n, k)
+        target = np.maximum(owed - later, 0.0)
+        use = (target > 1e-9) & (p > 0)
+        veh_s, sc = np.nonzero(use)
+        if not len(veh_s):
+            ctx.penalties.pop("ev.shortfall", None)
+            return
+        veh, step, n_i = fl.cells
+        offsets = np.concatenate([[0], np.cumsum(n_i)[:-1]])
+        first = np.full(n, 0)
+        has = n_i > 0
+        first[has] = step[offsets[has]]
+        # a vehicle's cells are its consecutive window steps: those before a scenario's end are a prefix
+        count = np.clip(ends[veh_s, sc] - ctx.start - first[veh_s], 0, n_i[veh_s])
+        row = np.repeat(np.arange(len(veh_s)), count)
+        col = offsets[veh_s][row] + (np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count))
+        A = sp.csr_matrix((np.full(len(row), ctx.dt), (row, col)), shape=(len(veh_s), len(veh)))
+        t = target[veh_s, sc]
+        missing = cp.Variable(len(veh_s), bounds=[np.zeros(len(t)), t], name="scenario_missing_kwh")
+        ctx.add_constraint("scenarios.energy_by_end", A @ fl.power + missing >= t)
+        # the scenarios are the vehicles' targets: the fleet's single one (the highest) is not also owed
+        ctx.penalties.pop("ev.shortfall", None)
+        ctx.penalties["ev.shortfall"] = self.weight * (p[veh_s, sc] @ missing)
+
+    def values(self, ctx: Context) -> dict[str, Any]:
+        return {}
+
+
 # Site limits -------------------------------------------------------------------------------
 @dataclass
 class StationCapacity:

@@ -286,6 +286,43 @@ class IntervalMPC(MPC):
 
 
 @dataclass
+class ScenarioMPC(MPC):
+    """MPC on scenarios: serve the most energy in expectation over each vehicle's departure and energy
+    scenarios, then at least cost (:class:`~evopt.station.builders.ScenarioEnergy`).
+
+    The scenarios are quantiles of what is known (a predictor's point and interval; see
+    :meth:`evopt.station.unfolding.Beliefs.scenarios`), conditioned on what the operator has seen
+    by each restart. A kWh given now counts in every scenario where the car is still there; one left
+    for later counts only in those where it stays: the plan front-loads the cars likely to leave
+    soon and defers the ones that surely stay. Attributes as :class:`MPC`, plus the quantile levels;
+    the window is the rest of the day by default (every scenario's end is inside it).
+    """
+
+    horizon: str | pd.Timedelta = "48h"
+    #: the departure quantiles' levels (equally likely scenarios)
+    departure_levels: tuple[float, ...] = tuple(np.round(np.arange(0.05, 0.951, 0.05), 2))
+    #: the energy quantiles' levels
+    energy_levels: tuple[float, ...] = (0.1, 0.3, 0.5, 0.7, 0.9)
+    name: str = "scenario-mpc"
+    plans_on = "scenarios"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for what, lv in (("departure_levels", self.departure_levels), ("energy_levels", self.energy_levels)):
+            a = np.asarray(lv, float)
+            if not len(a) or not np.all((a > 0) & (a < 1)) or np.any(np.diff(a) <= 0):
+                raise InputError(f"ScenarioMPC: {what} = {lv!r} must be increasing levels in (0, 1)")
+
+    def horizon_steps(self, day: Day) -> int:
+        return min(_steps(self.horizon, day, "horizon"), day.steps)
+
+    def builders(self, day: Day, state: State, fleet, w0: int, w1: int) -> list:
+        from .builders import ScenarioEnergy
+
+        return super().builders(day, state, fleet, w0, w1) + [ScenarioEnergy(fleet)]
+
+
+@dataclass
 class ThesisPolicy(Policy):
     """The thesis's rolling policy (section 4.3), kept for the reproduction of Table 4.3.
 

@@ -441,7 +441,7 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
             raise InputError(f"policy {pol.name}: the window from step {w0} ends at {w1}, before the next restart "
                              f"at {next_start}: the horizon must be at least the restart period")
         # the policy plans on what is known at w0; the engine keeps what is true
-        view = beliefs.at(int(w0), state.delivered_kwh(dt), _interval_mode(pol)) if unfold else day
+        view = beliefs.at(int(w0), state.delivered_kwh(dt), _interval_mode(pol), _levels(pol)) if unfold else day
         rows = pol.select(view, state, int(w0))
         new = rows[~seen[rows]]
         state.considered_from[new] = np.maximum(state.considered_from[new], w0)
@@ -532,10 +532,20 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
 
 
 def _interval_mode(pol) -> bool | str:
-    """How a policy plans on known intervals: False (on the points), True (the early departure) or "point"."""
-    if getattr(pol, "plans_on", "point") != "interval":
+    """How a policy plans on known intervals: False (on the points), True (the early departure), "point"
+    or "scenarios"."""
+    on = getattr(pol, "plans_on", "point")
+    if on == "scenarios":
+        return on
+    if on != "interval":
         return False
     return "point" if getattr(pol, "departure", "early") == "point" else True
+
+
+def _levels(pol) -> tuple[np.ndarray, np.ndarray] | None:
+    if getattr(pol, "plans_on", "point") != "scenarios":
+        return None
+    return np.asarray(pol.departure_levels, float), np.asarray(pol.energy_levels, float)
 
 
 def _currency(currency, series) -> str | None:

@@ -32,6 +32,8 @@ from .model import Day
 
 KNOWN = ("known_departure", "known_energy_kwh")
 INTERVAL = ("known_departure_early", "known_departure_late", "known_energy_low_kwh", "known_energy_high_kwh")
+#: the nominal coverage of the known intervals that scenarios read them at (the predictors' default)
+INTERVAL_LEVEL = 0.8
 #: a vehicle whose battery is within this of full is full [kWh]
 FULL_TOL_KWH = 1e-6
 
@@ -61,6 +63,9 @@ class Beliefs:
     early_end: np.ndarray
     low_energy: np.ndarray
     known_last_frac: np.ndarray
+    #: (levels, values per vehicle and level): the known departure's quantiles [steps], energy's [kWh]
+    departure_knots: tuple = ()
+    energy_knots: tuple = ()
 
     @classmethod
     def of(cls, day: Day, overstay: str | pd.Timedelta = "1h") -> "Beliefs":
@@ -107,20 +112,82 @@ class Beliefs:
         steps = parse_timedelta(overstay, "overstay") / res
         if steps < 1:
             raise InputError(f"overstay = {overstay!r} must be at least one step ({res})")
-        return cls(day=day, overstay_steps=int(round(steps)), known_end=known_end,
-                   late_end=np.maximum(step_of("known_departure_late", known_end), known_end),
-                   known_energy=known_energy,
-                   high_energy=np.maximum(energy_of("known_energy_high_kwh", known_energy), known_energy),
-                   early_end=np.minimum(step_of("known_departure_early", known_end), known_end),
-                   low_energy=np.minimum(energy_of("known_energy_low_kwh", known_energy), known_energy),
-                   known_last_frac=known_last_frac)
+        late_end = np.maximum(step_of("known_departure_late", known_end), known_end)
+        early_end = np.minimum(step_of("known_departure_early", known_end), known_end)
+        high = np.maximum(energy_of("known_energy_high_kwh", known_energy), known_energy)
+        low = np.minimum(energy_of("known_energy_low_kwh", known_energy), known_energy)
+        a = (1 - INTERVAL_LEVEL) / 2
+        dq = sorted(c for c in v.columns if c.startswith("known_departure_q"))
+        if dq:
+            d_knots = (np.array([int(c[len("known_departure_q"):]) / 100 for c in dq]),
+                       np.maximum.accumulate(np.column_stack([step_of(c, known_end) for c in dq]), axis=1))
+        else:
+            d_knots = (np.array([a, 0.5, 1 - a]), np.column_stack([early_end, known_end, late_end]))
+        eq = sorted(c for c in v.columns if c.startswith("known_energy_q") and c.endswith("_kwh"))
+        if eq:
+            e_knots = (np.array([int(c[len("known_energy_q"):-len("_kwh")]) / 100 for c in eq]),
+                       np.maximum.accumulate(np.column_stack([energy_of(c, known_energy) for c in eq]), axis=1))
+        else:
+            e_knots = (np.array([a, 0.5, 1 - a]), np.column_stack([low, known_energy, high]))
+        return cls(day=day, overstay_steps=int(round(steps)), known_end=known_end, late_end=late_end,
+                   known_energy=known_energy, high_energy=high, early_end=early_end, low_energy=low,
+                   known_last_frac=known_last_frac, departure_knots=d_knots, energy_knots=e_knots)
 
-    def at(self, w0: int, delivered: np.ndarray, interval: bool | str = False) -> Day:
+    def scenarios(self, w0: int, delivered: np.ndarray, departure_levels: np.ndarray,
+                  energy_levels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Each vehicle's (departure, energy) scenarios as known at step ``w0``: end steps, energies
+        [kWh] and probabilities, each (vehicles, scenarios), the departure and energy quantiles at
+        their levels paired independently.
+
+        A quantile is interpolated between the known ones: the ``known_departure_qNN`` and
+        ``known_energy_qNN_kwh`` columns where the table has them (a predictor's calibrated quantiles,
+        ``predict(..., quantiles=True)``), else the known interval's ends (read as the
+        ``(1 -+ INTERVAL_LEVEL) / 2`` quantiles) and the point (the median). What the operator has seen conditions them: a car still there
+        at ``w0`` leaves after it (earlier scenarios drop out, the rest share their probability;
+        if none is left, it stays another ``overstay``), a car still drawing needs more than it has
+        (likewise, else another ``overstay`` at full power)."""
+        v = self.day.vehicles
+
+        def quantiles(knots, values, levels):
+            # linear in the level between the known quantiles, the outer ones held beyond them
+            pos = np.interp(np.asarray(levels, float), knots, np.arange(len(knots)))
+            j = np.minimum(np.floor(pos).astype(int), len(knots) - 2) if len(knots) > 1 else np.zeros(len(pos), int)
+            w = pos - j
+            if len(knots) == 1:
+                return np.repeat(values, len(pos), axis=1)
+            return values[:, j] * (1 - w) + values[:, j + 1] * w
+
+        end_q = np.ceil(quantiles(*self.departure_knots, departure_levels) - 1e-9)
+        ok_end = end_q > w0
+        end_q = np.where(ok_end, end_q, w0 + self.overstay_steps)
+        none = ~ok_end.any(axis=1)
+        ok_end[none, -1] = True
+        p_end = ok_end / ok_end.sum(axis=1, keepdims=True)
+        kwh_q = quantiles(*self.energy_knots, energy_levels)
+        ok_kwh = kwh_q > delivered[:, None] + FULL_TOL_KWH
+        more = delivered + v["max_kw"].to_numpy(float) * self.day.dt_h * self.overstay_steps
+        kwh_q = np.where(ok_kwh, kwh_q, more[:, None])
+        none = ~ok_kwh.any(axis=1)
+        ok_kwh[none, -1] = True
+        p_kwh = ok_kwh / ok_kwh.sum(axis=1, keepdims=True)
+        n, kd, ke = len(v), end_q.shape[1], kwh_q.shape[1]
+        ends = np.minimum(np.repeat(end_q, ke, axis=1), self.day.steps).astype(int)
+        kwh = np.tile(kwh_q, (1, kd))
+        p = (np.repeat(p_end, ke, axis=1) * np.tile(p_kwh, (1, kd))).reshape(n, kd * ke)
+        return ends, kwh, p
+
+    def at(self, w0: int, delivered: np.ndarray, interval: bool | str = False,
+           levels: tuple[np.ndarray, np.ndarray] | None = None) -> Day:
         """The day as known at step ``w0``, with ``delivered`` [kWh] so far per vehicle.
 
         With ``interval`` the plan's energy is the interval's high end and its departure the early
         end (a car still there after it is expected to stay until its known departure, then until
-        the late end), and ``secure_kwh`` by ``secure_step`` is the low end by the early end."""
+        the late end), and ``secure_kwh`` by ``secure_step`` is the low end by the early end. With
+        ``interval="scenarios"`` and ``levels`` (departure levels, energy levels) the view carries
+        :meth:`scenarios` per vehicle (``scenario_end``, ``scenario_kwh``, ``scenario_p``, arrays) and
+        plans to the latest end and the highest energy among them."""
+        if interval == "scenarios":
+            return self._at_scenarios(w0, delivered, *levels)
         v = self.day.vehicles
         true_end = v["end_step"].to_numpy(int)
         energy = v["energy_kwh"].to_numpy(float)
@@ -155,6 +222,33 @@ class Beliefs:
         return replace(self.day, vehicles=b)
 
 
+    def _at_scenarios(self, w0: int, delivered: np.ndarray, departure_levels, energy_levels) -> Day:
+        v = self.day.vehicles
+        true_end = v["end_step"].to_numpy(int)
+        gone = true_end <= w0
+        full = delivered >= v["energy_kwh"].to_numpy(float) - FULL_TOL_KWH
+        ends, kwh, p = self.scenarios(w0, delivered, departure_levels, energy_levels)
+        ends = np.where(gone[:, None], true_end[:, None], ends)
+        kwh = np.where(full[:, None], delivered[:, None], kwh)
+        # the plan runs to the latest possible end, for the most the car may need
+        end = np.where(p > 0, ends, 0).max(axis=1)
+        b = v.copy()
+        b["energy_kwh"] = np.where(p > 0, kwh, 0.0).max(axis=1)
+        b["end_step"] = end
+        b["unplug_step"] = end
+        b["last_frac"] = np.where(gone, v["last_frac"].to_numpy(float),
+                                  np.where(end == self.known_end, self.known_last_frac, 1.0))
+        b["scenario_end"] = list(ends)
+        b["scenario_kwh"] = list(kwh)
+        b["scenario_p"] = list(p)
+        b["label"] = False
+        if "deadline_step" in b:
+            b["deadline_step"] = end
+        b["cut_at_end"] = False
+        b["carried_out"] = v["carried_out"].to_numpy(bool) & (end >= self.day.steps)
+        return replace(self.day, vehicles=b)
+
+
 def clamp_to_truth(day: Day, ev: np.ndarray, a: int, b: int) -> None:
     """What the cars really take of the committed power in steps [a, b), in place: nothing outside a
     car's true stay (its true partial last step by its share), nothing once its battery is full."""
@@ -181,8 +275,8 @@ def clamp_to_truth(day: Day, ev: np.ndarray, a: int, b: int) -> None:
 def first_surprise(day: Day, beliefs: Day, ev_plan: np.ndarray, rows: np.ndarray, delivered: np.ndarray,
                    w0: int, stop: int) -> int:
     """The first step in (w0, stop) where the plan for ``rows`` meets the truth: a car fills up or
-    leaves while the plan still gives it power, or a car outstays the end the plan assumed while it
-    still draws. ``stop`` if none (the operator sees each of these when it happens)."""
+    leaves while the plan still gives it power, a car outstays the end the plan assumed while it
+    still draws, or the plan has given a car the energy it assumed while the car still draws. ``stop`` if none (the operator sees each of these when it happens)."""
     if stop - w0 <= 1 or not len(rows):
         return stop
     v, b = day.vehicles, beliefs.vehicles
@@ -199,7 +293,12 @@ def first_surprise(day: Day, beliefs: Day, ev_plan: np.ndarray, rows: np.ndarray
     s = np.arange(w0 + 1, stop)
     leaves_early = (s[None, :] == true_end[:, None]) & (true_end < known_end)[:, None]
     outstays = (s[None, :] == known_end[:, None]) & (known_end < true_end)[:, None] & ~full_before
-    hit = (events | leaves_early | outstays).any(axis=0)
+    # the plan's energy for a car reached while it still draws: it needs more than was known
+    planned = b["energy_kwh"].to_numpy(float)[rows]
+    there = (s[None, :] < true_end[:, None])
+    overdraws = (cum[:, :-1] >= planned[:, None] - FULL_TOL_KWH) & ~full_before & there \
+        & (delivered[rows] < planned - FULL_TOL_KWH)[:, None]
+    hit = (events | leaves_early | outstays | overdraws).any(axis=0)
     return int(s[np.argmax(hit)]) if hit.any() else stop
 
 
@@ -218,6 +317,9 @@ def with_known(vehicles: pd.DataFrame, prediction: pd.DataFrame) -> pd.DataFrame
     for src, dst in names.items():
         if src in prediction.columns:
             out[dst] = prediction[src]
+    for c in prediction.columns:
+        if c.startswith(("energy_q", "departure_q")):
+            out["known_" + c] = prediction[c]
     if "basis" in prediction.columns:
         out["known_basis"] = prediction["basis"]
     return out

@@ -103,7 +103,7 @@ def session_day(log: SessionLog, date, *, site: str | None = None, predictors: S
     hist = hist[hist.departure <= start]
     for name in predictors:
         pred = get_predictor(name)
-        known = with_known(vehicles, pred.fit(hist).predict(vehicles))
+        known = with_known(vehicles, pred.fit(hist).predict(vehicles, quantiles=True))
         for pname, pol in policies.items():
             add(name, pname,
                 lambda pol=pol: schedule_day(station, known, series, policy=pol, **opts))
