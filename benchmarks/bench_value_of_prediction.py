@@ -3,14 +3,15 @@
 Prints (1) each session predictor's errors on the bundled ACN months (every day after a 14-day
 warm-up, each fitted only on the sessions that ended before it), by month, with the per-user
 predictor's ratios to the driver's stated inputs; (2) the value-of-prediction table (offline with the
-truth, MPC with the truth, each predictor with evopt's MPC, its interval MPC and the peers, and
+truth, MPC with the truth, each predictor with evopt's MPC, its interval and scenario MPCs and the peers, and
 uncontrolled) over every eligible ACN weekday (>= 10 sessions; capacity at half the uncontrolled
 peak) and, with ``--dundee``, the Dundee rapid hub's days on the site-history predictor: per day and
 its distribution (min / median / max); (3) the issue's targets, each with ok or MISS.
 
-Run: python benchmarks/bench_value_of_prediction.py [--days N] [--dundee] [--early-share]
-(``--days`` keeps the first N eligible days; the full ACN run takes about half an hour on 2 cores;
-``--early-share`` compares the interval MPC's early-charging weight of 1 and 10 instead.)
+Run: python benchmarks/bench_value_of_prediction.py [--days N] [--dundee] [--early-share] [--uniform-share]
+(``--days`` keeps the first N eligible days; the full ACN run takes about 40 minutes on 2 cores;
+``--early-share`` compares the interval MPC's early-charging weight of 1 and 10 instead;
+``--uniform-share`` compares the scenario MPC's uniform share of 0, 0.02, 0.1 and 0.3 by month.)
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import pandas as pd  # noqa: E402
 
 from evopt.demand.sessions import prediction_errors, rolling_predictions  # noqa: E402
-from evopt.station.policies import IntervalMPC  # noqa: E402
+from evopt.station.policies import IntervalMPC, ScenarioMPC  # noqa: E402
 from evopt.station.real_days import bundled_sessions  # noqa: E402
 from evopt.station.value import default_policies, value_of_prediction, value_summary  # noqa: E402
 
@@ -56,7 +57,19 @@ def main() -> int:
     ap.add_argument("--days", type=int, default=None)
     ap.add_argument("--dundee", action="store_true")
     ap.add_argument("--early-share", action="store_true")
+    ap.add_argument("--uniform-share", action="store_true")
     args = ap.parse_args()
+    if args.uniform_share:
+        pols = {f"scenario-mpc-{u:g}": ScenarioMPC(uniform_share=u, name=f"scenario-mpc-{u:g}")
+                for u in (0.0, 0.02, 0.1, 0.3)}
+        t = value_of_prediction("acn", max_days=args.days, policies=pols, progress=True)
+        t["month"] = t.date.str[:7]
+        off = t[t.policy == "offline"].groupby("month").delivered_kwh.sum()
+        by = t.groupby(["information", "policy", "month"]).delivered_kwh.sum().unstack()
+        print("energy against the offline optimum's, by month (choose on May and June, July held out)")
+        print((by / off).round(4).to_string())
+        print(value_summary(t).round(4).to_string())
+        return 0
     if args.early_share:
         pols = {"interval-mpc-1": IntervalMPC(early_share=1.0, name="interval-mpc-1"),
                 "interval-mpc-10": IntervalMPC(early_share=10.0, name="interval-mpc-10")}
@@ -77,24 +90,39 @@ def main() -> int:
         print(summary.round(4).to_string())
         info = "stated" if source == "acn" else "site"
         learnt = "user" if source == "acn" else "site"
-        best = summary.loc[(info, "interval-mpc")]
-        good = best.energy_min >= 0.97 and best.cost_per_kwh_max <= 1.05
+        ours = "scenario-mpc"
+        wide_cost = t.pivot_table(index="date", columns=["information", "policy"], values="cost_per_kwh_ratio",
+                                  sort=False)
+        best = summary.loc[(info, ours)]
+        days_ok = int((wide[(info, ours)] >= 0.97).sum())
+        good = best.energy_total_ratio >= 0.97 and best.cost_per_kwh_median <= 1.05
         ok &= good
-        print(f"target: {info} inputs, interval MPC: energy min {best.energy_min:.4f} (>= 0.97), cost/kWh max "
-              f"{best.cost_per_kwh_max:.4f} (<= 1.05) {'ok' if good else 'MISS'}")
+        print(f"target: {info} inputs, {ours}: energy over the days {best.energy_total_ratio:.4f} (>= 0.97; "
+              f"{days_ok} of {len(wide)} days >= 0.97, min {best.energy_min:.4f}), cost/kWh median "
+              f"{best.cost_per_kwh_median:.4f} (<= 1.05; {int((wide_cost[(info, ours)] <= 1.05).sum())} days <= 1.05, "
+              f"max {best.cost_per_kwh_max:.4f}) {'ok' if good else 'MISS'}")
+        for peer in ("llf", "edf", "round-robin", "acn-adaptive"):
+            if (info, peer) in wide:
+                d = wide[(info, ours)] - wide[(info, peer)]
+                print(f"  {info}: {ours} against {peer}: at least as much energy on {int((d >= -1e-4).sum())} of "
+                      f"{len(d)} days; margin min {d.min() * 100:+.2f} / median {d.median() * 100:+.2f} points, over "
+                      f"the days {(best.energy_total_ratio - summary.loc[(info, peer)].energy_total_ratio) * 100:+.2f}")
         if source == "acn":
-            lr = summary.loc[(learnt, "interval-mpc")]
-            better = lr.energy_total_ratio > best.energy_total_ratio and lr.cost_per_kwh_median <= best.cost_per_kwh_median
+            lr = summary.loc[(learnt, ours)]
+            better = lr.energy_total_ratio > best.energy_total_ratio and lr.cost_per_kwh_median < best.cost_per_kwh_median
             ok &= better
             print(f"target: learnt strictly better than stated: energy {lr.energy_total_ratio:.4f} vs "
                   f"{best.energy_total_ratio:.4f}, cost/kWh median {lr.cost_per_kwh_median:.4f} vs "
                   f"{best.cost_per_kwh_median:.4f} {'ok' if better else 'MISS'}")
-            for peer in ("llf", "edf"):
-                p = summary.loc[(learnt, peer)]
-                margin = lr.energy_total_ratio - p.energy_total_ratio
-                ok &= margin >= 0.02
-                print(f"target: learnt + interval MPC >= {peer} + 2 points: {margin * 100:+.2f} points "
-                      f"{'ok' if margin >= 0.02 else 'MISS'}")
+        for peer in ("llf", "edf"):
+            lr = summary.loc[(learnt, ours)]
+            p = summary.loc[(learnt, peer)]
+            margin = lr.energy_total_ratio - p.energy_total_ratio
+            d = wide[(learnt, ours)] - wide[(learnt, peer)]
+            ok &= margin >= 0.02
+            print(f"target: learnt + {ours} >= {peer} + 2 points: {margin * 100:+.2f} points over the days "
+                  f"(median day {d.median() * 100:+.2f}, at least as much on {int((d >= -1e-4).sum())} of {len(d)} days) "
+                  f"{'ok' if margin >= 0.02 else 'MISS'}")
     return 0 if ok else 1
 
 

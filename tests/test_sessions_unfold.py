@@ -17,7 +17,7 @@ from evopt.errors import InputError
 from evopt.station import Station, schedule_day, uncontrolled_day
 from evopt.station.peers import (AdaptiveChargingACN, EarliestDeadlineFirst, LeastLaxityFirst, RoundRobin,
                                  _water_fill)
-from evopt.station.policies import MPC, IntervalMPC
+from evopt.station.policies import MPC, IntervalMPC, ScenarioMPC
 from evopt.station.real_days import bundled_sessions
 from evopt.station.unfolding import with_known
 
@@ -208,12 +208,110 @@ def test_no_online_policy_beats_the_offline_energy(seed):
                      known_energy_low_kwh=v.energy_kwh * 0.4, known_energy_high_kwh=v.energy_kwh * 2.2,
                      known_departure_early=v.arrival + pd.Timedelta(minutes=30),
                      known_departure_late=v.departure + pd.Timedelta(hours=3))
-    for pol in (MPC(), IntervalMPC(), IntervalMPC(departure="point"), LeastLaxityFirst(), EarliestDeadlineFirst(),
-                RoundRobin()):
+    for pol in (MPC(), IntervalMPC(), IntervalMPC(departure="point"), ScenarioMPC(), LeastLaxityFirst(),
+                EarliestDeadlineFirst(), RoundRobin()):
         res = schedule_day(st, known, series, policy=pol, resolution="15min")
         assert res.vehicles.delivered_kwh.sum() <= best + 1e-5, pol.name
         assert res.power.ev_kw.max() <= 40.0 + 1e-6
         assert (res.vehicles.delivered_kwh <= v.energy_kwh + 1e-6).all()
+
+
+def test_the_scenario_mpc_learns_what_the_car_really_needs():
+    st = Station(slots=2, slot_kw=7.0, capacity_kw=20.0)
+    # closed forms as for MPC above: it takes its 12 kWh and nothing after leaving; it says 5 kWh and
+    # takes 30 (it still draws when the plan is done); it leaves after 3 h: at most 21 kWh
+    for need, stay, said, said_stay, expect in ((12.0, 5.0, 40.0, 10.0, 12.0), (30.0, 6.0, 5.0, 6.0, 30.0),
+                                                (30.0, 3.0, 30.0, 8.0, 21.0)):
+        res = schedule_day(st, one_car(need, stay, said, said_stay), flat_series(), policy=ScenarioMPC())
+        assert res.vehicles.delivered_kwh.iat[0] == pytest.approx(expect, abs=1e-6), (need, stay, said)
+        assert res.ev_power["a"][T0 + pd.Timedelta(hours=8 + stay):].abs().max() <= 1e-9
+
+
+def test_scenarios_are_the_known_quantiles_conditioned_on_what_was_seen():
+    from evopt.station.model import prepare_day
+    from evopt.station.unfolding import Beliefs
+
+    st = Station(slots=2, slot_kw=7.0, capacity_kw=20.0)
+    v = one_car(12.0, 9.0, 20.0, 4.0).assign(
+        known_departure_early=T0 + pd.Timedelta(hours=10), known_departure_late=T0 + pd.Timedelta(hours=16),
+        known_energy_low_kwh=10.0, known_energy_high_kwh=40.0)
+    day = prepare_day(st, v, flat_series(step="1h"), resolution="1h")
+    b = Beliefs.of(day)
+    # read as the 10/50/90 % quantiles (steps 10, 12, 16 and 10, 20, 40 kWh), linear in the level between
+    # them and held beyond: at 5, 30, 70 % the departure is step 10, 11 and 14, the energy 10, 15, 30 kWh
+    ends, kwh, p = b.scenarios(0, np.zeros(1), np.array([0.05, 0.3, 0.7]), np.array([0.05, 0.3, 0.7]))
+    assert ends[0].reshape(3, 3)[:, 0].tolist() == [10, 11, 14]
+    assert kwh[0].reshape(3, 3)[0].tolist() == pytest.approx([10.0, 15.0, 30.0])
+    assert p[0] == pytest.approx(np.full(9, 1 / 9))
+    # at step 10 the car is still there: the 5 % departure (step 10) is gone, the two left share its
+    # probability; with 16 kWh delivered the 10 and 15 kWh energies are gone
+    ends, kwh, p = b.scenarios(10, np.array([16.0]), np.array([0.05, 0.3, 0.7]), np.array([0.05, 0.3, 0.7]))
+    assert p[0].reshape(3, 3) == pytest.approx(np.array([[0, 0, 0], [0, 0, 0.5], [0, 0, 0.5]]))
+    # past every scenario it stays another overstay (1 h) and may take another hour at full power
+    ends, kwh, p = b.scenarios(15, np.array([41.0]), np.array([0.05, 0.3, 0.7]), np.array([0.05, 0.3, 0.7]))
+    assert ends[0][p[0] > 0].tolist() == [16] and kwh[0][p[0] > 0] == pytest.approx([48.0])
+
+
+def test_the_scenario_lp_against_a_direct_expected_energy_lp():
+    # the builders' LP (EVFleet + ScenarioEnergy + capacity) against scipy's LP of the same problem built
+    # cell by cell: most expected energy, then least cost
+    from evopt.station.builders import Context, EVFleet, ScenarioEnergy, StationCapacity, StationProblem
+    from evopt.station.model import prepare_day
+
+    rng = np.random.default_rng(7)
+    n, k, cap, dt = 6, 4, 15.0, 0.25
+    v = pd.DataFrame({"vehicle_id": [f"v{i}" for i in range(n)], "arrival": T0 + pd.Timedelta(hours=8),
+                      "departure": T0 + pd.Timedelta(hours=8) + pd.to_timedelta(rng.integers(8, 30, n) * 15, unit="min"),
+                      "energy_kwh": 10.0, "max_kw": 7.0})
+    hour = np.arange(96) / 4
+    series = flat_series().assign(price_per_kwh=np.where((hour >= 9) & (hour < 11), 0.7, 0.3))
+    st = Station(slots=n, slot_kw=7.0, capacity_kw=cap)
+    day = prepare_day(st, v, series, resolution="15min")
+    w0 = 32
+    end = day.vehicles.end_step.to_numpy(int)
+    ends = np.sort(rng.integers(w0 + 2, end[:, None] + 1, (n, k)), axis=1)
+    ends[:, -1] = end
+    kwh = rng.uniform(3, 25, (n, k))
+    p = rng.dirichlet(np.ones(k), n)
+    sub = day.vehicles.assign(need_kwh=kwh.max(axis=1), delivered_kwh=0.0, energy_kwh=kwh.max(axis=1),
+                              scenario_end=list(ends), scenario_kwh=list(kwh), scenario_p=list(p))
+    ctx = Context(day=day, start=w0, stop=day.steps)
+    fleet = EVFleet(sub)
+    prob = StationProblem(ctx, [fleet, ScenarioEnergy(fleet), StationCapacity(cap)])
+    cost = prob.solve()
+    plan = prob.values()["ev_power_kw"]  # window steps
+    got_missing = sum(p[i, s] * max(kwh[i, s] - plan[i, :ends[i, s] - w0].sum() * dt, 0.0)
+                      for i in range(n) for s in range(k))
+    # the direct LP: x (cells), m (vehicle, scenario)
+    cells = [(i, t) for i in range(n) for t in range(end[i] - w0)]
+    nx, nm = len(cells), n * k
+    price = series.price_per_kwh.to_numpy()[w0:]
+    A, b = [], []
+    for i in range(n):
+        for s in range(k):
+            row = np.zeros(nx + nm)
+            row[[j for j, (a, t) in enumerate(cells) if a == i and t < ends[i, s] - w0]] = -dt
+            row[nx + i * k + s] = -1.0
+            A.append(row)
+            b.append(-kwh[i, s])
+        row = np.zeros(nx + nm)
+        row[[j for j, (a, _) in enumerate(cells) if a == i]] = dt
+        A.append(row)
+        b.append(kwh[i].max())
+    for t in range(day.steps - w0):
+        row = np.zeros(nx + nm)
+        row[[j for j, (_, s) in enumerate(cells) if s == t]] = 1.0
+        A.append(row)
+        b.append(cap)
+    bounds = [(0, 7.0)] * nx + [(0, None)] * nm
+    c1 = np.r_[np.zeros(nx), p.ravel()]
+    first = linprog(c1, A_ub=np.array(A), b_ub=np.array(b), bounds=bounds, method="highs")
+    c2 = np.r_[price[[t for _, t in cells]] * dt, np.zeros(nm)]
+    second = linprog(c2, A_ub=np.array(A + [c1]), b_ub=np.array(b + [first.fun + 1e-7]), bounds=bounds, method="highs")
+    assert first.status == 0 and second.status == 0
+    assert got_missing == pytest.approx(first.fun, rel=1e-6, abs=1e-6)
+    assert got_missing > 1.0  # the capacity binds: some scenarios go short
+    assert cost == pytest.approx(second.fun, rel=1e-5)
 
 
 def test_interval_mpc_checks_its_departure_rule():

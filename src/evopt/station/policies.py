@@ -294,8 +294,11 @@ class ScenarioMPC(MPC):
     :meth:`evopt.station.unfolding.Beliefs.scenarios`), conditioned on what the operator has seen
     by each restart. A kWh given now counts in every scenario where the car is still there; one left
     for later counts only in those where it stays: the plan front-loads the cars likely to leave
-    soon and defers the ones that surely stay. Attributes as :class:`MPC`, plus the quantile levels;
-    the window is the rest of the day by default (every scenario's end is inside it).
+    soon and defers the ones that surely stay. Attributes as :class:`MPC`, plus the quantile levels
+    and the uniform share; the window is the rest of the day by default (every scenario's end is
+    inside it). With a predictor's calibrated quantiles (``predict(..., quantiles=True)``, which
+    :func:`evopt.station.value.session_day` uses) the scenarios follow the predictor's real errors;
+    with only an interval they are interpolated from its ends and the point.
     """
 
     horizon: str | pd.Timedelta = "48h"
@@ -303,6 +306,12 @@ class ScenarioMPC(MPC):
     departure_levels: tuple[float, ...] = tuple(np.round(np.arange(0.05, 0.951, 0.05), 2))
     #: the energy quantiles' levels
     energy_levels: tuple[float, ...] = (0.1, 0.3, 0.5, 0.7, 0.9)
+    #: the share of each departure's probability spread evenly over its possible ends (a defence
+    #: against a miscalibrated prediction; see Beliefs.scenarios). 0.1 was chosen on the bundled ACN
+    #: May and June weekdays among 0.02, 0.1 and 0.3 (within 0.05 points of each other there; 0 loses up
+    #: to 24 points on a day where a DC car, stating 12 h, leaves after 1 h); ``bench_value_of_prediction.py
+    #: --uniform-share`` prints the comparison
+    uniform_share: float = 0.1
     name: str = "scenario-mpc"
     plans_on = "scenarios"
 
@@ -312,6 +321,8 @@ class ScenarioMPC(MPC):
             a = np.asarray(lv, float)
             if not len(a) or not np.all((a > 0) & (a < 1)) or np.any(np.diff(a) <= 0):
                 raise InputError(f"ScenarioMPC: {what} = {lv!r} must be increasing levels in (0, 1)")
+        if not 0 <= self.uniform_share < 1:
+            raise InputError(f"ScenarioMPC: uniform_share = {self.uniform_share!r} must be in [0, 1)")
 
     def horizon_steps(self, day: Day) -> int:
         return min(_steps(self.horizon, day, "horizon"), day.steps)

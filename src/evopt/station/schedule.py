@@ -542,10 +542,11 @@ def _interval_mode(pol) -> bool | str:
     return "point" if getattr(pol, "departure", "early") == "point" else True
 
 
-def _levels(pol) -> tuple[np.ndarray, np.ndarray] | None:
+def _levels(pol) -> tuple | None:
     if getattr(pol, "plans_on", "point") != "scenarios":
         return None
-    return np.asarray(pol.departure_levels, float), np.asarray(pol.energy_levels, float)
+    return (np.asarray(pol.departure_levels, float), np.asarray(pol.energy_levels, float),
+            float(getattr(pol, "uniform_share", 0.0)))
 
 
 def _currency(currency, series) -> str | None:

@@ -134,7 +134,7 @@ class Beliefs:
                    known_last_frac=known_last_frac, departure_knots=d_knots, energy_knots=e_knots)
 
     def scenarios(self, w0: int, delivered: np.ndarray, departure_levels: np.ndarray,
-                  energy_levels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  energy_levels: np.ndarray, uniform_share: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Each vehicle's (departure, energy) scenarios as known at step ``w0``: end steps, energies
         [kWh] and probabilities, each (vehicles, scenarios), the departure and energy quantiles at
         their levels paired independently.
@@ -145,7 +145,12 @@ class Beliefs:
         ``(1 -+ INTERVAL_LEVEL) / 2`` quantiles) and the point (the median). What the operator has seen conditions them: a car still there
         at ``w0`` leaves after it (earlier scenarios drop out, the rest share their probability;
         if none is left, it stays another ``overstay``), a car still drawing needs more than it has
-        (likewise, else another ``overstay`` at full power)."""
+        (likewise, else another ``overstay`` at full power).
+
+        With ``uniform_share`` the departure is a mixture: that share of its probability is spread
+        evenly from the next step to the latest scenario's end (at ends 1, 2, 4, ... steps ahead), a defence
+        against a predictor whose calibration does not hold for this car (a kind of port it has
+        few sessions of, a driver who says 12 h and stays 1 h)."""
         v = self.day.vehicles
 
         def quantiles(knots, values, levels):
@@ -170,6 +175,16 @@ class Beliefs:
         none = ~ok_kwh.any(axis=1)
         ok_kwh[none, -1] = True
         p_kwh = ok_kwh / ok_kwh.sum(axis=1, keepdims=True)
+        if uniform_share > 0:
+            # ends 1, 2, 4, 8, ... steps ahead and the latest scenario's, each with the uniform mass of the
+            # span since the one before: dense where a wrong plan costs most, a few LP rows per vehicle
+            latest = np.maximum(np.where(p_end > 0, end_q, 0).max(axis=1) - w0, 1)
+            span = int(latest.max())
+            offsets = 2.0 ** np.arange(int(np.ceil(np.log2(span))) + 1) if span > 1 else np.ones(1)
+            off = np.minimum(offsets[None, :], latest[:, None])
+            mass = np.diff(np.c_[np.zeros(len(v)), off], axis=1) / latest[:, None]
+            end_q = np.c_[end_q, w0 + off]
+            p_end = np.c_[(1 - uniform_share) * p_end, uniform_share * mass]
         n, kd, ke = len(v), end_q.shape[1], kwh_q.shape[1]
         ends = np.minimum(np.repeat(end_q, ke, axis=1), self.day.steps).astype(int)
         kwh = np.tile(kwh_q, (1, kd))
@@ -177,13 +192,13 @@ class Beliefs:
         return ends, kwh, p
 
     def at(self, w0: int, delivered: np.ndarray, interval: bool | str = False,
-           levels: tuple[np.ndarray, np.ndarray] | None = None) -> Day:
+           levels: tuple | None = None) -> Day:
         """The day as known at step ``w0``, with ``delivered`` [kWh] so far per vehicle.
 
         With ``interval`` the plan's energy is the interval's high end and its departure the early
         end (a car still there after it is expected to stay until its known departure, then until
         the late end), and ``secure_kwh`` by ``secure_step`` is the low end by the early end. With
-        ``interval="scenarios"`` and ``levels`` (departure levels, energy levels) the view carries
+        ``interval="scenarios"`` and ``levels`` (departure levels, energy levels, uniform share) the view carries
         :meth:`scenarios` per vehicle (``scenario_end``, ``scenario_kwh``, ``scenario_p``, arrays) and
         plans to the latest end and the highest energy among them."""
         if interval == "scenarios":
@@ -222,12 +237,13 @@ class Beliefs:
         return replace(self.day, vehicles=b)
 
 
-    def _at_scenarios(self, w0: int, delivered: np.ndarray, departure_levels, energy_levels) -> Day:
+    def _at_scenarios(self, w0: int, delivered: np.ndarray, departure_levels, energy_levels,
+                      uniform_share: float = 0.0) -> Day:
         v = self.day.vehicles
         true_end = v["end_step"].to_numpy(int)
         gone = true_end <= w0
         full = delivered >= v["energy_kwh"].to_numpy(float) - FULL_TOL_KWH
-        ends, kwh, p = self.scenarios(w0, delivered, departure_levels, energy_levels)
+        ends, kwh, p = self.scenarios(w0, delivered, departure_levels, energy_levels, uniform_share)
         ends = np.where(gone[:, None], true_end[:, None], ends)
         kwh = np.where(full[:, None], delivered[:, None], kwh)
         # the plan runs to the latest possible end, for the most the car may need

@@ -7,8 +7,8 @@ station capacity of ``capacity_share`` of the uncontrolled day's peak) the table
 - ``truth``: the offline optimum and evopt's MPC with every arrival's true departure and energy
   (the reference every other row is measured against is the offline optimum);
 - a predictor's name (``stated``, ``site``, ``user``, ``blend``; :mod:`evopt.demand.sessions`),
-  fitted only on the sessions that ended before the day: evopt's MPC, its interval-aware policy and
-  the peers (:mod:`evopt.station.peers`) plan on it while the day runs on the truth
+  fitted only on the sessions that ended before the day: evopt's MPC, its interval-aware and
+  scenario policies (the latter on the predictor's calibrated quantiles) and the peers (:mod:`evopt.station.peers`) plan on it while the day runs on the truth
   (:mod:`evopt.station.unfolding`);
 - ``none``: uncontrolled charging (every car at full power from arrival, capacity shared).
 
@@ -53,21 +53,18 @@ def eligible_days(log: SessionLog, *, min_sessions: int = MIN_SESSIONS, weekdays
 def default_policies() -> dict:
     """The policies of the table, by name: evopt's MPC and interval MPC, and the peers."""
     from .peers import AdaptiveChargingACN, EarliestDeadlineFirst, LeastLaxityFirst, RoundRobin
-    from .policies import MPC, IntervalMPC
+    from .policies import MPC, IntervalMPC, ScenarioMPC
 
-    return {"mpc": MPC(), "interval-mpc": IntervalMPC(), "llf": LeastLaxityFirst(), "edf": EarliestDeadlineFirst(),
+    return {"mpc": MPC(), "interval-mpc": IntervalMPC(), "scenario-mpc": ScenarioMPC(), "llf": LeastLaxityFirst(),
+            "edf": EarliestDeadlineFirst(),
             "round-robin": RoundRobin(), "acn-adaptive": AdaptiveChargingACN()}
 
 
-def session_day(log: SessionLog, date, *, site: str | None = None, predictors: Sequence[str] = ("stated", "user"),
-                policies: dict | None = None, capacity_share: float = 0.5, resolution: str = "5min",
-                hours: float = 36.0, history: pd.DataFrame | None = None) -> pd.DataFrame:
-    """One real day as the table's rows (module docstring).
-
-    ``history`` is the sessions the predictors learn from (default the log's, at the site); only
-    those that ended before the day's local midnight are used.
-    """
-    policies = default_policies() if policies is None else policies
+def session_day_inputs(log: SessionLog, date, *, site: str | None = None, capacity_share: float = 0.5,
+                       resolution: str = "5min", hours: float = 36.0) -> tuple[Station, pd.DataFrame, pd.DataFrame]:
+    """The station, vehicles (the truth, deadline labels dropped) and tariff series of one real day
+    of the table: the sessions arriving on the local day ``date`` (at ``site``), the PG&E EV tariff
+    over ``hours`` [h], the capacity at ``capacity_share`` of the uncontrolled day's peak [kW]."""
     start = pd.Timestamp(date)
     if start.tz is None and log.zone:
         start = start.tz_localize(log.zone)
@@ -83,6 +80,23 @@ def session_day(log: SessionLog, date, *, site: str | None = None, predictors: S
     free = uncontrolled_day(Station(ports=tuple(groups)), vehicles, series, resolution=resolution, past_end="cut")
     station = Station(ports=tuple(groups), capacity_kw=capacity_share * float(free.power.ev_kw.max()),
                       name=f"{log.source} {start.date()}")
+    return station, vehicles, series
+
+
+def session_day(log: SessionLog, date, *, site: str | None = None, predictors: Sequence[str] = ("stated", "user"),
+                policies: dict | None = None, capacity_share: float = 0.5, resolution: str = "5min",
+                hours: float = 36.0, history: pd.DataFrame | None = None) -> pd.DataFrame:
+    """One real day as the table's rows (module docstring).
+
+    ``history`` is the sessions the predictors learn from (default the log's, at the site); only
+    those that ended before the day's local midnight are used.
+    """
+    policies = default_policies() if policies is None else policies
+    start = pd.Timestamp(date)
+    if start.tz is None and log.zone:
+        start = start.tz_localize(log.zone)
+    station, vehicles, series = session_day_inputs(log, start, site=site, capacity_share=capacity_share,
+                                                   resolution=resolution, hours=hours)
     opts = dict(resolution=resolution, past_end="cut")
     rows = []
 
