@@ -8,8 +8,9 @@ uncontrolled) over every eligible ACN weekday (>= 10 sessions; capacity at half 
 peak) and, with ``--dundee``, the Dundee rapid hub's days on the site-history predictor: per day and
 its distribution (min / median / max); (3) the issue's targets, each with ok or MISS.
 
-Run: python benchmarks/bench_value_of_prediction.py [--days N] [--dundee] [--early-share] [--uniform-share]
-(``--days`` keeps the first N eligible days; the full ACN run takes about 40 minutes on 2 cores;
+Run: python benchmarks/bench_value_of_prediction.py [--days N] [--dundee | --only acn|dundee] [--policies a,b]
+     [--workers K] [--early-share] [--uniform-share]
+(``--days`` keeps the first N eligible days; ``--workers`` (default 2) runs the days in parallel;
 ``--early-share`` compares the interval MPC's early-charging weight of 1 and 10 instead;
 ``--uniform-share`` compares the scenario MPC's uniform share of 0, 0.02, 0.1 and 0.3 by month.)
 """
@@ -55,14 +56,18 @@ def predictor_errors() -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--days", type=int, default=None)
-    ap.add_argument("--dundee", action="store_true")
+    ap.add_argument("--dundee", action="store_true", help="the Dundee hub's days too")
+    ap.add_argument("--only", choices=("acn", "dundee"), help="one log's table only (no predictor errors)")
+    ap.add_argument("--policies", default=None,
+                    help="comma-separated subset of the table's policies (default all: " + ",".join(default_policies()) + ")")
     ap.add_argument("--early-share", action="store_true")
     ap.add_argument("--uniform-share", action="store_true")
+    ap.add_argument("--workers", type=int, default=2, help="processes to run the days in (default 2)")
     args = ap.parse_args()
     if args.uniform_share:
         pols = {f"scenario-mpc-{u:g}": ScenarioMPC(uniform_share=u, name=f"scenario-mpc-{u:g}")
                 for u in (0.0, 0.02, 0.1, 0.3)}
-        t = value_of_prediction("acn", max_days=args.days, policies=pols, progress=True)
+        t = value_of_prediction("acn", max_days=args.days, policies=pols, progress=True, workers=args.workers)
         t["month"] = t.date.str[:7]
         off = t[t.policy == "offline"].groupby("month").delivered_kwh.sum()
         by = t.groupby(["information", "policy", "month"]).delivered_kwh.sum().unstack()
@@ -73,13 +78,22 @@ def main() -> int:
     if args.early_share:
         pols = {"interval-mpc-1": IntervalMPC(early_share=1.0, name="interval-mpc-1"),
                 "interval-mpc-10": IntervalMPC(early_share=10.0, name="interval-mpc-10")}
-        t = value_of_prediction("acn", max_days=args.days or 10, policies=pols, progress=True)
+        t = value_of_prediction("acn", max_days=args.days or 10, policies=pols, progress=True,
+                                workers=args.workers)
         print(value_summary(t).round(4).to_string())
         return 0
-    predictor_errors()
-    tables = [("acn", value_of_prediction("acn", max_days=args.days, progress=True))]
-    if args.dundee:
-        tables.append(("dundee", value_of_prediction("dundee", max_days=args.days, progress=True)))
+    every = default_policies()
+    chosen = list(every) if args.policies is None else args.policies.split(",")
+    unknown = [p for p in chosen if p not in every]
+    if unknown or "scenario-mpc" not in chosen:
+        print(f"--policies: {unknown[0] + ' is not one of ' + ','.join(every) if unknown else 'needs scenario-mpc'}")
+        return 2
+    pols = {k: every[k] for k in chosen}
+    sources = [args.only] if args.only else ["acn"] + (["dundee"] if args.dundee else [])
+    if not args.only:
+        predictor_errors()
+    tables = [(src, value_of_prediction(src, max_days=args.days, progress=True, workers=args.workers, policies=pols))
+              for src in sources]
     ok = True
     for source, t in tables:
         print(f"\n{source}: by day (energy and cost per kWh against the offline optimum with the truth)")
@@ -115,6 +129,8 @@ def main() -> int:
                   f"{best.energy_total_ratio:.4f}, cost/kWh median {lr.cost_per_kwh_median:.4f} vs "
                   f"{best.cost_per_kwh_median:.4f} {'ok' if better else 'MISS'}")
         for peer in ("llf", "edf"):
+            if (learnt, peer) not in summary.index:
+                continue
             lr = summary.loc[(learnt, ours)]
             p = summary.loc[(learnt, peer)]
             margin = lr.energy_total_ratio - p.energy_total_ratio

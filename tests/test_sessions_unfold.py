@@ -560,3 +560,14 @@ def test_the_cli_predicts_a_log(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "evopt", "sessions", str(log), "--format", "acn", "--predictions",
                           str(csv)], capture_output=True, text=True)
     assert bad.returncode == 2 and "--predict" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_the_value_table_in_parallel_is_the_table_in_sequence():
+    from evopt.station.value import value_of_prediction
+
+    pols = {"llf": LeastLaxityFirst()}
+    one = value_of_prediction("acn", max_days=2, predictors=("user",), policies=pols)
+    two = value_of_prediction("acn", max_days=2, predictors=("user",), policies=pols, workers=2)
+    cols = ["date", "information", "policy", "delivered_kwh", "cost"]
+    pd.testing.assert_frame_equal(one[cols], two[cols])
+    assert one.date.nunique() == 2

@@ -135,13 +135,19 @@ def session_day(log: SessionLog, date, *, site: str | None = None, predictors: S
     return t
 
 
+def _table_day(source: str, date, site, predictors, policies, capacity_share: float, resolution: str) -> pd.DataFrame:
+    return session_day(bundled_sessions(source), date, site=site, predictors=predictors, policies=policies,
+                       capacity_share=capacity_share, resolution=resolution)
+
+
 def value_of_prediction(source: str = "acn", *, days: Sequence | None = None, max_days: int | None = None,
                         predictors: Sequence[str] | None = None, policies: dict | None = None,
-                        capacity_share: float = 0.5, progress: bool = False) -> pd.DataFrame:
+                        capacity_share: float = 0.5, progress: bool = False, workers: int = 1) -> pd.DataFrame:
     """The table over a bundled log's days (module docstring): ``"acn"`` (every eligible weekday,
     5-minute steps; predictors stated and user history by default) or ``"dundee"`` (the rapid hub's
     eligible days, every day of the week, 1-minute steps; no stated inputs: the site-history
-    predictor). ``max_days`` keeps the first days only (for a quick look)."""
+    predictor). ``max_days`` keeps the first days only (for a quick look); ``workers`` > 1 runs the
+    days in that many processes (the days are independent; the table is the same)."""
     log = bundled_sessions(source)
     if source == "acn":
         site, resolution, weekdays = None, "5min", True
@@ -154,12 +160,22 @@ def value_of_prediction(source: str = "acn", *, days: Sequence | None = None, ma
     chosen = eligible_days(log, site=site, weekdays=weekdays) if days is None else list(days)
     if max_days is not None:
         chosen = chosen[:max_days]
+    policies = default_policies() if policies is None else policies
+    args = [(source, d, site, tuple(predictors), policies, capacity_share, resolution) for d in chosen]
     out = []
-    for k, d in enumerate(chosen):
-        out.append(session_day(log, d, site=site, predictors=predictors, policies=policies,
-                               capacity_share=capacity_share, resolution=resolution))
-        if progress:
-            print(f"{source} {pd.Timestamp(d).date()} ({k + 1}/{len(chosen)})", flush=True)
+    if workers > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(workers) as ex:
+            for k, t in enumerate(ex.map(_table_day, *zip(*args))):
+                out.append(t)
+                if progress:
+                    print(f"{source} {t.date.iat[0]} ({k + 1}/{len(chosen)})", flush=True)
+    else:
+        for k, a in enumerate(args):
+            out.append(_table_day(*a))
+            if progress:
+                print(f"{source} {pd.Timestamp(a[1]).date()} ({k + 1}/{len(chosen)})", flush=True)
     return pd.concat(out, ignore_index=True)
 
 
