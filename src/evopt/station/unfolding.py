@@ -224,6 +224,11 @@ class Beliefs:
             early = np.where(self.early_end > w0, self.early_end, np.where(self.known_end > w0, self.known_end, end))
             b["secure_step"] = np.minimum(early, end)
             b["secure_kwh"] = np.where(full, delivered, np.minimum(self.low_energy, b["energy_kwh"].to_numpy()))
+        return self._view(b, end, gone)
+
+    def _view(self, b: pd.DataFrame, end: np.ndarray, gone: np.ndarray) -> Day:
+        """The day with the belief table ``b`` planned to ``end`` (no labels, nothing cut at the end)."""
+        v = self.day.vehicles
         b["end_step"] = end
         b["unplug_step"] = end
         # the true partial last step is known once the car has left; before, the known departure's
@@ -235,7 +240,6 @@ class Beliefs:
         b["cut_at_end"] = False
         b["carried_out"] = v["carried_out"].to_numpy(bool) & (end >= self.day.steps)
         return replace(self.day, vehicles=b)
-
 
     def _at_scenarios(self, w0: int, delivered: np.ndarray, departure_levels, energy_levels,
                       uniform_share: float = 0.0) -> Day:
@@ -250,19 +254,10 @@ class Beliefs:
         end = np.where(p > 0, ends, 0).max(axis=1)
         b = v.copy()
         b["energy_kwh"] = np.where(p > 0, kwh, 0.0).max(axis=1)
-        b["end_step"] = end
-        b["unplug_step"] = end
-        b["last_frac"] = np.where(gone, v["last_frac"].to_numpy(float),
-                                  np.where(end == self.known_end, self.known_last_frac, 1.0))
         b["scenario_end"] = list(ends)
         b["scenario_kwh"] = list(kwh)
         b["scenario_p"] = list(p)
-        b["label"] = False
-        if "deadline_step" in b:
-            b["deadline_step"] = end
-        b["cut_at_end"] = False
-        b["carried_out"] = v["carried_out"].to_numpy(bool) & (end >= self.day.steps)
-        return replace(self.day, vehicles=b)
+        return self._view(b, end, gone)
 
 
 def clamp_to_truth(day: Day, ev: np.ndarray, a: int, b: int) -> None:
