@@ -46,3 +46,19 @@ def trip(t: np.ndarray, v: np.ndarray, **cols: np.ndarray | float) -> pd.DataFra
     for key, value in cols.items():
         frame[key] = value
     return frame
+
+
+#: tests that read the same cached computation (the BMW i3 real-trip splits, about 80 s) run on one
+#: xdist worker, so the suite computes it once (pytest -n runs with --dist loadgroup)
+_REAL_TRIPS = ("test_tutorial_runs[validation.md]", "test_tutorial_runs[real-data.md]")
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        name = item.name
+        param = name[name.find("[") + 1:-1] if "[" in name else ""
+        if name in _REAL_TRIPS or param.startswith("real_trips"):
+            item.add_marker(pytest.mark.xdist_group("real-trips"))
+        elif item.module.__name__.endswith("test_zoo") and param:
+            # an instance and its band test share the instance's metrics (computed once per process)
+            item.add_marker(pytest.mark.xdist_group(f"zoo-{param}"))

@@ -25,7 +25,7 @@ def server():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    proc = subprocess.Popen([sys.executable, "-m", "evopt.cli", "serve", "--port", str(port)],
+    proc = subprocess.Popen([sys.executable, "-m", "evopt.cli", "serve", "--port", str(port), "--state", ":memory:"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     url = f"http://127.0.0.1:{port}"
     for _ in range(200):

@@ -182,7 +182,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         raise InputError(f"evopt serve needs {' and '.join(missing)}: pip install 'evopt-charge[service]'")
     from .service import serve
 
-    serve(args.host, args.port)
+    token = args.token or os.environ.get("EVOPT_TOKEN") or None
+    serve(args.host, args.port, state=None if args.state == ":memory:" else args.state, token=token)
     return 0
 
 
@@ -750,6 +751,11 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog="example: evopt serve --port 8000, then POST a scenario to /schedule")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    p.add_argument("--state", default="evopt-state.sqlite",
+                   help="the live station's SQLite file (default evopt-state.sqlite; ':memory:' keeps nothing)")
+    p.add_argument("--token", default=None,
+                   help="API token clients must send (default the EVOPT_TOKEN environment variable); required "
+                        "unless --host is 127.0.0.1")
     p.set_defaults(func=_cmd_serve)
 
     p = sub.add_parser("example", help="write a complete, runnable example scenario (a real charging day) to DIR",

@@ -442,74 +442,23 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
                              f"at {next_start}: the horizon must be at least the restart period")
         # the policy plans on what is known at w0; the engine keeps what is true
         view = beliefs.at(int(w0), state.delivered_kwh(dt), _interval_mode(pol), _levels(pol)) if unfold else day
-        rows = pol.select(view, state, int(w0))
-        new = rows[~seen[rows]]
-        state.considered_from[new] = np.maximum(state.considered_from[new], w0)
-        seen[rows] = True
-        sub = pol.window_fleet(view, state, rows, int(w0), w1)
-        ctx = Context(day=view, start=int(w0), stop=w1)
-        fleet = EVFleet(sub, v2g=v2g)
-        t_plan = time.perf_counter()
-        planned = pol.plan(view, state, sub, int(w0), w1)
-        if planned is not None:
-            next_start = _replan_at(day, view, planned, rows, state, int(w0), next_start, restarts, k, replans)
-            pol.commit(view, state, rows, planned, int(w0), w1, next_start)
-            if unfold:
-                clamp_to_truth(day, state.ev, int(w0), next_start)
-            shadow[w0:next_start] = np.nan
-            solves.append({"window_start": day.times[w0], "window_steps": w1 - w0, "vehicles": len(rows),
-                           "solver": pol.name, "status": "planned by the policy",
-                           "seconds": time.perf_counter() - t_plan})
-            bar.update(k + 1)
-            continue
-        if use_flow:
-            lay = fleet.layout(ctx)
-            cells, _, record = flow.solve_flow(lay, np.asarray(day.price[w0:w1], float), station.capacity_kw, dt,
-                                               w1 - w0)
-            ev_window = np.zeros((len(sub), w1 - w0))
-            ev_window[lay["veh"], lay["step"]] = cells
-            next_start = _replan_at(day, view, ev_window, rows, state, int(w0), next_start, restarts, k, replans)
-            pol.commit(view, state, rows, ev_window, int(w0), w1, next_start)
-            if unfold:
-                clamp_to_truth(day, state.ev, int(w0), next_start)
-            shadow[w0:next_start] = np.nan  # the flow gives no duals (solver="HIGHS" does)
-            solves.append({"window_start": day.times[w0], "window_steps": w1 - w0, "vehicles": len(rows), **record})
-            bar.update(k + 1)
-            continue
-        parts = [FixedLoad(), PV(curtailable=station.pv_curtailable), fleet]
-        if v2g:
-            parts.append(V2GLimits(fleet))
-        if "deadline_step" in sub and sub["label"].any():
-            parts.append(DeadlineLabels(fleet))
-        if storage is not None:
-            # the day's final energy must stay reachable: charging at full power after this window
-            reachable = storage.final_kwh - storage.power_kw * storage.charge_efficiency * dt * (T - w1)
-            parts.append(StorageUnit(storage, initial_kwh=state.ess_state, final_kwh=max(reachable, storage.min_kwh),
-                                     terminal=pol.storage_terminal(view, w1), target_kwh=storage.final_kwh))
-        parts.extend(pol.builders(view, state, fleet, int(w0), w1))
-        parts.append(StationCapacity(station.capacity_kw, base_ev_kw=pol.base_ev_kw(view, state, int(w0), w1)))
-        if station.grid_import_kw is not None or station.grid_export_kw is not None or day.export_price is not None:
-            parts.append(Grid(station.grid_import_kw, station.grid_export_kw, day.export_price))
-        parts.extend(extra)
-        problem = StationProblem(ctx, parts)
-        problem.solve(solver=solver, options=solver_options)
-        vals = problem.values()
-        for name, term in ctx.costs.items():
-            if name in extra_names(extra, ctx):
-                extra_costs[name] = extra_costs.get(name, 0.0) + float(term.value)
-        next_start = _replan_at(day, view, vals["ev_power_kw"], rows, state, int(w0), next_start, restarts, k, replans)
-        pol.commit(view, state, rows, vals["ev_power_kw"], int(w0), w1, next_start)
+        win = solve_window(view, state, pol, int(w0), w1, seen=seen, v2g=v2g, solver=solver,
+                           solver_options=solver_options, use_flow=use_flow, extra=extra)
+        next_start = _replan_at(day, view, win.ev, win.rows, state, int(w0), next_start, restarts, k, replans)
+        pol.commit(view, state, win.rows, win.ev, int(w0), w1, next_start)
         if unfold:
             clamp_to_truth(day, state.ev, int(w0), next_start)
-        if storage is not None:
-            span = next_start - w0
-            ess_kw[w0:next_start] = vals["ess_kw"][:span]
-            ess_energy[w0:next_start] = vals["ess_energy_kwh"][:span]
-            state.ess_state = float(vals["ess_energy_kwh"][span - 1])
-        pv_used[w0:next_start] = vals["pv_kw"][:next_start - w0]
-        shadow[w0:next_start] = vals.get("capacity_shadow_per_kwh", np.zeros(w1 - w0))[:next_start - w0]
-        for sv in problem.solves:
-            solves.append({"window_start": day.times[w0], "window_steps": w1 - w0, "vehicles": len(rows), **sv})
+        span = next_start - w0
+        if win.ess_kw is not None:
+            ess_kw[w0:next_start] = win.ess_kw[:span]
+            ess_energy[w0:next_start] = win.ess_energy_kwh[:span]
+            state.ess_state = float(win.ess_energy_kwh[span - 1])
+        if win.pv_kw is not None:
+            pv_used[w0:next_start] = win.pv_kw[:span]
+        shadow[w0:next_start] = win.shadow[:span]
+        for name, value in win.extra_costs.items():
+            extra_costs[name] = extra_costs.get(name, 0.0) + value
+        solves.extend(win.solves)
         bar.update(k + 1)
     name = policy if isinstance(policy, str) else pol.name
     rolling = len(restarts) > 1
@@ -530,6 +479,84 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
             result.notes.append(f"extra builder costs {sorted(extra_costs)} are summed over the windows' plans")
     return result
 
+
+
+@dataclass
+class WindowPlan:
+    """One window's plan (:func:`solve_window`): rows are the vehicles in it (day rows), each array
+    from the window's first step; storage and PV are None where the window did not plan them."""
+
+    rows: np.ndarray
+    ev: np.ndarray
+    shadow: np.ndarray
+    solves: list[dict]
+    ess_kw: np.ndarray | None = None
+    ess_energy_kwh: np.ndarray | None = None
+    pv_kw: np.ndarray | None = None
+    extra_costs: dict[str, float] = field(default_factory=dict)
+
+
+def solve_window(view: Day, state: State, pol: Policy, w0: int, w1: int, *, seen: np.ndarray | None = None,
+                 v2g: bool = False, solver: str = "HIGHS", solver_options: dict | None = None, use_flow: bool = False,
+                 extra: list | None = None) -> WindowPlan:
+    """The plan of ``pol`` for steps [w0, w1) of the day as known (``view``) from ``state``: the
+    vehicles it selects, planned by the policy's rule, the minimum-cost flow or the station LP.
+
+    The one window of :func:`schedule_day`'s loop, and of a live station's re-plan
+    (:mod:`evopt.service.live`). ``seen`` (vehicles already in a window) is updated in place."""
+    from . import flow
+
+    station, dt = view.station, view.dt_h
+    rows = pol.select(view, state, w0)
+    if seen is not None:
+        new = rows[~seen[rows]]
+        state.considered_from[new] = np.maximum(state.considered_from[new], w0)
+        seen[rows] = True
+    sub = pol.window_fleet(view, state, rows, w0, w1)
+    ctx = Context(day=view, start=w0, stop=w1)
+    fleet = EVFleet(sub, v2g=v2g)
+    info = {"window_start": view.times[w0], "window_steps": w1 - w0, "vehicles": len(rows)}
+    t_plan = time.perf_counter()
+    planned = pol.plan(view, state, sub, w0, w1)
+    if planned is not None:
+        return WindowPlan(rows, planned, np.full(w1 - w0, np.nan),
+                          [{**info, "solver": pol.name, "status": "planned by the policy",
+                            "seconds": time.perf_counter() - t_plan}])
+    if use_flow:
+        lay = fleet.layout(ctx)
+        cells, _, record = flow.solve_flow(lay, np.asarray(view.price[w0:w1], float), station.capacity_kw, dt, w1 - w0)
+        ev_window = np.zeros((len(sub), w1 - w0))
+        ev_window[lay["veh"], lay["step"]] = cells
+        # the flow gives no duals (solver="HIGHS" does)
+        return WindowPlan(rows, ev_window, np.full(w1 - w0, np.nan), [{**info, **record}])
+    T = view.steps
+    storage = station.storage
+    parts = [FixedLoad(), PV(curtailable=station.pv_curtailable), fleet]
+    if v2g:
+        parts.append(V2GLimits(fleet))
+    if "deadline_step" in sub and sub["label"].any():
+        parts.append(DeadlineLabels(fleet))
+    if storage is not None:
+        # the day's final energy must stay reachable: charging at full power after this window
+        reachable = storage.final_kwh - storage.power_kw * storage.charge_efficiency * dt * (T - w1)
+        parts.append(StorageUnit(storage, initial_kwh=state.ess_state, final_kwh=max(reachable, storage.min_kwh),
+                                 terminal=pol.storage_terminal(view, w1), target_kwh=storage.final_kwh))
+    parts.extend(pol.builders(view, state, fleet, w0, w1))
+    parts.append(StationCapacity(station.capacity_kw, base_ev_kw=pol.base_ev_kw(view, state, w0, w1)))
+    if station.grid_import_kw is not None or station.grid_export_kw is not None or view.export_price is not None:
+        parts.append(Grid(station.grid_import_kw, station.grid_export_kw, view.export_price))
+    extra = list(extra or [])
+    parts.extend(extra)
+    problem = StationProblem(ctx, parts)
+    problem.solve(solver=solver, options=solver_options or {})
+    vals = problem.values()
+    names = extra_names(extra, ctx)
+    extra_costs = {name: float(term.value) for name, term in ctx.costs.items() if name in names}
+    return WindowPlan(rows, vals["ev_power_kw"], vals.get("capacity_shadow_per_kwh", np.zeros(w1 - w0)),
+                      [{**info, **sv} for sv in problem.solves],
+                      ess_kw=vals["ess_kw"] if storage is not None else None,
+                      ess_energy_kwh=vals["ess_energy_kwh"] if storage is not None else None,
+                      pv_kw=vals["pv_kw"], extra_costs=extra_costs)
 
 def _interval_mode(pol) -> bool | str:
     """How a policy plans on known intervals: False (on the points), True (the early departure), "point"

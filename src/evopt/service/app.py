@@ -1,0 +1,566 @@
+"""evopt as an HTTP service for station management systems: ``evopt serve`` (FastAPI + uvicorn).
+
+Endpoints (OpenAPI docs at ``/docs``):
+
+- ``GET /health``: status and version.
+- ``POST /schedule``: a station day from a scenario in JSON (station, vehicles, prices, day, policy):
+  the summary, the per-vehicle table and the notes.
+- ``POST /window``: the call an operator's system makes every few minutes (the convention of
+  EMHASS's MPC endpoint): the vehicles plugged in now with what each still needs, the price
+  forecast for the horizon; returns the plan over the horizon (each vehicle's need due within
+  it, as far as its stay allows) and the set-point of each vehicle for the current step.
+- ``POST /queue``: the rule-based queue over a set of vehicles.
+- ``POST /predict``: the energy for a range demand.
+- ``POST /simulate``: a vehicle on a standard cycle.
+
+Bad input gets a 422 whose ``detail`` names the field (or the vehicle and column, from evopt's
+own checks); an internal failure gets a 500 with a one-line message and no traceback.
+"""
+
+from __future__ import annotations
+
+import os
+from datetime import datetime
+from typing import TYPE_CHECKING, Any, Literal
+
+import pandas as pd
+
+try:
+    from fastapi import FastAPI, Request
+    from fastapi.responses import JSONResponse
+    from pydantic import BaseModel, ConfigDict, Field
+except ImportError as exc:  # pragma: no cover - reported by evopt serve in one line
+    raise ImportError("the evopt service needs fastapi and uvicorn: pip install 'evopt-charge[service]'") from exc
+
+from .. import __version__
+from ..checks import strict_json
+from ..errors import EvoptError, InputError
+from ..station.model import Storage
+
+if TYPE_CHECKING:
+    from .store import Store
+
+DESCRIPTION = """EV energy prediction and minimum-cost charging-station schedules.
+
+**Stateless calls**: `/schedule` (a station day), `/window` (one re-plan of the vehicles plugged in
+now), `/queue`, `/predict`, `/simulate`.
+
+**The live station** (its state kept in SQLite, re-planned on each event): `PUT /station` sets it up
+(ports, capacity, the zone every time is read in); `POST /sessions`, `PATCH /sessions/{id}`,
+`POST /sessions/{id}/meter`, `/state`, `/stop` report what happens; `POST /prices` sends a forecast;
+`POST /events` a batch of all of these; `GET /setpoints`, `/plan`, `/sessions`, `/events` read it back.
+
+Times: a time with an offset is converted to the station's zone; a naive time is read in it."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class Port(_Model):
+    name: str
+    count: int = Field(ge=1)
+    kw: float = Field(gt=0, description="power of each port [kW]")
+
+
+class StationIn(_Model):
+    slots: int | None = Field(default=None, ge=1)
+    slot_kw: float | None = Field(default=None, gt=0)
+    ports: list[Port] | None = None
+    capacity_kw: float | None = Field(default=None, gt=0)
+    grid_import_kw: float | None = None
+    storage: Storage | None = Field(default=None, description="evopt.Storage's fields (energy_kwh, power_kw, ...)")
+
+
+class VehicleIn(_Model):
+    vehicle_id: str
+    arrival: datetime
+    departure: datetime
+    energy_kwh: float = Field(ge=0, description="energy the vehicle needs [kWh]")
+    max_kw: float | None = Field(default=None, gt=0)
+    port: str | None = None
+    label: bool = False
+    deadline: datetime | None = None
+
+
+class PricePoint(_Model):
+    time: datetime
+    price_per_kwh: float
+    load_kw: float = 0.0
+    pv_kw: float = 0.0
+
+
+class PolicyIn(_Model):
+    name: Literal["mpc", "offline", "thesis", "uncontrolled"] = "mpc"
+    horizon: str = "3h"
+    restart: str = "30min"
+    admit: Literal["auto", "arrival", "immediate", "restart"] = "auto"
+    v2g: bool = False
+    past_end: Literal["error", "cut", "carry"] = "error"
+
+
+class ScheduleIn(_Model):
+    station: StationIn
+    vehicles: list[VehicleIn]
+    prices: list[PricePoint] | None = Field(default=None, description="the price (and load, PV) series")
+    tou: list[tuple[float, float, float]] | None = Field(default=None,
+                                                          description="[start hour, end hour, $/kWh] rows")
+    start: datetime
+    end: datetime
+    zone: str | None = None
+    resolution: str = "5min"
+    policy: PolicyIn = PolicyIn()
+    currency: str | None = Field(default=None, description="the tariff's currency, ISO 4217 (e.g. USD)")
+
+
+class WindowIn(_Model):
+    station: StationIn
+    now: datetime = Field(description="the current time: the window starts here")
+    vehicles: list[VehicleIn] = Field(description="vehicles plugged in now: energy_kwh is what each still needs")
+    prices: list[PricePoint] = Field(description="the forecast over the horizon")
+    horizon: str = "3h"
+    resolution: str = "5min"
+    currency: str | None = Field(default=None, description="the tariff's currency, ISO 4217 (e.g. USD)")
+
+
+class QueueIn(_Model):
+    capacity_kw: float = Field(gt=0)
+    vehicles: list[VehicleIn]
+    start: datetime
+    end: datetime
+    resolution: str = "1min"
+
+
+class PredictIn(_Model):
+    range_km: list[float] = Field(min_length=1)
+    vehicle: str = "generic-compact-ev"
+    kwh_per_km: float | None = None
+    station_trips: list[str] = ["wltc_3b"]
+
+
+class SimulateIn(_Model):
+    vehicle: str
+    cycle: str = "wltc_3b"
+    ambient_c: float | None = None
+
+
+class LiveStationIn(_Model):
+    ports: list[Port] | None = None
+    slots: int | None = Field(default=None, ge=1)
+    slot_kw: float | None = Field(default=None, gt=0)
+    capacity_kw: float | None = Field(default=None, gt=0, description="the site's limit for all chargers [kW]")
+    grid_import_kw: float | None = None
+    name: str | None = None
+
+
+class StationSetupIn(_Model):
+    station: LiveStationIn
+    zone: str = Field(description="IANA time zone: days run from its midnight; naive times are read in it")
+    resolution: str = Field(default="1min", description="the plan's step")
+    horizon: str = Field(default="3h", description="the rolling window")
+    restart: str = Field(default="30min", description="re-plan at least this often")
+    overstay: str = "1h"
+    default_stay: str = Field(default="4h", description="assumed stay of a session that states nothing")
+    default_energy_kwh: float = Field(default=10.0, ge=0)
+    tariff: list[tuple[float, float, float]] | None = Field(
+        default=None, description="[start hour, end hour, price per kWh] rows where no forecast was sent")
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"station": {"ports": [{"name": "L2", "count": 50, "kw": 6.6}], "capacity_kw": 150},
+         "zone": "America/Los_Angeles", "resolution": "5min"}]})
+
+
+class SessionStartIn(_Model):
+    session_id: str = Field(description="the session's id (an OCPP transaction id, a station system's own)")
+    time: datetime | None = Field(default=None, description="when this is reported (default: the server's clock)")
+    arrival: datetime | None = Field(default=None, description="when the car plugged in (default: time)")
+    departure: datetime | None = Field(default=None, description="the stated (or predicted) departure")
+    energy_kwh: float | None = Field(default=None, ge=0, description="the stated (or predicted) energy [kWh]")
+    departure_early: datetime | None = None
+    departure_late: datetime | None = None
+    energy_low_kwh: float | None = Field(default=None, ge=0)
+    energy_high_kwh: float | None = Field(default=None, ge=0)
+    max_kw: float | None = Field(default=None, gt=0, description="the car's or the connector's limit [kW]")
+    port: str | None = Field(default=None, description="the station's port group")
+    vehicle_id: str | None = None
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"session_id": "tx-1001", "time": "2021-07-22T08:05:00-07:00", "departure": "2021-07-22T17:00:00-07:00",
+         "energy_kwh": 18.5, "max_kw": 6.6}]})
+
+
+class SessionUpdateIn(_Model):
+    time: datetime | None = None
+    departure: datetime | None = None
+    energy_kwh: float | None = Field(default=None, ge=0)
+    departure_early: datetime | None = None
+    departure_late: datetime | None = None
+    energy_low_kwh: float | None = Field(default=None, ge=0)
+    energy_high_kwh: float | None = Field(default=None, ge=0)
+
+
+class MeterIn(_Model):
+    time: datetime | None = None
+    delivered_kwh: float = Field(ge=0, description="energy delivered since the session started [kWh]")
+
+
+class StateIn(_Model):
+    time: datetime | None = None
+    state: Literal["Charging", "EVConnected", "SuspendedEV", "SuspendedEVSE", "Idle"] = Field(
+        description="OCPP 2.0.1 ChargingStateEnumType: SuspendedEV says the car stopped drawing (full)")
+
+
+class StopIn(_Model):
+    time: datetime | None = None
+    delivered_kwh: float | None = Field(default=None, ge=0, description="the session's final energy [kWh]")
+
+
+class ForecastIn(_Model):
+    points: list[PricePoint] = Field(min_length=1, description="price (and site load, PV) from each time on")
+
+
+class TickIn(_Model):
+    time: datetime | None = None
+
+
+class EventIn(BaseModel):
+    model_config = ConfigDict(extra="allow")
+    kind: Literal["session_start", "session_update", "meter", "charging_state", "session_stop", "prices", "tick"]
+
+
+class EventsIn(_Model):
+    events: list[EventIn] = Field(description="events in the order they happened; one re-plan after all of them")
+
+
+class Ack(BaseModel):
+    seq: int = Field(description="the sequence number of the (last) event logged")
+    replanned: str | None = Field(description="why the station re-planned, or null")
+    setpoints_kw: dict[str, float] = Field(description="each plugged-in session's power now [kW]")
+
+
+class PlanRow(BaseModel):
+    time: datetime
+    session_id: str
+    power_kw: float
+
+
+class PlanOut(BaseModel):
+    made_at: datetime | None = Field(description="when the plan was made (null before the first plan)")
+    reason: str | None = Field(description="what called for it")
+    step_s: float | None = Field(description="the plan's step [s]")
+    rows: list[PlanRow] = Field(description="per step and session: the planned power [kW]")
+
+
+def _station(s: StationIn):
+    from ..station.model import PortGroup, Station
+
+    return Station(slots=s.slots, slot_kw=s.slot_kw, capacity_kw=s.capacity_kw, grid_import_kw=s.grid_import_kw,
+                   ports=tuple(PortGroup(p.name, p.count, p.kw) for p in s.ports) if s.ports else None,
+                   storage=s.storage)
+
+
+def _vehicles(vs: list[VehicleIn]) -> pd.DataFrame:
+    rows = [v.model_dump() for v in vs]
+    table = pd.DataFrame(rows, columns=list(VehicleIn.model_fields))
+    for col in ("arrival", "departure", "deadline"):
+        table[col] = pd.to_datetime(table[col], utc=True) if len(table) else table[col]
+    if "port" in table and table["port"].isna().all():
+        table = table.drop(columns="port")
+    if table["max_kw"].isna().all():
+        table = table.drop(columns="max_kw")
+    return table
+
+
+def _series(points: list[PricePoint], zone: str | None) -> pd.DataFrame:
+    t = pd.DataFrame([p.model_dump() for p in points])
+    index = pd.DatetimeIndex(pd.to_datetime(t.pop("time"), utc=True))
+    return t.set_axis(index.tz_convert(zone) if zone else index)
+
+
+def json_safe(obj: Any) -> Any:
+    """Plain, strict-JSON values (NaN and infinities as null)."""
+    import json
+
+    return json.loads(strict_json(obj))
+
+
+def _payload(result) -> dict:
+    return json_safe({"summary": result.summary, "costs": result.costs.to_dict(), "vehicles": result.vehicles,
+                      "notes": list(result.notes)})
+
+
+#: the largest request body the service reads [bytes] (a day of 1-min prices is about 100 kB)
+MAX_BODY_BYTES = 2_000_000
+
+
+def _body_limit(app, limit: int):
+    """ASGI middleware: a request body over ``limit`` bytes gets a 413 before it is read in full."""
+
+    async def middleware(scope, receive, send):
+        if scope["type"] != "http":
+            return await app(scope, receive, send)
+        declared = dict(scope.get("headers") or []).get(b"content-length")
+        if declared is not None and declared.isdigit() and int(declared) > limit:
+            return await _reject(send, 413, f"request body of {int(declared)} bytes is over the limit of {limit}")
+        seen = 0
+
+        async def counted():
+            nonlocal seen
+            message = await receive()
+            if message["type"] == "http.request":
+                seen += len(message.get("body", b""))
+                if seen > limit:
+                    raise _TooLarge()
+            return message
+
+        try:
+            return await app(scope, counted, send)
+        except _TooLarge:
+            return await _reject(send, 413, f"request body over the limit of {limit} bytes")
+
+    return middleware
+
+
+class _TooLarge(Exception):
+    pass
+
+
+async def _reject(send, status: int, detail: str) -> None:
+    import json
+
+    body = json.dumps({"detail": detail}).encode()
+    await send({"type": "http.response.start", "status": status,
+                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
+    await send({"type": "http.response.body", "body": body})
+
+
+def create_app(store: "Store | str | None" = None, token: str | None = None,
+               max_body_bytes: int = MAX_BODY_BYTES) -> FastAPI:
+    """The service's FastAPI application (module docstring).
+
+    ``store`` keeps the live station's state: a :class:`~evopt.service.store.Store`, a path to an
+    SQLite file, or None (in memory). With ``token`` every endpoint but ``/health`` and the docs
+    asks for ``Authorization: Bearer <token>`` (or ``X-API-Key: <token>``)."""
+    from .live import LiveStation
+    from .store import SQLiteStore
+
+    live = LiveStation(SQLiteStore(store) if isinstance(store, (str, os.PathLike)) else store)
+    try:  # the Swagger UI's files, served by the service itself: /docs works without internet access
+        import fastapi_offline
+
+        swagger_ui_path = os.path.join(os.path.dirname(fastapi_offline.__file__), "static")
+    except ImportError:
+        swagger_ui_path = None
+    app = FastAPI(title="evopt", version=__version__, docs_url=None if swagger_ui_path else "/docs",
+                  description=DESCRIPTION)
+    app.state.live = live
+    if swagger_ui_path:
+        from fastapi.openapi.docs import get_swagger_ui_html
+        from fastapi.staticfiles import StaticFiles
+
+        app.mount("/_swagger", StaticFiles(directory=swagger_ui_path), name="swagger")
+
+        @app.get("/docs", include_in_schema=False)
+        def docs():
+            return get_swagger_ui_html(openapi_url=app.openapi_url, title="evopt API",
+                                       swagger_js_url="/_swagger/swagger-ui-bundle.js",
+                                       swagger_css_url="/_swagger/swagger-ui.css",
+                                       swagger_favicon_url="/_swagger/favicon.png")
+
+    open_paths = {"/health", "/docs", "/openapi.json"}
+
+    @app.middleware("http")
+    async def _auth(request: Request, call_next):
+        if token is not None and request.url.path not in open_paths and not request.url.path.startswith("/_swagger"):
+            import hmac
+
+            given = request.headers.get("authorization", "")
+            given = given[7:] if given.lower().startswith("bearer ") else request.headers.get("x-api-key", "")
+            if not hmac.compare_digest(given.encode(), token.encode()):
+                return JSONResponse(status_code=401, content={"detail": "a valid API token is required "
+                                                              "(Authorization: Bearer <token>)"},
+                                    headers={"WWW-Authenticate": "Bearer"})
+        return await call_next(request)
+
+    @app.exception_handler(EvoptError)
+    async def _bad_input(request: Request, exc: EvoptError):
+        status = 422 if isinstance(exc, InputError) else 500
+        return JSONResponse(status_code=status, content={"detail": " ".join(str(exc).split())})
+
+    @app.exception_handler(Exception)
+    async def _internal(request: Request, exc: Exception):
+        return JSONResponse(status_code=500, content={"detail": f"internal error: {type(exc).__name__}"})
+
+    _live_routes(app, live)
+    @app.get("/health")
+    def health() -> dict:
+        return {"status": "ok", "version": __version__}
+
+    @app.post("/schedule")
+    def schedule(body: ScheduleIn) -> dict:
+        from ..station.policies import MPC
+        from ..station.real_days import tou_series
+        from ..station.schedule import schedule_day, uncontrolled_day
+
+        start, end = pd.Timestamp(body.start), pd.Timestamp(body.end)
+        if body.zone:
+            start, end = (t.tz_convert(body.zone) if t.tz else t.tz_localize(body.zone) for t in (start, end))
+        if (body.prices is None) == (body.tou is None):
+            raise InputError("give exactly one of prices (a series) or tou (a time-of-use table)")
+        series = (_series(body.prices, body.zone) if body.prices is not None
+                  else tou_series(start, end, tariff=tuple(body.tou), resolution=body.resolution))
+        station, vehicles, pol = _station(body.station), _vehicles(body.vehicles), body.policy
+        common = dict(resolution=body.resolution, start=start, end=end, past_end=pol.past_end,
+                      currency=body.currency)
+        if pol.name == "uncontrolled":
+            res = uncontrolled_day(station, vehicles, series, **common)
+        else:
+            policy = MPC(horizon=pol.horizon, restart=pol.restart, admit=pol.admit) if pol.name == "mpc" else pol.name
+            res = schedule_day(station, vehicles, series, policy=policy, v2g=pol.v2g, progress=False, **common)
+        return _payload(res)
+
+    @app.post("/window")
+    def window(body: WindowIn) -> dict:
+        from ..station.schedule import schedule_day
+
+        now = pd.Timestamp(body.now)
+        series = _series(body.prices, None)
+        end = now + pd.Timedelta(body.horizon)
+        vehicles = _vehicles(body.vehicles)
+        # plugged in now: their energy is what they still need from now on, due within the horizon
+        # (a stay beyond it is cut there: the forecast ends there)
+        res = schedule_day(_station(body.station), vehicles, series, policy="offline", resolution=body.resolution,
+                           start=now.tz_convert(series.index.tz) if now.tz else now, end=end,
+                           before_start="carry", past_end="cut", progress=False, currency=body.currency)
+        first = res.ev_power.iloc[0]
+        return {**_payload(res), "setpoints_kw": {str(k): float(v) for k, v in first.items()},
+                "plan": json_safe(res.power_long())}
+
+    @app.post("/queue")
+    def queue(body: QueueIn) -> dict:
+        from ..station.queue import run_queue
+
+        res = run_queue(body.capacity_kw, _vehicles(body.vehicles), start=pd.Timestamp(body.start),
+                        end=pd.Timestamp(body.end), resolution=body.resolution)
+        return {"summary": json_safe(res.summary), "vehicles": json_safe(res.vehicles)}
+
+    @app.post("/predict")
+    def predict(body: PredictIn) -> dict:
+        from ..demand.prediction import predict_demand
+
+        table = predict_demand(body.range_km, body.vehicle, station_trips=body.station_trips,
+                               kwh_per_km=body.kwh_per_km)
+        return {"vehicles": json_safe(table)}
+
+    @app.post("/simulate")
+    def simulate(body: SimulateIn) -> dict:
+        from ..vehicles.drivetrain import simulate as run
+
+        res = run(body.vehicle, body.cycle, ambient_c=body.ambient_c)
+        return json_safe(res.totals())
+
+    return app
+
+
+def _live_routes(app: FastAPI, live) -> None:
+    """The live station's endpoints (module docstring of :mod:`evopt.service.live`)."""
+    from fastapi import Query
+
+    def iso(x: datetime | None) -> str | None:
+        return None if x is None else x.isoformat()
+
+    def clock() -> str:
+        cfg = live._need_config()
+        return pd.Timestamp.now(tz=cfg.zone).isoformat()
+
+    def body_of(model: BaseModel, **extra) -> dict:
+        d = {k: (iso(v) if isinstance(v, datetime) else v) for k, v in model.model_dump(exclude_none=True).items()}
+        d.update(extra)
+        d.setdefault("time", clock())
+        return d
+
+    def ack(out: dict) -> dict:
+        return {"seq": out["seq"], "replanned": out["replanned"], "setpoints_kw": out["setpoints_kw"]}
+
+    @app.put("/station", tags=["live station"], summary="Set up (or change) the live station")
+    def put_station(body: StationSetupIn) -> dict:
+        live.configure(body.model_dump(exclude_none=True))
+        return {"station": live.config.to_dict()}
+
+    @app.get("/station", tags=["live station"], summary="The setup and the station's clock")
+    def get_station() -> dict:
+        cfg = live._need_config()
+        return {"station": cfg.to_dict(), "now": iso(live.now), "sessions_plugged_in":
+                sum(s.departure is None for s in live.sessions.values()), "replans": live.replans,
+                "last_seq": live.last_seq}
+
+    @app.post("/sessions", tags=["live station"], response_model=Ack, summary="A car plugged in")
+    def start(body: SessionStartIn) -> dict:
+        return ack(live.handle("session_start", body_of(body)))
+
+    @app.patch("/sessions/{session_id}", tags=["live station"], response_model=Ack,
+               summary="The driver changed what they need")
+    def update(session_id: str, body: SessionUpdateIn) -> dict:
+        return ack(live.handle("session_update", body_of(body, session_id=session_id)))
+
+    @app.post("/sessions/{session_id}/meter", tags=["live station"], response_model=Ack,
+              summary="A meter value: the energy delivered so far")
+    def meter(session_id: str, body: MeterIn) -> dict:
+        return ack(live.handle("meter", body_of(body, session_id=session_id)))
+
+    @app.post("/sessions/{session_id}/state", tags=["live station"], response_model=Ack,
+              summary="The charging state (SuspendedEV: the car is full)")
+    def state(session_id: str, body: StateIn) -> dict:
+        return ack(live.handle("charging_state", body_of(body, session_id=session_id)))
+
+    @app.post("/sessions/{session_id}/stop", tags=["live station"], response_model=Ack, summary="The car left")
+    def stop(session_id: str, body: StopIn) -> dict:
+        return ack(live.handle("session_stop", body_of(body, session_id=session_id)))
+
+    @app.get("/sessions", tags=["live station"], summary="Every session: stated needs, delivered, set-point")
+    def sessions() -> dict:
+        return {"sessions": json_safe(live.sessions_table())}
+
+    @app.post("/prices", tags=["live station"], response_model=Ack, summary="A price (and load, PV) forecast")
+    def prices(body: ForecastIn) -> dict:
+        pts = [{k: (iso(v) if isinstance(v, datetime) else v) for k, v in p.model_dump().items()} for p in body.points]
+        return ack(live.handle("prices", {"points": pts, "time": clock() if live.now is None else live.now.isoformat()}))
+
+    @app.post("/events", tags=["live station"], response_model=Ack,
+              summary="A batch of events, in order; one re-plan after them")
+    def events(body: EventsIn) -> dict:
+        return ack(live.handle_many([e.model_dump() for e in body.events]))
+
+    @app.post("/tick", tags=["live station"], response_model=Ack, summary="Time passed: re-plan if it is due")
+    def tick(body: TickIn) -> dict:
+        return ack(live.handle("tick", body_of(body)))
+
+    @app.get("/setpoints", tags=["live station"], summary="Each plugged-in session's power now [kW]")
+    def setpoints() -> dict:
+        return {"now": iso(live.now), "setpoints_kw": live.setpoints()}
+
+    @app.get("/plan", tags=["live station"], response_model=PlanOut, summary="The committed plan, per step and session")
+    def plan() -> dict:
+        p = live.plan
+        rows = live.plan_table()
+        return {"made_at": p["made_at"] if p else None, "reason": p["reason"] if p else None,
+                "step_s": p["step_s"] if p else None,
+                "rows": [{"time": t.isoformat(), "session_id": sid, "power_kw": float(x)}
+                         for t, sid, x in zip(rows.time, rows.session_id, rows.power_kw)]}
+
+    @app.get("/events", tags=["live station"], summary="The event log")
+    def event_log(since: int = Query(0, ge=0), limit: int = Query(1000, ge=1, le=100_000)) -> dict:
+        return {"events": live.store.events(since=since, limit=limit)}
+
+
+def serve(host: str = "127.0.0.1", port: int = 8000, state: str | None = "evopt-state.sqlite",
+          token: str | None = None) -> None:
+    """Run the service with uvicorn (blocking); ``state`` is the live station's SQLite file (None: in
+    memory). Binding anything but 127.0.0.1 needs a ``token``."""
+    import uvicorn
+
+    if host not in ("127.0.0.1", "localhost", "::1") and not token:
+        raise InputError(f"evopt serve --host {host}: a service reachable from other machines needs an API token "
+                         "(--token or the EVOPT_TOKEN environment variable)")
+    uvicorn.run(_body_limit(create_app(state, token=token), MAX_BODY_BYTES), host=host, port=port,
+                log_level="info")

@@ -1,0 +1,639 @@
+"""A live station: sessions as they happen, the state kept, the rolling policy re-planned on events.
+
+:class:`LiveStation` is what sits between a station's chargers and the grid. It takes the events a
+station management system (REST, :mod:`evopt.service.app`) or the chargers themselves (OCPP,
+:mod:`evopt.service.ocpp`) report: a session starts (with what the driver said, if anything), its
+meter advances, its car is full, it ends; a price or PV forecast arrives; time passes. Each event
+is logged durably (:mod:`evopt.service.store`) before it is acknowledged, and the state is a
+function of the log, so a killed service restarts where it was.
+
+The plan is the rolling policy's (:class:`~evopt.station.policies.MPC`, every vehicle's arrival
+planned with everyone present) on the day as the operator knows it (:mod:`evopt.station.unfolding`:
+stated departures and energies, a car still there after its stated departure expected to stay
+another ``overstay``, a full car needing nothing more). The live station re-plans when the
+offline engine :func:`~evopt.station.schedule_day` would, from what it can observe:
+
+- a vehicle arrives, a price or PV forecast or a stated need changes;
+- the restart period passes (default 30 min, from the day's start);
+- a vehicle leaves before the end the plan assumed;
+- a full car is offered power, a car outstays the plan's end, or a car reaches the plan's energy
+  and still draws.
+
+So a day replayed through it gives the day :func:`schedule_day` gives with the same information
+(the tests check this on a real ACN day). Times: every time is read in the station's zone, stated
+once in its setup; a time with an offset is converted to it.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ..checks import parse_timedelta
+from ..errors import InputError
+from ..station.model import PortGroup, Station, prepare_day
+from ..station.policies import MPC, State
+from ..station.schedule import solve_window
+from ..station.unfolding import FULL_TOL_KWH, Beliefs
+from .store import MemoryStore, Store
+
+#: the events a live station takes, with the fields each must carry
+EVENT_FIELDS = {
+    "session_start": ("session_id",),
+    "session_update": ("session_id",),
+    "meter": ("session_id", "delivered_kwh"),
+    "charging_state": ("session_id", "state"),
+    "session_stop": ("session_id",),
+    "prices": ("points",),
+    "tick": (),
+}
+#: OCPP 2.0.1 ChargingStateEnumType values that say the car itself stopped drawing (its battery is full)
+EV_DONE_STATES = ("SuspendedEV",)
+CHARGING_STATES = ("Charging", "EVConnected", "SuspendedEV", "SuspendedEVSE", "Idle")
+#: a session's known interval, as a predictor gives it (evopt.demand.sessions)
+INTERVAL_FIELDS = ("departure_early", "departure_late", "energy_low_kwh", "energy_high_kwh")
+
+
+@dataclass
+class _Session:
+    session_id: str
+    arrival: pd.Timestamp
+    port: str | None = None
+    max_kw: float | None = None
+    vehicle_id: str | None = None
+    stated_departure: pd.Timestamp | None = None
+    stated_energy_kwh: float | None = None
+    charger: str | None = None
+    evse: int | None = None
+    #: (time [s since the epoch], delivered since the session's start [kWh]), in time order
+    readings: list[tuple[float, float]] = field(default_factory=list)
+    full: bool = False
+    departure: pd.Timestamp | None = None
+    #: the start event as taken (a retried start must match it)
+    start: dict = field(default_factory=dict)
+    #: the known interval (a predictor's): departure_early/late, energy_low/high_kwh
+    interval: dict = field(default_factory=dict)
+
+    @property
+    def delivered_kwh(self) -> float:
+        return self.readings[-1][1] if self.readings else 0.0
+
+    def delivered_at(self, t: np.ndarray) -> np.ndarray:
+        """Delivered energy at epoch seconds ``t`` [kWh], linear between readings, 0 at arrival."""
+        ts = np.array([self.arrival.timestamp()] + [r[0] for r in self.readings])
+        es = np.array([0.0] + [r[1] for r in self.readings])
+        return np.interp(t, ts, es, left=0.0, right=es[-1])
+
+
+@dataclass
+class LiveConfig:
+    """A live station's setup: the station, its zone, the step, the policy's windows, the tariff.
+
+    Attributes
+    ----------
+    station
+        The :class:`~evopt.station.Station` (ports or slots, capacity) without storage.
+    zone
+        The station's IANA time zone: days run from its local midnight, naive times are read in it.
+    resolution
+        The plan's step (default 1 min).
+    horizon, restart
+        The rolling policy's window and restart period (default 3 h, 30 min).
+    overstay
+        How much longer a car still there after its stated departure is expected to stay (default 1 h).
+    default_stay, default_energy_kwh
+        What is assumed of a session whose driver stated nothing (default 4 h and 10 kWh).
+    tariff
+        ``[start hour, end hour, price per kWh]`` rows: the price where no forecast has been sent.
+    """
+
+    station: Station
+    zone: str
+    resolution: str = "1min"
+    horizon: str = "3h"
+    restart: str = "30min"
+    overstay: str = "1h"
+    default_stay: str = "4h"
+    default_energy_kwh: float = 10.0
+    tariff: tuple = ((0.0, 24.0, 0.0),)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "LiveConfig":
+        """From the JSON form (:meth:`to_dict`): ``station`` as ``ports`` ([name, count, kw] rows or
+        dicts), ``slots``/``slot_kw``, ``capacity_kw``, ``grid_import_kw``."""
+        known = {"station", "zone", "resolution", "horizon", "restart", "overstay", "default_stay",
+                 "default_energy_kwh", "tariff"}
+        extra = sorted(set(d) - known)
+        if extra:
+            raise InputError(f"live station setup: unknown key(s) {extra}; known: {sorted(known)}")
+        if "station" not in d or "zone" not in d:
+            raise InputError("live station setup: 'station' and 'zone' are required")
+        s = dict(d["station"])
+        ports = s.pop("ports", None)
+        if ports is not None:
+            ports = tuple(PortGroup(**p) if isinstance(p, dict) else PortGroup(*p) for p in ports)
+        allowed = {"slots", "slot_kw", "capacity_kw", "grid_import_kw", "name"}
+        bad = sorted(set(s) - allowed)
+        if bad:
+            raise InputError(f"live station setup: station: unknown key(s) {bad}; known: {sorted(allowed | {'ports'})}")
+        try:
+            import zoneinfo
+
+            zoneinfo.ZoneInfo(str(d["zone"]))
+        except Exception:
+            raise InputError(f"live station setup: zone = {d['zone']!r} is not an IANA time zone "
+                             "(e.g. 'America/Los_Angeles')") from None
+        station = Station(ports=ports, **s)
+        cfg = cls(station=station, **{k: v for k, v in d.items() if k != "station"})
+        cfg.tariff = tuple(tuple(float(x) for x in row) for row in cfg.tariff)
+        for name in ("resolution", "horizon", "restart", "overstay", "default_stay"):
+            if parse_timedelta(getattr(cfg, name), name) <= pd.Timedelta(0):
+                raise InputError(f"live station setup: {name} = {getattr(cfg, name)!r} must be positive")
+        return cfg
+
+    def to_dict(self) -> dict:
+        s = self.station
+        st: dict[str, Any] = {"capacity_kw": s.capacity_kw}
+        if s.ports is not None:
+            st["ports"] = [{"name": p.name, "count": p.count, "kw": p.kw} for p in s.ports]
+        else:
+            st.update(slots=s.slots, slot_kw=s.slot_kw)
+        if s.grid_import_kw is not None:
+            st["grid_import_kw"] = s.grid_import_kw
+        return {"station": st, "zone": self.zone, "resolution": self.resolution, "horizon": self.horizon,
+                "restart": self.restart, "overstay": self.overstay, "default_stay": self.default_stay,
+                "default_energy_kwh": self.default_energy_kwh, "tariff": [list(r) for r in self.tariff]}
+
+
+class LiveStation:
+    """A station run live (module docstring): events in, set-points and the plan out.
+
+    ``store`` keeps the state (default in memory; :class:`~evopt.service.store.SQLiteStore` for a
+    service that must survive a restart). A store that has events is replayed on construction.
+    Thread-safe: each call holds the station's lock.
+    """
+
+    def __init__(self, store: Store | None = None) -> None:
+        self.store = store if store is not None else MemoryStore()
+        self._lock = threading.RLock()
+        self.config: LiveConfig | None = None
+        self.sessions: dict[str, _Session] = {}
+        self.now: pd.Timestamp | None = None
+        self._prices = pd.DataFrame(columns=["price_per_kwh", "load_kw", "pv_kw"], dtype=float)
+        self._pending: list[str] = []
+        self.plan: dict | None = None
+        self.replans = 0
+        self.last_seq = 0
+        cfg = self.store.get_config()
+        if cfg is not None:
+            self.config = LiveConfig.from_dict(cfg)
+            self._pol = self._policy()
+        # the state is its events; what the last plan took in is planned, what came after it still
+        # calls for a re-plan
+        self.plan = self.store.latest_plan()
+        planned = int(self.plan["seq"]) if self.plan is not None else 0
+        for ev in self.store.events():
+            self._apply(ev["kind"], ev["payload"])
+            self.last_seq = ev["seq"]
+            if ev["seq"] <= planned:
+                self._pending = []
+        if self.plan is not None:
+            made = pd.Timestamp(self.plan["made_at"])
+            self.now = made if self.now is None or made > self.now else self.now
+
+    # ---- setup -----------------------------------------------------------------------------
+    def configure(self, config: dict | LiveConfig) -> None:
+        """Set (or change) the station's setup (:class:`LiveConfig` or its dict form)."""
+        cfg = config if isinstance(config, LiveConfig) else LiveConfig.from_dict(config)
+        if cfg.station.storage is not None:
+            raise InputError("live station setup: stationary storage is not run live yet (plan it with schedule_day)")
+        with self._lock:
+            self.store.set_config(cfg.to_dict())
+            self.config = cfg
+            self._pol = self._policy()
+            self._pending.append("setup")
+
+    def _policy(self) -> MPC:
+        return MPC(horizon=self.config.horizon, restart=self.config.restart, admit="arrival")
+
+    def _need_config(self) -> LiveConfig:
+        if self.config is None:
+            raise InputError("the live station is not set up: send its setup first (PUT /station)")
+        return self.config
+
+    # ---- times -----------------------------------------------------------------------------
+    def time(self, value: Any, what: str) -> pd.Timestamp:
+        """``value`` as a time in the station's zone (naive: read in it)."""
+        zone = self._need_config().zone
+        try:
+            t = pd.Timestamp(value)
+        except (ValueError, TypeError):
+            raise InputError(f"{what}: {value!r} is not a time (ISO 8601, e.g. 2021-07-22T08:05:00-07:00)") from None
+        if t is pd.NaT:
+            raise InputError(f"{what}: a time is required")
+        return t.tz_localize(zone) if t.tz is None else t.tz_convert(zone)
+
+    # ---- events ----------------------------------------------------------------------------
+    def handle(self, kind: str, payload: dict, replan: bool = True) -> dict:
+        """Check, log (durably) and apply one event; re-plan if it calls for it. Returns the event's
+        sequence number, the re-plan's reason (or None) and the set-points now [kW per session]."""
+        if kind not in EVENT_FIELDS:
+            raise InputError(f"event kind {kind!r} is not one of {sorted(EVENT_FIELDS)}")
+        with self._lock:
+            clean = self._check(kind, dict(payload))
+            if kind == "tick":  # the clock is not an event to keep: the plans record when they were made
+                self._apply(kind, clean)
+                why = self.maybe_replan() if replan else None
+                return {"seq": self.last_seq, "duplicate": False, "replanned": why, "setpoints_kw": self.setpoints()}
+            if clean is None:  # a repeat of an event already taken (a retried request)
+                return {"seq": self.last_seq, "duplicate": True, "replanned": None, "setpoints_kw": self.setpoints()}
+            seq = self.store.append(kind, clean.get("time") or "", clean)
+            self.last_seq = seq
+            self._apply(kind, clean)
+            why = self.maybe_replan() if replan else None
+            return {"seq": seq, "duplicate": False, "replanned": why, "setpoints_kw": self.setpoints()}
+
+    def handle_many(self, events: list[dict]) -> dict:
+        """Several events (``{"kind": ..., **payload}`` each) taken in order, then one re-plan check:
+        how a station system sends what happened since its last call. Returns as :meth:`handle`, with
+        the sequence number of the last event logged."""
+        if not isinstance(events, list):
+            raise InputError("events: expected a list of {kind, ...} objects")
+        with self._lock:
+            seq = None
+            for i, e in enumerate(events):
+                if not isinstance(e, dict) or "kind" not in e:
+                    raise InputError(f"events[{i}]: expected an object with a 'kind'")
+                body = {k: x for k, x in e.items() if k != "kind"}
+                try:
+                    seq = self.handle(e["kind"], body, replan=False)["seq"]
+                except InputError as exc:
+                    raise InputError(f"events[{i}] ({e['kind']}): {exc}") from None
+            why = self.maybe_replan()
+            return {"seq": self.last_seq if seq is None else seq, "replanned": why, "setpoints_kw": self.setpoints()}
+
+    def _check(self, kind: str, p: dict) -> dict | None:
+        cfg = self._need_config()
+        for f in EVENT_FIELDS[kind]:
+            if p.get(f) is None:
+                raise InputError(f"{kind}: '{f}' is required")
+        if kind != "prices":
+            given = p.get("time") or (p.get("arrival") if kind == "session_start" else None)
+            if given is None and self.now is None:
+                raise InputError(f"{kind}: 'time' is required (the first event sets the station's clock)")
+            p["time"] = self.time(given if given is not None else self.now, f"{kind}: time").isoformat()
+        sid = str(p["session_id"]) if "session_id" in p else None
+        if sid is not None:
+            p["session_id"] = sid
+        s = self.sessions.get(sid) if sid is not None else None
+        if kind == "session_start":
+            p["arrival"] = self.time(p.get("arrival") or p["time"], f"session {sid!r}: arrival").isoformat()
+            for k in ("departure", "departure_early", "departure_late"):
+                if p.get(k) is not None:
+                    p[k] = self.time(p[k], f"session {sid!r}: {k}").isoformat()
+                    if pd.Timestamp(p[k]) <= pd.Timestamp(p["arrival"]):
+                        raise InputError(f"session {sid!r}: {k} {p[k]} is not after its arrival {p['arrival']}")
+            self._check_energy(p, sid)
+            if p.get("port") is not None and cfg.station.ports is not None:
+                names = [g.name for g in cfg.station.ports]
+                if p["port"] not in names:
+                    raise InputError(f"session {sid!r}: port {p['port']!r} is not one of the station's {names}")
+            if p.get("max_kw") is not None and not (float(p["max_kw"]) > 0):
+                raise InputError(f"session {sid!r}: max_kw = {p['max_kw']!r} must be positive")
+            if s is not None:
+                same = {k: v for k, v in p.items() if k != "time"} == {k: v for k, v in s.start.items() if k != "time"}
+                if same:
+                    return None
+                raise InputError(f"session {sid!r} has already started (at {s.arrival}); a new session needs a new id")
+            return p
+        if kind == "prices":
+            pts = p["points"]
+            if not isinstance(pts, list) or not pts:
+                raise InputError("prices: 'points' must be a non-empty list of {time, price_per_kwh[, load_kw, pv_kw]}")
+            out = []
+            for i, q in enumerate(pts):
+                if not isinstance(q, dict) or "time" not in q or "price_per_kwh" not in q:
+                    raise InputError(f"prices: point {i} needs 'time' and 'price_per_kwh'")
+                row = {"time": self.time(q["time"], f"prices: point {i}").isoformat()}
+                for col in ("price_per_kwh", "load_kw", "pv_kw"):
+                    if col in q and q[col] is not None:
+                        x = float(q[col])
+                        if not np.isfinite(x):
+                            raise InputError(f"prices: point {i}: {col} = {q[col]!r} is not a finite number")
+                        row[col] = x
+                out.append(row)
+            p["points"] = out
+            return p
+        if kind == "tick":
+            return p
+        if s is None:
+            raise InputError(f"{kind}: session {sid!r} has not started (start it first)")
+        if s.departure is not None and kind != "session_stop":
+            raise InputError(f"{kind}: session {sid!r} ended at {s.departure}")
+        if kind == "meter":
+            x = float(p["delivered_kwh"])
+            if not np.isfinite(x) or x < -1e-9:
+                raise InputError(f"meter: session {sid!r}: delivered_kwh = {p['delivered_kwh']!r} must be >= 0")
+            p["delivered_kwh"] = max(x, 0.0)
+        elif kind == "charging_state":
+            if p["state"] not in CHARGING_STATES:
+                raise InputError(f"charging_state: session {sid!r}: state {p['state']!r} is not one of {CHARGING_STATES}")
+        elif kind == "session_update":
+            if p.get("departure") is not None:
+                p["departure"] = self.time(p["departure"], f"session {sid!r}: departure").isoformat()
+            self._check_energy(p, sid)
+        elif kind == "session_stop":
+            if s.departure is not None:
+                return None
+            if p.get("delivered_kwh") is not None:
+                p["delivered_kwh"] = max(float(p["delivered_kwh"]), 0.0)
+        return p
+
+    @staticmethod
+    def _check_energy(p: dict, sid: str) -> None:
+        for k in ("energy_kwh", "energy_low_kwh", "energy_high_kwh"):
+            if p.get(k) is not None:
+                try:
+                    x = float(p[k])
+                except (TypeError, ValueError):
+                    x = np.nan
+                if not np.isfinite(x) or x < 0:
+                    raise InputError(f"session {sid!r}: {k} = {p[k]!r} must be a number >= 0")
+                p[k] = x
+
+    def _apply(self, kind: str, p: dict) -> None:
+        """Apply a checked event to the state (also how the state is rebuilt from the log)."""
+        t = pd.Timestamp(p["time"]) if p.get("time") else None
+        if t is not None and (self.now is None or t > self.now):
+            self.now = t
+        if kind == "session_start":
+            s = _Session(session_id=p["session_id"], arrival=pd.Timestamp(p["arrival"]), port=p.get("port"),
+                         max_kw=p.get("max_kw"), vehicle_id=p.get("vehicle_id"),
+                         stated_departure=pd.Timestamp(p["departure"]) if p.get("departure") else None,
+                         stated_energy_kwh=p.get("energy_kwh"), charger=p.get("charger"), evse=p.get("evse"))
+            s.start = dict(p)
+            s.interval = {k: p[k] for k in INTERVAL_FIELDS if p.get(k) is not None}
+            self.sessions[s.session_id] = s
+            self._pending.append("arrival")
+        elif kind == "session_update":
+            s = self.sessions[p["session_id"]]
+            if p.get("departure") is not None:
+                s.stated_departure = pd.Timestamp(p["departure"])
+            if p.get("energy_kwh") is not None:
+                s.stated_energy_kwh = float(p["energy_kwh"])
+            s.interval.update({k: p[k] for k in INTERVAL_FIELDS if p.get(k) is not None})
+            self._pending.append("stated need")
+        elif kind == "meter":
+            s = self.sessions[p["session_id"]]
+            s.readings.append((t.timestamp(), float(p["delivered_kwh"])))
+            s.readings.sort()
+        elif kind == "charging_state":
+            s = self.sessions[p["session_id"]]
+            if p["state"] in EV_DONE_STATES:
+                s.full = True
+                if self._offered(s.session_id) > 1e-9:
+                    self._pending.append("full car offered power")
+            elif p["state"] == "Charging":
+                s.full = False
+        elif kind == "session_stop":
+            s = self.sessions[p["session_id"]]
+            if p.get("delivered_kwh") is not None:
+                s.readings.append((t.timestamp(), float(p["delivered_kwh"])))
+                s.readings.sort()
+            s.departure = t
+            if self.plan is not None and s.session_id in self.plan["sessions"]:
+                i = self.plan["sessions"].index(s.session_id)
+                if self._step_of(t, up=True) < self.plan["belief_end"][i]:
+                    self._pending.append("left early")
+        elif kind == "prices":
+            rows = pd.DataFrame(p["points"])
+            idx = pd.DatetimeIndex(pd.to_datetime(rows.pop("time"), utc=True))
+            rows.index = idx
+            prices = self._prices.copy()
+            if len(prices):
+                prices = prices[~prices.index.isin(idx)]
+            self._prices = pd.concat([prices, rows.reindex(columns=prices.columns)]).sort_index()
+            self._pending.append("forecast")
+
+    # ---- the plan --------------------------------------------------------------------------
+    def _day_bounds(self, t: pd.Timestamp) -> tuple[pd.Timestamp, pd.Timestamp]:
+        """The local day holding ``t``: its midnight and the next (23 or 25 h away on a DST change)."""
+        start = t.tz_convert(self.config.zone).normalize()
+        return start, (start.tz_localize(None) + pd.Timedelta(days=1)).tz_localize(self.config.zone)
+
+    def _step_of(self, t: pd.Timestamp, up: bool = False) -> int:
+        res = parse_timedelta(self.config.resolution, "resolution")
+        x = (t - pd.Timestamp(self.plan["day_start"])) / res
+        return int(np.ceil(x - 1e-9)) if up else int(np.floor(x + 1e-9))
+
+    def _offered(self, sid: str) -> float:
+        """The plan's power for a session at the current step [kW] (0 if the plan does not have it)."""
+        if self.plan is None or sid not in self.plan["sessions"] or self.now is None:
+            return 0.0
+        k = self._step_of(self.now) - self.plan["w0"]
+        row = self.plan["ev_kw"][self.plan["sessions"].index(sid)]
+        return float(row[k]) if 0 <= k < len(row) else 0.0
+
+    def _series(self, start: pd.Timestamp, end: pd.Timestamp, res: pd.Timedelta) -> pd.DataFrame:
+        """Prices (load, PV) on the day's grid: the latest forecast where it has one, held for a
+        step of the forecast's own, else the setup's tariff."""
+        from ..station.real_days import tou_series
+
+        base = tou_series(start, end, tariff=self.config.tariff, resolution=res)
+        base["load_kw"] = 0.0
+        base["pv_kw"] = 0.0
+        f = self._prices
+        if len(f):
+            f = f.tz_convert(self.config.zone) if f.index.tz is not None else f
+            pos = f.index.searchsorted(base.index, side="right") - 1
+            gap = (np.diff(f.index.asi8).min() if len(f) > 1 else res.value)
+            ok = (pos >= 0) & (base.index.asi8 - f.index.asi8[np.maximum(pos, 0)] < max(gap, res.value))
+            for col in ("price_per_kwh", "load_kw", "pv_kw"):
+                vals = f[col].to_numpy(float)[np.maximum(pos, 0)]
+                keep = ok & np.isfinite(vals)
+                base.loc[keep, col] = vals[keep]
+        return base
+
+    def _table(self, start: pd.Timestamp, end: pd.Timestamp) -> tuple[pd.DataFrame, list[_Session]]:
+        """The day's vehicles as known now: the truth so far (left or not, full or not), the stated
+        (or default) departure and energy as what is known."""
+        cfg = self.config
+        present = [s for s in self.sessions.values()
+                   if s.arrival < end and (s.departure is None or s.departure > start)]
+        present.sort(key=lambda s: (s.arrival, s.session_id))
+        rows = []
+        t0 = start.timestamp()
+        for s in present:
+            before = float(s.delivered_at(np.array([t0]))[0]) if s.arrival < start else 0.0
+            got = s.delivered_kwh - before
+            stay = parse_timedelta(cfg.default_stay, "default_stay")
+            known_dep = s.stated_departure if s.stated_departure is not None else max(s.arrival, start) + stay
+            known_e = s.stated_energy_kwh if s.stated_energy_kwh is not None else cfg.default_energy_kwh
+            rows.append({"vehicle_id": s.session_id, "arrival": max(s.arrival, start),
+                         "departure": min(s.departure, end) if s.departure is not None else end,
+                         # the truth of a car not known to be full: more than any battery holds
+                         "energy_kwh": got if s.full else cfg.station.max_vehicle_kwh,
+                         "known_departure": max(known_dep, max(s.arrival, start) + pd.Timedelta(seconds=1)),
+                         "known_energy_kwh": max(known_e - before, 0.0),
+                         "max_kw": s.max_kw if s.max_kw is not None else np.nan,
+                         **({"port": s.port} if cfg.station.ports is not None else {})})
+            for k in ("departure_early", "departure_late"):
+                rows[-1]["known_" + k] = pd.Timestamp(s.interval[k]) if k in s.interval else pd.NaT
+            for k in ("energy_low_kwh", "energy_high_kwh"):
+                rows[-1]["known_" + k] = max(s.interval[k] - before, 0.0) if k in s.interval else np.nan
+        cols = ["vehicle_id", "arrival", "departure", "energy_kwh", "known_departure", "known_energy_kwh", "max_kw",
+                "known_departure_early", "known_departure_late", "known_energy_low_kwh", "known_energy_high_kwh"]
+        table = pd.DataFrame(rows, columns=cols + (["port"] if cfg.station.ports is not None else []))
+        if cfg.station.ports is not None and len(table) and table["port"].isna().any():
+            k = int(np.flatnonzero(table["port"].isna().to_numpy())[0])
+            if len(cfg.station.ports) > 1:
+                raise InputError(f"session {table.vehicle_id.iat[k]!r}: no port given and the station has "
+                                 f"{len(cfg.station.ports)} port groups")
+            table["port"] = table["port"].fillna(cfg.station.ports[0].name)
+        if table["max_kw"].isna().all():
+            table = table.drop(columns="max_kw")
+        return table, present
+
+    def maybe_replan(self) -> str | None:
+        """Re-plan if an event or the clock calls for it (module docstring); the reason, or None."""
+        with self._lock:
+            why = self._due()
+            if why is not None:
+                self.replan(why)
+            return why
+
+    def _due(self) -> str | None:
+        if self.config is None or self.now is None:
+            return None
+        # the latest event that calls for a re-plan names it
+        if self.plan is None:
+            return self._pending[-1] if self._pending else ("start" if self.sessions else None)
+        if self._pending:
+            return self._pending[-1]
+        start, _ = self._day_bounds(self.now)
+        if start != pd.Timestamp(self.plan["day_start"]):
+            return "new day"
+        s = self._step_of(self.now)
+        if s >= self.plan["next_restart"]:
+            return "restart"
+        if s <= self.plan["w0"]:
+            return None
+        now_ts = self.now.timestamp()
+        for i, sid in enumerate(self.plan["sessions"]):
+            x = self.sessions.get(sid)
+            if x is None or x.departure is not None:
+                continue
+            k = s - self.plan["w0"]
+            row = self.plan["ev_kw"][i]
+            offered = row[k] if k < len(row) else 0.0
+            if x.full:
+                if offered > 1e-9:
+                    return "full car offered power"
+                continue
+            if s >= self.plan["belief_end"][i] > self.plan["w0"]:
+                return "outstays"
+            planned, at_plan = self.plan["belief_energy"][i], self.plan["delivered_at_plan"][i]
+            got = float(x.delivered_at(np.array([now_ts]))[0]) - self.plan["before"][i]
+            if got >= planned - FULL_TOL_KWH and at_plan < planned - FULL_TOL_KWH:
+                return "reached the plan's energy"
+        return None
+
+    def replan(self, reason: str = "asked") -> dict:
+        """Plan from now: the rolling policy's window over the day as known (module docstring)."""
+        with self._lock:
+            cfg = self._need_config()
+            if self.now is None:
+                raise InputError("the live station has no time yet: send an event with a time, or a tick")
+            start, end = self._day_bounds(self.now)
+            res = parse_timedelta(cfg.resolution, "resolution")
+            series = self._series(start, end, res)
+            table, present = self._table(start, end)
+            T = len(series)
+            w0 = min(int(np.floor((self.now - start) / res + 1e-9)), T - 1)
+            pol = self._pol
+            H = int(round(parse_timedelta(cfg.horizon, "horizon") / res))
+            R = int(round(parse_timedelta(cfg.restart, "restart") / res))
+            w1 = min(w0 + H, T)
+            next_restart = (w0 // R + 1) * R
+            sessions, ev = [], np.zeros((0, w1 - w0))
+            belief_end, belief_energy, at_plan, before = [], [], [], []
+            if len(table):
+                day = prepare_day(cfg.station, table, series, resolution=res, start=start, end=end,
+                                  past_end="cut", before_start="carry")
+                v = day.vehicles
+                n = len(v)
+                times = start.timestamp() + np.arange(T + 1) * res.total_seconds()
+                by_id = {s.session_id: s for s in present}
+                ids = v["vehicle_id"].astype(str).tolist()
+                cum = np.zeros((n, T + 1))
+                offs = np.zeros(n)
+                for i, sid in enumerate(ids):
+                    s = by_id[sid]
+                    e = s.delivered_at(times)
+                    offs[i] = e[0] if s.arrival < start else 0.0
+                    cum[i] = e - offs[i]
+                # energy per step from the meter, linear between its readings
+                ev_hist = np.diff(cum, axis=1) / day.dt_h
+                day.vehicles = v = v.assign(v2g=False, need_kwh=v["energy_kwh"].to_numpy(float), delivered_kwh=0.0)
+                state = State(ev=ev_hist, scheduled=np.zeros(n, bool), considered_from=v["first_step"].to_numpy(int).copy(),
+                              active=(v["status"] != "rejected").to_numpy())
+                beliefs = Beliefs.of(day, cfg.overstay)
+                d = state.delivered_kwh(day.dt_h)
+                view = beliefs.at(w0, d)
+                win = solve_window(view, state, pol, w0, w1)
+                rows = np.asarray(win.rows, int)
+                sessions = [ids[r] for r in rows]
+                ev = np.asarray(win.ev, float)[:, : w1 - w0]
+                belief_end = view.vehicles["end_step"].to_numpy(int)[rows].tolist()
+                belief_energy = view.vehicles["energy_kwh"].to_numpy(float)[rows].tolist()
+                at_plan = d[rows].tolist()
+                before = offs[rows].tolist()
+            self.replans += 1
+            plan = {"made_at": self.now.isoformat(), "reason": reason, "seq": self.last_seq,
+                    "day_start": start.isoformat(), "step_s": res.total_seconds(), "w0": w0, "w1": w1,
+                    "next_restart": int(next_restart), "sessions": sessions,
+                    "ev_kw": np.round(ev, 9).tolist(), "belief_end": belief_end, "belief_energy": belief_energy,
+                    "delivered_at_plan": at_plan, "before": before, "replans": self.replans}
+            self.store.save_plan(plan)
+            self.plan = plan
+            self._pending = []
+            return plan
+
+    # ---- what the station reports ----------------------------------------------------------
+    def setpoints(self) -> dict[str, float]:
+        """Each plugged-in session's power for the current step [kW] (0 for one the plan leaves out)."""
+        with self._lock:
+            return {sid: self._offered(sid) for sid, s in self.sessions.items() if s.departure is None}
+
+    def plan_table(self) -> pd.DataFrame:
+        """The committed plan, one row per (step start, session): ``time``, ``session_id``, ``power_kw``."""
+        with self._lock:
+            p = self.plan
+            if p is None or not p["sessions"]:
+                return pd.DataFrame(columns=["time", "session_id", "power_kw"])
+            step = pd.Timedelta(seconds=p["step_s"])
+            times = pd.Timestamp(p["day_start"]) + step * np.arange(p["w0"], p["w1"])
+            ev = np.asarray(p["ev_kw"], float)
+            return pd.DataFrame({"time": np.tile(times, len(p["sessions"])),
+                                 "session_id": np.repeat(p["sessions"], len(times)), "power_kw": ev.ravel()})
+
+    def sessions_table(self) -> pd.DataFrame:
+        """Every session: arrival, stated needs, delivered so far [kWh], whether full, departure."""
+        with self._lock:
+            rows = [{"session_id": s.session_id, "vehicle_id": s.vehicle_id, "port": s.port, "arrival": s.arrival,
+                     "stated_departure": s.stated_departure, "stated_energy_kwh": s.stated_energy_kwh,
+                     "delivered_kwh": s.delivered_kwh, "full": s.full, "departure": s.departure,
+                     "setpoint_kw": self._offered(s.session_id) if s.departure is None else 0.0}
+                    for s in self.sessions.values()]
+            return pd.DataFrame(rows, columns=["session_id", "vehicle_id", "port", "arrival", "stated_departure",
+                                               "stated_energy_kwh", "delivered_kwh", "full", "departure",
+                                               "setpoint_kw"])
+
+    def delivered_kwh(self) -> float:
+        """The energy delivered over all sessions so far [kWh]."""
+        with self._lock:
+            return float(sum(s.delivered_kwh for s in self.sessions.values()))

@@ -1,0 +1,197 @@
+"""The live station (issue 21): state kept in SQLite, re-planned on events, equal to the offline engine.
+
+References: closed forms of one car under a flat price (it charges at full power from arrival until
+served), the offline engine :func:`evopt.schedule_day` run on the same real ACN day with the same
+information (the live station must deliver the same energy at the same cost, target 0.5 %), and
+an uninterrupted run (a station restarted from its SQLite file must continue it exactly).
+"""
+
+import sqlite3
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from evopt.demand.sessions import get_predictor
+from evopt.errors import InputError
+from evopt.service.live import LiveConfig, LiveStation
+from evopt.service.replay import DayReplay, replay_day
+from evopt.service.store import MemoryStore, SQLiteStore
+from evopt.station.model import Station
+from evopt.station.policies import MPC
+from evopt.station.real_days import bundled_sessions
+from evopt.station.schedule import schedule_day
+from evopt.station.unfolding import with_known
+from evopt.station.value import session_day_inputs
+
+ZONE = "America/Los_Angeles"
+DAY = pd.Timestamp("2021-07-22", tz=ZONE)
+
+
+def at(hhmm: str) -> str:
+    return (DAY + pd.Timedelta(hours=int(hhmm[:2]), minutes=int(hhmm[3:]))).isoformat()
+
+
+def small_station(store=None, capacity_kw=100.0, price=0.2) -> LiveStation:
+    live = LiveStation(store)
+    live.configure({"station": {"slots": 4, "slot_kw": 7.0, "capacity_kw": capacity_kw}, "zone": ZONE,
+                    "resolution": "5min", "tariff": [[0, 24, price]]})
+    return live
+
+
+def test_the_sqlite_store_is_wal_and_keeps_everything_across_a_reopen(tmp_path):
+    path = tmp_path / "state.sqlite"
+    s = SQLiteStore(path)
+    seqs = [s.append("meter", f"t{i}", {"session_id": "a", "delivered_kwh": i * 0.5}) for i in range(5)]
+    s.save_plan({"w0": 3, "ev_kw": [[1.0, 2.5]]})
+    s.set_config({"zone": ZONE})
+    s.close()
+    again = SQLiteStore(path)
+    assert seqs == [1, 2, 3, 4, 5]
+    assert [e["payload"]["delivered_kwh"] for e in again.events()] == [0.0, 0.5, 1.0, 1.5, 2.0]
+    assert [e["seq"] for e in again.events(since=3)] == [4, 5]
+    assert again.latest_plan() == {"w0": 3, "ev_kw": [[1.0, 2.5]]}
+    assert again.get_config() == {"zone": ZONE}
+    with sqlite3.connect(path) as db:
+        assert db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+
+
+def test_one_car_under_a_flat_price_charges_at_full_power_until_served():
+    live = small_station()
+    out = live.handle("session_start", {"session_id": "a", "time": at("08:00"), "departure": at("12:00"),
+                                        "energy_kwh": 7.0, "max_kw": 7.0})
+    assert out["replanned"] == "arrival" and out["setpoints_kw"] == {"a": pytest.approx(7.0, abs=1e-6)}
+    plan = live.plan_table()
+    # closed form: 7 kWh at 7 kW is the first hour, 12 five-minute steps, then nothing
+    assert plan.power_kw.to_numpy()[:12] == pytest.approx(np.full(12, 7.0), abs=1e-6)
+    assert plan.power_kw.sum() * 5 / 60 == pytest.approx(7.0, abs=1e-6)
+    assert plan.time.iloc[0] == pd.Timestamp(at("08:00"))
+
+
+def test_every_time_is_read_in_the_station_zone():
+    a, b = small_station(), small_station()
+    a.handle("session_start", {"session_id": "x", "time": "2021-07-22 08:00", "departure": "2021-07-22 12:00",
+                               "energy_kwh": 5.0})
+    b.handle("session_start", {"session_id": "x", "time": "2021-07-22T15:00:00Z",
+                               "departure": "2021-07-22T19:00:00+00:00", "energy_kwh": 5.0})
+    assert a.sessions["x"].arrival == b.sessions["x"].arrival == pd.Timestamp(at("08:00"))
+    assert a.sessions["x"].stated_departure == b.sessions["x"].stated_departure == pd.Timestamp(at("12:00"))
+    assert a.plan["ev_kw"] == b.plan["ev_kw"]
+
+
+def test_the_station_replans_when_the_offline_engine_would():
+    live = small_station()
+    live.handle("session_start", {"session_id": "a", "time": at("08:00"), "departure": at("09:00"),
+                                  "energy_kwh": 3.0, "max_kw": 7.0})
+    live.handle("session_start", {"session_id": "b", "time": at("08:00"), "departure": at("12:00"),
+                                  "energy_kwh": 20.0, "max_kw": 7.0})
+    assert live.handle("tick", {"time": at("08:05")})["replanned"] is None
+    # the car is full while the plan still gives it power
+    live.handle("meter", {"session_id": "a", "time": at("08:10"), "delivered_kwh": 1.0})
+    out = live.handle("charging_state", {"session_id": "a", "time": at("08:10"), "state": "SuspendedEV"})
+    assert out["replanned"] == "full car offered power" and out["setpoints_kw"]["a"] == 0.0
+    # the regular restart
+    assert live.handle("tick", {"time": at("08:30")})["replanned"] == "restart"
+    for hhmm in ("09:00", "09:30", "10:00", "10:30", "11:00"):
+        assert live.handle("tick", {"time": at(hhmm)})["replanned"] == "restart"
+    # b has drawn the 20 kWh its driver stated and still draws: it needs more
+    out = live.handle("meter", {"session_id": "b", "time": at("11:10"), "delivered_kwh": 20.0})
+    assert out["replanned"] == "reached the plan's energy"
+    # a car still there at its stated departure
+    live.handle("session_start", {"session_id": "c", "time": at("11:15"), "departure": at("11:25"),
+                                  "energy_kwh": 10.0, "max_kw": 7.0})
+    assert live.handle("tick", {"time": at("11:20")})["replanned"] is None
+    assert live.handle("tick", {"time": at("11:25")})["replanned"] == "outstays"
+    # ... then expected another hour (overstay), it leaves before that
+    assert live.handle("session_stop", {"session_id": "c", "time": at("11:28")})["replanned"] == "left early"
+
+
+@pytest.fixture(scope="module")
+def acn_day():
+    log = bundled_sessions("acn")
+    station, vehicles, series = session_day_inputs(log, DAY, hours=24)
+    hist = log.vehicles[log.vehicles.departure <= DAY]
+    known = with_known(vehicles, get_predictor("stated").fit(hist).predict(vehicles))
+    ref = schedule_day(station, known, series, policy=MPC(admit="arrival"), resolution="5min", past_end="cut")
+    return station, known, series, ref
+
+
+def live_for(station, store=None):
+    live = LiveStation(store)
+    live.configure(LiveConfig(station=station, zone=ZONE, resolution="5min"))
+    return live
+
+
+def test_a_real_acn_day_through_the_live_station_is_the_offline_engines_day(acn_day):
+    station, known, series, ref = acn_day
+    live = live_for(station)
+    out = replay_day(live.handle_many, station, known, series, resolution="5min")
+    ref_kwh, ref_cost = float(ref.vehicles.delivered_kwh.sum()), float(ref.costs["ev"])
+    # the target: within 0.5 % (the two differ only where an LP has several optima)
+    assert out.delivered_kwh == pytest.approx(ref_kwh, rel=5e-3)
+    assert out.cost == pytest.approx(ref_cost, rel=5e-3)
+    assert len(ref.solves) - 3 <= live.replans <= len(ref.solves) + 3
+    # the live station's own account (from the meter values) is the cars'
+    assert live.delivered_kwh() == pytest.approx(out.delivered_kwh, abs=1e-6)
+
+
+def test_a_station_restarted_from_its_file_gives_back_its_plan_and_the_same_day(acn_day, tmp_path):
+    station, known, series, _ = acn_day
+    whole = replay_day(live_for(station).handle_many, station, known, series, resolution="5min")
+    path = tmp_path / "state.sqlite"
+    live = live_for(station, SQLiteStore(path))
+    rp = DayReplay(live.handle_many, station, known, series, resolution="5min")
+    rp.run(130)
+    plan, table, seq = live.plan, live.sessions_table(), live.last_seq
+    live.store.close()
+    back = LiveStation(SQLiteStore(path))
+    assert back.plan == plan and back.last_seq == seq
+    pd.testing.assert_frame_equal(back.sessions_table(), table)
+    rp.send = back.handle_many
+    out = rp.run()
+    assert out.delivered_kwh == pytest.approx(whole.delivered_kwh, abs=1e-9)
+    assert out.cost == pytest.approx(whole.cost, abs=1e-9)
+
+
+@pytest.mark.parametrize("kind, body, match", [
+    ("meter", {"session_id": "nope", "time": at("08:00"), "delivered_kwh": 1.0}, "session 'nope' has not started"),
+    ("session_start", {"session_id": "a", "time": "yesterday-ish"}, "session_start: time: 'yesterday-ish' is not a time"),
+    ("session_start", {"session_id": "a", "time": at("08:00"), "departure": at("07:00")}, "departure .* is not after"),
+    ("session_start", {"session_id": "a", "time": at("08:00"), "energy_kwh": -3}, "energy_kwh = -3"),
+    ("warp", {}, "event kind 'warp'"),
+    ("meter", {"time": at("08:00"), "delivered_kwh": 1.0}, "meter: 'session_id' is required"),
+])
+def test_bad_events_are_named(kind, body, match):
+    live = small_station()
+    with pytest.raises(InputError, match=match):
+        live.handle(kind, body)
+    assert live.store.events() == []  # nothing logged
+
+
+def test_a_station_not_set_up_says_so():
+    with pytest.raises(InputError, match="not set up"):
+        LiveStation(MemoryStore()).handle("tick", {"time": at("08:00")})
+    with pytest.raises(InputError, match="zone = 'Mars/Olympus' is not an IANA time zone"):
+        LiveStation().configure({"station": {"slots": 1, "slot_kw": 7.0}, "zone": "Mars/Olympus"})
+
+
+def test_a_retried_start_is_taken_once_and_a_clash_is_refused():
+    live = small_station()
+    body = {"session_id": "a", "time": at("08:00"), "departure": at("12:00"), "energy_kwh": 7.0}
+    first = live.handle("session_start", body)
+    again = live.handle("session_start", body)
+    assert again["duplicate"] and again["seq"] == first["seq"] and len(live.store.events()) == 1
+    with pytest.raises(InputError, match="session 'a' has already started"):
+        live.handle("session_start", {**body, "energy_kwh": 9.0})
+
+
+def test_a_session_carried_past_midnight_keeps_what_it_got(tmp_path):
+    live = small_station(capacity_kw=7.0)
+    live.handle("session_start", {"session_id": "n", "time": at("23:00"), "departure": "2021-07-23T06:00:00",
+                                  "energy_kwh": 14.0, "max_kw": 7.0})
+    out = live.handle("meter", {"session_id": "n", "time": "2021-07-23T00:00:00", "delivered_kwh": 7.0})
+    assert out["replanned"] == "new day"
+    # 7 kWh still owed, at 7 kW: one more hour at full power (flat price)
+    plan = live.plan_table()
+    assert plan.power_kw.sum() * 5 / 60 == pytest.approx(7.0, abs=1e-6)
+    assert plan.time.iloc[0] == pd.Timestamp("2021-07-23T00:00:00", tz=ZONE)
