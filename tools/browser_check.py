@@ -82,7 +82,7 @@ def main(argv: list[str]) -> int:
     http.server.ThreadingHTTPServer.allow_reuse_address = True
     server = http.server.ThreadingHTTPServer(("127.0.0.1", site_port), handler)
     threading.Thread(target=server.serve_forever, daemon=True).start()
-    api = subprocess.Popen([sys.executable, "-m", "evopt", "serve", "--host", "127.0.0.1", "--port", str(api_port)],
+    api = subprocess.Popen([sys.executable, "-m", "evopt", "serve", "--host", "127.0.0.1", "--port", str(api_port), "--state", ":memory:"],
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     failures: list[str] = []
     try:

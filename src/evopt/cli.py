@@ -187,6 +187,26 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_ocpp(args: argparse.Namespace) -> int:
+    import importlib.util
+
+    missing = [m for m in ("fastapi", "uvicorn", "ocpp", "websockets") if importlib.util.find_spec(m) is None]
+    if missing:
+        raise InputError(f"evopt ocpp needs {' and '.join(missing)}: pip install 'evopt-charge[service]'")
+    from .service.live import LiveStation
+    from .service.ocpp import read_chargers, run_csms
+    from .service.store import MemoryStore, SQLiteStore
+
+    token = args.token or os.environ.get("EVOPT_TOKEN") or None
+    if args.host not in ("127.0.0.1", "localhost", "::1") and not token:
+        raise InputError(f"evopt ocpp --host {args.host}: a service reachable from other machines needs an API token "
+                         "(--token or the EVOPT_TOKEN environment variable)")
+    chargers = read_chargers(args.chargers)
+    live = LiveStation(MemoryStore() if args.state == ":memory:" else SQLiteStore(args.state))
+    run_csms(live, chargers, host=args.host, port=args.port, http_port=args.http_port, token=token, clock=args.clock)
+    return 0
+
+
 def _cmd_example(args: argparse.Namespace) -> int:
     from .station.scenario_file import write_example
 
@@ -757,6 +777,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help="API token clients must send (default the EVOPT_TOKEN environment variable); required "
                         "unless --host is 127.0.0.1")
     p.set_defaults(func=_cmd_serve)
+
+    p = sub.add_parser("ocpp", help="an OCPP 2.0.1 central system (CSMS) that runs the chargers, with the REST API",
+                       epilog="example: evopt ocpp --chargers chargers.toml; chargers connect to "
+                              "ws://HOST:9000/ocpp/<id> with their id and password")
+    p.add_argument("--chargers", required=True,
+                   help="TOML or JSON: {chargers: {<id>: {password, port, max_kw, evses}}}")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=9000, help="the websocket port (default 9000)")
+    p.add_argument("--http-port", type=int, default=8000, help="the REST API's port (default 8000)")
+    p.add_argument("--state", default="evopt-state.sqlite", help="the live station's SQLite file")
+    p.add_argument("--token", default=None, help="REST API token (default the EVOPT_TOKEN environment variable)")
+    p.add_argument("--clock", choices=("wall", "events"), default="wall",
+                   help="wall (default): the server's clock; events: the messages' timestamps, re-plans on "
+                        "POST /tick (replays)")
+    p.set_defaults(func=_cmd_ocpp)
 
     p = sub.add_parser("example", help="write a complete, runnable example scenario (a real charging day) to DIR",
                        epilog="example: evopt example demo && evopt schedule demo/scenario.toml")

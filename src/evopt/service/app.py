@@ -335,16 +335,18 @@ async def _reject(send, status: int, detail: str) -> None:
 
 
 def create_app(store: "Store | str | None" = None, token: str | None = None,
-               max_body_bytes: int = MAX_BODY_BYTES) -> FastAPI:
+               max_body_bytes: int = MAX_BODY_BYTES, live=None) -> FastAPI:
     """The service's FastAPI application (module docstring).
 
     ``store`` keeps the live station's state: a :class:`~evopt.service.store.Store`, a path to an
-    SQLite file, or None (in memory). With ``token`` every endpoint but ``/health`` and the docs
-    asks for ``Authorization: Bearer <token>`` (or ``X-API-Key: <token>``)."""
+    SQLite file, or None (in memory); ``live`` an existing live station (the OCPP CSMS's) instead.
+    With ``token`` every endpoint but ``/health`` and the docs asks for ``Authorization: Bearer
+    <token>`` (or ``X-API-Key: <token>``)."""
     from .live import LiveStation
     from .store import SQLiteStore
 
-    live = LiveStation(SQLiteStore(store) if isinstance(store, (str, os.PathLike)) else store)
+    if live is None:
+        live = LiveStation(SQLiteStore(store) if isinstance(store, (str, os.PathLike)) else store)
     try:  # the Swagger UI's files, served by the service itself: /docs works without internet access
         import fastapi_offline
 
@@ -524,7 +526,7 @@ def _live_routes(app: FastAPI, live) -> None:
     @app.post("/prices", tags=["live station"], response_model=Ack, summary="A price (and load, PV) forecast")
     def prices(body: ForecastIn) -> dict:
         pts = [{k: (iso(v) if isinstance(v, datetime) else v) for k, v in p.model_dump().items()} for p in body.points]
-        return ack(live.handle("prices", {"points": pts, "time": clock() if live.now is None else live.now.isoformat()}))
+        return ack(live.handle("prices", {"points": pts}))
 
     @app.post("/events", tags=["live station"], response_model=Ack,
               summary="A batch of events, in order; one re-plan after them")

@@ -188,6 +188,10 @@ class LiveStation:
         self.plan: dict | None = None
         self.replans = 0
         self.last_seq = 0
+        #: called with each new plan (a dict, as stored), outside the station's lock: how the plans
+        #: reach the chargers (evopt.service.ocpp)
+        self.listeners: list = []
+        self._fresh: dict | None = None
         cfg = self.store.get_config()
         if cfg is not None:
             self.config = LiveConfig.from_dict(cfg)
@@ -243,18 +247,24 @@ class LiveStation:
         sequence number, the re-plan's reason (or None) and the set-points now [kW per session]."""
         if kind not in EVENT_FIELDS:
             raise InputError(f"event kind {kind!r} is not one of {sorted(EVENT_FIELDS)}")
+        try:
+            return self._handle(kind, payload, replan)
+        finally:
+            self._fire()
+
+    def _handle(self, kind: str, payload: dict, replan: bool) -> dict:
         with self._lock:
             clean = self._check(kind, dict(payload))
             if kind == "tick":  # the clock is not an event to keep: the plans record when they were made
                 self._apply(kind, clean)
-                why = self.maybe_replan() if replan else None
+                why = self._maybe_replan() if replan else None
                 return {"seq": self.last_seq, "duplicate": False, "replanned": why, "setpoints_kw": self.setpoints()}
             if clean is None:  # a repeat of an event already taken (a retried request)
                 return {"seq": self.last_seq, "duplicate": True, "replanned": None, "setpoints_kw": self.setpoints()}
             seq = self.store.append(kind, clean.get("time") or "", clean)
             self.last_seq = seq
             self._apply(kind, clean)
-            why = self.maybe_replan() if replan else None
+            why = self._maybe_replan() if replan else None
             return {"seq": seq, "duplicate": False, "replanned": why, "setpoints_kw": self.setpoints()}
 
     def handle_many(self, events: list[dict]) -> dict:
@@ -263,17 +273,25 @@ class LiveStation:
         the sequence number of the last event logged."""
         if not isinstance(events, list):
             raise InputError("events: expected a list of {kind, ...} objects")
+        try:
+            return self._handle_many(events)
+        finally:
+            self._fire()
+
+    def _handle_many(self, events: list[dict]) -> dict:
         with self._lock:
             seq = None
             for i, e in enumerate(events):
                 if not isinstance(e, dict) or "kind" not in e:
                     raise InputError(f"events[{i}]: expected an object with a 'kind'")
                 body = {k: x for k, x in e.items() if k != "kind"}
+                if e["kind"] not in EVENT_FIELDS:
+                    raise InputError(f"events[{i}]: kind {e['kind']!r} is not one of {sorted(EVENT_FIELDS)}")
                 try:
-                    seq = self.handle(e["kind"], body, replan=False)["seq"]
+                    seq = self._handle(e["kind"], body, replan=False)["seq"]
                 except InputError as exc:
                     raise InputError(f"events[{i}] ({e['kind']}): {exc}") from None
-            why = self.maybe_replan()
+            why = self._maybe_replan()
             return {"seq": self.last_seq if seq is None else seq, "replanned": why, "setpoints_kw": self.setpoints()}
 
     def _check(self, kind: str, p: dict) -> dict | None:
@@ -368,7 +386,7 @@ class LiveStation:
     def _apply(self, kind: str, p: dict) -> None:
         """Apply a checked event to the state (also how the state is rebuilt from the log)."""
         t = pd.Timestamp(p["time"]) if p.get("time") else None
-        if t is not None and (self.now is None or t > self.now):
+        if t is not None and kind in EVENT_FIELDS and (self.now is None or t > self.now):
             self.now = t
         if kind == "session_start":
             s = _Session(session_id=p["session_id"], arrival=pd.Timestamp(p["arrival"]), port=p.get("port"),
@@ -500,11 +518,24 @@ class LiveStation:
 
     def maybe_replan(self) -> str | None:
         """Re-plan if an event or the clock calls for it (module docstring); the reason, or None."""
+        try:
+            return self._maybe_replan()
+        finally:
+            self._fire()
+
+    def _maybe_replan(self) -> str | None:
         with self._lock:
             why = self._due()
             if why is not None:
-                self.replan(why)
+                self._replan(why)
             return why
+
+    def _fire(self) -> None:
+        with self._lock:
+            plan, self._fresh = self._fresh, None
+        if plan is not None:
+            for listener in list(self.listeners):
+                listener(plan)
 
     def _due(self) -> str | None:
         if self.config is None or self.now is None:
@@ -544,6 +575,12 @@ class LiveStation:
 
     def replan(self, reason: str = "asked") -> dict:
         """Plan from now: the rolling policy's window over the day as known (module docstring)."""
+        try:
+            return self._replan(reason)
+        finally:
+            self._fire()
+
+    def _replan(self, reason: str) -> dict:
         with self._lock:
             cfg = self._need_config()
             if self.now is None:
@@ -584,7 +621,8 @@ class LiveStation:
                 beliefs = Beliefs.of(day, cfg.overstay)
                 d = state.delivered_kwh(day.dt_h)
                 view = beliefs.at(w0, d)
-                win = solve_window(view, state, pol, w0, w1)
+                # HiGHS as the offline engine runs it (presolve off: measured faster on this layout)
+                win = solve_window(view, state, pol, w0, w1, solver_options={"presolve": "off"})
                 rows = np.asarray(win.rows, int)
                 sessions = [ids[r] for r in rows]
                 ev = np.asarray(win.ev, float)[:, : w1 - w0]
@@ -600,6 +638,7 @@ class LiveStation:
                     "delivered_at_plan": at_plan, "before": before, "replans": self.replans}
             self.store.save_plan(plan)
             self.plan = plan
+            self._fresh = plan
             self._pending = []
             return plan
 
@@ -608,6 +647,19 @@ class LiveStation:
         """Each plugged-in session's power for the current step [kW] (0 for one the plan leaves out)."""
         with self._lock:
             return {sid: self._offered(sid) for sid, s in self.sessions.items() if s.departure is None}
+
+    @staticmethod
+    def profiles(plan: dict) -> dict[str, tuple[str, list[tuple[int, float]]]]:
+        """Each session's plan as a charging schedule: its start time and ``(offset [s], power [kW])``
+        periods, one per change of power (what an OCPP SetChargingProfile carries)."""
+        step = float(plan["step_s"])
+        start = pd.Timestamp(plan["day_start"]) + pd.Timedelta(seconds=step * plan["w0"])
+        out = {}
+        for sid, row in zip(plan["sessions"], plan["ev_kw"]):
+            x = np.round(np.maximum(np.asarray(row, float), 0.0), 6)
+            change = np.flatnonzero(np.r_[True, np.diff(x) != 0])
+            out[sid] = (start.isoformat(), [(int(round(k * step)), float(x[k])) for k in change])
+        return out
 
     def plan_table(self) -> pd.DataFrame:
         """The committed plan, one row per (step start, session): ``time``, ``session_id``, ``power_kw``."""
