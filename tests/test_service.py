@@ -142,3 +142,47 @@ def test_the_tariffs_currency_in_the_response(server):
     assert httpx.post(server + "/schedule", json=day_body(), timeout=60).json()["summary"]["currency"] is None
     r = httpx.post(server + "/schedule", json={**day_body(), "currency": "pounds"}, timeout=60)
     assert r.status_code == 422 and "ISO 4217" in r.json()["detail"]
+
+
+def test_one_time_rule_for_the_schedule(server):
+    """Naive times are read in ``zone`` everywhere (vehicles, prices, start, end); without a zone
+    they are refused, naming the vehicle (issue 21: vehicles were read as UTC, start and end in zone)."""
+    zone = "Australia/Sydney"
+    aware = day_body()
+    local = lambda s: pd.Timestamp(s).tz_convert(zone).tz_localize(None).isoformat()
+    naive = {**aware, "zone": zone, "start": local(aware["start"]), "end": local(aware["end"]),
+             "vehicles": [{**v, "arrival": local(v["arrival"]), "departure": local(v["departure"])}
+                          for v in aware["vehicles"]],
+             "prices": [{**p, "time": local(p["time"])} for p in aware["prices"]]}
+    a = httpx.post(server + "/schedule", json=aware, timeout=60).json()
+    b = httpx.post(server + "/schedule", json=naive, timeout=60)
+    assert b.status_code == 200, b.text
+    assert b.json()["summary"]["cost"] == pytest.approx(a["summary"]["cost"], rel=1e-12)
+    # the per-step plan: each vehicle's energy is its rows' power x 5 min
+    plan = pd.DataFrame(b.json()["plan"])
+    got = plan.groupby("vehicle_id").power_kw.sum() * 5 / 60
+    for v in b.json()["vehicles"]:
+        assert got.get(v["vehicle_id"], 0.0) == pytest.approx(v["delivered_kwh"], abs=1e-9)
+    bad = httpx.post(server + "/schedule", json={**naive, "zone": None, "start": aware["start"], "end": aware["end"],
+                                                    "prices": aware["prices"]},
+                     timeout=60)
+    assert bad.status_code == 422 and "of vehicle 'v0'" in bad.json()["detail"] and "no UTC offset" in bad.json()["detail"]
+
+
+def test_a_routine_window_has_no_notes_and_a_short_forecast_is_held(server):
+    now = T0 + pd.Timedelta("30min")
+    body = {"station": {"slots": 2, "slot_kw": 7.0, "capacity_kw": 14.0}, "now": now.isoformat(), "horizon": "2h",
+            "resolution": "5min",
+            "vehicles": [{"vehicle_id": "a", "arrival": T0.isoformat(), "departure": (T0 + pd.Timedelta("5h")).isoformat(),
+                          "energy_kwh": 3.5}],
+            # 30 minutes of forecast for a 2 h window
+            "prices": [{"time": (now + pd.Timedelta(minutes=5 * k)).isoformat(), "price_per_kwh": 0.2}
+                       for k in range(6)]}
+    r = httpx.post(server + "/window", json=body, timeout=60)
+    assert r.status_code == 200, r.text
+    out = r.json()
+    assert out["notes"] == []
+    assert out["forecast_held_from"] == (now + pd.Timedelta("30min")).isoformat()
+    # flat price, one car: 3.5 kWh at 7 kW is the first 30 minutes
+    assert out["setpoints_kw"] == {"a": pytest.approx(7.0)}
+    assert sum(p["power_kw"] for p in out["plan"]) * 5 / 60 == pytest.approx(3.5, abs=1e-9)

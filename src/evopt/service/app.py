@@ -259,11 +259,37 @@ def _station(s: StationIn):
                    storage=s.storage)
 
 
-def _vehicles(vs: list[VehicleIn]) -> pd.DataFrame:
+def _aware(values, zone: str | None, what: str, ids: list | None = None) -> pd.DatetimeIndex:
+    """Times with the one rule of the service: naive ones are read in ``zone``; without a zone a
+    naive time is refused (naming it), as mixing readings would shift it silently. In ``zone``
+    (else UTC); missing ones NaT."""
+    out = []
+    for i, x in enumerate(values):
+        if x is None or (not isinstance(x, (datetime, pd.Timestamp, str)) and pd.isna(x)):
+            out.append(pd.NaT)
+            continue
+        t = pd.Timestamp(x)
+        if t is pd.NaT:
+            out.append(pd.NaT)
+            continue
+        if t.tz is None:
+            if zone is None:
+                who = f" of vehicle {ids[i]!r}" if ids is not None else (f" (row {i})" if len(values) > 1 else "")
+                raise InputError(f"{what}{who}: {t.isoformat()} has no UTC offset; give one, or send 'zone' and "
+                                 "every naive time is read in it")
+            t = t.tz_localize(zone)
+        out.append(t.tz_convert("UTC"))
+    index = pd.DatetimeIndex(out, tz="UTC")
+    return index.tz_convert(zone) if zone else index
+
+
+def _vehicles(vs: list[VehicleIn], zone: str | None = None) -> pd.DataFrame:
     rows = [v.model_dump() for v in vs]
     table = pd.DataFrame(rows, columns=list(VehicleIn.model_fields))
+    ids = table["vehicle_id"].tolist()
     for col in ("arrival", "departure", "deadline"):
-        table[col] = pd.to_datetime(table[col], utc=True) if len(table) else table[col]
+        if len(table):
+            table[col] = _aware(table[col], zone, f"vehicles: {col}", ids)
     if "port" in table and table["port"].isna().all():
         table = table.drop(columns="port")
     if table["max_kw"].isna().all():
@@ -273,8 +299,7 @@ def _vehicles(vs: list[VehicleIn]) -> pd.DataFrame:
 
 def _series(points: list[PricePoint], zone: str | None) -> pd.DataFrame:
     t = pd.DataFrame([p.model_dump() for p in points])
-    index = pd.DatetimeIndex(pd.to_datetime(t.pop("time"), utc=True))
-    return t.set_axis(index.tz_convert(zone) if zone else index)
+    return t.set_axis(_aware(t.pop("time"), zone, "prices: time"))
 
 
 def json_safe(obj: Any) -> Any:
@@ -404,14 +429,12 @@ def create_app(store: "Store | str | None" = None, token: str | None = None,
         from ..station.real_days import tou_series
         from ..station.schedule import schedule_day, uncontrolled_day
 
-        start, end = pd.Timestamp(body.start), pd.Timestamp(body.end)
-        if body.zone:
-            start, end = (t.tz_convert(body.zone) if t.tz else t.tz_localize(body.zone) for t in (start, end))
+        (start,), (end,) = _aware([body.start], body.zone, "start"), _aware([body.end], body.zone, "end")
         if (body.prices is None) == (body.tou is None):
             raise InputError("give exactly one of prices (a series) or tou (a time-of-use table)")
         series = (_series(body.prices, body.zone) if body.prices is not None
                   else tou_series(start, end, tariff=tuple(body.tou), resolution=body.resolution))
-        station, vehicles, pol = _station(body.station), _vehicles(body.vehicles), body.policy
+        station, vehicles, pol = _station(body.station), _vehicles(body.vehicles, body.zone), body.policy
         common = dict(resolution=body.resolution, start=start, end=end, past_end=pol.past_end,
                       currency=body.currency)
         if pol.name == "uncontrolled":
@@ -419,24 +442,40 @@ def create_app(store: "Store | str | None" = None, token: str | None = None,
         else:
             policy = MPC(horizon=pol.horizon, restart=pol.restart, admit=pol.admit) if pol.name == "mpc" else pol.name
             res = schedule_day(station, vehicles, series, policy=policy, v2g=pol.v2g, progress=False, **common)
-        return _payload(res)
+        return {**_payload(res), "plan": json_safe(res.power_long()),
+                "site": json_safe(res.power.reset_index(names="time"))}
 
     @app.post("/window")
     def window(body: WindowIn) -> dict:
         from ..station.schedule import schedule_day
 
         now = pd.Timestamp(body.now)
-        series = _series(body.prices, None)
+        if now.tz is None:
+            raise InputError(f"now: {now.isoformat()} has no UTC offset; give one (e.g. 2025-01-31T09:30:00Z)")
+        series = _series(body.prices, str(now.tz))
+        now = now.tz_convert(series.index.tz)
         end = now + pd.Timedelta(body.horizon)
-        vehicles = _vehicles(body.vehicles)
+        res_step = pd.Timedelta(body.resolution)
+        last = series.index[-1] + (series.index[-1] - series.index[-2] if len(series) > 1 else res_step)
+        held = None
+        if last < end:
+            # a forecast shorter than the horizon: its last values are held to the horizon's end
+            held = last
+            extra = pd.date_range(last, end, freq=res_step, inclusive="left")
+            series = pd.concat([series, pd.DataFrame([series.iloc[-1].to_dict()] * len(extra), index=extra)])
+        vehicles = _vehicles(body.vehicles, str(now.tz))
         # plugged in now: their energy is what they still need from now on, due within the horizon
         # (a stay beyond it is cut there: the forecast ends there)
         res = schedule_day(_station(body.station), vehicles, series, policy="offline", resolution=body.resolution,
-                           start=now.tz_convert(series.index.tz) if now.tz else now, end=end,
-                           before_start="carry", past_end="cut", progress=False, currency=body.currency)
+                           start=now, end=end, before_start="carry", past_end="cut", progress=False,
+                           currency=body.currency)
         first = res.ev_power.iloc[0]
-        return {**_payload(res), "setpoints_kw": {str(k): float(v) for k, v in first.items()},
-                "plan": json_safe(res.power_long())}
+        # what a window always does (vehicles plugged in before it, stays past it) is not news
+        routine = ("depart after the day's end", "carried over from before the start")
+        notes = [n for n in res.notes if not any(r in n for r in routine)]
+        return {**_payload(res), "notes": notes, "setpoints_kw": {str(k): float(v) for k, v in first.items()},
+                "plan": json_safe(res.power_long()),
+                "forecast_held_from": None if held is None else held.isoformat()}
 
     @app.post("/queue")
     def queue(body: QueueIn) -> dict:

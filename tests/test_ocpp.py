@@ -1,0 +1,201 @@
+"""OCPP 2.0.1 smart charging (issue 21): a real ``evopt ocpp`` (websocket CSMS and REST API) on
+127.0.0.1, driven by simulated charging stations (the ``ocpp`` package's charger side) that draw
+what their profiles allow.
+
+References: the offline engine :func:`evopt.schedule_day` on the same real ACN day with the same
+information (the stated departure and energy, as ISO 15118 gives them over NotifyEVChargingNeeds),
+which the replay must equal within the issue's 0.5 % through a dropped connection and a SIGKILL of
+the service; the OCPP schemas (a malformed message gets a CallError, not a crash).
+"""
+
+import asyncio
+import base64
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import httpx
+import pandas as pd
+import pytest
+import websockets
+
+from evopt.demand.sessions import get_predictor
+from evopt.service.chargers import OCPPSender, connect
+from evopt.service.live import LiveConfig
+from evopt.service.ocpp import SUBPROTOCOL
+from evopt.service.replay import DayReplay
+from evopt.station.policies import MPC
+from evopt.station.real_days import bundled_sessions
+from evopt.station.schedule import schedule_day
+from evopt.station.unfolding import with_known
+from evopt.station.value import session_day_inputs
+
+ZONE = "America/Los_Angeles"
+DAY = pd.Timestamp("2021-07-22", tz=ZONE)
+TOKEN = "ocpp-test-token"
+H = {"Authorization": f"Bearer {TOKEN}"}
+CHARGERS = {"dc-1": {"password": "pw-dc-1", "port": "dc", "max_kw": 50.0, "evses": 3},
+            "l2-1": {"password": "pw-l2-1", "port": "l2", "max_kw": 6.6, "evses": 6},
+            "l2-2": {"password": "pw-l2-2", "port": "l2", "max_kw": 6.6, "evses": 6}}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class CSMSProcess:
+    def __init__(self, tmp_path):
+        self.chargers = tmp_path / "chargers.json"
+        self.chargers.write_text(json.dumps({"chargers": CHARGERS}))
+        self.state = tmp_path / "state.sqlite"
+        self.ws_port, self.http_port = free_port(), free_port()
+        self.ws = f"ws://127.0.0.1:{self.ws_port}"
+        self.http = f"http://127.0.0.1:{self.http_port}"
+
+    def start(self):
+        self.proc = subprocess.Popen([sys.executable, "-m", "evopt.cli", "ocpp", "--chargers", str(self.chargers),
+                                      "--port", str(self.ws_port), "--http-port", str(self.http_port),
+                                      "--state", str(self.state), "--clock", "events", "--token", TOKEN],
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        for _ in range(300):
+            try:
+                if httpx.get(self.http + "/health", timeout=0.5).status_code == 200:
+                    return self
+            except httpx.HTTPError:
+                time.sleep(0.05)
+        self.proc.kill()
+        raise RuntimeError(self.proc.stderr.read().decode()[-800:])
+
+    def stop(self):
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            self.proc.wait(10)
+
+
+@pytest.fixture(scope="module")
+def acn_day():
+    log = bundled_sessions("acn")
+    station, vehicles, series = session_day_inputs(log, DAY, hours=24)
+    hist = log.vehicles[log.vehicles.departure <= DAY]
+    known = with_known(vehicles, get_predictor("stated").fit(hist).predict(vehicles))
+    # what a car says over ISO 15118: its departure and energy, no interval
+    known = known[[c for c in known.columns if not c.startswith("known_") or c in ("known_departure",
+                                                                                  "known_energy_kwh")]]
+    ref = schedule_day(station, known, series, policy=MPC(admit="arrival"), resolution="5min", past_end="cut")
+    return station, known, series, ref
+
+
+def test_a_real_day_over_ocpp_through_a_dropped_link_and_a_sigkill_is_the_offline_engines(tmp_path, acn_day):
+    station, known, series, ref = acn_day
+    srv = CSMSProcess(tmp_path).start()
+    sender = None
+    try:
+        setup = LiveConfig(station=station, zone=ZONE, resolution="5min").to_dict()
+        assert httpx.put(srv.http + "/station", json=setup, headers=H).status_code == 200
+        sender = OCPPSender(srv.ws, srv.http, CHARGERS, token=TOKEN)
+        rp = DayReplay(sender, station, known, series, resolution="5min")
+        rp.run(110)
+        # a network fault: the charger comes back, boots, and is sent its profiles again
+        profiles = dict(sender.stations["l2-1"].profiles)
+        sender.drop("l2-1")
+        sender.stations["l2-1"].profiles.clear()
+        sender.reconnect("l2-1")
+        deadline = time.time() + 10
+        while time.time() < deadline and set(sender.stations["l2-1"].profiles) != set(profiles):
+            time.sleep(0.05)
+        assert set(sender.stations["l2-1"].profiles) == set(profiles)
+        rp.run(60)
+        # the service is killed and restarted on its file; the chargers reconnect
+        srv.proc.send_signal(signal.SIGKILL)
+        srv.proc.wait(10)
+        srv.start()
+        for cid in CHARGERS:
+            sender.reconnect(cid)
+        out = rp.run()
+        log = httpx.get(srv.http + "/events", params={"limit": 100_000}, headers=H).json()["events"]
+    finally:
+        if sender is not None:
+            sender.close()
+        srv.stop()
+    ref_kwh, ref_cost = float(ref.vehicles.delivered_kwh.sum()), float(ref.costs["ev"])
+    assert out.delivered_kwh == pytest.approx(ref_kwh, rel=5e-3)
+    assert out.cost == pytest.approx(ref_cost, rel=5e-3)
+    kinds = [e["kind"] for e in log]
+    assert kinds.count("session_start") == len(known) and kinds.count("charger_disconnected") >= 1
+
+
+def test_chargers_are_known_by_id_and_password(tmp_path):
+    srv = CSMSProcess(tmp_path).start()
+
+    async def attempts():
+        codes = []
+        for cid, pw in (("l2-1", "wrong"), ("nobody", "pw"), ("l2-1", None)):
+            headers = {"Authorization": "Basic " + base64.b64encode(f"{cid}:{pw}".encode()).decode()} if pw else {}
+            try:
+                async with websockets.connect(f"{srv.ws}/ocpp/{cid}", subprotocols=[SUBPROTOCOL],
+                                              additional_headers=headers):
+                    codes.append(101)
+            except websockets.InvalidStatus as exc:
+                codes.append(exc.response.status_code)
+        cp, task = await connect(srv.ws, "l2-1", "pw-l2-1")
+        task.cancel()
+        await cp._connection.close()
+        return codes
+
+    try:
+        assert asyncio.run(attempts()) == [401, 404, 401]
+    finally:
+        srv.stop()
+
+
+def test_malformed_ocpp_messages_get_a_call_error_and_the_link_stays_up(tmp_path):
+    srv = CSMSProcess(tmp_path).start()
+
+    async def talk():
+        auth = base64.b64encode(b"l2-2:pw-l2-2").decode()
+        async with websockets.connect(f"{srv.ws}/ocpp/l2-2", subprotocols=[SUBPROTOCOL],
+                                      additional_headers={"Authorization": f"Basic {auth}"}) as ws:
+            await ws.send("this is not OCPP")
+            await ws.send(json.dumps([2, "m1", "BootNotification", {"reason": "PowerUp"}]))  # no chargingStation
+            err = json.loads(await asyncio.wait_for(ws.recv(), 10))
+            await ws.send(json.dumps([2, "m2", "Heartbeat", {}]))
+            ok = json.loads(await asyncio.wait_for(ws.recv(), 10))
+            return err, ok
+
+    try:
+        err, ok = asyncio.run(talk())
+    finally:
+        srv.stop()
+    assert err[0] == 4 and err[1] == "m1" and err[2] in ("FormationViolation", "OccurrenceConstraintViolation",
+                                                         "ProtocolError", "TypeConstraintViolation")
+    assert ok[0] == 3 and ok[1] == "m2" and "currentTime" in ok[2]
+
+
+def test_a_rejected_profile_is_logged_and_sent_again(tmp_path):
+    srv = CSMSProcess(tmp_path).start()
+    sender = None
+    try:
+        httpx.put(srv.http + "/station", headers=H, json={
+            "station": {"ports": [{"name": "l2", "count": 12, "kw": 6.6}], "capacity_kw": 20.0}, "zone": ZONE,
+            "resolution": "5min"})
+        sender = OCPPSender(srv.ws, srv.http, CHARGERS, token=TOKEN)
+        cp = sender.stations["l2-1"]
+        cp.reject = 1
+        t = "2021-07-22T08:00:00-07:00"
+        sender([{"kind": "session_start", "session_id": "a", "time": t, "departure": "2021-07-22T12:00:00-07:00",
+                 "energy_kwh": 10.0, "port": "l2"}, {"kind": "tick", "time": t}])
+        assert cp.received == 1 and "tx-1" not in cp.profiles
+        log = httpx.get(srv.http + "/events", headers=H).json()["events"]
+        assert [e["payload"]["status"] for e in log if e["kind"] == "profile_rejected"] == ["Rejected"]
+        out = sender([{"kind": "tick", "time": "2021-07-22T08:30:00-07:00"}])  # the next plan (a restart)
+        assert cp.received == 2 and "tx-1" in cp.profiles
+        assert out["setpoints_kw"]["a"] == pytest.approx(6.6, abs=1e-3)
+    finally:
+        if sender is not None:
+            sender.close()
+        srv.stop()
