@@ -35,7 +35,7 @@ def at(hhmm: str) -> str:
 def small_station(store=None, capacity_kw=100.0, price=0.2) -> LiveStation:
     live = LiveStation(store)
     live.configure({"station": {"slots": 4, "slot_kw": 7.0, "capacity_kw": capacity_kw}, "zone": ZONE,
-                    "resolution": "5min", "tariff": [[0, 24, price]]})
+                    "resolution": "5min", "restart": "30min", "tariff": [[0, 24, price]]})
     return live
 
 
@@ -118,7 +118,7 @@ def acn_day():
 
 def live_for(station, store=None):
     live = LiveStation(store)
-    live.configure(LiveConfig(station=station, zone=ZONE, resolution="5min"))
+    live.configure(LiveConfig(station=station, zone=ZONE, resolution="5min", restart="30min"))
     return live
 
 

@@ -95,7 +95,7 @@ def test_a_real_day_over_ocpp_through_a_dropped_link_and_a_sigkill_is_the_offlin
     srv = CSMSProcess(tmp_path).start()
     sender = None
     try:
-        setup = LiveConfig(station=station, zone=ZONE, resolution="5min").to_dict()
+        setup = LiveConfig(station=station, zone=ZONE, resolution="5min", restart="30min").to_dict()
         assert httpx.put(srv.http + "/station", json=setup, headers=H).status_code == 200
         sender = OCPPSender(srv.ws, srv.http, CHARGERS, token=TOKEN)
         rp = DayReplay(sender, station, known, series, resolution="5min")

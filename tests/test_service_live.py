@@ -45,7 +45,7 @@ class Server:
         self.proc = None
 
     def start(self):
-        args = [sys.executable, "-m", "evopt.cli", "serve", "--port", str(self.port), "--state", str(self.state)]
+        args = [sys.executable, "-m", "evopt.cli", "serve", "--port", str(self.port), "--state", str(self.state), "--clock", "events"]
         if self.token:
             args += ["--token", self.token]
         self.proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -78,7 +78,7 @@ def acn_day():
 
 
 def setup_body(station) -> dict:
-    return LiveConfig(station=station, zone=ZONE, resolution="5min").to_dict()
+    return LiveConfig(station=station, zone=ZONE, resolution="5min", restart="30min").to_dict()
 
 
 def http_sender(url: str, client: httpx.Client):
@@ -176,7 +176,7 @@ def test_a_real_day_through_the_service_killed_mid_day_loses_nothing(tmp_path, a
 
 def LiveStation_for(station):
     live = LiveStation()
-    live.configure(LiveConfig(station=station, zone=ZONE, resolution="5min"))
+    live.configure(LiveConfig(station=station, zone=ZONE, resolution="5min", restart="30min"))
     return live
 
 

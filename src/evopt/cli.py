@@ -183,7 +183,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     from .service import serve
 
     token = args.token or os.environ.get("EVOPT_TOKEN") or None
-    serve(args.host, args.port, state=None if args.state == ":memory:" else args.state, token=token)
+    serve(args.host, args.port, state=None if args.state == ":memory:" else args.state, token=token, clock=args.clock)
     return 0
 
 
@@ -776,6 +776,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--token", default=None,
                    help="API token clients must send (default the EVOPT_TOKEN environment variable); required "
                         "unless --host is 127.0.0.1")
+    p.add_argument("--clock", choices=("wall", "events"), default="wall",
+                   help="wall (default): the live station's clock ticks every minute; events: it moves only with "
+                        "the times sent (replays)")
     p.set_defaults(func=_cmd_serve)
 
     p = sub.add_parser("ocpp", help="an OCPP 2.0.1 central system (CSMS) that runs the chargers, with the REST API",

@@ -158,7 +158,7 @@ class StationSetupIn(_Model):
     zone: str = Field(description="IANA time zone: days run from its midnight; naive times are read in it")
     resolution: str = Field(default="1min", description="the plan's step")
     horizon: str = Field(default="3h", description="the rolling window")
-    restart: str = Field(default="30min", description="re-plan at least this often")
+    restart: str = Field(default="5min", description="re-plan at least this often")
     overstay: str = "1h"
     default_stay: str = Field(default="4h", description="assumed stay of a session that states nothing")
     default_energy_kwh: float = Field(default=10.0, ge=0)
@@ -595,13 +595,35 @@ def _live_routes(app: FastAPI, live) -> None:
 
 
 def serve(host: str = "127.0.0.1", port: int = 8000, state: str | None = "evopt-state.sqlite",
-          token: str | None = None) -> None:
+          token: str | None = None, clock: str = "wall", tick_s: float = 60.0) -> None:
     """Run the service with uvicorn (blocking); ``state`` is the live station's SQLite file (None: in
-    memory). Binding anything but 127.0.0.1 needs a ``token``."""
+    memory). Binding anything but 127.0.0.1 needs a ``token``. With ``clock="wall"`` the live
+    station's clock ticks every ``tick_s`` seconds (re-planning when due); with ``"events"`` it
+    moves only with the times sent (replays)."""
+    import threading
+    import time as _time
+
     import uvicorn
 
     if host not in ("127.0.0.1", "localhost", "::1") and not token:
         raise InputError(f"evopt serve --host {host}: a service reachable from other machines needs an API token "
                          "(--token or the EVOPT_TOKEN environment variable)")
-    uvicorn.run(_body_limit(create_app(state, token=token), MAX_BODY_BYTES), host=host, port=port,
-                log_level="info")
+    if clock not in ("wall", "events"):
+        raise InputError(f"clock = {clock!r} must be 'wall' or 'events'")
+    app = create_app(state, token=token)
+    if clock == "wall":
+        live = app.state.live
+
+        def ticker() -> None:
+            while True:
+                _time.sleep(tick_s)
+                if live.config is not None:
+                    try:
+                        live.handle("tick", {"time": pd.Timestamp.now(tz=live.config.zone).isoformat()})
+                    except EvoptError as exc:
+                        import logging
+
+                        logging.getLogger("evopt").warning("tick: %s", exc)
+
+        threading.Thread(target=ticker, daemon=True, name="evopt-clock").start()
+    uvicorn.run(_body_limit(app, MAX_BODY_BYTES), host=host, port=port, log_level="info")

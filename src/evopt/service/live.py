@@ -14,7 +14,7 @@ another ``overstay``, a full car needing nothing more). The live station re-plan
 offline engine :func:`~evopt.station.schedule_day` would, from what it can observe:
 
 - a vehicle arrives, a price or PV forecast or a stated need changes;
-- the restart period passes (default 30 min, from the day's start);
+- the restart period passes (default 5 min, from the day's start);
 - a vehicle leaves before the end the plan assumed;
 - a full car is offered power, a car outstays the plan's end, or a car reaches the plan's energy
   and still draws.
@@ -102,7 +102,8 @@ class LiveConfig:
     resolution
         The plan's step (default 1 min).
     horizon, restart
-        The rolling policy's window and restart period (default 3 h, 30 min).
+        The rolling policy's window and restart period (default 3 h and 5 min: a live station
+        re-plans at least every few minutes; the offline engine's MPC restarts every 30 min).
     overstay
         How much longer a car still there after its stated departure is expected to stay (default 1 h).
     default_stay, default_energy_kwh
@@ -115,7 +116,7 @@ class LiveConfig:
     zone: str
     resolution: str = "1min"
     horizon: str = "3h"
-    restart: str = "30min"
+    restart: str = "5min"
     overstay: str = "1h"
     default_stay: str = "4h"
     default_energy_kwh: float = 10.0
