@@ -181,6 +181,7 @@ class LiveStation:
     def __init__(self, store: Store | None = None) -> None:
         self.store = store if store is not None else MemoryStore()
         self._lock = threading.RLock()
+        self._plan_lock = threading.RLock()
         self.config: LiveConfig | None = None
         self.sessions: dict[str, _Session] = {}
         self.now: pd.Timestamp | None = None
@@ -254,19 +255,25 @@ class LiveStation:
             self._fire()
 
     def _handle(self, kind: str, payload: dict, replan: bool) -> dict:
+        out = self._take(kind, payload)
+        if replan:
+            out["replanned"] = self._maybe_replan()
+        out["setpoints_kw"] = self.setpoints()
+        return out
+
+    def _take(self, kind: str, payload: dict) -> dict:
+        """Check, log and apply an event under the state's lock."""
         with self._lock:
             clean = self._check(kind, dict(payload))
             if kind == "tick":  # the clock is not an event to keep: the plans record when they were made
                 self._apply(kind, clean)
-                why = self._maybe_replan() if replan else None
-                return {"seq": self.last_seq, "duplicate": False, "replanned": why, "setpoints_kw": self.setpoints()}
+                return {"seq": self.last_seq, "duplicate": False, "replanned": None}
             if clean is None:  # a repeat of an event already taken (a retried request)
-                return {"seq": self.last_seq, "duplicate": True, "replanned": None, "setpoints_kw": self.setpoints()}
+                return {"seq": self.last_seq, "duplicate": True, "replanned": None}
             seq = self.store.append(kind, clean.get("time") or "", clean)
             self.last_seq = seq
             self._apply(kind, clean)
-            why = self._maybe_replan() if replan else None
-            return {"seq": seq, "duplicate": False, "replanned": why, "setpoints_kw": self.setpoints()}
+            return {"seq": seq, "duplicate": False, "replanned": None}
 
     def handle_many(self, events: list[dict]) -> dict:
         """Several events (``{"kind": ..., **payload}`` each) taken in order, then one re-plan check:
@@ -280,6 +287,7 @@ class LiveStation:
             self._fire()
 
     def _handle_many(self, events: list[dict]) -> dict:
+        # the batch goes in as a whole (no re-plan can read half of it)
         with self._lock:
             seq = None
             for i, e in enumerate(events):
@@ -289,11 +297,11 @@ class LiveStation:
                 if e["kind"] not in EVENT_FIELDS:
                     raise InputError(f"events[{i}]: kind {e['kind']!r} is not one of {sorted(EVENT_FIELDS)}")
                 try:
-                    seq = self._handle(e["kind"], body, replan=False)["seq"]
+                    seq = self._take(e["kind"], body)["seq"]
                 except InputError as exc:
                     raise InputError(f"events[{i}] ({e['kind']}): {exc}") from None
-            why = self._maybe_replan()
-            return {"seq": self.last_seq if seq is None else seq, "replanned": why, "setpoints_kw": self.setpoints()}
+        why = self._maybe_replan()
+        return {"seq": self.last_seq if seq is None else seq, "replanned": why, "setpoints_kw": self.setpoints()}
 
     def _check(self, kind: str, p: dict) -> dict | None:
         cfg = self._need_config()
@@ -525,8 +533,9 @@ class LiveStation:
             self._fire()
 
     def _maybe_replan(self) -> str | None:
-        with self._lock:
-            why = self._due()
+        with self._plan_lock:
+            with self._lock:
+                why = self._due()
             if why is not None:
                 self._replan(why)
             return why
@@ -582,66 +591,78 @@ class LiveStation:
             self._fire()
 
     def _replan(self, reason: str) -> dict:
-        with self._lock:
-            cfg = self._need_config()
-            if self.now is None:
-                raise InputError("the live station has no time yet: send an event with a time, or a tick")
-            start, end = self._day_bounds(self.now)
-            res = parse_timedelta(cfg.resolution, "resolution")
-            series = self._series(start, end, res)
-            table, present = self._table(start, end)
-            T = len(series)
-            w0 = min(int(np.floor((self.now - start) / res + 1e-9)), T - 1)
-            pol = self._pol
-            H = int(round(parse_timedelta(cfg.horizon, "horizon") / res))
-            R = int(round(parse_timedelta(cfg.restart, "restart") / res))
-            w1 = min(w0 + H, T)
-            next_restart = (w0 // R + 1) * R
-            sessions, ev = [], np.zeros((0, w1 - w0))
-            belief_end, belief_energy, at_plan, before = [], [], [], []
-            if len(table):
-                day = prepare_day(cfg.station, table, series, resolution=res, start=start, end=end,
-                                  past_end="cut", before_start="carry")
-                v = day.vehicles
-                n = len(v)
-                times = start.timestamp() + np.arange(T + 1) * res.total_seconds()
-                by_id = {s.session_id: s for s in present}
-                ids = v["vehicle_id"].astype(str).tolist()
-                cum = np.zeros((n, T + 1))
-                offs = np.zeros(n)
-                for i, sid in enumerate(ids):
-                    s = by_id[sid]
-                    e = s.delivered_at(times)
-                    offs[i] = e[0] if s.arrival < start else 0.0
-                    cum[i] = e - offs[i]
-                # energy per step from the meter, linear between its readings
-                ev_hist = np.diff(cum, axis=1) / day.dt_h
-                day.vehicles = v = v.assign(v2g=False, need_kwh=v["energy_kwh"].to_numpy(float), delivered_kwh=0.0)
-                state = State(ev=ev_hist, scheduled=np.zeros(n, bool), considered_from=v["first_step"].to_numpy(int).copy(),
-                              active=(v["status"] != "rejected").to_numpy())
-                beliefs = Beliefs.of(day, cfg.overstay)
-                d = state.delivered_kwh(day.dt_h)
-                view = beliefs.at(w0, d)
-                # HiGHS as the offline engine runs it (presolve off: measured faster on this layout)
-                win = solve_window(view, state, pol, w0, w1, solver_options={"presolve": "off"})
-                rows = np.asarray(win.rows, int)
-                sessions = [ids[r] for r in rows]
-                ev = np.asarray(win.ev, float)[:, : w1 - w0]
-                belief_end = view.vehicles["end_step"].to_numpy(int)[rows].tolist()
-                belief_energy = view.vehicles["energy_kwh"].to_numpy(float)[rows].tolist()
-                at_plan = d[rows].tolist()
-                before = offs[rows].tolist()
-            self.replans += 1
-            plan = {"made_at": self.now.isoformat(), "reason": reason, "seq": self.last_seq,
-                    "day_start": start.isoformat(), "step_s": res.total_seconds(), "w0": w0, "w1": w1,
-                    "next_restart": int(next_restart), "sessions": sessions,
-                    "ev_kw": np.round(ev, 9).tolist(), "belief_end": belief_end, "belief_energy": belief_energy,
-                    "delivered_at_plan": at_plan, "before": before, "replans": self.replans}
-            self.store.save_plan(plan)
-            self.plan = plan
-            self._fresh = plan
-            self._pending = []
-            return plan
+        # one re-plan at a time; the state is locked while the LP's inputs are read and while the plan
+        # is committed, not while it is solved (events keep coming in meanwhile)
+        with self._plan_lock:
+            with self._lock:
+                job = self._snapshot()
+            win = solve_window(*job["args"], solver_options={"presolve": "off"}) if job["args"] else None
+            with self._lock:
+                return self._commit(job, win, reason)
+
+    def _snapshot(self) -> dict:
+        """The LP's inputs as the state is now (under the state's lock): the day as known from now."""
+        cfg = self._need_config()
+        if self.now is None:
+            raise InputError("the live station has no time yet: send an event with a time, or a tick")
+        start, end = self._day_bounds(self.now)
+        res = parse_timedelta(cfg.resolution, "resolution")
+        series = self._series(start, end, res)
+        table, present = self._table(start, end)
+        T = len(series)
+        w0 = min(int(np.floor((self.now - start) / res + 1e-9)), T - 1)
+        w1 = min(w0 + int(round(parse_timedelta(cfg.horizon, "horizon") / res)), T)
+        R = int(round(parse_timedelta(cfg.restart, "restart") / res))
+        job = {"args": None, "start": start, "res": res, "w0": w0, "w1": w1, "next_restart": (w0 // R + 1) * R,
+               "now": self.now, "seq": self.last_seq, "pending": len(self._pending)}
+        if not len(table):
+            return job
+        day = prepare_day(cfg.station, table, series, resolution=res, start=start, end=end, past_end="cut",
+                          before_start="carry")
+        v = day.vehicles
+        by_id = {s.session_id: s for s in present}
+        ids = v["vehicle_id"].astype(str).tolist()
+        times = start.timestamp() + np.arange(T + 1) * res.total_seconds()
+        cum = np.zeros((len(v), T + 1))
+        offs = np.zeros(len(v))
+        for i, sid in enumerate(ids):
+            s = by_id[sid]
+            e = s.delivered_at(times)
+            offs[i] = e[0] if s.arrival < start else 0.0  # a car carried in from the day before
+            cum[i] = e - offs[i]
+        # energy per step from the meter, linear between its readings
+        ev_hist = np.diff(cum, axis=1) / day.dt_h
+        day.vehicles = v = v.assign(v2g=False, need_kwh=v["energy_kwh"].to_numpy(float), delivered_kwh=0.0)
+        state = State(ev=ev_hist, scheduled=np.zeros(len(v), bool),
+                      considered_from=v["first_step"].to_numpy(int).copy(), active=(v["status"] != "rejected").to_numpy())
+        delivered = state.delivered_kwh(day.dt_h)
+        view = Beliefs.of(day, cfg.overstay).at(w0, delivered)
+        job.update(args=(view, state, self._pol, w0, w1), ids=ids, view=view, delivered=delivered, offs=offs)
+        return job
+
+    def _commit(self, job: dict, win, reason: str) -> dict:
+        """Store and adopt the plan solved from ``job`` (under the state's lock)."""
+        w0, w1 = job["w0"], job["w1"]
+        plan = {"made_at": job["now"].isoformat(), "reason": reason, "seq": job["seq"],
+                "day_start": job["start"].isoformat(), "step_s": job["res"].total_seconds(), "w0": w0, "w1": w1,
+                "next_restart": int(job["next_restart"]), "sessions": [], "ev_kw": [], "belief_end": [],
+                "belief_energy": [], "delivered_at_plan": [], "before": []}
+        if win is not None:
+            rows = np.asarray(win.rows, int)
+            b = job["view"].vehicles
+            plan.update(sessions=[job["ids"][r] for r in rows],
+                        ev_kw=np.round(np.asarray(win.ev, float)[:, : w1 - w0], 9).tolist(),
+                        belief_end=b["end_step"].to_numpy(int)[rows].tolist(),
+                        belief_energy=b["energy_kwh"].to_numpy(float)[rows].tolist(),
+                        delivered_at_plan=job["delivered"][rows].tolist(), before=job["offs"][rows].tolist())
+        self.replans += 1
+        plan["replans"] = self.replans
+        self.store.save_plan(plan)
+        self.plan = plan
+        self._fresh = plan
+        # what came in while the LP was solved still calls for a re-plan
+        self._pending = self._pending[job["pending"]:]
+        return plan
 
     # ---- what the station reports ----------------------------------------------------------
     def setpoints(self) -> dict[str, float]:

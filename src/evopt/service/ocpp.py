@@ -204,6 +204,9 @@ class CSMS:
         self.push_seconds: list[float] = []
         self._loop: asyncio.AbstractEventLoop | None = None
         self._kick_handle = None
+        self._replanning = False
+        self._again = False
+        self._local = threading.local()
         self._profile_id = int(time.time()) % 1_000_000
         for s in live.sessions.values():  # a restarted CSMS: the transactions still open
             if s.departure is None and s.charger is not None and s.evse is not None:
@@ -334,17 +337,49 @@ class CSMS:
 
     # ---- re-plans and profiles out ---------------------------------------------------------
     def kick(self) -> None:
-        """An event came in: re-plan after ``debounce_s`` of quiet (wall clock only)."""
+        """An event came in: re-plan after ``debounce_s`` of quiet (wall clock only); one re-plan at a
+        time, another after it if events came in meanwhile."""
         if self.clock != "wall":
             return
         if self._kick_handle is not None:
             self._kick_handle.cancel()
-        self._kick_handle = asyncio.get_running_loop().call_later(
-            self.debounce_s, lambda: asyncio.ensure_future(asyncio.to_thread(self.live.maybe_replan)))
+        self._kick_handle = asyncio.get_running_loop().call_later(self.debounce_s, self._start_replan)
+
+    def _start_replan(self) -> None:
+        self._kick_handle = None
+        if self._replanning:
+            self._again = True
+            return
+        self._replanning = True
+        asyncio.ensure_future(self._replan_loop())
+
+    async def _replan_loop(self) -> None:
+        try:
+            while True:
+                self._again = False
+                plan = await asyncio.to_thread(self._replan_here)
+                if plan is not None:
+                    await self.push(plan=plan)
+                if not self._again:
+                    break
+        finally:
+            self._replanning = False
+
+    def _replan_here(self) -> dict | None:
+        """Re-plan in a worker thread; the caller sends the profiles (the listener must not wait)."""
+        self._local.quiet = True
+        try:
+            before = self.live.plan
+            self.live.maybe_replan()
+            return self.live.plan if self.live.plan is not before else None
+        finally:
+            self._local.quiet = False
 
     def _on_plan(self, plan: dict) -> None:
-        """A listener of the live station: send the new plan's profiles (from any thread)."""
-        if self._loop is None:
+        """A listener of the live station: send the new plan's profiles (from any thread). A re-plan
+        the CSMS made itself sends them on return; another (a tick over HTTP) waits until they are
+        sent, so its answer means the chargers have their profiles."""
+        if self._loop is None or getattr(self._local, "quiet", False):
             return
         fut = asyncio.run_coroutine_threadsafe(self.push(plan=plan), self._loop)
         try:
@@ -352,7 +387,7 @@ class CSMS:
         except RuntimeError:
             in_loop = False
         if not in_loop:
-            fut.result(timeout=60)  # a tick over HTTP returns once the chargers have their profiles
+            fut.result(timeout=60)
 
     async def push(self, plan: dict | None = None, only: str | None = None) -> None:
         """Send each connected charger the profiles of its transactions (of ``plan``, default the
