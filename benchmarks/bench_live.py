@@ -128,13 +128,16 @@ def bench_ocpp(quick: bool) -> None:
             lat.append(time.perf_counter() - t0)
             await cp.transaction("Ended", tx, 11, pd.Timestamp.now(tz=ZONE).isoformat(), 0.0, trigger="EVDeparted")
             await asyncio.sleep(0.3)
+        for cp in stations.values():
+            await cp._connection.close()
         return lat
 
     lat = asyncio.run(run())
+    pushes = srv.csms.push_seconds[-len(lat):]
     srv.stop()
     p50, p95 = 1000 * np.median(lat), 1000 * np.percentile(lat, 95)
-    print(f"{'arrivals':>9} {'p50 ms':>8} {'p95 ms':>8} {'p95 / target':>13}")
-    print(f"{len(lat):>9} {p50:>8.0f} {p95:>8.0f} {p95 / 500:>13.2f}")
+    print(f"{'arrivals':>9} {'p50 ms':>8} {'p95 ms':>8} {'p95 / target':>13} {'of which sending 200 profiles, p50 ms':>38}")
+    print(f"{len(lat):>9} {p50:>8.0f} {p95:>8.0f} {p95 / 500:>13.2f} {1000 * np.median(pushes):>38.0f}")
 
 
 def bench_days(quick: bool) -> None:

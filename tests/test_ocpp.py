@@ -199,3 +199,31 @@ def test_a_rejected_profile_is_logged_and_sent_again(tmp_path):
         if sender is not None:
             sender.close()
         srv.stop()
+
+
+def test_the_profiles_sent_are_valid_ocpp():
+    """The CSMS sends its profiles without validating each (measured: it costs more than the
+    re-plan); so one built from a real plan is validated here against the OCPP 2.0.1 schema."""
+    from ocpp.charge_point import remove_nones, serialize_as_dict, snake_to_camel_case
+    from ocpp.messages import Call, validate_payload
+    from ocpp.v201 import call
+
+    from evopt.service.live import LiveStation
+    from evopt.service.ocpp import tx_profile
+
+    live = LiveStation()
+    live.configure({"station": {"slots": 2, "slot_kw": 7.0, "capacity_kw": 10.0}, "zone": ZONE, "resolution": "5min",
+                    "tariff": [[0, 17, 0.2], [17, 24, 0.5]]})
+    live.handle("session_start", {"session_id": "tx-9", "time": "2021-07-22T15:00:00", "departure": "2021-07-22T20:00:00",
+                                  "energy_kwh": 12.0, "max_kw": 7.0})
+    start, periods = live.profiles(live.plan)["tx-9"]
+    assert len(periods) >= 2  # the plan changes power: several periods
+    profile = tx_profile(7, "tx-9", start, periods, 3 * 3600)
+    payload = remove_nones(snake_to_camel_case(serialize_as_dict(call.SetChargingProfile(evse_id=1,
+                                                                                      charging_profile=profile))))
+    asyncio.run(validate_payload(Call(unique_id="1", action="SetChargingProfile", payload=payload), "2.0.1"))
+    # the schedule's energy is the plan's
+    ends = [p[0] for p in periods[1:]] + [3 * 3600]
+    wh = sum(w * 1000 * (e - s) / 3600 for (s, w), e in zip(periods, ends))
+    plan = live.plan_table()
+    assert wh / 1000 == pytest.approx(plan.power_kw.sum() * 5 / 60, abs=1e-3)

@@ -40,7 +40,9 @@ class SimulatedStation(_OcppChargePoint):
         self.received = 0
         self._seq = itertools.count()
 
-    @on("SetChargingProfile")
+    # a simulated charger trusts the CSMS's profiles (the tests validate them against the OCPP
+    # schema once): in one process with the CSMS, validating each would measure the chargers' work
+    @on("SetChargingProfile", skip_schema_validation=True)
     async def on_profile(self, evse_id, charging_profile, **_):
         self.received += 1
         if self.reject > 0:

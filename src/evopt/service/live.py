@@ -193,7 +193,8 @@ class LiveStation:
         #: called with each new plan (a dict, as stored), outside the station's lock: how the plans
         #: reach the chargers (evopt.service.ocpp)
         self.listeners: list = []
-        self._fresh: dict | None = None
+        #: the plan the calling thread made and has not yet given to the listeners
+        self._made = threading.local()
         cfg = self.store.get_config()
         if cfg is not None:
             self.config = LiveConfig.from_dict(cfg)
@@ -541,8 +542,8 @@ class LiveStation:
             return why
 
     def _fire(self) -> None:
-        with self._lock:
-            plan, self._fresh = self._fresh, None
+        plan = getattr(self._made, "plan", None)
+        self._made.plan = None
         if plan is not None:
             for listener in list(self.listeners):
                 listener(plan)
@@ -659,7 +660,7 @@ class LiveStation:
         plan["replans"] = self.replans
         self.store.save_plan(plan)
         self.plan = plan
-        self._fresh = plan
+        self._made.plan = plan
         # what came in while the LP was solved still calls for a re-plan
         self._pending = self._pending[job["pending"]:]
         return plan

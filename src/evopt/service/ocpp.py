@@ -413,15 +413,12 @@ class CSMS:
     async def _send_profile(self, cp: _Station, evse_id: int, tx: str, start: str, periods, plan: dict) -> None:
         self._profile_id += 1
         duration = int(round((plan["w1"] - plan["w0"]) * float(plan["step_s"])))
-        profile = {"id": self._profile_id, "stack_level": 0, "charging_profile_purpose": "TxProfile",
-                   "charging_profile_kind": "Absolute", "transaction_id": tx,
-                   "charging_schedule": [{"id": self._profile_id, "start_schedule": start, "duration": duration,
-                                          "charging_rate_unit": "W",
-                                          "charging_schedule_period": [{"start_period": off,
-                                                                        "limit": round(kw * 1000.0, 1)}
-                                                                       for off, kw in periods]}]}
+        profile = tx_profile(self._profile_id, tx, start, periods, duration)
         try:
-            res = await cp.call(call.SetChargingProfile(evse_id=evse_id, charging_profile=profile))
+            # built here to the schema (a test validates one against it): validating each of hundreds a
+            # re-plan costs more than the re-plan (measured in benchmarks/bench_live.py)
+            res = await cp.call(call.SetChargingProfile(evse_id=evse_id, charging_profile=profile),
+                                skip_schema_validation=True)
         except (asyncio.TimeoutError, websockets.ConnectionClosed) as exc:
             log.warning("SetChargingProfile to %s EVSE %s: %s", cp.id, evse_id, type(exc).__name__)
             return
@@ -431,6 +428,17 @@ class CSMS:
             await asyncio.to_thread(self.live.store.append, "profile_rejected", self.clock_iso(),
                                     {"charger": cp.id, "evse": evse_id, "session_id": tx,
                                      "status": None if res is None else res.status})
+
+
+def tx_profile(profile_id: int, tx: str, start: str, periods, duration_s: int) -> dict:
+    """A ``TxProfile`` for transaction ``tx``: an absolute schedule from ``start`` (ISO 8601) of
+    ``(offset [s], power [kW])`` periods, as W with one decimal (the schema's limit), ``duration_s`` long."""
+    return {"id": profile_id, "stack_level": 0, "charging_profile_purpose": "TxProfile",
+            "charging_profile_kind": "Absolute", "transaction_id": tx,
+            "charging_schedule": [{"id": profile_id, "start_schedule": start, "duration": int(duration_s),
+                                   "charging_rate_unit": "W",
+                                   "charging_schedule_period": [{"start_period": int(off), "limit": round(kw * 1000.0, 1)}
+                                                                for off, kw in periods]}]}
 
 
 def run_csms(live: LiveStation, chargers: Mapping, *, host: str = "127.0.0.1", port: int = 9000,
