@@ -27,6 +27,7 @@ nav:
   - Charging queue: queue.md
   - Scenarios and the CLI: scenarios.md
   - HTTP service: service.md
+  - Live station (REST, OCPP): live.md
   - Fleets and cities (Dask): fleet.md
   - Inputs and errors: inputs.md
   - Problem zoo: zoo.md

@@ -705,6 +705,50 @@ def run_session_day(scenario: dict[str, Any], folder: Path) -> Metrics:
     return out
 
 
+def run_live_day(scenario: dict[str, Any], folder: Path) -> Metrics:
+    """Kind ``live_day``: a real day replayed through the live station
+    (:class:`evopt.service.live.LiveStation` on an SQLite file, restarted from it at step
+    ``restart_at_step``; :func:`evopt.service.replay.replay_day`'s simulated chargers) on the
+    drivers' stated inputs (inputs: source, date, resolution, hours, restart, restart_at_step).
+    Metrics: ``delivered_kwh``, ``cost`` (the EV charging's), ``sessions``, ``events_kept`` (events in
+    the store over events acknowledged, ticks aside)."""
+    import tempfile
+
+    import pandas as pd
+
+    from .demand.sessions import get_predictor
+    from .service.live import LiveConfig, LiveStation
+    from .service.replay import DayReplay
+    from .service.store import SQLiteStore
+    from .station.real_days import bundled_sessions
+    from .station.unfolding import with_known
+    from .station.value import session_day_inputs
+
+    inputs = scenario["inputs"]
+    log = bundled_sessions(inputs["source"])
+    date = pd.Timestamp(inputs["date"]).tz_localize(log.zone)
+    resolution = inputs.get("resolution", "5min")
+    station, vehicles, series = session_day_inputs(log, date, resolution=resolution,
+                                                   hours=float(inputs.get("hours", 24)))
+    hist = log.vehicles[log.vehicles.departure <= date]
+    known = with_known(vehicles, get_predictor("stated").fit(hist).predict(vehicles))
+    config = LiveConfig(station=station, zone=log.zone, resolution=resolution, restart=inputs.get("restart", "30min"))
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "state.sqlite"
+        live = LiveStation(SQLiteStore(path))
+        live.configure(config)
+        rp = DayReplay(live.handle_many, station, known, series, resolution=resolution)
+        rp.run(int(inputs.get("restart_at_step", rp.day.steps // 2)))
+        live.store.close()
+        live = LiveStation(SQLiteStore(path))  # the service restarted from its file
+        rp.send = live.handle_many
+        out = rp.run()
+        kept = len(live.store.events())
+        live.store.close()
+    return {"delivered_kwh": out.delivered_kwh, "cost": out.cost, "sessions": float(len(known)),
+            "events_kept": kept / (out.events - rp.day.steps)}
+
+
 #: problem kind -> function(scenario, folder) -> metrics
 KINDS: dict[str, Callable[[dict[str, Any], Path], Metrics]] = {
     "epa_population": run_epa_population,
@@ -726,6 +770,7 @@ KINDS: dict[str, Callable[[dict[str, Any], Path], Metrics]] = {
     "fleet": run_fleet,
     "session_predictors": run_session_predictors,
     "session_day": run_session_day,
+    "live_day": run_live_day,
 }
 
 

@@ -102,9 +102,15 @@ class DayReplay:
         k, dt = self.k, self.day.dt_h
         t = self.iso[k]
         batch = self._meters
-        batch += [self._start_body(i) for i in np.flatnonzero(self.first == k)]
-        batch += [{"kind": "session_stop", "session_id": self.ids[i], "time": t, "delivered_kwh": float(self.cum[i])}
+        v = self.day.vehicles
+        # the step's arrivals and departures in the order they happened, each at its own time (a car
+        # that left at 07:20:05 frees its port for one that plugs in at 07:20:13)
+        moves = [(pd.Timestamp(v.arrival.iat[i]), 1, self._start_body(i)) for i in np.flatnonzero(self.first == k)]
+        moves += [(pd.Timestamp(v.departure.iat[i]), 0,
+                   {"kind": "session_stop", "session_id": self.ids[i], "time": pd.Timestamp(v.departure.iat[i]).isoformat(),
+                    "delivered_kwh": float(self.cum[i])})
                   for i in np.flatnonzero((self.end_step == k) & (self.first < k))]
+        batch += [m[2] for m in sorted(moves, key=lambda m: (m[0], m[1]))]
         here = (self.first <= k) & (self.end_step > k)
         done = np.flatnonzero(here & ~self.full_told & (self.cum >= self.truth - FULL_TOL_KWH))
         batch += [{"kind": "charging_state", "session_id": self.ids[i], "time": t, "state": "SuspendedEV"}
