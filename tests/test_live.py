@@ -102,8 +102,11 @@ def test_the_station_replans_when_the_offline_engine_would():
                                   "energy_kwh": 10.0, "max_kw": 7.0})
     assert live.handle("tick", {"time": at("11:20")})["replanned"] is None
     assert live.handle("tick", {"time": at("11:25")})["replanned"] == "outstays"
-    # ... then expected another hour (overstay), it leaves before that
-    assert live.handle("session_stop", {"session_id": "c", "time": at("11:28")})["replanned"] == "left early"
+    # ... then expected another hour (overstay), it leaves before that: gone from the next step
+    assert live.handle("session_stop", {"session_id": "c", "time": at("11:27")})["replanned"] is None
+    assert "c" in live.setpoints()  # its last, partial step
+    assert live.handle("tick", {"time": at("11:30")})["replanned"] in ("left early", "restart")
+    assert "c" not in live.setpoints()
 
 
 @pytest.fixture(scope="module")

@@ -132,6 +132,7 @@ class OCPPSender:
         self.tx: dict[str, str] = {}
         self.free = [(k, e, c.port) for k, c in spec.items() for e in range(1, c.evses + 1)]
         self._meters: dict[str, float] = {}
+        self._ending: dict[str, str] = {}
         self.loop = asyncio.new_event_loop()
         self._thread = threading.Thread(target=self.loop.run_forever, daemon=True)
         self._thread.start()
@@ -198,7 +199,14 @@ class OCPPSender:
                 cid, evse, port = self.where[e["session_id"]]
                 cp = self.stations[cid]
                 tx = self.tx[e["session_id"]]
-                if kind == "meter":
+                if kind == "meter" and e["session_id"] in self._ending:
+                    # the car left during the last step: its final reading ends the transaction
+                    self.run(cp.transaction("Ended", tx, evse, self._ending.pop(e["session_id"]), e["delivered_kwh"],
+                                            trigger="EVDeparted"))
+                    del self.where[e["session_id"]]
+                    self.free.append((cid, evse, port))
+                    cp.profiles.pop(tx, None)
+                elif kind == "meter":
                     # the chargers report side by side (one charger's messages in order)
                     jobs.append(cp.transaction("Updated", tx, evse, e["time"], e["delivered_kwh"]))
                 elif kind == "charging_state":
@@ -209,11 +217,14 @@ class OCPPSender:
                                             self._meters.get(e["session_id"], 0.0), trigger="ChargingStateChanged",
                                             state=e["state"]))
                 elif kind == "session_stop":
-                    self.run(cp.transaction("Ended", tx, evse, e["time"], e.get("delivered_kwh") or 0.0,
-                                            trigger="EVDeparted"))
-                    del self.where[e["session_id"]]
-                    self.free.append((cid, evse, port))
-                    cp.profiles.pop(tx, None)
+                    if e.get("delivered_kwh") is not None:
+                        self.run(cp.transaction("Ended", tx, evse, e["time"], e["delivered_kwh"], trigger="EVDeparted"))
+                        del self.where[e["session_id"]]
+                        self.free.append((cid, evse, port))
+                        cp.profiles.pop(tx, None)
+                    else:
+                        # the car draws its share of this step first: Ended goes with its final reading
+                        self._ending[e["session_id"]] = e["time"]
             if kind == "meter":
                 self._meters[e["session_id"]] = e["delivered_kwh"]
         if jobs:

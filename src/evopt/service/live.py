@@ -360,7 +360,9 @@ class LiveStation:
             return p
         if s is None:
             raise InputError(f"{kind}: session {sid!r} has not started (start it first)")
-        if s.departure is not None and kind != "session_stop":
+        if s.departure is not None and kind != "session_stop" and not (
+                kind == "meter" and pd.Timestamp(p["time"]) <= s.departure):
+            # a reading from before the car left may come after its stop (a charger's queued values)
             raise InputError(f"{kind}: session {sid!r} ended at {s.departure}")
         if kind == "meter":
             x = float(p["delivered_kwh"])
@@ -433,10 +435,6 @@ class LiveStation:
                 s.readings.append((t.timestamp(), float(p["delivered_kwh"])))
                 s.readings.sort()
             s.departure = t
-            if self.plan is not None and s.session_id in self.plan["sessions"]:
-                i = self.plan["sessions"].index(s.session_id)
-                if self._step_of(t, up=True) < self.plan["belief_end"][i]:
-                    self._pending.append("left early")
         elif kind == "prices":
             rows = pd.DataFrame(p["points"])
             idx = pd.DatetimeIndex(pd.to_datetime(rows.pop("time"), utc=True))
@@ -560,6 +558,13 @@ class LiveStation:
         if start != pd.Timestamp(self.plan["day_start"]):
             return "new day"
         s = self._step_of(self.now)
+        for i, sid in enumerate(self.plan["sessions"]):
+            x = self.sessions.get(sid)
+            # a car gone (from the step after it left) before the end the plan assumed
+            if x is not None and x.departure is not None and \
+                    self._step_of(x.departure, up=True) <= s and s > self.plan["w0"] and \
+                    self._step_of(x.departure, up=True) < self.plan["belief_end"][i]:
+                return "left early"
         if s >= self.plan["next_restart"]:
             return "restart"
         if s <= self.plan["w0"]:
@@ -567,8 +572,10 @@ class LiveStation:
         now_ts = self.now.timestamp()
         for i, sid in enumerate(self.plan["sessions"]):
             x = self.sessions.get(sid)
-            if x is None or x.departure is not None:
+            if x is None:
                 continue
+            if x.departure is not None and self._step_of(x.departure, up=True) <= s:
+                continue  # gone (its last, partial step it had as planned)
             k = s - self.plan["w0"]
             row = self.plan["ev_kw"][i]
             offered = row[k] if k < len(row) else 0.0
@@ -667,9 +674,14 @@ class LiveStation:
 
     # ---- what the station reports ----------------------------------------------------------
     def setpoints(self) -> dict[str, float]:
-        """Each plugged-in session's power for the current step [kW] (0 for one the plan leaves out)."""
+        """Each plugged-in session's power for the current step [kW] (0 for one the plan leaves out);
+        a car that left in this step keeps its set-point for the step (what it drew before leaving)."""
         with self._lock:
-            return {sid: self._offered(sid) for sid, s in self.sessions.items() if s.departure is None}
+            if self.plan is None or self.now is None:
+                return {sid: 0.0 for sid, s in self.sessions.items() if s.departure is None}
+            k = self._step_of(self.now)
+            return {sid: self._offered(sid) for sid, s in self.sessions.items()
+                    if s.departure is None or self._step_of(s.departure, up=True) > k}
 
     @staticmethod
     def profiles(plan: dict) -> dict[str, tuple[str, list[tuple[int, float]]]]:

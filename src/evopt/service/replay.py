@@ -43,6 +43,10 @@ class ReplayResult:
         return pd.Series(self.ev_kw.sum(axis=1) * dt, index=self.vehicle_ids, name="delivered_kwh")
 
 
+def res_of(day) -> pd.Timedelta:
+    return pd.Timedelta(hours=day.dt_h)
+
+
 class DayReplay:
     """A day of sessions replayed step by step through a live station (module docstring).
 
@@ -103,19 +107,21 @@ class DayReplay:
         t = self.iso[k]
         batch = self._meters
         v = self.day.vehicles
-        # the step's arrivals and departures in the order they happened, each at its own time (a car
-        # that left at 07:20:05 frees its port for one that plugs in at 07:20:13)
-        moves = [(pd.Timestamp(v.arrival.iat[i]), 1, self._start_body(i)) for i in np.flatnonzero(self.first == k)]
-        moves += [(pd.Timestamp(v.departure.iat[i]), 0,
-                   {"kind": "session_stop", "session_id": self.ids[i], "time": pd.Timestamp(v.departure.iat[i]).isoformat(),
-                    "delivered_kwh": float(self.cum[i])})
-                  for i in np.flatnonzero((self.end_step == k) & (self.first < k))]
-        batch += [m[2] for m in sorted(moves, key=lambda m: (m[0], m[1]))]
         here = (self.first <= k) & (self.end_step > k)
+        # a car full at the step's start says so first (it stopped drawing before anything else)
         done = np.flatnonzero(here & ~self.full_told & (self.cum >= self.truth - FULL_TOL_KWH))
         batch += [{"kind": "charging_state", "session_id": self.ids[i], "time": t, "state": "SuspendedEV"}
                   for i in done]
         self.full_told[done] = True
+        # the step's arrivals and departures in the order they happened, each at its own time (a car
+        # that left at 07:20:05 frees its port for one that plugs in at 07:20:13)
+        moves = [(pd.Timestamp(v.arrival.iat[i]), 1, self._start_body(i)) for i in np.flatnonzero(self.first == k)]
+        # a car leaving in this step draws its share of it first (the set-point it had): its meter
+        # at the stop is what it had at the step's start plus that, sent with the next step's meters
+        moves += [(pd.Timestamp(v.departure.iat[i]), 0,
+                   {"kind": "session_stop", "session_id": self.ids[i], "time": pd.Timestamp(v.departure.iat[i]).isoformat()})
+                  for i in np.flatnonzero(self.end_step == k + 1) if v.departure.iat[i] < self.day.times[-1] + res_of(self.day)]
+        batch += [m[2] for m in sorted(moves, key=lambda m: (m[0], m[1]))]
         batch.append({"kind": "tick", "time": t})
         out = self._post(batch)
         self._meters = []
@@ -127,6 +133,10 @@ class DayReplay:
             self._meters = [{"kind": "meter", "session_id": self.ids[i], "time": self.iso[k + 1],
                              "delivered_kwh": float(self.cum[i])}
                             for i in np.flatnonzero(here & (self.end_step > k + 1))]
+        # the final reading of the cars that left in this step, at the time they left
+        self._meters += [{"kind": "meter", "session_id": self.ids[i],
+                          "time": pd.Timestamp(self.day.vehicles.departure.iat[i]).isoformat(),
+                          "delivered_kwh": float(self.cum[i])} for i in np.flatnonzero(here & (self.end_step == k + 1))]
         self.k += 1
         return out
 
