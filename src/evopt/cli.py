@@ -789,7 +789,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=9000, help="the websocket port (default 9000)")
     p.add_argument("--http-port", type=int, default=8000, help="the REST API's port (default 8000)")
-    p.add_argument("--state", default="evopt-state.sqlite", help="the live station's SQLite file")
+    p.add_argument("--state", default="evopt-state.sqlite",
+                   help="the live station's SQLite file (default evopt-state.sqlite; ':memory:' keeps nothing)")
     p.add_argument("--token", default=None, help="REST API token (default the EVOPT_TOKEN environment variable)")
     p.add_argument("--clock", choices=("wall", "events"), default="wall",
                    help="wall (default): the server's clock; events: the messages' timestamps, re-plans on "
