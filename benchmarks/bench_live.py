@@ -105,9 +105,10 @@ def bench_ocpp(quick: bool) -> None:
     shift = wall - (DAY + pd.Timedelta("10h"))
 
     async def run():
-        stations = {}
+        stations, tasks = {}, []
         for cid, c in chargers.items():
-            stations[cid], _ = await connect(f"ws://127.0.0.1:{srv.port}", cid, c["password"])
+            stations[cid], task = await connect(f"ws://127.0.0.1:{srv.port}", cid, c["password"])
+            tasks.append(task)
         ids = list(stations)
         # the 200 sessions, as the station system would have them (stated needs), then the arrivals timed
         for i, e in enumerate(starts):
@@ -128,6 +129,8 @@ def bench_ocpp(quick: bool) -> None:
             lat.append(time.perf_counter() - t0)
             await cp.transaction("Ended", tx, 11, pd.Timestamp.now(tz=ZONE).isoformat(), 0.0, trigger="EVDeparted")
             await asyncio.sleep(0.3)
+        for task in tasks:
+            task.cancel()
         for cp in stations.values():
             await cp._connection.close()
         return lat
@@ -146,7 +149,8 @@ def bench_days(quick: bool) -> None:
     days = eligible_days(log)
     days = days[:: max(1, len(days) // (3 if quick else 12))][: 3 if quick else 12]
     pred = get_predictor("stated")
-    print(f"{'day':>12} {'vehicles':>8} {'energy kWh':>11} {'energy ratio':>13} {'cost ratio':>11} {'replans':>8} {'windows':>8}")
+    print(f"{'day':>12} {'vehicles':>8} {'energy kWh':>11} {'energy ratio':>13} {'cost ratio':>11} {'replans':>8} "
+          f"{'windows of schedule_day':>24}")
     worst = 0.0
     for d in days:
         station, vehicles, series = session_day_inputs(log, d, hours=24)
@@ -159,7 +163,7 @@ def bench_days(quick: bool) -> None:
         e, c = out.delivered_kwh / ref.vehicles.delivered_kwh.sum(), out.cost / ref.costs["ev"]
         worst = max(worst, abs(e - 1), abs(c - 1))
         print(f"{str(d.date()):>12} {len(known):>8} {out.delivered_kwh:>11.2f} {e:>13.5f} {c:>11.5f} "
-              f"{live.replans:>8} {len(ref.solves):>8}")
+              f"{live.replans:>8} {ref.solves.window_start.nunique():>24}")
     print(f"largest |ratio - 1| over {len(days)} days: {100 * worst:.3f} % (target 0.5 %)")
 
 

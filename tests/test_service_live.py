@@ -221,3 +221,21 @@ def test_oversized_and_malformed_requests_get_one_line(tmp_path):
         assert r.status_code == 422 and r.json()["detail"].startswith("the live station is not set up")
     finally:
         srv.stop()
+
+
+def test_the_openapi_examples_are_accepted(tmp_path):
+    """Every example the OpenAPI document shows is a request the service takes (200), in order:
+    the live station's setup, a session; the stateless day."""
+    srv = Server(tmp_path / "s.sqlite").start()
+    try:
+        with httpx.Client(headers=AUTH, timeout=60) as c:
+            schemas = c.get(srv.url + "/openapi.json").json()["components"]["schemas"]
+            for name, method, path in (("StationSetupIn", "PUT", "/station"), ("SessionStartIn", "POST", "/sessions"),
+                                       ("ScheduleIn", "POST", "/schedule")):
+                (example,) = schemas[name]["examples"]
+                r = c.request(method, srv.url + path, json=example)
+                assert r.status_code == 200, (name, r.text)
+            paths = c.get(srv.url + "/openapi.json").json()["paths"]
+            assert all(op.get("summary") for p in paths.values() for op in p.values()), "an endpoint without a summary"
+    finally:
+        srv.stop()

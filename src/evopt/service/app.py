@@ -100,6 +100,13 @@ class PolicyIn(_Model):
 
 
 class ScheduleIn(_Model):
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
+        "station": {"slots": 4, "slot_kw": 7.0, "capacity_kw": 14.0},
+        "vehicles": [{"vehicle_id": "bay-1", "arrival": "2025-01-31T09:00:00", "departure": "2025-01-31T13:00:00",
+                      "energy_kwh": 7.0}],
+        "tou": [[0, 16, 0.2], [16, 21, 0.5], [21, 24, 0.2]], "start": "2025-01-31T08:00:00",
+        "end": "2025-01-31T20:00:00", "zone": "Europe/Amsterdam", "resolution": "5min", "policy": {"name": "mpc"}}]})
+
     station: StationIn
     vehicles: list[VehicleIn]
     prices: list[PricePoint] | None = Field(default=None, description="the price (and load, PV) series")
@@ -168,6 +175,39 @@ class StationSetupIn(_Model):
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
         {"station": {"ports": [{"name": "L2", "count": 50, "kw": 6.6}], "capacity_kw": 150},
          "zone": "America/Los_Angeles", "resolution": "5min"}]})
+
+
+class HealthOut(BaseModel):
+    status: str = Field(description="ok while the service answers")
+    version: str
+
+
+class ScheduleOut(BaseModel):
+    summary: dict = Field(description="policy, cost, energy delivered and short, vehicles served, currency")
+    costs: dict = Field(description="cost by part: load, ev, ess, pv (and the export adjustment)")
+    vehicles: list[dict] = Field(description="per vehicle: delivered_kwh, shortfall_kwh, status, reason, cost, ...")
+    notes: list[str] = Field(description="what the run did that the caller should know")
+    plan: list[dict] = Field(description="per step and vehicle with power: time, vehicle_id, power_kw")
+    site: list[dict] = Field(description="per step: price, load, PV, EV, storage and net power [kW]")
+
+
+class WindowOut(BaseModel):
+    summary: dict
+    costs: dict
+    vehicles: list[dict]
+    notes: list[str]
+    setpoints_kw: dict[str, float] = Field(description="each vehicle's power for the current step [kW]")
+    plan: list[dict] = Field(description="per step and vehicle with power over the horizon")
+    forecast_held_from: str | None = Field(description="where a forecast shorter than the horizon was held")
+
+
+class QueueOut(BaseModel):
+    summary: dict
+    vehicles: list[dict]
+
+
+class PredictOut(BaseModel):
+    vehicles: list[dict] = Field(description="per range demand: the energy [kWh] and its interval")
 
 
 class SessionStartIn(_Model):
@@ -419,11 +459,14 @@ def create_app(store: "Store | str | None" = None, token: str | None = None,
         return JSONResponse(status_code=500, content={"detail": f"internal error: {type(exc).__name__}"})
 
     _live_routes(app, live)
-    @app.get("/health")
+    @app.get("/health", summary="Status and version", response_model=HealthOut)
     def health() -> dict:
         return {"status": "ok", "version": __version__}
 
-    @app.post("/schedule")
+    @app.post("/schedule", response_model=ScheduleOut, summary="A station day",
+              description="A station day from a scenario in JSON: the policy's schedule, its costs, every vehicle "
+                          "(served, partly served with its shortfall and reason, or rejected with the reason), the "
+                          "per-step plan and the site's series.")
     def schedule(body: ScheduleIn) -> dict:
         from ..station.policies import MPC
         from ..station.real_days import tou_series
@@ -445,7 +488,10 @@ def create_app(store: "Store | str | None" = None, token: str | None = None,
         return {**_payload(res), "plan": json_safe(res.power_long()),
                 "site": json_safe(res.power.reset_index(names="time"))}
 
-    @app.post("/window")
+    @app.post("/window", response_model=WindowOut, summary="One re-plan of the vehicles plugged in now",
+              description="The call a station system makes every few minutes (EMHASS's MPC convention): the "
+                          "vehicles plugged in with what each still needs, the price forecast; the plan over the "
+                          "horizon and each vehicle's set-point for the current step.")
     def window(body: WindowIn) -> dict:
         from ..station.schedule import schedule_day
 
@@ -477,7 +523,7 @@ def create_app(store: "Store | str | None" = None, token: str | None = None,
                 "plan": json_safe(res.power_long()),
                 "forecast_held_from": None if held is None else held.isoformat()}
 
-    @app.post("/queue")
+    @app.post("/queue", response_model=QueueOut, summary="The rule-based queue (waiting-time priority)")
     def queue(body: QueueIn) -> dict:
         from ..station.queue import run_queue
 
@@ -485,7 +531,7 @@ def create_app(store: "Store | str | None" = None, token: str | None = None,
                         end=pd.Timestamp(body.end), resolution=body.resolution)
         return {"summary": json_safe(res.summary), "vehicles": json_safe(res.vehicles)}
 
-    @app.post("/predict")
+    @app.post("/predict", response_model=PredictOut, summary="The energy a range demand needs [kWh]")
     def predict(body: PredictIn) -> dict:
         from ..demand.prediction import predict_demand
 
@@ -493,7 +539,8 @@ def create_app(store: "Store | str | None" = None, token: str | None = None,
                                kwh_per_km=body.kwh_per_km)
         return {"vehicles": json_safe(table)}
 
-    @app.post("/simulate")
+    @app.post("/simulate", summary="A vehicle on a standard cycle: its totals",
+              description="Energy at the battery and the wall, consumption per km, the trace misses.")
     def simulate(body: SimulateIn) -> dict:
         from ..vehicles.drivetrain import simulate as run
 

@@ -494,6 +494,10 @@ class CSMSThread:
         async def close():
             self.server.close()
             await self.server.wait_closed()
+            # the clock and any re-plan in flight end with the server
+            for task in asyncio.all_tasks():
+                if task is not asyncio.current_task():
+                    task.cancel()
 
         asyncio.run_coroutine_threadsafe(close(), self.loop).result(30)
         self.loop.call_soon_threadsafe(self.loop.stop)
