@@ -12,17 +12,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from evopt.demand.sessions import get_predictor
 from evopt.errors import InputError
 from evopt.service.live import LiveConfig, LiveStation
 from evopt.service.replay import DayReplay, replay_day
 from evopt.service.store import MemoryStore, SQLiteStore
-from evopt.station.model import Station
-from evopt.station.policies import MPC
-from evopt.station.real_days import bundled_sessions
-from evopt.station.schedule import schedule_day
-from evopt.station.unfolding import with_known
-from evopt.station.value import session_day_inputs
+from live_helpers import offline_engine, stated_day
 
 ZONE = "America/Los_Angeles"
 DAY = pd.Timestamp("2021-07-22", tz=ZONE)
@@ -111,12 +105,8 @@ def test_the_station_replans_when_the_offline_engine_would():
 
 @pytest.fixture(scope="module")
 def acn_day():
-    log = bundled_sessions("acn")
-    station, vehicles, series = session_day_inputs(log, DAY, hours=24)
-    hist = log.vehicles[log.vehicles.departure <= DAY]
-    known = with_known(vehicles, get_predictor("stated").fit(hist).predict(vehicles))
-    ref = schedule_day(station, known, series, policy=MPC(admit="arrival"), resolution="5min", past_end="cut")
-    return station, known, series, ref
+    station, known, series = stated_day()
+    return station, known, series, offline_engine(station, known, series)
 
 
 def live_for(station, store=None):

@@ -11,30 +11,19 @@ the service; the OCPP schemas (a malformed message gets a CallError, not a crash
 import asyncio
 import base64
 import json
-import signal
-import socket
-import subprocess
-import sys
 import time
 
 import httpx
-import pandas as pd
 import pytest
 import websockets
 
-from evopt.demand.sessions import get_predictor
 from evopt.service.chargers import OCPPSender, connect
 from evopt.service.live import LiveConfig
 from evopt.service.ocpp import SUBPROTOCOL
 from evopt.service.replay import DayReplay
-from evopt.station.policies import MPC
-from evopt.station.real_days import bundled_sessions
-from evopt.station.schedule import schedule_day
-from evopt.station.unfolding import with_known
-from evopt.station.value import session_day_inputs
+from live_helpers import Service, free_port, offline_engine, stated_day
 
 ZONE = "America/Los_Angeles"
-DAY = pd.Timestamp("2021-07-22", tz=ZONE)
 TOKEN = "ocpp-test-token"
 H = {"Authorization": f"Bearer {TOKEN}"}
 CHARGERS = {"dc-1": {"password": "pw-dc-1", "port": "dc", "max_kw": 50.0, "evses": 3},
@@ -42,52 +31,25 @@ CHARGERS = {"dc-1": {"password": "pw-dc-1", "port": "dc", "max_kw": 50.0, "evses
             "l2-2": {"password": "pw-l2-2", "port": "l2", "max_kw": 6.6, "evses": 6}}
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+class CSMSProcess(Service):
+    """``evopt ocpp`` (the websocket CSMS and the REST API) on a state file that outlives it."""
 
-
-class CSMSProcess:
     def __init__(self, tmp_path):
-        self.chargers = tmp_path / "chargers.json"
-        self.chargers.write_text(json.dumps({"chargers": CHARGERS}))
-        self.state = tmp_path / "state.sqlite"
+        chargers = tmp_path / "chargers.json"
+        chargers.write_text(json.dumps({"chargers": CHARGERS}))
         self.ws_port, self.http_port = free_port(), free_port()
         self.ws = f"ws://127.0.0.1:{self.ws_port}"
         self.http = f"http://127.0.0.1:{self.http_port}"
-
-    def start(self):
-        self.proc = subprocess.Popen([sys.executable, "-m", "evopt.cli", "ocpp", "--chargers", str(self.chargers),
-                                      "--port", str(self.ws_port), "--http-port", str(self.http_port),
-                                      "--state", str(self.state), "--clock", "events", "--token", TOKEN],
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        for _ in range(300):
-            try:
-                if httpx.get(self.http + "/health", timeout=0.5).status_code == 200:
-                    return self
-            except httpx.HTTPError:
-                time.sleep(0.05)
-        self.proc.kill()
-        raise RuntimeError(self.proc.stderr.read().decode()[-800:])
-
-    def stop(self):
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            self.proc.wait(10)
+        super().__init__(["ocpp", "--chargers", str(chargers), "--port", str(self.ws_port), "--http-port",
+                          str(self.http_port), "--state", str(tmp_path / "state.sqlite"), "--clock", "events",
+                          "--token", TOKEN], self.http + "/health")
 
 
 @pytest.fixture(scope="module")
 def acn_day():
-    log = bundled_sessions("acn")
-    station, vehicles, series = session_day_inputs(log, DAY, hours=24)
-    hist = log.vehicles[log.vehicles.departure <= DAY]
-    known = with_known(vehicles, get_predictor("stated").fit(hist).predict(vehicles))
     # what a car says over ISO 15118: its departure and energy, no interval
-    known = known[[c for c in known.columns if not c.startswith("known_") or c in ("known_departure",
-                                                                                  "known_energy_kwh")]]
-    ref = schedule_day(station, known, series, policy=MPC(admit="arrival"), resolution="5min", past_end="cut")
-    return station, known, series, ref
+    station, known, series = stated_day(intervals=False)
+    return station, known, series, offline_engine(station, known, series)
 
 
 def test_a_real_day_over_ocpp_through_a_dropped_link_and_a_sigkill_is_the_offline_engines(tmp_path, acn_day):
@@ -111,8 +73,7 @@ def test_a_real_day_over_ocpp_through_a_dropped_link_and_a_sigkill_is_the_offlin
         assert set(sender.stations["l2-1"].profiles) == set(profiles)
         rp.run(60)
         # the service is killed and restarted on its file; the chargers reconnect
-        srv.proc.send_signal(signal.SIGKILL)
-        srv.proc.wait(10)
+        srv.kill()
         srv.start()
         for cid in CHARGERS:
             sender.reconnect(cid)

@@ -6,75 +6,36 @@ nothing lost), and the count of what the clients sent (every acknowledged event 
 """
 
 import os
-import signal
-import socket
 import subprocess
 import sys
-import time
 from concurrent.futures import ThreadPoolExecutor
 
 import httpx
 import pandas as pd
 import pytest
 
-from evopt.demand.sessions import get_predictor
 from evopt.service.live import LiveConfig, LiveStation
 from evopt.service.replay import DayReplay, replay_day
-from evopt.station.real_days import bundled_sessions
-from evopt.station.unfolding import with_known
-from evopt.station.value import session_day_inputs
+from live_helpers import Service, free_port, stated_day
 
 ZONE = "America/Los_Angeles"
-DAY = pd.Timestamp("2021-07-22", tz=ZONE)
 TOKEN = "s3cret-token-for-tests"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Server:
-    """``evopt serve`` in a subprocess, on a state file that outlives it."""
+class Server(Service):
+    """``evopt serve`` on a state file that outlives it."""
 
     def __init__(self, state, token=TOKEN):
-        self.state, self.token, self.port = state, token, free_port()
+        self.state, self.port = state, free_port()
         self.url = f"http://127.0.0.1:{self.port}"
-        self.proc = None
-
-    def start(self):
-        args = [sys.executable, "-m", "evopt.cli", "serve", "--port", str(self.port), "--state", str(self.state), "--clock", "events"]
-        if self.token:
-            args += ["--token", self.token]
-        self.proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        for _ in range(300):
-            try:
-                if httpx.get(self.url + "/health", timeout=0.5).status_code == 200:
-                    return self
-            except httpx.HTTPError:
-                time.sleep(0.05)
-        self.proc.kill()
-        raise RuntimeError(f"the service did not start: {self.proc.stderr.read().decode()[-500:]}")
-
-    def kill(self):
-        self.proc.send_signal(signal.SIGKILL)
-        self.proc.wait(10)
-
-    def stop(self):
-        if self.proc and self.proc.poll() is None:
-            self.proc.terminate()
-            self.proc.wait(10)
+        args = ["serve", "--port", str(self.port), "--state", str(state), "--clock", "events"]
+        super().__init__(args + (["--token", token] if token else []), self.url + "/health")
 
 
 @pytest.fixture(scope="module")
 def acn_day():
-    log = bundled_sessions("acn")
-    station, vehicles, series = session_day_inputs(log, DAY, hours=24)
-    hist = log.vehicles[log.vehicles.departure <= DAY]
-    known = with_known(vehicles, get_predictor("stated").fit(hist).predict(vehicles))
-    return station, known, series
+    return stated_day()
 
 
 def setup_body(station) -> dict:
