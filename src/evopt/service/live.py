@@ -569,7 +569,6 @@ class LiveStation:
             return "restart"
         if s <= self.plan["w0"]:
             return None
-        now_ts = self.now.timestamp()
         for i, sid in enumerate(self.plan["sessions"]):
             x = self.sessions.get(sid)
             if x is None:
@@ -586,7 +585,8 @@ class LiveStation:
             if s >= self.plan["belief_end"][i] > self.plan["w0"]:
                 return "outstays"
             planned, at_plan = self.plan["belief_energy"][i], self.plan["delivered_at_plan"][i]
-            got = float(x.delivered_at(np.array([now_ts]))[0]) - self.plan["before"][i]
+            # the clock is the latest event's time: no reading is after it
+            got = x.delivered_kwh - self.plan["before"][i]
             if got >= planned - FULL_TOL_KWH and at_plan < planned - FULL_TOL_KWH:
                 return "reached the plan's energy"
         return None

@@ -38,7 +38,7 @@ import logging
 import threading
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import pandas as pd
 
@@ -120,14 +120,6 @@ def _register_kwh(meter_value: list | None) -> tuple[str, float] | None:
     return best
 
 
-@dataclass
-class _Link:
-    """A connected charging station."""
-
-    cp: "_Station"
-    connected_at: float = field(default_factory=time.time)
-
-
 class _Station(_OcppChargePoint):
     """The CSMS's side of one charging station's connection."""
 
@@ -195,7 +187,8 @@ class CSMS:
         self.live = live
         self.chargers = {k: (v if isinstance(v, Charger) else chargers_from({k: v})[k]) for k, v in chargers.items()}
         self.clock, self.debounce_s, self.tick_s = clock, float(debounce_s), float(tick_s)
-        self.links: dict[str, _Link] = {}
+        #: the connected charging stations, by id
+        self.links: dict[str, _Station] = {}
         self.status: dict = {}
         #: per charger and EVSE, the transaction on it
         self.on_evse: dict[tuple[str, int], str] = {}
@@ -242,14 +235,14 @@ class CSMS:
             await connection.close(1002, f"subprotocol {SUBPROTOCOL} required")
             return
         cp = _Station(cid, connection, self)
-        self.links[cid] = _Link(cp)
+        self.links[cid] = cp
         self.live.store.append("charger_connected", self.clock_iso(), {"charger": cid})
         try:
             await cp.start()
         except websockets.ConnectionClosed:
             pass
         finally:
-            if self.links.get(cid) is not None and self.links[cid].cp is cp:
+            if self.links.get(cid) is cp:
                 del self.links[cid]
             self.live.store.append("charger_disconnected", self.clock_iso(), {"charger": cid})
 
@@ -272,9 +265,6 @@ class CSMS:
                     log.warning("tick: %s", exc)
 
     # ---- messages in -----------------------------------------------------------------------
-    def _charger(self, cid: str) -> Charger:
-        return self.chargers[cid]
-
     async def _take(self, kind: str, payload: dict) -> None:
         try:
             await asyncio.to_thread(self.live.handle, kind, payload, False)
@@ -287,7 +277,7 @@ class CSMS:
         reading = _register_kwh(meter_value)
         if event_type == "Started":
             evse_id = int((evse or {}).get("id", 1))
-            c = self._charger(cid)
+            c = self.chargers[cid]
             body = {"session_id": tx, "time": timestamp, "charger": cid, "evse": evse_id,
                     "meter_start_kwh": reading[1] if reading else 0.0}
             if c.port is not None:
@@ -401,11 +391,11 @@ class CSMS:
         for (cid, evse_id), tx in list(self.on_evse.items()):
             if only is not None and cid != only:
                 continue
-            link = self.links.get(cid)
-            if link is None:
+            cp = self.links.get(cid)
+            if cp is None:
                 continue
             start, periods = profiles.get(tx, (plan["made_at"], [(0, 0.0)]))
-            jobs.append(self._send_profile(link.cp, evse_id, tx, start, periods, plan))
+            jobs.append(self._send_profile(cp, evse_id, tx, start, periods, plan))
         if jobs:
             await asyncio.gather(*jobs)
             self.push_seconds.append(time.perf_counter() - t0)
