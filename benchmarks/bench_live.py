@@ -10,9 +10,13 @@
   :func:`evopt.schedule_day` with the same information (stated departure and energy); the energy and
   cost ratios (target: within 0.5 %);
 - kills: ``evopt serve`` on an SQLite file, a client sending events, 20 SIGKILLs at random (seeded)
-  moments each followed by a restart; every acknowledged event must be in the log (target: 0 lost).
+  moments each followed by a restart; every acknowledged event must be in the log (target: 0 lost);
+- own sessions or the prior: what a station predicts of sessions that state nothing, from its first N
+  ended sessions (SiteHistory) or from the bundled prior refitted without the station's own log
+  (ACN; the three busiest Dundee sites), on the 200 sessions after them, from 10 points of each log:
+  the energy and departure errors, so that ``LiveConfig.own_sessions`` is where its own history wins.
 
-Run: python benchmarks/bench_live.py [--quick] [--only replan|ocpp|days|kills]
+Run: python benchmarks/bench_live.py [--quick] [--only replan|ocpp|days|kills|prior]
 """
 
 from __future__ import annotations
@@ -240,12 +244,61 @@ def bench_kills(quick: bool, cycles: int = 20, seed: int = 0) -> None:
     print(f"{cycles:>6} {len(acked):>13} {len(seqs):>11} {len(lost):>5} {np.median(restarts):>19.2f}")
 
 
+def bench_prior(quick: bool) -> None:
+    from evopt.demand.sessions import SiteHistory, charger_kind, fit_prior, local_naive
+
+    print("\nOwn sessions or the prior: MAE on the next 200 sessions, mean over 10 points of each log "
+          "(energy kWh / departure h)")
+    acn, dundee = bundled_sessions("acn").vehicles, bundled_sessions("dundee").vehicles
+    sites = list(dundee.site.value_counts().index[: 1 if quick else 3])
+    cases = {"ACN (JPL)": acn, **{s.split(",")[0]: dundee[dundee.site == s] for s in sites}}
+    half = np.array(sorted(dundee.site.unique()))
+
+    def frame(t, own):
+        kind = t.port.astype(str).to_numpy() if own else charger_kind(t.max_kw.to_numpy())
+        return pd.DataFrame({"arrival": local_naive(t.arrival).to_numpy(), "departure": local_naive(t.departure).to_numpy(),
+                             "energy_kwh": t.energy_kwh.to_numpy(float), "port": kind})
+
+    def errors(pred, t, own):
+        out = pred.predict(frame(t, own)[["arrival", "port"]])
+        dep = local_naive(t.departure).to_numpy()
+        return (np.mean(np.abs(t.energy_kwh.to_numpy() - out.energy_kwh.to_numpy())),
+                np.mean(np.abs((dep - out.departure.to_numpy()) / np.timedelta64(1, "h"))))
+
+    sizes = (25, 50, 100, 200, 400)
+    print(f"{'site':>22} {'prior':>13} " + " ".join(f"{'own ' + str(n):>13}" for n in sizes))
+    for name, t in cases.items():
+        if name.startswith("ACN"):  # a prior of Dundee's sites alone, in two halves
+            prior = fit_prior({"A": dundee[dundee.site.isin(half[::2])], "B": dundee[dundee.site.isin(half[1::2])]})[0]
+        else:
+            full = [s for s in sites if s.startswith(name)][0]
+            prior = fit_prior({"ACN": acn, "Dundee, other sites": dundee[dundee.site != full]})[0]
+        t = t.sort_values("arrival").reset_index(drop=True)
+        cells, prior_err = [], []
+        for n in sizes:
+            own_err = []
+            for k in range(10):
+                # the same 200 test sessions for every n and the prior: the n ended just before them
+                b = max(sizes) + int(k * (len(t) - max(sizes) - 200) / 9)
+                test = t.iloc[b:b + 200]
+                hist = t.iloc[b - n:b]
+                hist = hist[hist.departure <= test.arrival.min()]
+                own_err.append(errors(SiteHistory().fit(frame(hist, True)), test, True))
+                if n == sizes[0]:
+                    prior_err.append(errors(prior, test, False))
+            e = np.mean(own_err, axis=0)
+            cells.append(f"{e[0]:>6.2f} /{e[1]:>5.2f}")
+        p = np.mean(prior_err, axis=0)
+        print(f"{name:>22} {p[0]:>6.2f} /{p[1]:>5.2f} " + " ".join(f"{c:>13}" for c in cells))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--only", choices=("replan", "ocpp", "days", "kills"))
+    ap.add_argument("--only", choices=("replan", "ocpp", "days", "kills", "prior"))
     a = ap.parse_args()
-    for name, fn in (("replan", bench_replan), ("ocpp", bench_ocpp), ("days", bench_days), ("kills", bench_kills)):
+    for name, fn in (("replan", bench_replan), ("ocpp", bench_ocpp), ("days", bench_days), ("kills", bench_kills),
+                     ("prior", bench_prior)):
         if a.only in (None, name):
             fn(a.quick)
 

@@ -14,7 +14,10 @@ import pytest
 import evopt
 from evopt.fleet import synthetic_station_day
 from evopt.station import flow
+from evopt.station import schedule as engine
+from evopt.station.builders import DeferredEnergy, EVFleet
 from evopt.station.model import prepare_day
+from evopt.station.policies import MPC, get_policy
 
 pytestmark = pytest.mark.skipif(not flow.available(), reason="OR-tools (a core dependency) is not installed")
 
@@ -91,7 +94,14 @@ def test_days_that_are_not_transportation_problems_use_the_lp():
     with_storage = evopt.Station(slots=20, slot_kw=11.0, capacity_kw=40.0, storage=evopt.Storage(50.0, 20.0))
     assert "MCF" not in set(evopt.schedule_day(with_storage, vehicles, series, policy="offline").solves.solver)
     assert "MCF" not in set(evopt.schedule_day(station, vehicles, series, policy="offline", v2g=True).solves.solver)
-    assert "MCF" not in set(evopt.schedule_day(station, vehicles, series, policy="mpc", progress=False).solves.solver)
+    # a rolling window is a flow too (test_rolling_windows_are_the_lp_optimum); one whose builders have
+    # no flow form is not
+    assert set(evopt.schedule_day(station, vehicles, series, policy="mpc", progress=False).solves.solver) == {"MCF"}
+    exact = MPC(horizon="3h", segments=3)
+    exact_builders = exact.builders
+    exact.builders = lambda *a: [DeferredEnergy(b.fleet, b.capacity_kw, segments=3, linear=False)
+                                 if isinstance(b, DeferredEnergy) else b for b in exact_builders(*a)]
+    assert "HIGHS" in set(evopt.schedule_day(station, vehicles, series, policy=exact, progress=False).solves.solver)
     with pytest.raises(evopt.InputError, match="storage"):
         evopt.schedule_day(with_storage, vehicles, series, policy="offline", solver="MCF")
     res = evopt.schedule_day(station, vehicles, series, policy="offline")
@@ -118,3 +128,89 @@ def test_the_flow_never_exceeds_a_vehicles_power_or_the_stations_capacity():
         long = day.power_long().merge(vehicles[["vehicle_id", "max_kw"]], on="vehicle_id")
         assert (long.power_kw <= np.minimum(long.max_kw, 11.0) * (1 + 1e-12)).all(), case
         assert (day.power.ev_kw <= station.capacity_kw * (1 + 1e-12)).all(), case
+
+
+def _window(seed, w0, pol, tight=True, n=60, res=5, carried=False, long=False):
+    """A random day and the policy's state at step ``w0`` after its earlier windows (solved as flows and
+    committed, so that vehicles have had energy and, for the thesis policy, frozen power)."""
+    import copy
+
+    station, vehicles, series = random_day(seed, n=n, tight=tight, resolution_min=res)
+    if long:
+        # long stays and a big need: what vehicles defer past the window outgrows what the station can
+        # still deliver by their departures (DeferredEnergy's bound binds)
+        vehicles["departure"] = np.minimum(vehicles.arrival + pd.Timedelta("9h"), series.index[-1])
+        vehicles["energy_kwh"] *= 2.0
+    if carried:
+        # some stay past the day's end: what they can get after it is not owed inside the day
+        vehicles.loc[vehicles.index[::7], "departure"] = series.index[-1] + pd.Timedelta("3h")
+    day = prepare_day(station, vehicles, series, resolution=f"{res}min", past_end="carry" if carried else "cut")
+    v = day.vehicles
+    day.vehicles = v.assign(v2g=False, need_kwh=v["energy_kwh"].to_numpy(float), delivered_kwh=0.0)
+    nv, T = len(v), day.steps
+    state = engine.State(ev=np.zeros((nv, T)), scheduled=np.zeros(nv, bool),
+                         considered_from=v["first_step"].to_numpy(int).copy(),
+                         active=(v["status"] != "rejected").to_numpy(), v2g=False)
+    H = pol.horizon_steps(day)
+    restarts = [int(r) for r in pol.restarts(day)]
+    w0 = min(r for r in restarts if r >= w0)  # a window the policy solves
+    starts = [r for r in restarts if r < w0] + [w0]
+    for a, b in zip(starts[:-1], starts[1:]):
+        win = engine.solve_window(day, state, pol, a, min(a + H, T), use_flow=True)
+        pol.commit(day, state, win.rows, win.ev, a, min(a + H, T), b)
+    return day, (lambda: copy.deepcopy(state)), w0, min(w0 + H, T)
+
+
+ROLLING = [(p, s, w0, h, c, False) for p in ("mpc", "thesis") for s in range(3)
+           for w0, h in ((24, "3h"), (100, "3h"), (150, "3h"), (40, "20h")) for c in (False, True)]
+ROLLING += [("mpc", s, w0, "3h", False, True) for s, w0 in ((0, 120), (1, 120), (2, 120), (1, 60), (2, 60))]
+
+
+@pytest.mark.parametrize("policy,seed,w0,horizon,carried,long", ROLLING)
+def test_rolling_windows_are_the_lp_optimum(policy, seed, w0, horizon, carried, long, monkeypatch):
+    # a rolling window from a state mid-day (MPC: the early-charging tie-break, deferred energy priced and
+    # bounded by the capacity after the window; the thesis policy: earlier windows' power frozen) solved
+    # as a flow and by the lexicographic LP of its builders: the flow's schedule, put into the LP,
+    # keeps every constraint and reaches the LP's optimum (energy served first, then cost)
+    made = []
+
+    class Recorded(engine.StationProblem):
+        def __init__(self, *a, **k):
+            super().__init__(*a, **k)
+            made.append(self)
+
+    pol = MPC(horizon=horizon) if policy == "mpc" else get_policy("thesis", horizon=horizon, restart="30min")
+    day, state, w0, w1 = _window(seed, w0, pol, carried=carried, long=long)
+    monkeypatch.setattr(engine, "StationProblem", Recorded)
+    engine.solve_window(day, state(), pol, w0, w1, solver_options={"presolve": "off"})
+    prob = made[-1]
+    lp_cost, lp_short = float(prob.cost.value), float(prob.shortfall.value)
+    assert len(made) == 1 and prob.solves  # a window with vehicles to plan
+    fleet = next(b for b in prob.builders if isinstance(b, EVFleet))
+    lay = fleet.layout(prob.ctx)
+    terms = flow.window_terms(pol.builders(day, state(), fleet, w0, w1), prob.ctx, lay)
+    assert terms is not None
+    base = pol.base_ev_kw(day, state(), w0, w1)
+    cap = day.station.capacity_kw - (0.0 if base is None else base)
+    cells, short, _ = flow.solve_flow(lay, day.price[w0:w1], cap, day.dt_h, w1 - w0,
+                                      cell_cost=terms[0], deferred=terms[1])
+    fleet.power.value, fleet.shortfall.value = cells, short
+    deliverable = prob.ctx.constraints.get("deferred.deliverable")
+    if deliverable is not None:
+        # the cumulative deferred energy by departure, and its bound: the capacity left by then
+        cum = next(x for x in deliverable.variables() if x.name() == "deferred_cumulative_kwh")
+        energy = np.bincount(lay["veh"], weights=cells * day.dt_h, minlength=len(lay["need"]))
+        d = next(b for b in pol.builders(day, state(), fleet, w0, w1) if isinstance(b, DeferredEnergy))
+        t = d.terms(prob.ctx, fleet.vehicles, lay["need"], lay["leaves_inside"])
+        deferred = np.cumsum((lay["need"] - energy - short)[t["out"][t["order"]]])
+        # within the flow's unit (1e-7 kWh) of its bounds
+        assert (deferred <= t["room"] + 1e-6).all() and (deferred >= -1e-6).all()
+        if long:
+            assert np.isclose(deferred, t["room"], atol=1e-6).any()  # the bound is exercised
+        cum.value = np.clip(deferred, 0.0, t["room"])
+    else:
+        assert not long
+    for name, con in prob.ctx.constraints.items():
+        assert np.max(con.violation(), initial=0.0) <= 1e-6, name
+    assert short.sum() == pytest.approx(lp_short, abs=1e-5)
+    assert float(prob.cost.value) == pytest.approx(lp_cost, rel=1e-6, abs=1e-6)

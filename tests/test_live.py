@@ -70,7 +70,7 @@ def test_every_time_is_read_in_the_station_zone():
                                "departure": "2021-07-22T19:00:00+00:00", "energy_kwh": 5.0})
     assert a.sessions["x"].arrival == b.sessions["x"].arrival == pd.Timestamp(at("08:00"))
     assert a.sessions["x"].stated_departure == b.sessions["x"].stated_departure == pd.Timestamp(at("12:00"))
-    assert a.plan["ev_kw"] == b.plan["ev_kw"]
+    assert a.plan["periods"] == b.plan["periods"]
 
 
 def test_the_station_replans_when_the_offline_engine_would():
@@ -188,3 +188,61 @@ def test_a_session_carried_past_midnight_keeps_what_it_got(tmp_path):
     plan = live.plan_table()
     assert plan.power_kw.sum() * 5 / 60 == pytest.approx(7.0, abs=1e-6)
     assert plan.time.iloc[0] == pd.Timestamp("2021-07-23T00:00:00", tz=ZONE)
+
+
+def test_a_session_that_states_nothing_is_planned_on_the_bundled_prior(tmp_path):
+    from evopt.station.real_days import bundled_sessions
+
+    path = tmp_path / "state.sqlite"
+    live = small_station(SQLiteStore(path), price=0.2)
+    start = {"session_id": "a", "time": at("08:00")}
+    live.handle("session_start", start)
+    guess = live.sessions["a"].predicted
+    assert guess["basis"].startswith("the bundled prior, pooled across ACN")
+    # reference: the prior pools the AC sessions arriving near 08:00 of both logs, so its median lies
+    # between each log's own median of them (within the sampling of Dundee's log)
+    medians = []
+    for name in ("acn", "dundee"):
+        v = bundled_sessions(name).vehicles
+        clock = v.arrival.dt.hour + v.arrival.dt.minute / 60
+        near = v[(v.max_kw <= 22) & ((clock - 8).abs() <= 1.5)]
+        medians.append(near.energy_kwh.median())
+    assert 0.9 * min(medians) <= guess["energy_kwh"] <= 1.1 * max(medians)
+    assert guess["energy_low_kwh"] <= guess["energy_kwh"] <= guess["energy_high_kwh"]
+    assert pd.Timestamp(guess["departure_early"]) <= pd.Timestamp(guess["departure"]) <= pd.Timestamp(guess["departure_late"])
+    # closed form at a flat price: full power (7 kW) from arrival until the predicted energy
+    plan = live.plan_table()
+    assert plan.power_kw.sum() * 5 / 60 == pytest.approx(guess["energy_kwh"], abs=1e-6)
+    assert plan.power_kw.iloc[0] == pytest.approx(7.0, abs=1e-6)
+    # a retried start is the same event; the prediction is logged, so a restart plans on the same one
+    assert live.handle("session_start", start)["duplicate"]
+    live.store.close()
+    again = LiveStation(SQLiteStore(path))
+    assert again.sessions["a"].predicted == guess and again.plan["periods"] == live.plan["periods"]
+
+
+def test_a_station_with_a_history_predicts_from_its_own_sessions():
+    live = LiveStation()
+    live.configure({"station": {"slots": 4, "slot_kw": 7.0, "capacity_kw": 100.0}, "zone": ZONE,
+                    "resolution": "5min", "own_sessions": 12, "tariff": [[0, 24, 0.2]]})
+    # 12 past days, one commuter each: 08:00 to 10:00, 5 kWh
+    for d in range(12, 0, -1):
+        t0 = DAY - pd.Timedelta(days=d) + pd.Timedelta("8h")
+        sid = f"past-{d}"
+        live.handle("session_start", {"session_id": sid, "time": t0.isoformat(), "departure":
+                                      (t0 + pd.Timedelta("2h")).isoformat(), "energy_kwh": 5.0}, replan=False)
+        live.handle("meter", {"session_id": sid, "time": (t0 + pd.Timedelta("1h")).isoformat(),
+                              "delivered_kwh": 5.0}, replan=False)
+        live.handle("session_stop", {"session_id": sid, "time": (t0 + pd.Timedelta("2h")).isoformat()}, replan=False)
+    live.handle("session_start", {"session_id": "new", "time": at("08:00")})
+    guess = live.sessions["new"].predicted
+    assert guess["basis"].startswith("this station's 12 ended sessions")
+    # closed form: every past session the same, so the median is it
+    assert guess["energy_kwh"] == pytest.approx(5.0, abs=1e-9)
+    assert pd.Timestamp(guess["departure"]) == pd.Timestamp(at("10:00"))
+    assert live.plan_table().power_kw.sum() * 5 / 60 == pytest.approx(5.0, abs=1e-6)
+    # a driver's stated energy wins over the prediction; the departure stays predicted
+    live.handle("session_start", {"session_id": "said", "time": at("08:30"), "energy_kwh": 2.0})
+    s = live.sessions["said"]
+    assert "energy_kwh" in s.predicted and s.stated_energy_kwh == 2.0
+    assert live.plan_table().query("session_id == 'said'").power_kw.sum() * 5 / 60 == pytest.approx(2.0, abs=1e-6)

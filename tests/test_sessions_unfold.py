@@ -138,6 +138,24 @@ def test_predictor_errors_on_the_acn_months():
     assert 0.74 < user.energy_coverage < 0.86 and 0.74 < user.departure_coverage < 0.86
 
 
+def test_the_prior_on_sites_it_has_not_seen_over_ten_splits():
+    # the live station's prior for a station without a history (evopt.demand.sessions.bundled_prior),
+    # refitted on part of the bundled logs and scored on sites left out of it (Dundee's sites split in
+    # halves at random, 10 seeds; ACN, a workplace, predicted from Dundee's public sites alone). The
+    # measured bands (10 seeds, this code): Dundee's unseen sites 0.84 +- 0.06 of energies and 0.85 +-
+    # 0.06 of departures inside the nominal 80 % interval, ACN 0.72 +- 0.02 and 0.75 +- 0.01 (a workplace
+    # is not like public chargers: under-covered, a known miss); a change outside them fails
+    from evopt.demand.sessions import prior_on_unseen_sites
+
+    t = prior_on_unseen_sites(range(10), max_sessions=800)
+    assert len(t) == 20 and (t.sessions > 300).all()
+    m = t.groupby("test")[["energy_coverage", "departure_coverage", "energy_mae_kwh", "departure_mae_h"]].mean()
+    dundee, acn = m.loc["Dundee, unseen sites"], m.loc["ACN, an unseen workplace"]
+    assert 0.76 <= dundee.energy_coverage <= 0.92 and 0.76 <= dundee.departure_coverage <= 0.93
+    assert 0.66 <= acn.energy_coverage <= 0.78 and 0.70 <= acn.departure_coverage <= 0.80
+    assert 4.0 <= dundee.energy_mae_kwh <= 7.5 and 7.0 <= acn.energy_mae_kwh <= 9.5
+
+
 def test_a_predictor_must_be_fitted():
     with pytest.raises(InputError, match="fit"):
         UserHistory().predict(synthetic_sessions(0).head(3))

@@ -1,8 +1,8 @@
 """References for the zoo's live_day instances: the same day through the offline engine, and its optimum.
 
 For each ACN date below, the day's inputs as the live_day kind builds them (session_day_inputs over
-24 h, the drivers' stated inputs as what is known) are run through evopt.schedule_day with the same
-policy (MPC, every arrival planned with everyone present, 30-minute restarts): the engine that
+24 h, the drivers' stated inputs as what is known) are run through evopt.schedule_day (its default
+window solver, the minimum-cost flow, as the live station's) with the same policy (MPC, every arrival planned with everyone present, 30-minute restarts): the engine that
 knows the whole day's table in advance and re-plans at its restarts and where the plan meets the
 truth. The live station must reach the same energy and cost from the events alone (it shares only
 the window LP with schedule_day). The offline optimum with the truth is solved by tests/direct_lp.py
@@ -45,7 +45,11 @@ def main(days: list[str]) -> None:
         print(f"# acn {d}: {len(vehicles)} sessions, capacity {station.capacity_kw:.6g} kW")
         print(f"delivered_kwh = {ref.vehicles.delivered_kwh.sum():.9g}   # schedule_day, stated inputs")
         print(f"cost = {ref.costs['ev']:.9g}")
+        lp = schedule_day(station, known, series, policy=MPC(admit="arrival"), resolution="5min", past_end="cut",
+                          solver="HIGHS")
         print(f"offline optimum (direct LP, truth): delivered_kwh = {opt['delivered_kwh']:.9g}")
+        print(f"the same through the window LPs (solver='HIGHS'): delivered_kwh = {lp.vehicles.delivered_kwh.sum():.9g}, "
+              f"cost = {lp.costs['ev']:.9g} (ties: another optimum of some windows)")
 
 
 if __name__ == "__main__":

@@ -749,6 +749,84 @@ def run_live_day(scenario: dict[str, Any], folder: Path) -> Metrics:
             "events_kept": kept / (out.events - rp.day.steps)}
 
 
+def rolling_window_case(inputs: dict[str, Any]):
+    """The window of kind ``rolling_window``: a bundled real day (inputs: source, date, resolution,
+    hours, site, capacity_share), MPC (``horizon``, 30-minute restarts, every arrival planned) run by its windows up to the
+    first restart at or after ``at`` (a local clock time), each solved as a flow and committed.
+    Returns (day, state, policy, w0, w1)."""
+    import pandas as pd
+
+    from .station.model import prepare_day
+    from .station.policies import MPC
+    from .station.real_days import bundled_sessions
+    from .station.schedule import State, solve_window
+    from .station.value import session_day_inputs
+
+    log = bundled_sessions(inputs["source"])
+    date = pd.Timestamp(inputs["date"]).tz_localize(log.zone)
+    resolution = inputs.get("resolution", "1min")
+    station, vehicles, series = session_day_inputs(log, date, resolution=resolution, hours=float(inputs.get("hours", 24)),
+                                                   site=inputs.get("site"),
+                                                   capacity_share=float(inputs.get("capacity_share", 0.5)))
+    day = prepare_day(station, vehicles, series, resolution=resolution, past_end="cut")
+    v = day.vehicles
+    day.vehicles = v = v.assign(v2g=False, need_kwh=v["energy_kwh"].to_numpy(float), delivered_kwh=0.0)
+    state = State(ev=np.zeros((len(v), day.steps)), scheduled=np.zeros(len(v), bool),
+                  considered_from=v["first_step"].to_numpy(int).copy(), active=(v["status"] != "rejected").to_numpy())
+    pol = MPC(horizon=inputs.get("horizon", "3h"), restart="30min", admit="arrival")
+    restarts = [int(r) for r in pol.restarts(day)]
+    at = (date + pd.Timedelta(inputs["at"]) - day.times[0]) / pd.Timedelta(resolution)
+    w0 = min(r for r in restarts if r >= at)
+    H = pol.horizon_steps(day)
+    seen = np.zeros(len(v), bool)
+    starts = [r for r in restarts if r < w0] + [w0]
+    for a, b in zip(starts[:-1], starts[1:]):
+        win = solve_window(day, state, pol, a, min(a + H, day.steps), seen=seen, use_flow=True)
+        pol.commit(day, state, win.rows, win.ev, a, min(a + H, day.steps), b)
+    return day, state, pol, w0, min(w0 + H, day.steps)
+
+
+def window_objective(day, fleet_vehicles, lay, cells, short, terms, w0: int, w1: int) -> float:
+    """A window's objective without the site's fixed flows [$]: EV energy at the step prices, the
+    early-charging tie-break and the deferred energy at each vehicle's rate (the LP's cost terms)."""
+    cell_cost, deferred = terms
+    dt = day.dt_h
+    kwh = cells * dt
+    out = float(day.price[w0:w1][lay["step"]] @ kwh)
+    if cell_cost is not None:
+        out += float(cell_cost @ kwh)
+    if deferred is not None and len(deferred["rows"]):
+        energy = np.bincount(lay["veh"], weights=kwh, minlength=len(lay["need"]))
+        rows = deferred["rows"]
+        out += float(deferred["cost"] @ (lay["need"] - energy - short)[rows])
+    return out
+
+
+def run_rolling_window(scenario: dict[str, Any], folder: Path) -> Metrics:
+    """Kind ``rolling_window``: one MPC window of a real day from its state mid-day
+    (:func:`rolling_window_case`) solved as evopt solves it, a minimum-cost flow. Metrics:
+    ``vehicles`` (in the window), ``shortfall_kwh`` (owed energy neither delivered nor left to the rest
+    of a stay), ``objective`` (:func:`window_objective`), ``seconds``."""
+    import time
+
+    from .station import flow
+    from .station.builders import Context, EVFleet
+
+    day, state, pol, w0, w1 = rolling_window_case(scenario["inputs"])
+    t0 = time.perf_counter()
+    rows = pol.select(day, state, w0)
+    sub = pol.window_fleet(day, state, rows, w0, w1)
+    ctx = Context(day=day, start=w0, stop=w1)
+    fleet = EVFleet(sub)
+    lay = fleet.layout(ctx)
+    terms = flow.window_terms(pol.builders(day, state, fleet, w0, w1), ctx, lay)
+    cells, short, _ = flow.solve_flow(lay, day.price[w0:w1], day.station.capacity_kw, day.dt_h, w1 - w0,
+                                      cell_cost=terms[0], deferred=terms[1])
+    seconds = time.perf_counter() - t0
+    return {"vehicles": float(len(rows)), "shortfall_kwh": float(short.sum()),
+            "objective": window_objective(day, sub, lay, cells, short, terms, w0, w1), "seconds": seconds}
+
+
 #: problem kind -> function(scenario, folder) -> metrics
 KINDS: dict[str, Callable[[dict[str, Any], Path], Metrics]] = {
     "epa_population": run_epa_population,
@@ -771,6 +849,7 @@ KINDS: dict[str, Callable[[dict[str, Any], Path], Metrics]] = {
     "session_predictors": run_session_predictors,
     "session_day": run_session_day,
     "live_day": run_live_day,
+    "rolling_window": run_rolling_window,
 }
 
 

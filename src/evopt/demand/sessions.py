@@ -549,6 +549,123 @@ class Blend(SessionPredictor):
 PREDICTORS = {"stated": StatedInputs, "site": SiteHistory, "user": UserHistory, "range": RangeBased, "blend": Blend}
 
 
+#: the power above which a charging point is DC (rapid) rather than AC [kW]: the kinds a prior pools by
+DC_ABOVE_KW = 22.0
+
+
+def charger_kind(max_kw: np.ndarray | float) -> np.ndarray:
+    """``"AC"`` or ``"DC"`` per charging point of power ``max_kw`` [kW] (DC above :data:`DC_ABOVE_KW`)."""
+    return np.where(np.asarray(max_kw, float) > DC_ABOVE_KW, "DC", "AC").astype(object)
+
+
+def local_naive(t: pd.Series) -> pd.Series:
+    """Times as their local clock reads them, without a zone: how a predictor pools sites in different
+    zones (arrivals are compared by local clock time)."""
+    t = pd.to_datetime(t)
+    return t.dt.tz_localize(None) if t.dt.tz is not None else t
+
+
+_PRIOR: dict = {}
+_PRIOR_LOCK = __import__("threading").Lock()
+
+
+def bundled_prior() -> tuple[SessionPredictor, str]:
+    """A :class:`SiteHistory` for a station without a history of its own, and what it was fitted on.
+
+    It pools the bundled logs by kind of charging point (AC or DC, :func:`charger_kind`), each site
+    weighing the same: every ACN session (JPL, May-July 2021) and as many of Dundee's (public, March-May
+    2018) of each kind, taken evenly through its log. Arrivals are compared by local clock time. Predict
+    with ``port`` set to the session's kind and ``arrival`` as :func:`local_naive` reads it. Fitted once
+    per process."""
+    with _PRIOR_LOCK:
+        return _fit_prior()
+
+
+def _fit_prior() -> tuple[SessionPredictor, str]:
+    if "fitted" not in _PRIOR:
+        from ..station.real_days import bundled_sessions
+
+        pred, what = fit_prior({"ACN (JPL, May-July 2021)": bundled_sessions("acn").vehicles,
+                                "Dundee (March-May 2018)": bundled_sessions("dundee").vehicles})
+        _PRIOR["fitted"] = (pred, "the bundled prior, " + what)
+    return _PRIOR["fitted"]
+
+
+def fit_prior(logs: Mapping[str, pd.DataFrame]) -> tuple[SessionPredictor, str]:
+    """A :class:`SiteHistory` pooled across session logs (name -> ended sessions with ``arrival``,
+    ``departure``, ``energy_kwh``, ``max_kw``) by kind of charging point, each log weighing the same
+    (as many sessions of each kind from each, taken evenly through it), its interval calibrated across
+    the logs (each log's sessions predicted from the others'); and what it was fitted on.
+    :func:`bundled_prior` is it on the bundled logs."""
+    if len(logs) < 2:
+        raise InputError("fit_prior: at least two session logs are needed (its interval is calibrated across them)")
+    parts, source, counts = [], [], []
+    for kind in ("AC", "DC"):
+        chosen = {name: t[charger_kind(t.max_kw.to_numpy()) == kind].sort_values("arrival") for name, t in logs.items()}
+        n = min(len(t) for t in chosen.values())
+        if n == 0:
+            continue
+        for name, t in chosen.items():
+            # evenly through the log: every season and weekday keeps its share
+            t = t.iloc[np.unique(np.linspace(0, len(t) - 1, n).round().astype(int))]
+            parts.append(pd.DataFrame({"arrival": local_naive(t.arrival).to_numpy(),
+                                       "departure": local_naive(t.departure).to_numpy(),
+                                       "energy_kwh": t.energy_kwh.to_numpy(float), "port": kind}))
+            source.append(np.full(len(t), name, dtype=object))
+        counts.append(f"{n} {kind} sessions of each")
+    if not parts:
+        raise InputError("fit_prior: no kind of charging point (AC, DC) has sessions in every log")
+    h = _Sessions.of(pd.concat(parts, ignore_index=True))
+    source = np.concatenate(source)
+    pred = SiteHistory()
+    # the interval is for a site the prior has not seen: calibrated across sites (each log's sessions
+    # predicted from the others'), not on the last days of the pooled history
+    e_err, d_err, groups = [], [], []
+    for name in logs:
+        pred._fit_point(h.take(source != name))
+        test = h.take(source == name)
+        p = pred._predict_point(test)
+        e_err.append(_log_ratio(test.energy, p.energy))
+        d_err.append(test.departure - _floor_departure(test, p.departure))
+        groups.append(test.group)
+    pred._set_quantiles(np.concatenate(e_err), np.concatenate(d_err), np.concatenate(groups))
+    pred._fit_point(h)
+    pred.fitted_on = {"sessions": len(h), "calibration_sessions": len(h), "calibration": "across logs"}
+    return pred, "pooled across " + " and ".join(logs) + " (" + " and ".join(counts) + ")"
+
+
+def prior_on_unseen_sites(seeds: Sequence[int] = range(10), max_sessions: int = 1500) -> pd.DataFrame:
+    """How :func:`fit_prior` does on sites it has not seen, from the bundled logs, per seed: Dundee's
+    30 sites split at random into halves A and B; a prior fitted on ACN and A predicts B's sessions
+    (``"Dundee, unseen sites"``), one fitted on A and B predicts ACN's (``"ACN, an unseen workplace"``).
+    Columns: ``test``, ``seed``, ``sessions``, ``energy_coverage``, ``departure_coverage`` (the share in
+    the 80 % interval), ``energy_mae_kwh``, ``departure_mae_h``. At most ``max_sessions`` test sessions
+    each (taken evenly)."""
+    from ..station.real_days import bundled_sessions
+
+    acn, dundee = bundled_sessions("acn").vehicles, bundled_sessions("dundee").vehicles
+    sites = np.array(sorted(dundee.site.unique()))
+
+    def score(pred: SessionPredictor, t: pd.DataFrame) -> list:
+        t = t.sort_values("arrival").iloc[np.unique(np.linspace(0, len(t) - 1, min(len(t), max_sessions)).astype(int))]
+        out = pred.predict(pd.DataFrame({"arrival": local_naive(t.arrival).to_numpy(),
+                                         "port": charger_kind(t.max_kw.to_numpy())}))
+        e, dep = t.energy_kwh.to_numpy(float), local_naive(t.departure).to_numpy()
+        return [len(t), float(np.mean((e >= out.energy_low_kwh.to_numpy() - 1e-9) & (e <= out.energy_high_kwh.to_numpy() + 1e-9))),
+                float(np.mean((dep >= out.departure_early.to_numpy()) & (dep <= out.departure_late.to_numpy()))),
+                float(np.mean(np.abs(e - out.energy_kwh.to_numpy()))),
+                float(np.mean(np.abs((dep - out.departure.to_numpy()) / np.timedelta64(1, "h"))))]
+
+    rows = []
+    for seed in seeds:
+        perm = np.random.default_rng(seed).permutation(sites)
+        a, b = dundee[dundee.site.isin(perm[: len(sites) // 2])], dundee[dundee.site.isin(perm[len(sites) // 2:])]
+        rows.append(["Dundee, unseen sites", seed, *score(fit_prior({"ACN": acn, "Dundee A": a})[0], b)])
+        rows.append(["ACN, an unseen workplace", seed, *score(fit_prior({"Dundee A": a, "Dundee B": b})[0], acn)])
+    return pd.DataFrame(rows, columns=["test", "seed", "sessions", "energy_coverage", "departure_coverage",
+                                       "energy_mae_kwh", "departure_mae_h"])
+
+
 def get_predictor(name: "str | SessionPredictor") -> SessionPredictor:
     """A predictor object from its name (``stated``, ``site``, ``user``, ``range``, ``blend``)."""
     if isinstance(name, SessionPredictor):

@@ -167,8 +167,8 @@ class StationSetupIn(_Model):
     horizon: str = Field(default="3h", description="the rolling window")
     restart: str = Field(default="5min", description="re-plan at least this often")
     overstay: str = "1h"
-    default_stay: str = Field(default="4h", description="assumed stay of a session that states nothing")
-    default_energy_kwh: float = Field(default=10.0, ge=0)
+    own_sessions: int = Field(default=100, ge=10, description=(
+        "ended sessions of its own the station predicts unstated needs from (before: the bundled prior)"))
     tariff: list[tuple[float, float, float]] | None = Field(
         default=None, description="[start hour, end hour, price per kWh] rows where no forecast was sent")
 
@@ -605,7 +605,7 @@ def _live_routes(app: FastAPI, live) -> None:
     def stop(session_id: str, body: StopIn) -> dict:
         return ack(live.handle("session_stop", body_of(body, session_id=session_id)))
 
-    @app.get("/sessions", tags=["live station"], summary="Every session: stated needs, delivered, set-point")
+    @app.get("/sessions", tags=["live station"], summary="Every session: stated or predicted needs, delivered, set-point")
     def sessions() -> dict:
         return {"sessions": json_safe(live.sessions_table())}
 

@@ -26,6 +26,8 @@ once in its setup; a time with an offset is converted to it.
 
 from __future__ import annotations
 
+import bisect
+
 import threading
 from dataclasses import dataclass, field
 from typing import Any
@@ -37,6 +39,7 @@ from ..checks import parse_timedelta
 from ..errors import InputError
 from ..station.model import PortGroup, Station, prepare_day
 from ..station.policies import MPC, State
+from ..station import flow
 from ..station.schedule import solve_window
 from ..station.unfolding import FULL_TOL_KWH, Beliefs
 from .store import MemoryStore, Store
@@ -77,6 +80,8 @@ class _Session:
     start: dict = field(default_factory=dict)
     #: the known interval (a predictor's): departure_early/late, energy_low/high_kwh
     interval: dict = field(default_factory=dict)
+    #: what the station predicted of what the driver did not state (:meth:`LiveStation.predict`)
+    predicted: dict = field(default_factory=dict)
 
     @property
     def delivered_kwh(self) -> float:
@@ -106,8 +111,12 @@ class LiveConfig:
         re-plans at least every few minutes; the offline engine's MPC restarts every 30 min).
     overstay
         How much longer a car still there after its stated departure is expected to stay (default 1 h).
-    default_stay, default_energy_kwh
-        What is assumed of a session whose driver stated nothing (default 4 h and 10 kWh).
+    own_sessions
+        The ended sessions of its own from which the station predicts what a session that states
+        nothing (departure, energy) will need (:class:`~evopt.demand.SiteHistory`, refitted each day;
+        default 100); before that, from :func:`~evopt.demand.sessions.bundled_prior`, fitted across the
+        bundled ACN and Dundee logs. The prediction, its interval and what it rests on are logged with
+        the session's start.
     tariff
         ``[start hour, end hour, price per kWh]`` rows: the price where no forecast has been sent.
     """
@@ -118,16 +127,14 @@ class LiveConfig:
     horizon: str = "3h"
     restart: str = "5min"
     overstay: str = "1h"
-    default_stay: str = "4h"
-    default_energy_kwh: float = 10.0
+    own_sessions: int = 100
     tariff: tuple = ((0.0, 24.0, 0.0),)
 
     @classmethod
     def from_dict(cls, d: dict) -> "LiveConfig":
         """From the JSON form (:meth:`to_dict`): ``station`` as ``ports`` ([name, count, kw] rows or
         dicts), ``slots``/``slot_kw``, ``capacity_kw``, ``grid_import_kw``."""
-        known = {"station", "zone", "resolution", "horizon", "restart", "overstay", "default_stay",
-                 "default_energy_kwh", "tariff"}
+        known = {"station", "zone", "resolution", "horizon", "restart", "overstay", "own_sessions", "tariff"}
         extra = sorted(set(d) - known)
         if extra:
             raise InputError(f"live station setup: unknown key(s) {extra}; known: {sorted(known)}")
@@ -151,7 +158,9 @@ class LiveConfig:
         station = Station(ports=ports, **s)
         cfg = cls(station=station, **{k: v for k, v in d.items() if k != "station"})
         cfg.tariff = tuple(tuple(float(x) for x in row) for row in cfg.tariff)
-        for name in ("resolution", "horizon", "restart", "overstay", "default_stay"):
+        if not (isinstance(cfg.own_sessions, int) and cfg.own_sessions >= 10):
+            raise InputError(f"live station setup: own_sessions = {cfg.own_sessions!r} must be a whole number >= 10")
+        for name in ("resolution", "horizon", "restart", "overstay"):
             if parse_timedelta(getattr(cfg, name), name) <= pd.Timedelta(0):
                 raise InputError(f"live station setup: {name} = {getattr(cfg, name)!r} must be positive")
         return cfg
@@ -166,8 +175,43 @@ class LiveConfig:
         if s.grid_import_kw is not None:
             st["grid_import_kw"] = s.grid_import_kw
         return {"station": st, "zone": self.zone, "resolution": self.resolution, "horizon": self.horizon,
-                "restart": self.restart, "overstay": self.overstay, "default_stay": self.default_stay,
-                "default_energy_kwh": self.default_energy_kwh, "tariff": [list(r) for r in self.tariff]}
+                "restart": self.restart, "overstay": self.overstay, "own_sessions": self.own_sessions,
+                "tariff": [list(r) for r in self.tariff]}
+
+
+def to_periods(ev_kw: np.ndarray) -> list[list[list[float]]]:
+    """A plan's power (sessions x steps [kW]) as each session's periods: ``[step, kW]`` at each
+    change of power, from step 0 (what the store keeps: a day's plan of 200 cars is then a few kB,
+    not 2 MB of JSON)."""
+    x = np.round(np.asarray(ev_kw, float), 9)
+    if not x.size:
+        return [[] for _ in range(len(x))]
+    change = np.ones_like(x, bool)
+    change[:, 1:] = x[:, 1:] != x[:, :-1]
+    r, c = np.nonzero(change)
+    cuts = np.searchsorted(r, np.arange(1, len(x)))
+    return [[[int(k), float(v)] for k, v in zip(cs, vs)]
+            for cs, vs in zip(np.split(c, cuts), np.split(x[r, c], cuts))]
+
+
+def plan_rows(plan: dict) -> np.ndarray:
+    """A stored plan's power per session and step of its window [kW] (the inverse of :func:`to_periods`)."""
+    n = int(plan["w1"]) - int(plan["w0"])
+    out = np.zeros((len(plan["sessions"]), n))
+    for i, periods in enumerate(plan["periods"]):
+        for j, (k, kw) in enumerate(periods):
+            stop = periods[j + 1][0] if j + 1 < len(periods) else n
+            out[i, int(k):int(stop)] = kw
+    return out
+
+
+def power_at(plan: dict, i: int, k: int) -> float:
+    """The power of the plan's session ``i`` at step ``k`` of its window [kW] (0 outside it)."""
+    if not 0 <= k < int(plan["w1"]) - int(plan["w0"]):
+        return 0.0
+    periods = plan["periods"][i]
+    j = bisect.bisect_right([p[0] for p in periods], k) - 1
+    return float(periods[j][1]) if j >= 0 else 0.0
 
 
 class LiveStation:
@@ -333,10 +377,14 @@ class LiveStation:
             if p.get("max_kw") is not None and not (float(p["max_kw"]) > 0):
                 raise InputError(f"session {sid!r}: max_kw = {p['max_kw']!r} must be positive")
             if s is not None:
-                same = {k: v for k, v in p.items() if k != "time"} == {k: v for k, v in s.start.items() if k != "time"}
+                skip = ("time", "predicted")
+                same = {k: v for k, v in p.items() if k not in skip} == {k: v for k, v in s.start.items() if k not in skip}
                 if same:
                     return None
                 raise InputError(f"session {sid!r} has already started (at {s.arrival}); a new session needs a new id")
+            p.pop("predicted", None)
+            if p.get("departure") is None or p.get("energy_kwh") is None:
+                p["predicted"] = self.predict(p)
             return p
         if kind == "prices":
             pts = p["points"]
@@ -383,6 +431,63 @@ class LiveStation:
                 p["delivered_kwh"] = max(float(p["delivered_kwh"]), 0.0)
         return p
 
+    # ---- what a session that states nothing will need -----------------------------------------
+    def predict(self, start: dict) -> dict:
+        """What a starting session (a checked ``session_start`` payload) will need where its driver did
+        not say: departure and energy with their intervals, ``basis`` (what the prediction rests on).
+
+        From the station's own ended sessions once it has ``own_sessions`` of them (refitted once a
+        day), else from the bundled prior (:func:`evopt.demand.sessions.bundled_prior`)."""
+        from ..demand.sessions import charger_kind, local_naive
+
+        cfg = self._need_config()
+        arrival = pd.Timestamp(start["arrival"])
+        pred, source, own = self._predictor(arrival)
+        kw = start.get("max_kw")
+        if kw is None:
+            kw = self._port_kw(start.get("port"))
+        port = (start.get("port") or "") if own else charger_kind(float(kw))[()]
+        row = pd.DataFrame({"arrival": local_naive(pd.Series([arrival])), "port": [port]})
+        out = pred.predict(row).iloc[0]
+
+        def at(t) -> str:
+            return pd.Timestamp(t).tz_localize(cfg.zone, ambiguous=True, nonexistent="shift_forward").isoformat()
+
+        return {"departure": at(out.departure), "departure_early": at(out.departure_early),
+                "departure_late": at(out.departure_late), "energy_kwh": float(out.energy_kwh),
+                "energy_low_kwh": float(out.energy_low_kwh), "energy_high_kwh": float(out.energy_high_kwh),
+                "basis": f"{source}: {out.basis}"}
+
+    def _port_kw(self, port: str | None) -> float:
+        st = self._need_config().station
+        if st.ports is None:
+            return float(st.slot_kw)
+        groups = {g.name: g for g in st.ports}
+        g = groups.get(port) if port is not None else (st.ports[0] if len(st.ports) == 1 else None)
+        return float(g.kw) if g is not None else float(max(g.kw for g in st.ports))
+
+    def _predictor(self, arrival: pd.Timestamp):
+        """(fitted predictor, what it was fitted on, whether it is the station's own) for a session
+        arriving at ``arrival``: fitted on the sessions that ended before its local day."""
+        from ..demand.sessions import SiteHistory, bundled_prior, local_naive
+
+        day = arrival.tz_convert(self.config.zone).normalize()
+        ended = [s for s in self.sessions.values() if s.departure is not None and s.departure <= day]
+        if len(ended) < self.config.own_sessions:
+            pred, what = bundled_prior()
+            return pred, what, False
+        cached = getattr(self, "_own_fit", None)
+        if cached is None or cached[0] != (day, len(ended)):
+            hist = pd.DataFrame({"arrival": local_naive(pd.Series([s.arrival for s in ended])),
+                                 "departure": local_naive(pd.Series([s.departure for s in ended])),
+                                 "energy_kwh": [s.delivered_kwh for s in ended],
+                                 "port": [s.port or "" for s in ended]}).sort_values("arrival", kind="stable")
+            first, last = hist.arrival.min().date(), hist.departure.max().date()
+            cached = ((day, len(ended)), SiteHistory().fit(hist.reset_index(drop=True)),
+                      f"this station's {len(ended)} ended sessions ({first} to {last})")
+            self._own_fit = cached
+        return cached[1], cached[2], True
+
     @staticmethod
     def _check_energy(p: dict, sid: str) -> None:
         for k in ("energy_kwh", "energy_low_kwh", "energy_high_kwh"):
@@ -407,6 +512,7 @@ class LiveStation:
                          stated_energy_kwh=p.get("energy_kwh"), charger=p.get("charger"), evse=p.get("evse"))
             s.start = dict(p)
             s.interval = {k: p[k] for k in INTERVAL_FIELDS if p.get(k) is not None}
+            s.predicted = dict(p.get("predicted") or {})
             self.sessions[s.session_id] = s
             self._pending.append("arrival")
         elif kind == "session_update":
@@ -461,8 +567,7 @@ class LiveStation:
         if self.plan is None or sid not in self.plan["sessions"] or self.now is None:
             return 0.0
         k = self._step_of(self.now) - self.plan["w0"]
-        row = self.plan["ev_kw"][self.plan["sessions"].index(sid)]
-        return float(row[k]) if 0 <= k < len(row) else 0.0
+        return power_at(self.plan, self.plan["sessions"].index(sid), k)
 
     def _series(self, start: pd.Timestamp, end: pd.Timestamp, res: pd.Timedelta) -> pd.DataFrame:
         """Prices (load, PV) on the day's grid: the latest forecast where it has one, held for a
@@ -496,9 +601,17 @@ class LiveStation:
         for s in present:
             before = float(s.delivered_at(np.array([t0]))[0]) if s.arrival < start else 0.0
             got = s.delivered_kwh - before
-            stay = parse_timedelta(cfg.default_stay, "default_stay")
-            known_dep = s.stated_departure if s.stated_departure is not None else max(s.arrival, start) + stay
-            known_e = s.stated_energy_kwh if s.stated_energy_kwh is not None else cfg.default_energy_kwh
+            guess = s.predicted
+            known_dep = s.stated_departure if s.stated_departure is not None else pd.Timestamp(guess["departure"])
+            known_e = s.stated_energy_kwh if s.stated_energy_kwh is not None else float(guess["energy_kwh"])
+            interval = dict(s.interval)
+            # a predicted value brings its interval, unless the station system sent one
+            if s.stated_departure is None:
+                for k in ("departure_early", "departure_late"):
+                    interval.setdefault(k, guess[k])
+            if s.stated_energy_kwh is None:
+                for k in ("energy_low_kwh", "energy_high_kwh"):
+                    interval.setdefault(k, guess[k])
             rows.append({"vehicle_id": s.session_id, "arrival": max(s.arrival, start),
                          "departure": min(s.departure, end) if s.departure is not None else end,
                          # the truth of a car not known to be full: more than any battery holds
@@ -508,9 +621,9 @@ class LiveStation:
                          "max_kw": s.max_kw if s.max_kw is not None else np.nan,
                          **({"port": s.port} if cfg.station.ports is not None else {})})
             for k in ("departure_early", "departure_late"):
-                rows[-1]["known_" + k] = pd.Timestamp(s.interval[k]) if k in s.interval else pd.NaT
+                rows[-1]["known_" + k] = pd.Timestamp(interval[k]) if k in interval else pd.NaT
             for k in ("energy_low_kwh", "energy_high_kwh"):
-                rows[-1]["known_" + k] = max(s.interval[k] - before, 0.0) if k in s.interval else np.nan
+                rows[-1]["known_" + k] = max(interval[k] - before, 0.0) if k in interval else np.nan
         cols = ["vehicle_id", "arrival", "departure", "energy_kwh", "known_departure", "known_energy_kwh", "max_kw",
                 "known_departure_early", "known_departure_late", "known_energy_low_kwh", "known_energy_high_kwh"]
         table = pd.DataFrame(rows, columns=cols + (["port"] if cfg.station.ports is not None else []))
@@ -575,9 +688,7 @@ class LiveStation:
                 continue
             if x.departure is not None and self._step_of(x.departure, up=True) <= s:
                 continue  # gone (its last, partial step it had as planned)
-            k = s - self.plan["w0"]
-            row = self.plan["ev_kw"][i]
-            offered = row[k] if k < len(row) else 0.0
+            offered = power_at(self.plan, i, s - self.plan["w0"])
             if x.full:
                 if offered > 1e-9:
                     return "full car offered power"
@@ -604,7 +715,7 @@ class LiveStation:
         with self._plan_lock:
             with self._lock:
                 job = self._snapshot()
-            win = solve_window(*job["args"], solver_options={"presolve": "off"}) if job["args"] else None
+            win = solve_window(*job["args"], solver_options={"presolve": "off"}, use_flow=job["flow"]) if job["args"] else None
             with self._lock:
                 return self._commit(job, win, reason)
 
@@ -645,7 +756,10 @@ class LiveStation:
                       considered_from=v["first_step"].to_numpy(int).copy(), active=(v["status"] != "rejected").to_numpy())
         delivered = state.delivered_kwh(day.dt_h)
         view = Beliefs.of(day, cfg.overstay).at(w0, delivered)
-        job.update(args=(view, state, self._pol, w0, w1), ids=ids, view=view, delivered=delivered, offs=offs)
+        # a window without storage, V2G or grid limits is a minimum-cost flow: the LP's optimum, faster
+        use_flow = flow.available() and flow.applicable(view, cfg.station, v2g=False, extra=[]) is None
+        job.update(args=(view, state, self._pol, w0, w1), ids=ids, view=view, delivered=delivered, offs=offs,
+                   flow=use_flow)
         return job
 
     def _commit(self, job: dict, win, reason: str) -> dict:
@@ -653,13 +767,13 @@ class LiveStation:
         w0, w1 = job["w0"], job["w1"]
         plan = {"made_at": job["now"].isoformat(), "reason": reason, "seq": job["seq"],
                 "day_start": job["start"].isoformat(), "step_s": job["res"].total_seconds(), "w0": w0, "w1": w1,
-                "next_restart": int(job["next_restart"]), "sessions": [], "ev_kw": [], "belief_end": [],
+                "next_restart": int(job["next_restart"]), "sessions": [], "periods": [], "belief_end": [],
                 "belief_energy": [], "delivered_at_plan": [], "before": []}
         if win is not None:
             rows = np.asarray(win.rows, int)
             b = job["view"].vehicles
             plan.update(sessions=[job["ids"][r] for r in rows],
-                        ev_kw=np.round(np.asarray(win.ev, float)[:, : w1 - w0], 9).tolist(),
+                        periods=to_periods(np.asarray(win.ev, float)[:, : w1 - w0]),
                         belief_end=b["end_step"].to_numpy(int)[rows].tolist(),
                         belief_energy=b["energy_kwh"].to_numpy(float)[rows].tolist(),
                         delivered_at_plan=job["delivered"][rows].tolist(), before=job["offs"][rows].tolist())
@@ -690,10 +804,13 @@ class LiveStation:
         step = float(plan["step_s"])
         start = pd.Timestamp(plan["day_start"]) + pd.Timedelta(seconds=step * plan["w0"])
         out = {}
-        for sid, row in zip(plan["sessions"], plan["ev_kw"]):
-            x = np.round(np.maximum(np.asarray(row, float), 0.0), 6)
-            change = np.flatnonzero(np.r_[True, np.diff(x) != 0])
-            out[sid] = (start.isoformat(), [(int(round(k * step)), float(x[k])) for k in change])
+        for sid, periods in zip(plan["sessions"], plan["periods"]):
+            merged: list[tuple[int, float]] = []
+            for k, kw in periods:
+                kw = round(max(kw, 0.0), 6)
+                if not merged or merged[-1][1] != kw:
+                    merged.append((int(round(k * step)), kw))
+            out[sid] = (start.isoformat(), merged)
         return out
 
     def plan_table(self) -> pd.DataFrame:
@@ -704,21 +821,24 @@ class LiveStation:
                 return pd.DataFrame(columns=["time", "session_id", "power_kw"])
             step = pd.Timedelta(seconds=p["step_s"])
             times = pd.Timestamp(p["day_start"]) + step * np.arange(p["w0"], p["w1"])
-            ev = np.asarray(p["ev_kw"], float)
+            ev = plan_rows(p)
             return pd.DataFrame({"time": np.tile(times, len(p["sessions"])),
                                  "session_id": np.repeat(p["sessions"], len(times)), "power_kw": ev.ravel()})
 
     def sessions_table(self) -> pd.DataFrame:
-        """Every session: arrival, stated needs, delivered so far [kWh], whether full, departure."""
+        """Every session: arrival, stated needs, what was predicted where nothing was stated (and its
+        basis), delivered so far [kWh], whether full, departure, set-point [kW]."""
         with self._lock:
             rows = [{"session_id": s.session_id, "vehicle_id": s.vehicle_id, "port": s.port, "arrival": s.arrival,
                      "stated_departure": s.stated_departure, "stated_energy_kwh": s.stated_energy_kwh,
+                     "predicted_departure": pd.Timestamp(s.predicted["departure"]) if s.predicted else None,
+                     "predicted_energy_kwh": s.predicted.get("energy_kwh"), "basis": s.predicted.get("basis"),
                      "delivered_kwh": s.delivered_kwh, "full": s.full, "departure": s.departure,
                      "setpoint_kw": self._offered(s.session_id) if s.departure is None else 0.0}
                     for s in self.sessions.values()]
             return pd.DataFrame(rows, columns=["session_id", "vehicle_id", "port", "arrival", "stated_departure",
-                                               "stated_energy_kwh", "delivered_kwh", "full", "departure",
-                                               "setpoint_kw"])
+                                               "stated_energy_kwh", "predicted_departure", "predicted_energy_kwh",
+                                               "basis", "delivered_kwh", "full", "departure", "setpoint_kw"])
 
     def delivered_kwh(self) -> float:
         """The energy delivered over all sessions so far [kWh]."""

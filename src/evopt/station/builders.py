@@ -384,14 +384,18 @@ class DeferredEnergy:
     linear: bool = True
     name: str = "deferred"
 
-    def build(self, ctx: Context) -> None:
-        fl, day = self.fleet, ctx.day
-        if not isinstance(fl.power, cp.Variable):
-            return
-        v = fl.vehicles
-        out = np.flatnonzero(~fl.leaves_inside & (fl.need > 0))
+    def terms(self, ctx: Context, vehicles: pd.DataFrame, need: np.ndarray, leaves_inside: np.ndarray) -> dict | None:
+        """The numbers of the deferred-energy terms, shared by the LP (:meth:`build`) and the
+        minimum-cost flow (:mod:`evopt.station.flow`): ``out`` (the vehicles that stay past the
+        window and are owed energy), and with ``linear`` ``unit`` (their price of a deferred kWh
+        [$/kWh], 0 for vehicles carried past the day's end), then ``order`` (positions in ``out``
+        of the vehicles bounded by the capacity after the window, by departure) and ``room`` (the
+        energy the station can still deliver by each one's departure [kWh]); None if no vehicle
+        stays past the window."""
+        v, day = vehicles, ctx.day
+        out = np.flatnonzero(~leaves_inside & (need > 0))
         if not len(out):
-            return
+            return None
         dt = ctx.dt
         # the pieces of each vehicle's price curve after the window: the day's steps after it fall
         # into at most ``segments`` price levels (exact for a tariff with that few); a vehicle's
@@ -418,39 +422,54 @@ class DeferredEnergy:
         rows_l = np.flatnonzero(has_last)
         steps_k[rows_l, where[last[rows_l] - ctx.stop]] -= 1.0 - lf[rows_l]
         kwh_k = np.maximum(steps_k, 0.0) * (max_kw[out] * dt)[:, None]
-        pos_i, level = np.nonzero(kwh_k > 0)
-        owner, price, kwh = out[pos_i], levels[level], kwh_k[pos_i, level]
-        deferred = fl.need[out] - fl.energy[out] - fl.shortfall[out]  # what the rest of the stay must deliver
         carried = v["carried_out"].to_numpy(bool)[out] if "carried_out" in v else np.zeros(len(out), bool)
+        terms: dict[str, Any] = {"out": out, "carried": carried, "levels": levels, "kwh_k": kwh_k}
         if self.linear:
             # one price per vehicle: the mean price of the cheapest steps its deferred need would
             # fill (no extra variables: a linear cost on its energy and shortfall)
-            owed = np.maximum(fl.need[out], 0.0)
+            owed = np.maximum(need[out], 0.0)
             before = np.cumsum(kwh_k, axis=1) - kwh_k
             take = np.clip(owed[:, None] - before, 0.0, kwh_k)
             filled = take.sum(axis=1)
             unit = np.where(filled > 0, (take * levels[None, :]).sum(axis=1) / np.maximum(filled, 1e-300), levels.max())
-            within = np.flatnonzero(~carried)
-            if len(within):
-                ctx.costs["deferred_energy"] = unit[within] @ deferred[within]
-        elif len(owner):
-            seg = cp.Variable(len(owner), bounds=[np.zeros(len(owner)), kwh], name="deferred_kwh")
-            G = sp.csr_matrix((np.ones(len(owner)), (pos_i, np.arange(len(owner)))), shape=(len(out), len(owner)))
-            within = np.flatnonzero(~carried)
-            if len(within):
-                ctx.add_constraint("deferred.priced", (G @ seg)[within] >= deferred[within])
-            ctx.costs["deferred_energy"] = price @ seg
+            terms["unit"] = np.where(carried, 0.0, unit)
         # the station's capacity after the window bounds the energy deferred by each departure
         stay = np.flatnonzero(~carried)
-        if not len(stay):
-            return
         order = stay[np.argsort(end[out[stay]], kind="stable")]
         dep = np.minimum(end[out[order]], day.steps)
         free = np.full(day.steps - ctx.stop, self.capacity_kw)
         if self.committed_kw is not None:
             free = np.maximum(free - self.committed_kw[ctx.stop:], 0.0)
-        room = np.concatenate([[0.0], np.cumsum(free) * dt])[dep - ctx.stop]
+        terms["order"] = order
+        terms["room"] = np.concatenate([[0.0], np.cumsum(free) * dt])[dep - ctx.stop]
+        return terms
+
+    def build(self, ctx: Context) -> None:
+        fl = self.fleet
+        if not isinstance(fl.power, cp.Variable):
+            return
+        t = self.terms(ctx, fl.vehicles, fl.need, fl.leaves_inside)
+        if t is None:
+            return
+        out, carried = t["out"], t["carried"]
+        deferred = fl.need[out] - fl.energy[out] - fl.shortfall[out]  # what the rest of the stay must deliver
+        within = np.flatnonzero(~carried)
+        if self.linear:
+            if len(within):
+                ctx.costs["deferred_energy"] = t["unit"][within] @ deferred[within]
+        else:
+            kwh_k = t["kwh_k"]
+            pos_i, level = np.nonzero(kwh_k > 0)
+            if len(pos_i):
+                seg = cp.Variable(len(pos_i), bounds=[np.zeros(len(pos_i)), kwh_k[pos_i, level]], name="deferred_kwh")
+                G = sp.csr_matrix((np.ones(len(pos_i)), (pos_i, np.arange(len(pos_i)))), shape=(len(out), len(pos_i)))
+                if len(within):
+                    ctx.add_constraint("deferred.priced", (G @ seg)[within] >= deferred[within])
+                ctx.costs["deferred_energy"] = t["levels"][level] @ seg
+        order, room = t["order"], t["room"]
         m = len(order)
+        if not m:
+            return
         cum = cp.Variable(m, bounds=[np.zeros(m), room], name="deferred_cumulative_kwh")
         same = np.arange(1, m)
         D = sp.csr_matrix((np.concatenate([np.ones(m), -np.ones(m - 1)]),
@@ -478,6 +497,16 @@ class EarlyCharging:
     weight: float = 1e-4
     name: str = "early"
 
+    def cell_cost(self, ctx: Context, step: np.ndarray, stays: np.ndarray, one_way: np.ndarray) -> np.ndarray:
+        """The tie-break's cost of each cell [$/kWh], shared by the LP and the minimum-cost flow:
+        ``step`` (within the window), whether its vehicle ``stays`` past the window, whether the cell
+        is ``one_way`` (not V2G)."""
+        # the ramp's top on energy deferred past the window: a kWh a staying vehicle takes now earns
+        # back ``weight``, so deferring never beats charging now at the same price (at flat or falling
+        # prices the window otherwise pushes energy past its end at no cost, and loses it to later arrivals)
+        ramp = step.astype(float) / max(ctx.steps, 1) - stays
+        return self.weight * np.where(one_way, ramp, 0.0)
+
     def build(self, ctx: Context) -> None:
         fl = self.fleet
         if not isinstance(fl.power, cp.Variable):
@@ -490,12 +519,7 @@ class EarlyCharging:
         one_way = ~fl.v2g_cells if fl.v2g_cells is not None else np.ones(len(veh), bool)
         if not one_way.any():
             return
-        # the ramp's top on energy deferred past the window: a kWh a staying vehicle takes now earns
-        # back ``weight``, so deferring never beats charging now at the same price (at flat or falling
-        # prices the window otherwise pushes energy past its end at no cost, and loses it to later arrivals)
-        stays = ~fl.leaves_inside[veh]
-        ramp = step.astype(float) / max(ctx.steps, 1) - stays
-        ctx.costs["early_charging"] = (self.weight * ctx.dt) * (np.where(one_way, ramp, 0.0) @ fl.power)
+        ctx.costs["early_charging"] = ctx.dt * (self.cell_cost(ctx, step, ~fl.leaves_inside[veh], one_way) @ fl.power)
 
     def values(self, ctx: Context) -> dict[str, Any]:
         return {}

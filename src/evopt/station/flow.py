@@ -1,4 +1,4 @@
-"""The offline day as a minimum-cost flow: exact, and 20-30x faster than the LP on large stations.
+"""A window of the day as a minimum-cost flow: exact, and 20-30x faster than the LP on large stations.
 
 Without storage, V2G, deadlines, grid limits, export prices or extra builders, the offline LP is a
 transportation problem: energy flows from each vehicle (its need) through the cells of its stay
@@ -10,6 +10,11 @@ units of 1e-7 kWh and prices in integer units fine enough that the flow's total 
 bits, so the flow's optimum is the LP's to about 1e-7 relative (the tests hold it to 1e-6 against
 the LP on random days); each vehicle served but for that rounding has its cells scaled to deliver
 its need (to within the rounding where a cell or a step is at its limit: limits are never exceeded).
+
+A rolling window (MPC, the thesis policy) is a flow too: the early-charging tie-break is a cost per
+cell, the energy a vehicle staying past the window defers an arc into a chain of departures bounded by
+the capacity left by each (:class:`~evopt.station.builders.DeferredEnergy`), frozen power a lower
+step capacity (:func:`window_terms`); a window whose builders have no such form takes the LP.
 
 Measured on this machine (one core, one-minute day 09:00-22:00, capacity 0.15 x n x 7 kW,
 ``benchmarks/bench_large_station.py``): 4000 vehicles in 1.3 s, where the same LP built directly
@@ -39,60 +44,128 @@ def available() -> bool:
     return True
 
 
-def applicable(day: Any, station: Any, *, v2g: bool, extra: list, offline: bool) -> str | None:
+def applicable(day: Any, station: Any, *, v2g: bool, extra: list) -> str | None:
     """None if the day is a transportation problem (module docstring), else why it is not."""
     v = day.vehicles
-    reasons = [(not offline, "a rolling policy"), (v2g, "V2G"), (station.storage is not None, "storage"),
+    reasons = [(v2g, "V2G"), (station.storage is not None, "storage"),
                (bool(extra), "extra builders"), (station.pv_curtailable, "curtailable PV"),
                (station.grid_import_kw is not None or station.grid_export_kw is not None, "grid limits"),
                (day.export_price is not None, "an export price"),
-               ("label" in v and bool(v["label"].fillna(False).astype(bool).any()), "deadline labels"),
-               ("carried_out" in v and bool(v["carried_out"].astype(bool).any()), "vehicles carried past the end")]
+               ("label" in v and bool(v["label"].fillna(False).astype(bool).any()), "deadline labels")]
     found = [why for cond, why in reasons if cond]
     return ", ".join(found) if found else None
 
 
-def solve_flow(layout: dict[str, np.ndarray], price: np.ndarray, capacity_kw: float, dt_h: float,
-               steps: int) -> tuple[np.ndarray, np.ndarray, dict]:
+def solve_flow(layout: dict[str, np.ndarray], price: np.ndarray, capacity_kw: float | np.ndarray, dt_h: float,
+               steps: int, *, cell_cost: np.ndarray | None = None, deferred: dict | None = None
+               ) -> tuple[np.ndarray, np.ndarray, dict]:
     """The maximum flow of least cost of one window; returns (cell power [kW], shortfall per
-    vehicle [kWh], a solve record). ``layout`` is :meth:`EVFleet.layout`'s."""
+    vehicle [kWh], a solve record). ``layout`` is :meth:`EVFleet.layout`'s; ``capacity_kw`` the
+    station's capacity for EV power, one value or one per step.
+
+    A rolling window adds (:func:`window_terms`): ``cell_cost``, a cost per kWh of each cell on
+    top of its step's price (the early-charging tie-break), and ``deferred``, the energy that
+    vehicles staying past the window may leave to the rest of their stay: per vehicle ``cap``
+    [kWh] (what the window need not deliver) and ``cost`` [$/kWh], and ``order``/``room`` (vehicles
+    whose deferred energy is bounded by the capacity left by their departure, cumulatively [kWh]).
+    A deferred kWh counts as served, as in the LP, where it is not a shortfall."""
     from ortools.graph.python import min_cost_flow
 
     start = time.perf_counter()
     veh, step, upper, need = layout["veh"], layout["step"], layout["upper"], layout["need"]
     nv = len(need)
     unit = ENERGY_UNIT_KWH
+    cap_kw = np.broadcast_to(np.asarray(capacity_kw, float), (steps,))
     # floors: a cell or a step never carries more than its limit, whatever the rounding
     cell_cap = np.floor(upper * dt_h / unit * (1 + 1e-12)).astype(np.int64)
     supply = np.round(np.maximum(need, 0.0) / unit).astype(np.int64)
-    step_cap = np.full(steps, int(np.floor(capacity_kw * dt_h / unit)), dtype=np.int64)
-    # the cost unit: as fine as 64-bit totals allow (the flow's cost is at most supply x |price|)
-    top = max(float(np.abs(price).max()), 1e-12) * max(int(supply.sum()), 1)
+    step_cap = np.floor(np.maximum(cap_kw, 0.0) * dt_h / unit).astype(np.int64)
+    unit_cost = price[step] if cell_cost is None else price[step] + cell_cost
+    tails, heads, caps, costs = [veh, nv + np.arange(steps)], [nv + step, np.full(steps, -1)], [cell_cap, step_cap], [unit_cost, np.zeros(steps)]
+    nodes = nv + steps
+    if deferred is not None and len(deferred["rows"]):
+        rows, order, room = deferred["rows"], deferred["order"], deferred["room"]
+        m = len(order)
+        # the chain of departures: vehicle order[k] enters node k; the arc k -> k+1 carries what the
+        # first k+1 departures defer, at most room[k] (DeferredEnergy's cumulative bound)
+        head = np.full(len(rows), -1)
+        head[order] = nodes + np.arange(m)
+        tails += [rows, nodes + np.arange(m)]
+        heads += [head, np.append(nodes + np.arange(1, m), -1)[:m]]
+        caps += [np.floor(np.maximum(deferred["cap"], 0.0) / unit).astype(np.int64),
+                 np.floor(np.maximum(room, 0.0) / unit).astype(np.int64)]
+        costs += [np.asarray(deferred["cost"], float), np.zeros(m)]
+        nodes += m
+    sink = nodes
+    tails, heads = np.concatenate(tails), np.concatenate(heads)
+    heads = np.where(heads < 0, sink, heads)
+    caps, costs = np.concatenate(caps), np.concatenate(costs)
+    # the cost unit: as fine as 64-bit totals allow (the flow's cost is at most supply x |cost|)
+    top = max(float(np.abs(costs).max(initial=0.0)), 1e-12) * max(int(supply.sum()), 1)
     scale = min(1e9, 2e18 / top)
-    cost = np.round(price[step] * scale).astype(np.int64)
     flow = min_cost_flow.SimpleMinCostFlow()
-    sink = nv + steps
-    tails = np.concatenate([veh, nv + np.arange(steps)])
-    heads = np.concatenate([nv + step, np.full(steps, sink)])
-    arcs = flow.add_arcs_with_capacity_and_unit_cost(tails, heads, np.concatenate([cell_cap, step_cap]),
-                                                     np.concatenate([cost, np.zeros(steps, np.int64)]))
-    flow.set_nodes_supplies(np.arange(sink + 1), np.concatenate([supply, np.zeros(steps, np.int64),
+    arcs = flow.add_arcs_with_capacity_and_unit_cost(tails, heads, caps, np.round(costs * scale).astype(np.int64))
+    flow.set_nodes_supplies(np.arange(sink + 1), np.concatenate([supply, np.zeros(sink - nv, np.int64),
                                                                  [-int(supply.sum())]]))
     status = flow.solve_max_flow_with_min_cost()
     if status != flow.OPTIMAL:
         raise SolverError(f"min-cost flow: status {status}")
-    cells = flow.flows(arcs)[:len(veh)].astype(float)
+    flows = flow.flows(arcs)
+    cells = flows[:len(veh)].astype(float)
     got = np.bincount(veh, weights=cells, minlength=nv)
+    if deferred is not None and len(deferred["rows"]):
+        first = len(veh) + steps
+        got = got + np.bincount(deferred["rows"], weights=flows[first:first + len(deferred["rows"])].astype(float),
+                                minlength=nv)
     power = cells * unit / dt_h
     # a vehicle served but for the units' rounding (at most one unit a cell) gets its need: scaled to
     # it, but never past a cell's power limit or a step's capacity (the limits are hard, the last
     # 1e-7 kWh of a need is not)
-    full = got >= supply - layout["n_i"] - 1
-    ratio = np.where(full & (got > 0), need / np.maximum(got * unit, 1e-300), 1.0)
+    full = got >= supply - layout["n_i"] - 2
+    inside = np.bincount(veh, weights=cells, minlength=nv) * unit
+    owed_inside = need - (got * unit - inside)  # the need less what was deferred
+    ratio = np.where(full & (inside > 0), owed_inside / np.maximum(inside, 1e-300), 1.0)
     power = np.minimum(power * ratio[veh], upper)
     per_step = np.bincount(step, weights=power, minlength=steps)
-    over = np.where(per_step > capacity_kw, capacity_kw / np.maximum(per_step, 1e-300), 1.0)
+    over = np.where(per_step > cap_kw, cap_kw / np.maximum(per_step, 1e-300), 1.0)
     power = power * over[step]
     short = np.where(full, 0.0, np.maximum(need - got * unit, 0.0))
     record = {"solver": "MCF", "status": "optimal", "seconds": time.perf_counter() - start, "fallback_from": None}
     return power, short, record
+
+
+def window_terms(builders: list, ctx: Any, layout: dict[str, np.ndarray]) -> tuple[np.ndarray | None, dict | None] | None:
+    """The flow's form of a rolling policy's builders (``cell_cost``, ``deferred`` for
+    :func:`solve_flow`), or None if one of them has no such form (the window then needs the LP)."""
+    from .builders import DeferredEnergy, EarlyCharging, FrozenEV
+
+    veh, need, leaves = layout["veh"], layout["need"], layout["leaves_inside"]
+    cell_cost, deferred = None, None
+    if not len(veh):
+        return None, None  # nothing to plan: no power, whatever the builders
+    for b in builders:
+        if isinstance(b, FrozenEV):
+            continue  # a fixed flow: its capacity is the caller's (base_ev_kw)
+        if isinstance(b, EarlyCharging):
+            one_way = ~layout["v2g"][veh]
+            cell_cost = b.cell_cost(ctx, layout["step"], ~leaves[veh], one_way)
+        elif isinstance(b, DeferredEnergy) and b.linear:
+            deferred = b.terms(ctx, b.fleet.vehicles, need, leaves)
+        else:
+            return None
+    stays = np.flatnonzero(~leaves)
+    target = np.maximum(need - layout["later_kwh"], 0.0)
+    # every vehicle staying past the window may defer what it could take later (need - target), at
+    # no cost and without bound unless DeferredEnergy prices and bounds it
+    cost = np.zeros(len(need))
+    pos = np.full(len(need), -1)
+    if deferred is not None:
+        cost[deferred["out"]] = deferred["unit"]
+        pos[deferred["out"][deferred["order"]]] = np.arange(len(deferred["order"]))
+    rows = stays[need[stays] > 0]
+    chain = pos[rows]
+    k = np.argsort(chain[chain >= 0], kind="stable")
+    order = np.flatnonzero(chain >= 0)[k]
+    room = deferred["room"] if deferred is not None else np.zeros(0)
+    return cell_cost, {"rows": rows, "cap": np.minimum(need, layout["later_kwh"])[rows], "cost": cost[rows],
+                       "order": order, "room": room}

@@ -352,9 +352,10 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
         The window length and the period between restarts of the named rolling policies
         (default 3 h and 30 min; ignored for a policy object, which carries its own).
     solver
-        None (default): an offline day that is a transportation problem (no storage, V2G, deadlines,
-        grid limits, export price or extra builders) is solved as a minimum-cost flow
-        (:mod:`evopt.station.flow`, exact and 20-30x faster on large stations; no capacity shadow
+        None (default): a day that is a transportation problem (no storage, V2G, deadlines, grid
+        limits, export price or extra builders) has each window solved as a minimum-cost flow where
+        its policy's builders have a flow form (the offline day, MPC, the thesis policy:
+        :mod:`evopt.station.flow`, exact and 20-30x faster on large stations; no capacity shadow
         prices), anything else by HiGHS. ``"MCF"`` asks for the flow (an error where it does not
         apply); a cvxpy solver name (``"HIGHS"``, ``"CLARABEL"``) for the LPs, with Clarabel the
         fallback, tried automatically if the first solver fails or is not optimal, which
@@ -423,7 +424,7 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
     extra_costs: dict[str, float] = {}
     use_flow = False
     if auto or want_flow:
-        why = flow.applicable(day, station, v2g=v2g, extra=extra, offline=isinstance(pol, Offline))
+        why = flow.applicable(day, station, v2g=v2g, extra=extra)
         if want_flow and (why or not flow.available()):
             raise InputError(f"solver='MCF': {why or 'OR-tools is not installed (pip install ortools)'}: "
                              "the day is not a transportation problem; use the LP (solver=None or 'HIGHS')")
@@ -524,11 +525,16 @@ def solve_window(view: Day, state: State, pol: Policy, w0: int, w1: int, *, seen
                             "seconds": time.perf_counter() - t_plan}])
     if use_flow:
         lay = fleet.layout(ctx)
-        cells, _, record = flow.solve_flow(lay, np.asarray(view.price[w0:w1], float), station.capacity_kw, dt, w1 - w0)
-        ev_window = np.zeros((len(sub), w1 - w0))
-        ev_window[lay["veh"], lay["step"]] = cells
-        # the flow gives no duals (solver="HIGHS" does)
-        return WindowPlan(rows, ev_window, np.full(w1 - w0, np.nan), [{**info, **record}])
+        terms = flow.window_terms(pol.builders(view, state, fleet, w0, w1), ctx, lay)
+        if terms is not None:
+            base = pol.base_ev_kw(view, state, w0, w1)
+            cap = station.capacity_kw - (0.0 if base is None else base)
+            cells, _, record = flow.solve_flow(lay, np.asarray(view.price[w0:w1], float), cap, dt, w1 - w0,
+                                               cell_cost=terms[0], deferred=terms[1])
+            ev_window = np.zeros((len(sub), w1 - w0))
+            ev_window[lay["veh"], lay["step"]] = cells
+            # the flow gives no duals (solver="HIGHS" does)
+            return WindowPlan(rows, ev_window, np.full(w1 - w0, np.nan), [{**info, **record}])
     T = view.steps
     storage = station.storage
     parts = [FixedLoad(), PV(curtailable=station.pv_curtailable), fleet]
