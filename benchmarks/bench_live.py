@@ -3,9 +3,10 @@
 - re-plan: 200 vehicles plugged in (their arrival hour, stay and energy drawn from the bundled ACN
   sessions), a one-minute grid, the default rolling window (3 h) and a window to the end of the
   day; 20 re-plans from different times; p50 and p95 against the target (p95 <= 250 ms);
-- event to profiles: the same 200 sessions on 20 simulated OCPP chargers (10 EVSEs each) of an
-  in-process CSMS on the wall clock; a new car plugs in and the time until its charger holds the new
-  plan's profile, over 20 arrivals; p95 against the target (<= 500 ms);
+- event to profiles: the same 200 sessions on 20 simulated OCPP chargers (10 EVSEs each, in a
+  process of their own, as chargers are other machines) of a CSMS on the wall clock; a new car plugs
+  in and the time until its charger holds the new plan's profile, and until every profile the plan
+  changed was sent and answered, over 20 arrivals; p95 against the target (<= 500 ms);
 - replayed real days: ACN weekdays replayed through the live station (in process) against
   :func:`evopt.schedule_day` with the same information (stated departure and energy); the energy and
   cost ratios (target: within 0.5 %);
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import json
 import os
 import signal
 import socket
@@ -95,23 +97,59 @@ def bench_replan(quick: bool) -> None:
 
 
 def bench_ocpp(quick: bool) -> None:
-    from evopt.service.chargers import connect
     from evopt.service.ocpp import CSMSThread
 
     print("\nEvent to profiles, 200 sessions on 20 OCPP chargers (target p95 <= 500 ms)")
     chargers = {f"cp-{j:02d}": {"password": f"pw-{j}", "port": "l2", "max_kw": 6.6, "evses": 11} for j in range(20)}
     live = LiveStation()
     live.configure(LiveConfig(station=station_200(), zone=ZONE, resolution="1min", tariff=PGE_EV_SUMMER))
+    # the fleet's day moved to now (its 10:00 is now), and the tariff with it: the same window
+    # whatever the time of day the benchmark runs at
+    shift = pd.Timestamp.now(tz=ZONE).floor("min") - (DAY + pd.Timedelta("10h"))
+    from evopt.station.real_days import tou_series
+
+    tou = tou_series(DAY - pd.Timedelta("1D"), DAY + pd.Timedelta("2D"), tariff=PGE_EV_SUMMER, resolution="15min")
+    live.handle("prices", {"time": pd.Timestamp.now(tz=ZONE).isoformat(),
+                           "points": [{"time": (t + shift).isoformat(), "price_per_kwh": float(x)}
+                                      for t, x in zip(tou.index, tou.price_per_kwh)]}, replan=False)
     srv = CSMSThread(live, chargers, clock="wall").start()
     srv.csms.debounce_s = 0.0
-    wall = pd.Timestamp.now(tz=ZONE)
+    # the chargers are other machines: a process of their own (in this one they would share the
+    # CSMS's interpreter lock, and their work would count as the CSMS's)
+    child = subprocess.run([sys.executable, __file__, "--chargers", str(srv.port), "--shift", str(shift.total_seconds()),
+                            *(["--quick"] if quick else [])],
+                           capture_output=True, text=True, timeout=600)
+    if child.returncode != 0:
+        raise RuntimeError(f"the simulated chargers failed: {child.stderr.strip().splitlines()[-1:]}")
+    t0, lat = np.array(json.loads(child.stdout.strip().splitlines()[-1])).T
+    done = np.array([d for d, _ in srv.csms.pushed])
+    # the push that carried the new car's profile: the first to end after its charger had it
+    # (time.perf_counter is the system's monotonic clock, one for both processes)
+    every = np.array([done[done >= a + b - 1e-4].min() - a for a, b in zip(t0, lat)])
+    pushes = srv.csms.push_seconds[-len(lat):]
+    sent, unchanged = srv.csms.sent, srv.csms.unchanged
+    srv.stop()
+    print(f"{'arrivals':>9} {'':>22} {'p50 ms':>8} {'p95 ms':>8} {'p95 / target':>13}")
+    for what, x in (("its charger's profile", lat), ("every profile answered", every)):
+        print(f"{len(lat):>9} {what:>22} {1000 * np.median(x):>8.0f} {1000 * np.percentile(x, 95):>8.0f} "
+              f"{1000 * np.percentile(x, 95) / 500:>13.2f}")
+    print(f"sending a plan's profiles p50 {1000 * np.median(pushes):.0f} ms; profiles sent {sent}, "
+          f"left as the chargers held them (unchanged) {unchanged}")
+
+
+def run_chargers(port: int, shift_s: float, quick: bool) -> None:
+    """The simulated chargers of :func:`bench_ocpp` (its child process): the 200 sessions, then new
+    arrivals, each timed until its charger holds its profile; prints the latencies [s] as JSON."""
+    from evopt.service.chargers import connect
+
+    chargers = {f"cp-{j:02d}": f"pw-{j}" for j in range(20)}
     _, starts = fleet_200()
-    shift = wall - (DAY + pd.Timedelta("10h"))
+    shift = pd.Timedelta(seconds=shift_s)
 
     async def run():
         stations, tasks = {}, []
-        for cid, c in chargers.items():
-            stations[cid], task = await connect(f"ws://127.0.0.1:{srv.port}", cid, c["password"])
+        for cid, password in chargers.items():
+            stations[cid], task = await connect(f"ws://127.0.0.1:{port}", cid, password)
             tasks.append(task)
         ids = list(stations)
         # the 200 sessions, as the station system would have them (stated needs), then the arrivals timed
@@ -130,7 +168,7 @@ def bench_ocpp(quick: bool) -> None:
                                  trigger="CablePluggedIn")
             while tx not in cp.profiles:
                 await asyncio.sleep(0.002)
-            lat.append(time.perf_counter() - t0)
+            lat.append((t0, time.perf_counter() - t0))
             await cp.transaction("Ended", tx, 11, pd.Timestamp.now(tz=ZONE).isoformat(), 0.0, trigger="EVDeparted")
             await asyncio.sleep(0.3)
         for task in tasks:
@@ -139,12 +177,7 @@ def bench_ocpp(quick: bool) -> None:
             await cp._connection.close()
         return lat
 
-    lat = asyncio.run(run())
-    pushes = srv.csms.push_seconds[-len(lat):]
-    srv.stop()
-    p50, p95 = 1000 * np.median(lat), 1000 * np.percentile(lat, 95)
-    print(f"{'arrivals':>9} {'p50 ms':>8} {'p95 ms':>8} {'p95 / target':>13} {'of which sending 200 profiles, p50 ms':>38}")
-    print(f"{len(lat):>9} {p50:>8.0f} {p95:>8.0f} {p95 / 500:>13.2f} {1000 * np.median(pushes):>38.0f}")
+    print(json.dumps(asyncio.run(run())))
 
 
 def bench_days(quick: bool) -> None:
@@ -296,7 +329,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--only", choices=("replan", "ocpp", "days", "kills", "prior"))
+    ap.add_argument("--chargers", type=int, help=argparse.SUPPRESS)  # bench_ocpp's child: the CSMS's port
+    ap.add_argument("--shift", type=float, help=argparse.SUPPRESS)  # and how far the fleet's day moved [s]
     a = ap.parse_args()
+    if a.chargers:
+        return run_chargers(a.chargers, a.shift, a.quick)
     for name, fn in (("replan", bench_replan), ("ocpp", bench_ocpp), ("days", bench_days), ("kills", bench_kills),
                      ("prior", bench_prior)):
         if a.only in (None, name):

@@ -188,3 +188,90 @@ def test_the_profiles_sent_are_valid_ocpp():
     wh = sum(w * 1000 * (e - s) / 3600 for (s, w), e in zip(periods, ends))
     plan = live.plan_table()
     assert wh / 1000 == pytest.approx(plan.power_kw.sum() * 5 / 60, abs=1e-3)
+
+
+def test_a_held_profile_is_the_same_only_where_its_limits_are():
+    # closed forms: two step functions compared from now to the held profile's end
+    from evopt.service.ocpp import Held
+
+    t0 = "2021-07-22T08:00:00-07:00"
+    held = Held.of(t0, [(0, 6.6), (3600, 0.0)], 3 * 3600)
+    now = held.start_s + 600
+    # the same limits, cut into other periods and sent from a later start, running longer
+    later = "2021-07-22T08:10:00-07:00"
+    assert held.same(Held.of(later, [(0, 6.6), (1800, 6.6), (3000, 0.0)], 4 * 3600), now)
+    # a limit that differs for one minute two hours ahead: not the same
+    assert not held.same(Held.of(later, [(0, 6.6), (3000, 0.0), (6600, 1.0), (6660, 0.0)], 4 * 3600), now)
+    # 0.1 W apart is what the schema carries: the same; 1 W apart is not
+    assert held.same(Held.of(later, [(0, 6.6 + 4e-5), (3000, 0.0)], 4 * 3600), now)
+    assert not held.same(Held.of(later, [(0, 6.601), (3000, 0.0)], 4 * 3600), now)
+    # a profile that starts after now leaves the charger without a limit until it starts
+    assert not held.same(Held.of("2021-07-22T08:20:00-07:00", [(0, 6.6), (2400, 0.0)], 4 * 3600), now)
+    # one that ends before the held one: the charger would lose its limits early
+    assert not held.same(Held.of(later, [(0, 6.6), (3000, 0.0)], 3600), now)
+
+
+def test_chargers_hold_the_plan_and_a_replan_sends_only_what_changed():
+    # in process, on the station's event clock: after each re-plan every charger's limits equal the
+    # committed plan's power at every minute of the next 1.5 h, though an unchanged plan sends nothing
+    import numpy as np
+    import pandas as pd
+
+    from evopt.service.live import LiveStation
+    from evopt.service.ocpp import CSMSThread
+
+    live = LiveStation()
+    live.configure({"station": {"ports": [{"name": "l2", "count": 6, "kw": 7.2}], "capacity_kw": 14.4},
+                    "zone": ZONE, "resolution": "5min", "tariff": [[0, 10, 0.2], [10, 24, 0.4]]})
+    chargers = {"g-1": {"password": "p1", "port": "l2", "max_kw": 7.2, "evses": 3},
+                "g-2": {"password": "p2", "port": "l2", "max_kw": 7.2, "evses": 3}}
+    csms = CSMSThread(live, chargers, clock="events").start()
+    day = pd.Timestamp("2021-07-22T08:00:00-07:00")
+
+    def plan_kw(sid, t):
+        p = live.plan
+        if sid not in p["sessions"]:
+            return 0.0
+        k = int((t - pd.Timestamp(p["day_start"])) / pd.Timedelta(seconds=p["step_s"])) - p["w0"]
+        from evopt.service.live import power_at
+        return power_at(p, p["sessions"].index(sid), k)
+
+    async def run():
+        g1, l1 = await connect(f"ws://127.0.0.1:{csms.port}", "g-1", "p1")
+        g2, l2 = await connect(f"ws://127.0.0.1:{csms.port}", "g-2", "p2")
+        on = {"a": (g1, 1), "b": (g1, 2), "c": (g2, 1), "d": (g2, 2)}
+        for sid, dep, kwh in (("a", "11:00", 14.0), ("b", "12:00", 20.0), ("c", "10:30", 10.0)):
+            cp, evse = on[sid]
+            await cp.transaction("Started", sid, evse, day.isoformat(), 0.0, trigger="CablePluggedIn")
+            await cp.needs(evse, f"2021-07-22T{dep}:00-07:00", kwh)
+        checks = []
+
+        async def replan(t):
+            before = csms.csms.sent
+            await asyncio.to_thread(live.handle, "tick", {"time": t.isoformat()}, False)
+            await asyncio.to_thread(live.replan, "asked")
+            minutes = t + pd.to_timedelta(np.arange(0, 90), "min")
+            worst = max(abs(on[sid][0].limit_kw(sid, m) - plan_kw(sid, m))
+                        for sid in live.plan["sessions"] for m in minutes)
+            checks.append((csms.csms.sent - before, worst))
+
+        await replan(day)
+        await replan(day)  # nothing new: the same plan
+        cp, evse = on["d"]
+        await cp.transaction("Started", "d", evse, (day + pd.Timedelta("10min")).isoformat(), 0.0,
+                             trigger="CablePluggedIn")
+        await cp.needs(evse, "2021-07-22T10:00:00-07:00", 12.0)
+        await replan(day + pd.Timedelta("10min"))
+        for task in (l1, l2):
+            task.cancel()
+        await g1._connection.close()
+        await g2._connection.close()
+        return checks
+
+    try:
+        checks = asyncio.run(run())
+    finally:
+        csms.stop()
+    (first, w1), (same, w2), (new, w3) = checks
+    assert first == 3 and same == 0 and 1 <= new <= 4, checks
+    assert max(w1, w2, w3) < 1e-4, checks

@@ -267,6 +267,17 @@ class LiveStation:
             self.config = cfg
             self._pol = self._policy()
             self._pending.append("setup")
+        # the bundled prior takes a second or two to fit: fitted now, not at the first arrival that
+        # states nothing (it is cached once fitted)
+        from ..demand.sessions import bundled_prior
+
+        def warm() -> None:
+            try:
+                bundled_prior()
+            except Exception:  # noqa: BLE001 - reported where a prediction needs it
+                pass
+
+        threading.Thread(target=warm, name="evopt-prior", daemon=True).start()
 
     def _policy(self) -> MPC:
         return MPC(horizon=self.config.horizon, restart=self.config.restart, admit="arrival")
@@ -794,7 +805,11 @@ class LiveStation:
             if self.plan is None or self.now is None:
                 return {sid: 0.0 for sid, s in self.sessions.items() if s.departure is None}
             k = self._step_of(self.now)
-            return {sid: self._offered(sid) for sid, s in self.sessions.items()
+            p = self.plan
+            index = {sid: i for i, sid in enumerate(p["sessions"])}
+            here = k - p["w0"]
+            return {sid: power_at(p, index[sid], here) if sid in index else 0.0
+                    for sid, s in self.sessions.items()
                     if s.departure is None or self._step_of(s.departure, up=True) > k}
 
     @staticmethod

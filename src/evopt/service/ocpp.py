@@ -16,8 +16,12 @@ live station (:class:`~evopt.service.live.LiveStation`):
 
 After each re-plan it sends every charger with a transaction a ``SetChargingProfile``: a
 ``TxProfile`` for the transaction, an absolute schedule in W from the plan's first step, one period
-per change of power. A rejected profile is logged (``profile_rejected`` in the station's log) and
-sent again with the next plan; a charger that is not connected gets its profiles when it is back.
+per change of power. A profile goes out only where it changes what the EVSE holds: where the new
+plan differs from the accepted profile between now and that profile's end, or where that profile
+runs out within ``resend_s`` (default 1.5 h, half the default window: a charger always holds the
+plan well ahead, should the CSMS go quiet). A rejected profile is logged (``profile_rejected`` in
+the station's log) and sent again with the next plan; a charger that reconnects (a new
+``BootNotification``) gets all its profiles again.
 
 Security profile 1: each charging station is known by its id and a password (HTTP Basic
 authentication in the websocket handshake); an unknown id or a wrong password gets a 401 before
@@ -40,6 +44,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+import numpy as np
 import pandas as pd
 
 try:
@@ -66,6 +71,37 @@ class Charger:
     port: str | None = None
     max_kw: float | None = None
     evses: int = 1
+
+
+@dataclass(frozen=True)
+class Held:
+    """A charging schedule as the charger holds it: from ``start_s`` to ``end_s`` [s since the
+    epoch], the limit ``kw`` [kW] from each of ``at_s`` (the periods' starts) on."""
+
+    start_s: float
+    end_s: float
+    at_s: np.ndarray
+    kw: np.ndarray
+
+    @classmethod
+    def of(cls, start: str, periods, duration_s: int) -> "Held":
+        t0 = pd.Timestamp(start).timestamp()
+        off = np.array([p[0] for p in periods], float)
+        # the limits as sent: W with one decimal
+        kw = np.round(np.array([p[1] for p in periods], float) * 1000.0, 1) / 1000.0
+        return cls(t0, t0 + duration_s, t0 + off, kw)
+
+    def at(self, t: np.ndarray) -> np.ndarray:
+        i = np.searchsorted(self.at_s, t, side="right") - 1
+        return np.where(i >= 0, self.kw[np.maximum(i, 0)], 0.0)
+
+    def same(self, other: "Held", now_s: float) -> bool:
+        """Whether ``other`` sets the same limits as this from ``now_s`` to this one's end."""
+        if other.start_s > now_s or other.end_s < self.end_s:
+            return False
+        cuts = np.concatenate(([now_s], self.at_s, other.at_s))
+        cuts = cuts[(cuts >= now_s) & (cuts < self.end_s)]
+        return bool(np.all(np.abs(self.at(cuts) - other.at(cuts)) < 5e-5))
 
 
 def chargers_from(spec: Mapping[str, Mapping]) -> dict[str, Charger]:
@@ -133,6 +169,9 @@ class _Station(_OcppChargePoint):
 
     @after("BootNotification")
     async def after_boot(self, **_):
+        # a charger that (re)boots may have lost its profiles: all of them go out again
+        for key in [k for k in self.csms.held if k[0] == self.id]:
+            del self.csms.held[key]
         await self.csms.push(only=self.id)
 
     @on("Heartbeat")
@@ -181,20 +220,27 @@ class CSMS:
     """The OCPP 2.0.1 central system of a live station (module docstring)."""
 
     def __init__(self, live: LiveStation, chargers: Mapping[str, Charger] | Mapping[str, Mapping], *,
-                 clock: str = "wall", debounce_s: float = 0.2, tick_s: float = 60.0) -> None:
+                 clock: str = "wall", debounce_s: float = 0.2, tick_s: float = 60.0,
+                 resend_s: float = 5400.0) -> None:
         if clock not in ("wall", "events"):
             raise InputError(f"clock = {clock!r} must be 'wall' or 'events'")
         self.live = live
         self.chargers = {k: (v if isinstance(v, Charger) else chargers_from({k: v})[k]) for k, v in chargers.items()}
         self.clock, self.debounce_s, self.tick_s = clock, float(debounce_s), float(tick_s)
+        self.resend_s = float(resend_s)
         #: the connected charging stations, by id
         self.links: dict[str, _Station] = {}
         self.status: dict = {}
         #: per charger and EVSE, the transaction on it
         self.on_evse: dict[tuple[str, int], str] = {}
+        #: per charger and EVSE, the profile it accepted: (transaction, Held)
+        self.held: dict[tuple[str, int], tuple[str, Held]] = {}
         self.sent = 0
+        self.unchanged = 0
         self.rejected = 0
         self.push_seconds: list[float] = []
+        #: per push: when its last profile was answered (``time.perf_counter``), how many it sent
+        self.pushed: list[tuple[float, int]] = []
         self._loop: asyncio.AbstractEventLoop | None = None
         self._kick_handle = None
         self._replanning = False
@@ -296,6 +342,7 @@ class CSMS:
             for key, v in list(self.on_evse.items()):
                 if v == tx:
                     del self.on_evse[key]
+                    self.held.pop(key, None)
             await self._take("session_stop", {"session_id": tx, "time": timestamp,
                                               **({"delivered_kwh": reading[1] - start} if reading else {})})
             return
@@ -387,6 +434,8 @@ class CSMS:
             return
         t0 = time.perf_counter()
         profiles = LiveStation.profiles(plan)
+        now = pd.Timestamp(plan["made_at"]).timestamp()
+        duration = int(round((plan["w1"] - plan["w0"]) * float(plan["step_s"])))
         jobs = []
         for (cid, evse_id), tx in list(self.on_evse.items()):
             if only is not None and cid != only:
@@ -395,15 +444,26 @@ class CSMS:
             if cp is None:
                 continue
             start, periods = profiles.get(tx, (plan["made_at"], [(0, 0.0)]))
-            jobs.append(self._send_profile(cp, evse_id, tx, start, periods, plan))
+            new = Held.of(start, periods, duration)
+            old = self.held.get((cid, evse_id))
+            if old is not None and old[0] == tx and old[1].end_s - now > self.resend_s and old[1].same(new, now):
+                self.unchanged += 1
+                continue
+            # a car without a profile yet first: each connection carries one call at a time (OCPP-J)
+            jobs.append((old is not None and old[0] == tx, len(jobs), cp, evse_id, tx, start, periods, new))
         if jobs:
-            await asyncio.gather(*jobs)
-            self.push_seconds.append(time.perf_counter() - t0)
+            jobs.sort(key=lambda j: j[:2])
+            await asyncio.gather(*(self._send_profile(cp, evse_id, tx, start, periods, plan, new)
+                                   for _, _, cp, evse_id, tx, start, periods, new in jobs))
+            done = time.perf_counter()
+            self.push_seconds.append(done - t0)
+            self.pushed.append((done, len(jobs)))
 
-    async def _send_profile(self, cp: _Station, evse_id: int, tx: str, start: str, periods, plan: dict) -> None:
+    async def _send_profile(self, cp: _Station, evse_id: int, tx: str, start: str, periods, plan: dict,
+                            new: "Held") -> None:
         self._profile_id += 1
-        duration = int(round((plan["w1"] - plan["w0"]) * float(plan["step_s"])))
-        profile = tx_profile(self._profile_id, tx, start, periods, duration)
+        self.held.pop((cp.id, evse_id), None)
+        profile = tx_profile(self._profile_id, tx, start, periods, int(new.end_s - new.start_s))
         try:
             # built here to the schema (a test validates one against it): validating each of hundreds a
             # re-plan costs more than the re-plan (measured in benchmarks/bench_live.py)
@@ -413,7 +473,9 @@ class CSMS:
             log.warning("SetChargingProfile to %s EVSE %s: %s", cp.id, evse_id, type(exc).__name__)
             return
         self.sent += 1
-        if res is None or res.status != "Accepted":
+        if res is not None and res.status == "Accepted":
+            self.held[(cp.id, evse_id)] = (tx, new)
+        else:
             self.rejected += 1
             await asyncio.to_thread(self.live.store.append, "profile_rejected", self.clock_iso(),
                                     {"charger": cp.id, "evse": evse_id, "session_id": tx,

@@ -481,6 +481,11 @@ class DeferredEnergy:
         return {}
 
 
+#: how much steeper the early-charging ramp of the car leaving first is than that of a car staying
+#: past the window (a share of the ramp)
+URGENCY_SHARE = 0.05
+
+
 @dataclass
 class EarlyCharging:
     """A tie-break for the rolling policies: of equally priced steps, the earlier is preferred.
@@ -490,21 +495,34 @@ class EarlyCharging:
     a vehicle staying past the window defers beyond it (as a reward of ``weight`` on what it takes
     inside): an online schedule that does not know the next arrivals then charges now rather than
     later at the same price, inside the window or past it, which keeps capacity free for those
-    arrivals whatever the price's shape. The offline optimum does not need it.
+    arrivals whatever the price's shape. The ramp of a car leaving earlier is up to
+    :data:`URGENCY_SHARE` steeper: at a full station the car that leaves first charges first, in one
+    piece, and a re-plan keeps the other cars' plans (the steps are not shared out at random). The
+    offline optimum does not need it.
     """
 
     fleet: EVFleet
     weight: float = 1e-4
     name: str = "early"
 
-    def cell_cost(self, ctx: Context, step: np.ndarray, stays: np.ndarray, one_way: np.ndarray) -> np.ndarray:
+    def cell_cost(self, ctx: Context, step: np.ndarray, stays: np.ndarray, one_way: np.ndarray,
+                  leaves: np.ndarray | None = None) -> np.ndarray:
         """The tie-break's cost of each cell [$/kWh], shared by the LP and the minimum-cost flow:
         ``step`` (within the window), whether its vehicle ``stays`` past the window, whether the cell
-        is ``one_way`` (not V2G)."""
+        is ``one_way`` (not V2G), and the step at which its vehicle ``leaves`` (within the window)."""
         # the ramp's top on energy deferred past the window: a kWh a staying vehicle takes now earns
         # back ``weight``, so deferring never beats charging now at the same price (at flat or falling
         # prices the window otherwise pushes energy past its end at no cost, and loses it to later arrivals)
-        ramp = step.astype(float) / max(ctx.steps, 1) - stays
+        slope = np.ones(len(step))
+        if leaves is not None:
+            # of two cars at a full station, the one leaving first charges first: its ramp is a
+            # little steeper. Without it the steps are shared out at random among the cars (the
+            # optimum is degenerate), which breaks each car's charging into many short pieces and
+            # reshuffles them at every re-plan
+            span = max(int(leaves.max(initial=0)), ctx.steps, 1)
+            urgency = 1.0 - np.clip(leaves / span, 0.0, 1.0)
+            slope = (1.0 + URGENCY_SHARE * urgency) / (1.0 + URGENCY_SHARE)
+        ramp = slope * step.astype(float) / max(ctx.steps, 1) - stays
         return self.weight * np.where(one_way, ramp, 0.0)
 
     def build(self, ctx: Context) -> None:
@@ -519,7 +537,9 @@ class EarlyCharging:
         one_way = ~fl.v2g_cells if fl.v2g_cells is not None else np.ones(len(veh), bool)
         if not one_way.any():
             return
-        ctx.costs["early_charging"] = ctx.dt * (self.cell_cost(ctx, step, ~fl.leaves_inside[veh], one_way) @ fl.power)
+        leaves = fl.vehicles["end_step"].to_numpy(int)[veh] - ctx.start
+        ctx.costs["early_charging"] = ctx.dt * (self.cell_cost(ctx, step, ~fl.leaves_inside[veh], one_way, leaves)
+                                                @ fl.power)
 
     def values(self, ctx: Context) -> dict[str, Any]:
         return {}

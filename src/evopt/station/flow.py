@@ -129,7 +129,12 @@ def solve_flow(layout: dict[str, np.ndarray], price: np.ndarray, capacity_kw: fl
     per_step = np.bincount(step, weights=power, minlength=steps)
     over = np.where(per_step > cap_kw, cap_kw / np.maximum(per_step, 1e-300), 1.0)
     power = power * over[step]
-    short = np.where(full, 0.0, np.maximum(need - got * unit, 0.0))
+    # what the vehicle did not get, from the power as it is now: a step's capacity may have taken
+    # back a little of a full vehicle's scaling, which is then short (not served beyond its power)
+    deferred_kwh = (got - np.bincount(veh, weights=cells, minlength=nv)) * unit
+    energy = np.bincount(veh, weights=power, minlength=nv) * dt_h
+    short = np.maximum(need - energy - deferred_kwh, 0.0)
+    short[short < 1e-9] = 0.0  # float noise of a served vehicle
     record = {"solver": "MCF", "status": "optimal", "seconds": time.perf_counter() - start, "fallback_from": None}
     return power, short, record
 
@@ -148,7 +153,8 @@ def window_terms(builders: list, ctx: Any, layout: dict[str, np.ndarray]) -> tup
             continue  # a fixed flow: its capacity is the caller's (base_ev_kw)
         if isinstance(b, EarlyCharging):
             one_way = ~layout["v2g"][veh]
-            cell_cost = b.cell_cost(ctx, layout["step"], ~leaves[veh], one_way)
+            ends = b.fleet.vehicles["end_step"].to_numpy(int)[veh] - ctx.start
+            cell_cost = b.cell_cost(ctx, layout["step"], ~leaves[veh], one_way, ends)
         elif isinstance(b, DeferredEnergy) and b.linear:
             deferred = b.terms(ctx, b.fleet.vehicles, need, leaves)
         else:
