@@ -84,16 +84,24 @@ def solve_flow(layout: dict[str, np.ndarray], price: np.ndarray, capacity_kw: fl
     tails, heads, caps, costs = [veh, nv + np.arange(steps)], [nv + step, np.full(steps, -1)], [cell_cap, step_cap], [unit_cost, np.zeros(steps)]
     nodes = nv + steps
     if deferred is not None and len(deferred["rows"]):
-        rows, order, room = deferred["rows"], deferred["order"], deferred["room"]
-        m = len(order)
-        # the chain of departures: vehicle order[k] enters node k; the arc k -> k+1 carries what the
-        # first k+1 departures defer, at most room[k] (DeferredEnergy's cumulative bound)
+        rows, order, room = deferred["rows"], deferred["order"], np.asarray(deferred["room"], float)
+        cap_units = np.floor(np.maximum(deferred["cap"], 0.0) / unit).astype(np.int64)
+        # the chain of departures: the arc after the k-th departure carries what the first k+1 defer,
+        # at most room[k] (DeferredEnergy's cumulative bound). Only the bounds that can bind are
+        # kept: one the first k+1 cannot reach (their caps sum to less) or that a later, lower bound
+        # implies is dropped, and the departures between two kept bounds share a node (a long
+        # chain is what makes the flow slow: measured 6x on a full station's 3 h window)
+        room_units = np.floor(np.maximum(room, 0.0) / unit).astype(np.int64)
+        reach = np.cumsum(cap_units[order]) if len(order) else np.zeros(0, np.int64)
+        later_min = np.minimum.accumulate(room_units[::-1])[::-1]
+        keep = (reach > room_units) & (room_units <= later_min)
+        group = np.concatenate([[0], np.cumsum(keep)[:-1]]) if len(order) else np.zeros(0, np.int64)
+        m = int(keep.sum()) + 1  # groups: the last one goes to the sink unbounded
         head = np.full(len(rows), -1)
-        head[order] = nodes + np.arange(m)
+        head[order] = nodes + group
         tails += [rows, nodes + np.arange(m)]
-        heads += [head, np.append(nodes + np.arange(1, m), -1)[:m]]
-        caps += [np.floor(np.maximum(deferred["cap"], 0.0) / unit).astype(np.int64),
-                 np.floor(np.maximum(room, 0.0) / unit).astype(np.int64)]
+        heads += [head, np.append(nodes + np.arange(1, m), -1)]
+        caps += [cap_units, np.append(room_units[keep], int(cap_units.sum()))]
         costs += [np.asarray(deferred["cost"], float), np.zeros(m)]
         nodes += m
     sink = nodes
