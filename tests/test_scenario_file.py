@@ -40,6 +40,14 @@ def test_example_runs_and_equals_the_same_day_through_the_api(tmp_path, capsys):
     (lambda t: t.replace('name = "mpc"', 'name = "mpc"\nhorizn = "1h"'), r"\[policy\]: unknown key\(s\) \['horizn'\]"),
     (lambda t: t + "\n[extra]\n", r"unknown key\(s\) \['extra'\]"),
     (lambda t: t.replace("[tariff]", "[tariff]\nfile = 'prices.csv'"), r"\[tariff\]: give exactly one"),
+    # a flag is true or false, not a word that reads as true
+    (lambda t: t.replace('name = "mpc"', 'name = "mpc"\nv2g = "no"'), r"\[policy\] v2g = 'no' must be true or false"),
+    # a bool is not a price; each hour has one price; the rows cover the day
+    (lambda t: t.replace("[0, 7, 0.36874]", "[0, 7, true]"), r"tou row 0 .*price True is not a finite number"),
+    (lambda t: t.replace("[0, 7, 0.36874]", "[0, 8, 0.36874]"), r"tou: rows \[0, 8\] and \[7, 14\] overlap"),
+    (lambda t: t.replace("[0, 7, 0.36874]", "[0, 6, 0.36874]"), r"tou: no price from hour 6 to 7"),
+    (lambda t: t.replace('resolution = "5min"', 'resolution = "abc"'), r"\[day\] resolution = 'abc' is not a duration"),
+    (lambda t: t.replace('resolution = "5min"', 'resolution = "0min"'), r"\[day\] resolution = '0min' must be a positive"),
 ])
 def test_scenario_errors_name_the_key(tmp_path, capsys, change, message):
     write_example(tmp_path)

@@ -11,6 +11,8 @@ import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 
+import json
+
 import httpx
 import pandas as pd
 import pytest
@@ -111,7 +113,8 @@ def test_bad_input_is_a_422_naming_the_field(server):
     r = httpx.post(server + "/schedule", content=b"{not json", headers={"content-type": "application/json"})
     assert r.status_code == 422
     r = httpx.post(server + "/simulate", json={"vehicle": "no-such-car"})
-    assert r.status_code == 422 and "no-such-car" in r.json()["detail"]
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == "vehicle"
+    assert "'no-such-car' is not a bundled vehicle" in r.json()["detail"][0]["msg"]
     assert "Traceback" not in r.text
 
 
@@ -186,3 +189,60 @@ def test_a_routine_window_has_no_notes_and_a_short_forecast_is_held(server):
     # flat price, one car: 3.5 kWh at 7 kW is the first 30 minutes
     assert out["setpoints_kw"] == {"a": pytest.approx(7.0)}
     assert sum(p["power_kw"] for p in out["plan"]) * 5 / 60 == pytest.approx(3.5, abs=1e-9)
+
+
+def test_the_service_reads_no_file_a_client_names(server):
+    # a client names bundled vehicles and cycles only (GET /vehicles, /cycles): a path is refused
+    # before anything is read, and nothing of the file comes back
+    from evopt.vehicles.cycles import list_cycles
+    from evopt.vehicles.vehicle import list_vehicles
+
+    assert httpx.get(server + "/vehicles").json()["names"] == list_vehicles()
+    assert httpx.get(server + "/cycles").json()["names"] == list_cycles()
+    for path, body, field in (("/predict", {"range_km": [40], "station_trips": ["/etc/passwd"]}, "station_trips"),
+                              ("/predict", {"range_km": [40], "vehicle": "/etc/passwd"}, "vehicle"),
+                              ("/simulate", {"vehicle": "bmw-i3-120ah", "cycle": "../../../etc/passwd"}, "cycle")):
+        r = httpx.post(server + path, json=body)
+        assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == field, r.text
+        assert "root:" not in r.text and "input" not in r.json()["detail"][0]
+    ok = httpx.post(server + "/predict", json={"range_km": [40], "station_trips": ["udds"]})
+    assert ok.status_code == 200
+
+
+@pytest.mark.parametrize("change, field", [
+    (lambda b: b.update(prices=[]), "prices"),
+    (lambda b: b.update(zone="Mars/Olympus"), "zone"),
+    (lambda b: (b.pop("prices"), b.update(tou=[[0, 24, True]])), "tou"),
+    (lambda b: (b.pop("prices"), b.update(tou=[[0, 25, 0.2]])), "tou"),
+    (lambda b: (b.pop("prices"), b.update(tou=[[0, 12, 0.2], [10, 24, 0.3]])), "tou"),
+])
+def test_bad_values_get_a_422_that_names_the_field(server, change, field):
+    body = day_body()
+    change(body)
+    r = httpx.post(server + "/schedule", json=body)
+    assert r.status_code == 422 and field in r.json()["detail"][0]["loc"], r.text
+
+
+def test_nan_in_a_body_gets_a_422_not_a_500(server):
+    # JSON has no NaN; Python's reader takes it: refused where it is, not echoed back
+    text = json.dumps(day_body()).replace('"energy_kwh": 5.0', '"energy_kwh": NaN')
+    assert "NaN" in text
+    r = httpx.post(server + "/schedule", content=text, headers={"content-type": "application/json"})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"][-3:] == ["vehicles", 0, "energy_kwh"], r.text
+
+
+def test_an_empty_vehicle_list_is_a_valid_day_on_every_endpoint(server):
+    body = day_body()
+    body["vehicles"] = []
+    day = httpx.post(server + "/schedule", json=body).json()
+    assert day["summary"]["vehicles"] == 0 and day["summary"]["cost"] == 0.0 and day["vehicles"] == []
+    window = httpx.post(server + "/window", json={"station": body["station"], "now": body["start"], "vehicles": [],
+                                                  "prices": body["prices"], "horizon": "1h"}).json()
+    assert window["summary"]["vehicles"] == 0 and window["setpoints_kw"] == {}
+    queue = httpx.post(server + "/queue", json={"capacity_kw": 20.0, "vehicles": [], "start": body["start"],
+                                                "end": body["end"], "resolution": "5min"}).json()
+    assert queue["summary"]["vehicles"] == 0 and queue["vehicles"] == []
+    # and the queue reads times by the service's one rule: a naive start is refused, naming it
+    naive = httpx.post(server + "/queue", json={"capacity_kw": 20.0, "vehicles": [], "start": "2025-01-31T09:00:00",
+                                                "end": body["end"]})
+    assert naive.status_code == 422 and naive.json()["detail"].startswith("start: 2025-01-31T09:00:00 has no UTC offset")

@@ -52,6 +52,41 @@ def as_float(value: Any, what: str, *, positive: bool = False, nonnegative: bool
     return x
 
 
+def check_flag(value: Any, what: str) -> bool:
+    """A true/false setting: a bool only (``"no"`` or 1 is refused, not read as true)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise InputError(f"{what} = {value!r} must be true or false")
+    return bool(value)
+
+
+def check_tou(rows: Any, what: str) -> tuple[tuple[float, float, float], ...]:
+    """A time-of-use table: ``[start hour, end hour, price per kWh]`` rows with
+    ``0 <= start < end <= 24``, finite prices (a bool is not one), no two rows overlapping, every
+    hour of the day covered. The error names the row."""
+    if not isinstance(rows, (list, tuple)) or not rows:
+        raise InputError(f"{what} must be a non-empty list of [start hour, end hour, price per kWh]")
+    out = []
+    for k, r in enumerate(rows):
+        if not (isinstance(r, (list, tuple)) and len(r) == 3):
+            raise InputError(f"{what} row {k} = {r!r}: must be [start hour, end hour, price per kWh]")
+        for x, name in zip(r, ("start hour", "end hour", "price")):
+            if not is_number(x) or not math.isfinite(float(x)):
+                raise InputError(f"{what} row {k} = {list(r)!r}: its {name} {x!r} is not a finite number")
+        h0, h1, p = (float(x) for x in r)
+        if not 0 <= h0 < h1 <= 24:
+            raise InputError(f"{what} row {k} = {list(r)!r}: hours must satisfy 0 <= start < end <= 24")
+        out.append((h0, h1, p))
+    spans = sorted(out)
+    for (a0, a1, _), (b0, b1, _) in zip(spans, spans[1:]):
+        if b0 < a1:
+            raise InputError(f"{what}: rows [{a0:g}, {a1:g}] and [{b0:g}, {b1:g}] overlap (each hour has one price)")
+    edges = [0.0] + [x for a0, a1, _ in spans for x in (a0, a1)] + [24.0]
+    gaps = [(a, b) for a, b in zip(edges[::2], edges[1::2]) if b > a]
+    if gaps:
+        raise InputError(f"{what}: no price from hour {gaps[0][0]:g} to {gaps[0][1]:g} (the rows must cover the day)")
+    return tuple(out)
+
+
 def parse_bool(values: pd.Series, what: str, ids: Sequence[str] | None = None) -> np.ndarray:
     """A column of flags as bools (see the module docstring); the error names the vehicle."""
     out = np.zeros(len(values), dtype=bool)
@@ -143,6 +178,8 @@ def align_zone(times: pd.Series | pd.Timestamp, zone, what: str, series_what: st
     """``times`` (a column, or one time) in the time zone ``zone`` of the series (None: naive);
     mixing aware and naive is an error."""
     one = isinstance(times, pd.Timestamp)
+    if not one and len(times) == 0:  # no vehicle, no zone to disagree with
+        return pd.Series(pd.DatetimeIndex([], tz=zone), index=times.index, name=times.name)
     tz = times.tzinfo if one else getattr(times.dt, "tz", None)
     if (tz is None) != (zone is None):
         has, lacks = (what, series_what) if tz is not None else (series_what, what)

@@ -12,6 +12,8 @@ Endpoints (OpenAPI docs at ``/docs``):
 - ``POST /queue``: the rule-based queue over a set of vehicles.
 - ``POST /predict``: the energy for a range demand.
 - ``POST /simulate``: a vehicle on a standard cycle.
+- ``GET /vehicles``, ``GET /cycles``: the bundled vehicles and cycles, the only ones a client can
+  name (the service reads no file a client names).
 
 Bad input gets a 422 whose ``detail`` names the field (or the vehicle and column, from evopt's
 own checks); an internal failure gets a 500 with a one-line message and no traceback.
@@ -27,8 +29,9 @@ import pandas as pd
 
 try:
     from fastapi import FastAPI, Request
+    from fastapi.exceptions import RequestValidationError
     from fastapi.responses import JSONResponse
-    from pydantic import BaseModel, ConfigDict, Field
+    from pydantic import BaseModel, ConfigDict, Field, StrictFloat, field_validator
 except ImportError as exc:  # pragma: no cover - reported by evopt serve in one line
     raise ImportError("the evopt service needs fastapi and uvicorn: pip install 'evopt-charge[service]'") from exc
 
@@ -54,7 +57,8 @@ Times: a time with an offset is converted to the station's zone; a naive time is
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # NaN and infinity are no number a station has: refused where they are sent
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class Port(_Model):
@@ -100,7 +104,7 @@ class PolicyIn(_Model):
 
 
 class ScheduleIn(_Model):
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={"examples": [{
         "station": {"slots": 4, "slot_kw": 7.0, "capacity_kw": 14.0},
         "vehicles": [{"vehicle_id": "bay-1", "arrival": "2025-01-31T09:00:00", "departure": "2025-01-31T13:00:00",
                       "energy_kwh": 7.0}],
@@ -109,8 +113,8 @@ class ScheduleIn(_Model):
 
     station: StationIn
     vehicles: list[VehicleIn]
-    prices: list[PricePoint] | None = Field(default=None, description="the price (and load, PV) series")
-    tou: list[tuple[float, float, float]] | None = Field(default=None,
+    prices: list[PricePoint] | None = Field(default=None, min_length=1, description="the price (and load, PV) series")
+    tou: list[tuple[StrictFloat, StrictFloat, StrictFloat]] | None = Field(default=None,
                                                           description="[start hour, end hour, $/kWh] rows")
     start: datetime
     end: datetime
@@ -119,12 +123,15 @@ class ScheduleIn(_Model):
     policy: PolicyIn = PolicyIn()
     currency: str | None = Field(default=None, description="the tariff's currency, ISO 4217 (e.g. USD)")
 
+    _zone = field_validator("zone")(classmethod(lambda cls, v: _known_zone(v)))
+    _tou = field_validator("tou")(classmethod(lambda cls, v: _checked_tou(v)))
+
 
 class WindowIn(_Model):
     station: StationIn
     now: datetime = Field(description="the current time: the window starts here")
     vehicles: list[VehicleIn] = Field(description="vehicles plugged in now: energy_kwh is what each still needs")
-    prices: list[PricePoint] = Field(description="the forecast over the horizon")
+    prices: list[PricePoint] = Field(min_length=1, description="the forecast over the horizon")
     horizon: str = "3h"
     resolution: str = "5min"
     currency: str | None = Field(default=None, description="the tariff's currency, ISO 4217 (e.g. USD)")
@@ -138,17 +145,76 @@ class QueueIn(_Model):
     resolution: str = "1min"
 
 
+def _known_zone(zone: str | None) -> str | None:
+    from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
+
+    if zone is None:
+        return None
+    try:
+        ZoneInfo(zone)
+    except (ZoneInfoNotFoundError, ValueError):
+        raise ValueError(f"{zone!r} is not an IANA time zone (e.g. 'Europe/Amsterdam')") from None
+    return zone
+
+
+def _checked_tou(rows):
+    from ..checks import check_tou
+
+    return None if rows is None else [list(r) for r in check_tou([list(r) for r in rows], "tou")]
+
+
+class NamesOut(_Model):
+    names: list[str]
+
+
+def _bundled_vehicle(name: str) -> str:
+    # a client names a bundled vehicle, never a file: the service reads no path it is sent
+    from ..vehicles.vehicle import list_vehicles
+
+    if name not in list_vehicles():
+        raise ValueError(f"{name!r} is not a bundled vehicle (GET /vehicles lists them)")
+    return name
+
+
+def _bundled_cycle(name: str) -> str:
+    from ..vehicles.cycles import CYCLES, list_cycles
+
+    if name.lower() not in CYCLES and name.lower() not in ("wltc", "wltp", "wltc3b", "ftp72"):
+        raise ValueError(f"{name!r} is not a bundled cycle {list_cycles()}")
+    return name
+
+
 class PredictIn(_Model):
     range_km: list[float] = Field(min_length=1)
-    vehicle: str = "generic-compact-ev"
+    vehicle: str = Field("generic-compact-ev", description="a bundled vehicle (GET /vehicles)")
     kwh_per_km: float | None = None
-    station_trips: list[str] = ["wltc_3b"]
+    station_trips: list[str] = Field(["wltc_3b"], min_length=1, description="bundled cycles (GET /cycles)")
+
+    @field_validator("vehicle")
+    @classmethod
+    def _vehicle(cls, v: str) -> str:
+        return _bundled_vehicle(v)
+
+    @field_validator("station_trips")
+    @classmethod
+    def _trips(cls, v: list[str]) -> list[str]:
+        return [_bundled_cycle(x) for x in v]
 
 
 class SimulateIn(_Model):
-    vehicle: str
-    cycle: str = "wltc_3b"
+    vehicle: str = Field(description="a bundled vehicle (GET /vehicles)")
+    cycle: str = Field("wltc_3b", description="a bundled cycle (GET /cycles)")
     ambient_c: float | None = None
+
+    @field_validator("vehicle")
+    @classmethod
+    def _vehicle(cls, v: str) -> str:
+        return _bundled_vehicle(v)
+
+    @field_validator("cycle")
+    @classmethod
+    def _cycle(cls, v: str) -> str:
+        return _bundled_cycle(v)
 
 
 class LiveStationIn(_Model):
@@ -169,10 +235,13 @@ class StationSetupIn(_Model):
     overstay: str = "1h"
     own_sessions: int = Field(default=100, ge=10, description=(
         "ended sessions of its own the station predicts unstated needs from (before: the bundled prior)"))
-    tariff: list[tuple[float, float, float]] | None = Field(
+    tariff: list[tuple[StrictFloat, StrictFloat, StrictFloat]] | None = Field(
         default=None, description="[start hour, end hour, price per kWh] rows where no forecast was sent")
 
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+    _zone = field_validator("zone")(classmethod(lambda cls, v: _known_zone(v)))
+    _tariff = field_validator("tariff")(classmethod(lambda cls, v: _checked_tou(v)))
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={"examples": [
         {"station": {"ports": [{"name": "L2", "count": 50, "kw": 6.6}], "capacity_kw": 150},
          "zone": "America/Los_Angeles", "resolution": "5min"}]})
 
@@ -224,7 +293,7 @@ class SessionStartIn(_Model):
     port: str | None = Field(default=None, description="the station's port group")
     vehicle_id: str | None = None
 
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={"examples": [
         {"session_id": "tx-1001", "time": "2021-07-22T08:05:00-07:00", "departure": "2021-07-22T17:00:00-07:00",
          "energy_kwh": 18.5, "max_kw": 6.6}]})
 
@@ -328,8 +397,9 @@ def _vehicles(vs: list[VehicleIn], zone: str | None = None) -> pd.DataFrame:
     table = pd.DataFrame(rows, columns=list(VehicleIn.model_fields))
     ids = table["vehicle_id"].tolist()
     for col in ("arrival", "departure", "deadline"):
-        if len(table):
-            table[col] = _aware(table[col], zone, f"vehicles: {col}", ids)
+        # an empty list is a day without vehicles: its columns typed as times all the same
+        table[col] = _aware(table[col], zone, f"vehicles: {col}", ids) if len(table) else \
+            pd.DatetimeIndex([], tz=zone or "UTC")
     if "port" in table and table["port"].isna().all():
         table = table.drop(columns="port")
     if table["max_kw"].isna().all():
@@ -454,6 +524,14 @@ def create_app(store: "Store | str | None" = None, token: str | None = None,
         status = 422 if isinstance(exc, InputError) else 500
         return JSONResponse(status_code=status, content={"detail": " ".join(str(exc).split())})
 
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(request: Request, exc: RequestValidationError):
+        # where and what, without the input echoed back (it may be NaN, which JSON cannot carry,
+        # or what the client should not see again)
+        return JSONResponse(status_code=422, content={"detail": [
+            {"loc": list(e.get("loc", ())), "msg": str(e.get("msg", "")), "type": str(e.get("type", ""))}
+            for e in exc.errors()]})
+
     @app.exception_handler(Exception)
     async def _internal(request: Request, exc: Exception):
         return JSONResponse(status_code=500, content={"detail": f"internal error: {type(exc).__name__}"})
@@ -462,6 +540,20 @@ def create_app(store: "Store | str | None" = None, token: str | None = None,
     @app.get("/health", summary="Status and version", response_model=HealthOut)
     def health() -> dict:
         return {"status": "ok", "version": __version__}
+
+    @app.get("/vehicles", summary="The bundled vehicles", response_model=NamesOut,
+             description="The names /predict and /simulate take (the service reads no file a client names).")
+    def vehicles() -> dict:
+        from ..vehicles.vehicle import list_vehicles
+
+        return {"names": list_vehicles()}
+
+    @app.get("/cycles", summary="The bundled drive cycles", response_model=NamesOut,
+             description="The names /predict (station_trips) and /simulate (cycle) take.")
+    def cycles() -> dict:
+        from ..vehicles.cycles import list_cycles
+
+        return {"names": list_cycles()}
 
     @app.post("/schedule", response_model=ScheduleOut, summary="A station day",
               description="A station day from a scenario in JSON: the policy's schedule, its costs, every vehicle "
@@ -527,8 +619,8 @@ def create_app(store: "Store | str | None" = None, token: str | None = None,
     def queue(body: QueueIn) -> dict:
         from ..station.queue import run_queue
 
-        res = run_queue(body.capacity_kw, _vehicles(body.vehicles), start=pd.Timestamp(body.start),
-                        end=pd.Timestamp(body.end), resolution=body.resolution)
+        (start,), (end,) = _aware([body.start], None, "start"), _aware([body.end], None, "end")
+        res = run_queue(body.capacity_kw, _vehicles(body.vehicles), start=start, end=end, resolution=body.resolution)
         return {"summary": json_safe(res.summary), "vehicles": json_safe(res.vehicles)}
 
     @app.post("/predict", response_model=PredictOut, summary="The energy a range demand needs [kWh]")

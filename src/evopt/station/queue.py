@@ -170,6 +170,11 @@ def run_queue(station: Station | float, vehicles: pd.DataFrame, *, order: str = 
     dt = res / pd.Timedelta(hours=1)
     T, n = len(times), len(v)
     t0 = times[0] if T else pd.Timestamp(0)
+    from ..checks import align_zone
+
+    for col in ("arrival", "departure"):
+        if not n:  # no vehicle: empty times in the grid's zone
+            v[col] = align_zone(v[col], times.tz, f"vehicles: {col}")
     first = np.ceil(((v["arrival"] - t0) / res).to_numpy(float) - 1e-9).astype(int)
     last = np.floor(((v["departure"] - t0) / res).to_numpy(float) + 1e-9).astype(int)
     outside = (first < 0) | (first >= T)

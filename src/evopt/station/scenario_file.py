@@ -52,7 +52,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ..checks import read_csv
+from ..checks import check_flag, read_csv
 from ..errors import InputError
 from .model import PortGroup, Station, Storage
 
@@ -143,6 +143,10 @@ def load_scenario(path: str | Path) -> ScenarioSpec:
         except Exception as exc:  # an unknown zone name
             raise InputError(f"{name} [day] zone = {zone!r}: {exc}") from None
     resolution = str(day.get("resolution", "5min"))
+    from ..checks import parse_timedelta
+
+    if parse_timedelta(resolution, f"{name} [day] resolution") <= pd.Timedelta(0):
+        raise InputError(f"{name} [day] resolution = {resolution!r} must be a positive duration (e.g. '5min')")
     if end <= start:
         raise InputError(f"{name} [day]: end {end} is not after start {start}")
 
@@ -155,18 +159,9 @@ def load_scenario(path: str | Path) -> ScenarioSpec:
     if ("file" in tariff) == ("tou" in tariff):
         raise InputError(f"{name} [tariff]: give exactly one of file (a price series) or tou (a time-of-use table)")
     if "tou" in tariff:
-        tou = tariff["tou"]
-        ok = isinstance(tou, list) and tou and all(isinstance(r, list) and len(r) == 3 and
-                                                   all(isinstance(x, (int, float)) for x in r) for r in tou)
-        if not ok:
-            raise InputError(f"{name} [tariff] tou must be a list of [start hour, end hour, price per kWh]")
-        bad = [r for r in tou if not 0 <= r[0] < r[1] <= 24]
-        if bad:
-            raise InputError(f"{name} [tariff] tou row {bad[0]}: hours must satisfy 0 <= start < end <= 24")
-        series = tou_series(start, end, tariff=tuple(tuple(r) for r in tou), resolution=resolution)
-        if series.price_per_kwh.isna().any():
-            k = int(np.flatnonzero(series.price_per_kwh.isna().to_numpy())[0])
-            raise InputError(f"{name} [tariff] tou does not cover hour {series.index[k].hour} of the day")
+        from ..checks import check_tou
+
+        series = tou_series(start, end, tariff=check_tou(tariff["tou"], f"{name} [tariff] tou"), resolution=resolution)
     else:
         series = _series_file(_path(base, tariff["file"], f"{name} [tariff] file"), zone, "price_per_kwh")
         for col in ("load_kw", "pv_kw"):
@@ -233,6 +228,8 @@ def load_scenario(path: str | Path) -> ScenarioSpec:
 
     policy = _table(data, "policy", name)
     _unknown(policy, POLICY_KEYS, f"{name} [policy]")
+    if "v2g" in policy:
+        check_flag(policy["v2g"], f"{name} [policy] v2g")
     return ScenarioSpec(path=path, station=station, vehicles=vehicles, series=series, start=start, end=end,
                         resolution=resolution, policy=dict(policy), notes=notes)
 
@@ -280,7 +277,7 @@ def run_scenario(spec: ScenarioSpec | str | Path, **overrides):
         horizon, restart = pol.pop("horizon", "3h"), pol.pop("restart", "30min")
         policy = MPC(horizon=horizon, restart=restart, admit=pol.pop("admit", "auto")) if name == "mpc" else name
         result = schedule_day(spec.station, spec.vehicles, spec.series, policy=policy, horizon=horizon,
-                              restart=restart, v2g=bool(pol.pop("v2g", False)), solver=pol.pop("solver", None),
+                              restart=restart, v2g=check_flag(pol.pop("v2g", False), "policy v2g"), solver=pol.pop("solver", None),
                               **common)
     result.notes = list(spec.notes) + list(result.notes)
     return result
