@@ -203,3 +203,70 @@ def test_predict_with_a_published_figure_calibrates_and_narrows(capsys):
     assert plain["energy_high_kwh"] / plain["energy_kwh"] - 1 == pytest.approx(UNFITTED_SPREAD["q975"], rel=1e-9)
     assert main(["predict", "--range-km", "100", "--figure", "hwfet"]) == 2
     assert "CYCLE=KWH_PER_100KM" in capsys.readouterr().err
+
+
+def test_a_thesis_day_without_arrivals_is_the_sites_load_alone(capsys):
+    # closed form: with no vehicle, uncontrolled (1.1) costs the site's net load at the prices; the
+    # optimised tests only move the storage, all three alike (no EV to schedule, none to discharge)
+    from evopt.station.scenarios import thesis_series
+
+    assert main(["day", "--vehicles", "0", "--json"]) == 0
+    rows = {r["test"]: r for r in envelope(capsys.readouterr().out)["table"]}
+    s = thesis_series()
+    close(rows["1.1"]["cost"], float((s.price_per_kwh * (s.load_kw - s.pv_kw)).sum()) * 5 / 60, rtol=1e-9)
+    assert rows["1.2"]["cost"] < rows["1.1"]["cost"]
+    for t in ("2.1", "3.1"):
+        close(rows[t]["cost"], rows["1.2"]["cost"], rtol=1e-6)
+    assert all(r["delivered_kwh"] == 0 for r in rows.values())
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["day", "--seed", "-1"], "argument --seed: '-1' must be >= 0"),
+    (["day", "--vehicles", "-3"], "argument --vehicles: '-3' must be >= 0"),
+    (["synthesize", "bmw-i3-120ah", "--seed", "-1", "--out", "x.csv"], "argument --seed: '-1' must be >= 0"),
+])
+def test_counts_and_seeds_below_zero_get_one_line_and_exit_2(capsys, argv, message):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exc.value.code == 2 and len(err) == 1 and message in err[0], err
+
+
+def test_a_trip_that_never_moves_is_refused_naming_the_file(capsys, tmp_path):
+    assert main(["synthesize", "bmw-i3-120ah", "--out", str(tmp_path / "trip.csv")]) == 0
+    trip = pd.read_csv(tmp_path / "trip.csv")
+    for col in ("speed_mps", "wheel_speed_radps", "power_w"):
+        trip[col] = 0.0
+    path = tmp_path / "parked.csv"
+    trip.to_csv(path, index=False)
+    capsys.readouterr()
+    assert main(["estimate", "--vehicle", "bmw-i3-120ah", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(path) in err[0] and "barely moves (0 of 1801 samples" in err[0], err
+
+
+def test_zoo_list_json_names_each_instance_and_its_known_misses(capsys):
+    from evopt import zoo
+
+    assert main(["zoo", "list", "--json"]) == 0
+    found = envelope(capsys.readouterr().out)["instances"]
+    assert [i["name"] for i in found] == [i.name for i in zoo.discover()]
+    by_name = {i["name"]: i for i in found}
+    # the reference files say which checks are expected to miss
+    assert by_name["epa_dyno_tesla_model3_my2020"]["known_misses"] == ["difference_pct.udds", "difference_pct.hwfet"]
+    assert by_name["rolling_window_acn_2021_07_22_1100"]["known_misses"] == []
+
+
+def test_sessions_show_each_kind_of_refusal_by_a_real_example(capsys):
+    # the Dundee log's refusals, grouped: each line quotes one refused row's reason as it is
+    from importlib import resources
+
+    from evopt.io.sessions import read_dundee
+    from evopt.station.real_days import BUNDLED
+
+    path = resources.files("evopt").joinpath("data", "charging", BUNDLED["dundee"])
+    assert main(["sessions", "--format", "dundee", str(path)]) == 0
+    lines = [x for x in capsys.readouterr().out.splitlines() if x.startswith("refused ")]
+    reasons = set(read_dundee(path).refused.reason)
+    assert lines and all(x.split(" x ", 1)[1].removesuffix(" (and the like)") in reasons for x in lines), lines
+    assert not any("#" in x for x in lines)

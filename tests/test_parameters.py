@@ -193,7 +193,7 @@ def test_one_speed_flags_rolling_and_drag_but_not_sigma():
 def test_a_trip_at_standstill_is_an_error_naming_the_problem():
     veh = truth_vehicle()
     m = synthesize_measurements(veh, pd.DataFrame({"time_s": np.arange(100.0), "speed_mps": np.zeros(100)}), seed=0)
-    with pytest.raises(evopt.InputError, match="0 moving windows"):
+    with pytest.raises(evopt.InputError, match=r"barely moves \(0 of 100 samples"):
         evopt.estimate_road_load(m, veh)
 
 

@@ -48,6 +48,9 @@ def test_example_runs_and_equals_the_same_day_through_the_api(tmp_path, capsys):
     (lambda t: t.replace("[0, 7, 0.36874]", "[0, 6, 0.36874]"), r"tou: no price from hour 6 to 7"),
     (lambda t: t.replace('resolution = "5min"', 'resolution = "abc"'), r"\[day\] resolution = 'abc' is not a duration"),
     (lambda t: t.replace('resolution = "5min"', 'resolution = "0min"'), r"\[day\] resolution = '0min' must be a positive"),
+    # a storage or port key that evopt does not know: the allowed ones listed, as [station] does
+    (lambda t: t.replace("[tariff]", "[station.storage]\ncapacity_kwh = 100\n\n[tariff]", 1),
+     r"\[station.storage\]: unknown key\(s\) \['capacity_kwh'\]; allowed \['charge_efficiency', .*'energy_kwh'"),
 ])
 def test_scenario_errors_name_the_key(tmp_path, capsys, change, message):
     write_example(tmp_path)

@@ -235,7 +235,10 @@ def _cmd_sessions(args: argparse.Namespace) -> int:
     if rep is not None:
         log.report.to_csv(rep, index=False)
     refused = log.refused
-    reasons = refused.reason.str.replace(r"[-\d.:]+", "#", regex=True).value_counts()
+    # refusals grouped by their reason with each number, date and time as "#"; shown by one example
+    kinds = refused.reason.str.replace(r"\d+(?:[-.:/+]\d+)*", "#", regex=True)
+    reasons = kinds.value_counts()
+    example = refused.reason.groupby(kinds.to_numpy()).first()
     errors = None
     if args.predict:
         from .demand.sessions import prediction_errors, rolling_predictions
@@ -257,8 +260,8 @@ def _cmd_sessions(args: argparse.Namespace) -> int:
         print(f"note: {note}")
     for g in log.port_groups():
         print(f"ports {g.name}: {g.count} in use at most, {g.kw:g} kW")
-    for reason, count in reasons.head(12).items():
-        print(f"refused {count:5d} x {reason}")
+    for kind, count in reasons.head(12).items():
+        print(f"refused {count:5d} x {example[kind]}" + (" (and the like)" if count > 1 else ""))
     if errors is not None:
         print(f"predictor {args.predict!r}, each day fitted on the sessions that ended before it:")
         _print_frame(errors.reset_index(), "{:.3f}")
@@ -323,7 +326,13 @@ def _cmd_zoo(args: argparse.Namespace) -> int:
     from . import zoo
 
     if args.zoo_command == "list":
-        for inst in zoo.discover(args.root):
+        found = zoo.discover(args.root)
+        if args.json:
+            _json({"instances": [{"name": i.name, "kind": i.kind, "how": i.reference.get("how", ""),
+                                  "known_misses": [c["metric"] for c in i.reference.get("check", []) if c.get("expect") == "miss"]}
+                                 for i in found]})
+            return 0
+        for inst in found:
             print(f"{inst.name:40s} {inst.kind:14s} {inst.reference.get('how', '')}")
         return 0
     table = zoo.run(args.names or None, args.root)
@@ -374,7 +383,10 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
 
         args.solver = check_solver(args.solver)
     m = read_measurements(args.trip, _noise(args))
-    states = estimate_states(m)
+    try:
+        states = estimate_states(m)
+    except InputError as exc:
+        raise InputError(f"{args.trip}: {exc}") from None
     options = dict(states=states, bad_data=not args.no_bad_data, solver=args.solver, confidence=args.confidence)
     if args.stage == "A":
         result = estimate_road_load(m, args.vehicle, loss=args.loss, **options)
@@ -479,7 +491,7 @@ def _cmd_day(args: argparse.Namespace) -> int:
             res.plot(str(out / f"fig_{figures[test]}_test_{test}.png"),
                      title=f"test {test}: {table.set_index('test').loc[test, 'description']} (thesis Fig. {figures[test]})")
         if not args.json:
-            print(f"figures 4.11-4.14 written to {args.plots}/")
+            print(f"figures 4.11-4.14 written to {out}{os.sep}")
     return 0
 
 
@@ -631,6 +643,17 @@ def _cmd_queue(args: argparse.Namespace) -> int:
     return 0
 
 
+def _whole(text: str) -> int:
+    """A whole number >= 0 (seeds, counts): argparse's one-line refusal otherwise."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return n
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="evopt", description=__doc__.split("\n")[0])
     parser.add_argument("--version", action="version", version=f"evopt {_version()}")
@@ -678,7 +701,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("synthesize", help="write a synthetic trip-measurement CSV with known truth")
     p.add_argument("vehicle", help="a bundled vehicle name (evopt vehicles) or a vehicle TOML file")
     p.add_argument("cycle", nargs="?", default="wltc_3b", help="a bundled cycle (evopt cycles) or a trip CSV (default wltc_3b)")
-    p.add_argument("--seed", type=int, default=0, help="random seed of the sensor noise (default 0)")
+    p.add_argument("--seed", type=_whole, default=0, help="random seed of the sensor noise (default 0)")
     p.add_argument("--out", required=True, help="the measurements CSV to write")
     p.add_argument("--gross-error", action="store_true", help="+500 N m on power between 44 and 50 s (thesis Fig. 3.15)")
     _add_noise_options(p)
@@ -718,8 +741,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("day", help="the thesis's four cost tests (Table 4.3) on the bundled Table 4.1 day")
     p.add_argument("--policy", choices=["thesis", "mpc", "single"], default="thesis", help="scheduling policy of the optimised tests (default thesis, as in Table 4.3)")
-    p.add_argument("--seed", type=int, default=2024, help="seed of the day's fleet (default 2024)")
-    p.add_argument("--vehicles", type=int, default=1000, help="arrivals over the day (default 1000, Table 4.1)")
+    p.add_argument("--seed", type=_whole, default=2024, help="seed of the day's fleet (default 2024)")
+    p.add_argument("--vehicles", type=_whole, default=1000, help="arrivals over the day (default 1000, Table 4.1)")
     p.add_argument("--v2g-kwh", type=float, default=0.0, help="how far below arrival energy V2G may discharge [kWh] (default 0)")
     p.add_argument("--solver", default="HIGHS", help="cvxpy LP solver (default HIGHS; Clarabel is the fallback)")
     p.add_argument("--plots", help="write thesis Figs. 4.11-4.14 (EV power per test) to this folder")
@@ -826,7 +849,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--order", choices=["energy", "fifo", "deadline"], default="energy", help="priority rule (default energy: least energy first, with waiting-time aging)")
     p.add_argument("--aging", type=float, default=0.1, help="priority gained per minute waited (kWh/min for energy order; default 0.1)")
     p.add_argument("--backfill", action="store_true", help="admit later vehicles that fit when the next does not")
-    p.add_argument("--seed", type=int, default=2024, help="seed of the thesis day's fleet (default 2024)")
+    p.add_argument("--seed", type=_whole, default=2024, help="seed of the thesis day's fleet (default 2024)")
     p.add_argument("--compare-lp", action="store_true", help="beside the LP optimum at the same P_CS (about 10 s)")
     p.add_argument("--plot", help="save queue length over the day and the waiting-time histogram to this PNG")
     p.add_argument("--out", help="write the per-vehicle record to this CSV")
@@ -866,6 +889,7 @@ def build_parser() -> argparse.ArgumentParser:
     zsub = p.add_subparsers(dest="zoo_command", required=True)
     zl = zsub.add_parser("list", help="list instances")
     zl.add_argument("--root", help="zoo folder (default: problems/)")
+    zl.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of a table")
     zr = zsub.add_parser("run", help="run instances, exit 1 if any leaves its tolerance")
     zr.add_argument("names", nargs="*", help="instances to run (default: all)")
     zr.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")

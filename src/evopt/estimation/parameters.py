@@ -44,12 +44,10 @@ from ..vehicles.cycles import grade_from_altitude
 from ..vehicles.drivetrain import trip_arrays, simulate_arrays
 from ..errors import InputError
 from .measurements import Measurements, check_measurements
-from .state_estimation import StateEstimate, estimate_states
+from .state_estimation import MOVING_MPS, StateEstimate, estimate_states
 from ..units import G_MPS2
 from ..vehicles.vehicle import Vehicle, load_vehicle
 
-#: a step whose estimated mean speed is below this is treated as standstill [m/s]
-MOVING_MPS = 0.5
 #: default regression window, in steps
 WINDOW_STEPS = 10
 #: a parameter whose standard error exceeds this share of its value is flagged as not identified

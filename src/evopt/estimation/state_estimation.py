@@ -33,6 +33,11 @@ from ..errors import InputError
 from .measurements import Measurements, check_measurements
 
 SENSORS = ("power_w", "speed_mps", "wheel_speed_radps")
+#: below this speed a vehicle is at a standstill [m/s] (a GPS sample here; a regression window's
+#: estimated mean speed in :mod:`evopt.estimation.parameters`)
+MOVING_MPS = 0.5
+#: the moving samples a trip needs to estimate anything from (one second at the 10 Hz of the loggers)
+MIN_MOVING_SAMPLES = 10
 #: default sd of the pseudo-measurement T = 0 [N m]; see estimate_states
 TORQUE_PRIOR_SD_NM = 3e3
 
@@ -245,6 +250,12 @@ def estimate_states(measurements: Measurements | pd.DataFrame, *, tol: float = 1
     sd = measurements.sd
     p, v, wm = (table[c].to_numpy(dtype=float) for c in SENSORS)
     n = len(p)
+    moving = int(np.sum(np.abs(v) > MOVING_MPS))
+    if moving < MIN_MOVING_SAMPLES:
+        # at a standstill the wheel radius (speed = radius x wheel speed) is not observable: nothing is
+        raise InputError(f"measurements: the vehicle barely moves ({moving} of {n} samples above "
+                         f"{MOVING_MPS} m/s, at least {MIN_MOVING_SAMPLES} needed): no state or parameter can be "
+                         "estimated from a standstill")
     active = {s: np.ones(n, dtype=bool) for s in SENSORS}
     flagged: list[tuple[int, str]] = []
     inv_var = {s: 1.0 / sd[s].to_numpy() ** 2 for s in SENSORS}

@@ -210,13 +210,22 @@ def load_scenario(path: str | Path) -> ScenarioSpec:
             raise InputError(f"{name} [[station.ports]] must be tables with name, count, kw")
         for k, g in enumerate(ports):
             _unknown(g, {"name", "count", "kw"}, f"{name} [[station.ports]] #{k + 1}")
+        from dataclasses import fields
+
+        for g in ports:
+            if isinstance(g, dict):
+                _unknown(g, {f.name for f in fields(PortGroup)}, f"{name} [[station.ports]]")
         try:
             kwargs["ports"] = tuple(PortGroup(**g) for g in ports)
         except TypeError as exc:
             raise InputError(f"{name} [[station.ports]]: {exc}") from None
     if "storage" in st:
+        from dataclasses import fields
+
+        table = _table(st, "storage", f"{name} [station]")
+        _unknown(table, {f.name for f in fields(Storage)}, f"{name} [station.storage]")
         try:
-            kwargs["storage"] = Storage(**_table(st, "storage", f"{name} [station]"))
+            kwargs["storage"] = Storage(**table)
         except TypeError as exc:
             raise InputError(f"{name} [station.storage]: {exc}") from None
     try:

@@ -89,6 +89,10 @@ def thesis_day(seed: int = 2024, *, vehicles: int = 1000, slots: int = 600, slot
 
     if not 0 <= label_share <= 1:
         raise InputError(f"label_share = {label_share!r} must be in [0, 1]")
+    if isinstance(vehicles, bool) or not isinstance(vehicles, (int, np.integer)) or vehicles < 0:
+        raise InputError(f"vehicles = {vehicles!r} must be a whole number >= 0")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InputError(f"seed = {seed!r} must be a whole number >= 0")
     rng = np.random.default_rng(seed)
     series = thesis_series(load_peak_kw=load_peak_kw, pv_peak_kw=pv_peak_kw)
     day = series.index[0].normalize()
@@ -109,11 +113,13 @@ def thesis_day(seed: int = 2024, *, vehicles: int = 1000, slots: int = 600, slot
     cap_kwh = slot_kw * ((departure - arrival) - pd.Timedelta(restart)) / pd.Timedelta("1h")
     range_km = np.minimum(session_kwh, cap_kwh) / rate
     ids = [f"ev{i:04d}" for i in range(vehicles)]
-    demand = predict_demand(range_km, "generic-compact-ev", station_trips=trips, vehicle_ids=ids)
+    # a day without arrivals is a valid day (the site's load and PV alone)
+    energy = (predict_demand(range_km, "generic-compact-ev", station_trips=trips, vehicle_ids=ids)["energy_kwh"]
+              .to_numpy() if vehicles else np.zeros(0))
     table = pd.DataFrame({"vehicle_id": ids, "arrival": arrival, "departure": departure,
-                          "range_km": range_km, "energy_kwh": demand["energy_kwh"].to_numpy(),
+                          "range_km": range_km, "energy_kwh": energy,
                           "v2g_kwh": v2g_kwh, "label": False})
-    notes = [f"{np.mean(session_kwh > cap_kwh):.1%} of the drawn session energies were capped at what a "
+    notes = [f"{np.mean(session_kwh > cap_kwh) if vehicles else 0.0:.1%} of the drawn session energies were capped at what a "
              f"{slot_kw:g} kW slot delivers in the stay less {restart}",
              f"range demand converted at {rate:.4f} kWh/km (generic-compact-ev, per-trip mean of {', '.join(trips)})"]
     labelled = table.copy()
