@@ -71,6 +71,34 @@ def test_acn_reader_keeps_or_reports_every_row(tmp_path):
         read_acn(tmp_path / "bad.json")
 
 
+def test_requested_energies_are_numbers_a_port_can_take_and_bad_optional_times_are_left_out(tmp_path):
+    # --energy requested: a driver's kWhRequested that is not a number in [0, 200] kWh is refused; one
+    # beyond what the port delivers in the stay keeps the port's power (it did not happen: the
+    # schedule says what it could not serve); a bad requestedDeparture is left out, the row kept
+    inp = lambda kwh, dep="2021-05-03 20:00": [{"kWhRequested": kwh, "requestedDeparture": dep if dep is None else
+                                                (gmt(dep) if dep[0].isdigit() else dep), "modifiedAt": gmt("2021-05-03 15:00")}]
+    recs = [acn_record("neg", "2021-05-03 15:00", "2021-05-03 23:00", 5.0, inputs=inp(-30)),
+            acn_record("huge", "2021-05-03 15:00", "2021-05-03 23:00", 5.0, inputs=inp(1e9)),
+            acn_record("flag", "2021-05-03 15:00", "2021-05-03 23:00", 5.0, inputs=inp(True)),
+            acn_record("much", "2021-05-03 15:00", "2021-05-03 17:00", 5.0, inputs=inp(100.0)),
+            acn_record("baddep", "2021-05-03 15:00", "2021-05-03 23:00", 5.0, inputs=inp(8.0, "tomorrow-ish")),
+            acn_record("fine", "2021-05-03 15:00", "2021-05-03 23:00", 5.0, inputs=inp(8.0))]
+    path = tmp_path / "acn.json"
+    path.write_text(json.dumps(recs))
+    log = read_acn(path, energy="requested")
+    refused = dict(zip(log.refused.vehicle_id, log.refused.reason))
+    assert sorted(refused) == ["flag", "huge", "neg"], refused
+    assert all("kWhRequested" in refused[k] for k in refused)
+    v = log.vehicles.set_index("vehicle_id")
+    assert sorted(v.index) == ["baddep", "fine", "much"]
+    assert v.max_kw["much"] == v.max_kw["fine"] and v.energy_kwh["much"] == 100.0  # an L2 port stays an L2 port
+    assert pd.isna(v.requested_departure["baddep"]) and v.energy_kwh["baddep"] == 8.0
+    notes = log.report[log.report.vehicle_id == "baddep"]
+    assert list(notes.action) == ["kept, changed"] and "requestedDeparture 'tomorrow-ish'" in notes.reason.iat[0]
+    # every row is in the table or refused, none twice
+    assert sorted(list(v.row) + [r for r, a in zip(log.report.row, log.report.action) if a == "refused"]) == list(range(6))
+
+
 def test_bundled_acn_sessions_all_accounted_for():
     from evopt.station.real_days import bundled_sessions
 

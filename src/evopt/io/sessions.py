@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..checks import is_number
 from ..errors import InputError
 
 #: a session is on a DC port if its mean power exceeds this [kW] (no AC Level 2 port exceeds 7.7 kW
@@ -146,13 +147,15 @@ def read_acn(path: str | Path, *, energy: str = "delivered", l2_kw: float = ACN_
     zones = set()
     seen: dict[str, int] = {}
 
-    def when(text, k, sid, name):
+    def when(text, k, sid, name, needed=True):
         if text in (None, ""):
             return None
         try:
             return pd.Timestamp(pd.to_datetime(text, format="%a, %d %b %Y %H:%M:%S GMT", utc=True))
         except (ValueError, TypeError):
-            report.append((k, sid, "refused", f"{name} {text!r} is not an RFC 1123 GMT time"))
+            # a session needs its connection and disconnection; a bad optional time is left out
+            report.append((k, sid, "refused" if needed else "kept, changed",
+                           f"{name} {text!r} is not an RFC 1123 GMT time" + ("" if needed else ": left out")))
             return pd.NaT
 
     for k, rec in enumerate(items):
@@ -189,16 +192,22 @@ def read_acn(path: str | Path, *, energy: str = "delivered", l2_kw: float = ACN_
             continue
         inputs = rec.get("userInputs") or []
         inputs = [u for u in inputs if isinstance(u, dict)]
-        latest = max(inputs, key=lambda u: str(when(u.get("modifiedAt"), k, sid, "modifiedAt") or "")) if inputs else None
+        latest = max(inputs, key=lambda u: str(when(u.get("modifiedAt"), k, sid, "modifiedAt", False) or "")) \
+            if inputs else None
         requested = latest.get("kWhRequested") if latest else None
-        req_dep = when(latest.get("requestedDeparture"), k, sid, "requestedDeparture") if latest else None
+        req_dep = when(latest.get("requestedDeparture"), k, sid, "requestedDeparture", False) if latest else None
         if len(inputs) > 1:
             report.append((k, sid, "kept, changed", f"{len(inputs)} revisions of the driver's inputs: the latest counts"))
-        if energy == "requested" and not isinstance(requested, (int, float)):
-            report.append((k, sid, "refused", "no kWhRequested from the driver (energy='requested')"))
-            continue
+        if energy == "requested":
+            if requested is None:
+                report.append((k, sid, "refused", "no kWhRequested from the driver (energy='requested')"))
+                continue
+            if not (is_number(requested) and np.isfinite(requested) and 0 <= requested <= MAX_SESSION_KWH):
+                report.append((k, sid, "refused", f"kWhRequested = {requested!r} is not a number in "
+                                                  f"[0, {MAX_SESSION_KWH:g}] kWh (energy='requested')"))
+                continue
         zones.add(rec.get("timezone"))
-        done = when(rec.get("doneChargingTime"), k, sid, "doneChargingTime")
+        done = when(rec.get("doneChargingTime"), k, sid, "doneChargingTime", False)
 
         def number(key):
             x = latest.get(key) if latest else None
@@ -241,7 +250,9 @@ def read_acn(path: str | Path, *, energy: str = "delivered", l2_kw: float = ACN_
                        f"{mean_kw.iat[i]:.0f} kW, more than any {t.port.iat[i].upper()} port delivers "
                        f"({PORT_CEILING_KW[t.port.iat[i]]:g} kW)"))
     t, hours, room = t[~absurd].reset_index(drop=True), hours[~absurd].reset_index(drop=True), room[~absurd].reset_index(drop=True)
-    over = t.energy_kwh > room + 1e-9
+    # a logged energy beyond the port happened: the port was faster than stated. A driver's request
+    # beyond it did not: the port stays as it is and the schedule says what it could not serve
+    over = (t.energy_kwh > room + 1e-9) & (energy == "delivered")
     for i in np.flatnonzero(over.to_numpy()):
         report.append((int(t.row.iat[i]), t.vehicle_id.iat[i], "kept, changed",
                        f"energy {t.energy_kwh.iat[i]:.3f} kWh is more than {t.max_kw.iat[i]:g} kW x the "
