@@ -378,3 +378,16 @@ def test_energy_first_does_not_depend_on_the_price_shape(shape):
         mpc = evopt.schedule_day(station, vehicles, series, policy="mpc", **kw)
         ratios.append(mpc.vehicles.delivered_kwh.sum() / off.vehicles.delivered_kwh.sum())
     assert min(ratios) >= (0.999 if shape == "flat" else 0.99), ratios
+
+
+def test_a_dundee_log_with_every_row_refused_is_an_empty_log(tmp_path):
+    from evopt.io.sessions import read_dundee
+
+    head = "Charging event,CP ID,Connector,Start Date,Start Time,End Date,End Time,Total kWh,Cost,Site,Group,Model"
+    rows = [f'{7312556 + k},50230,2,05/06/2018,11:1{k},,,,,"Marchbanks, Dundee",CPS,APT 7kW Dual Outlet' for k in range(3)]
+    path = tmp_path / "dundee.csv"
+    path.write_text("\n".join([head] + rows) + "\n")
+    log = read_dundee(path)
+    assert len(log.vehicles) == 0 and list(log.refused.row) == [0, 1, 2]
+    assert all("is missing or not dd/mm/yyyy HH:MM" in r for r in log.refused.reason)
+    assert log.summary()["rows"] == 3

@@ -383,6 +383,9 @@ def read_dundee(path: str | Path, *, zone: str = "Europe/London", site: str | No
         report.append((int(t.row.iat[i]), t.vehicle_id.iat[i], "refused",
                        f"overlaps event {prev_id.iat[i]} on connector {t.connector.iat[i]} (it ended {prev_end.iat[i]})"))
     t = t[~overlap]
+    if not len(t):  # every row refused: an empty log, each row's reason in the report
+        return SessionLog(vehicles=_empty_vehicles(), report=_report_frame(sorted(report, key=lambda r: r[0])),
+                          source=str(path), zone=zone)
     t["port"] = np.where(t.max_kw >= DUNDEE_RAPID_KW, "rapid", "ac" + t.max_kw.map(lambda x: f"{x:g}"))
     t["label"] = False
     vehicles = t.sort_values("arrival", kind="stable")[["vehicle_id", "arrival", "departure", "energy_kwh", "max_kw",
