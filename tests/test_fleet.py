@@ -169,3 +169,23 @@ def test_real_drives_through_the_fleet_path_give_the_direct_estimate(tmp_path):
     assert row["flags"] == "; ".join(f"{k}: {v}" for k, v in sorted(direct.flags.items()))
     # a real car: the road-load constant term is positive and the base load a few hundred watts
     assert row.road_load_a_n > 0 and 100 < row.base_w < 2000
+
+
+@pytest.mark.parametrize("spoil, message", [
+    (lambda t: t.assign(battery_power_w=t.battery_power_w.where(t.index != 5)), "battery_power_w is NaN at row 5"),
+    (lambda t: t.assign(time_s=t.time_s.astype(str).where(t.index != 3, "abc")), "time_s is 'abc' at row 3"),
+    (lambda t: t.assign(time_s=t.time_s.to_numpy()[::-1]), "time_s does not increase at row 1"),
+])
+def test_a_bad_log_refuses_its_vehicle_not_the_fleet(tmp_path, spoil, message):
+    fleet.write_synthetic_fleet(tmp_path, vehicles=2, trips=4, seed=1)
+    path = tmp_path / "ev00001" / "trip-000.parquet"
+    spoil(pd.read_parquet(path)).to_parquet(path)
+    rows = fleet.characterise(tmp_path, workers=0, prior=None, **EST).set_index("vehicle_id")
+    assert rows.loc["ev00001", "status"] == "refused"
+    assert rows.loc["ev00001", "reason"] == f"{path}: {message}" + (
+        " (1179 then 1178 s)" if "increase" in message else ": not a finite number"), rows.loc["ev00001", "reason"]
+    # the other vehicle is estimated as it is without the bad one
+    alone = fleet.characterise([v for v in fleet.fleet_folders(tmp_path) if v.vehicle_id == "ev00000"], workers=0,
+                               prior=None, **EST).set_index("vehicle_id")
+    assert rows.loc["ev00000", "status"] == alone.loc["ev00000", "status"]
+    assert rows.loc["ev00000", "sigma"] == alone.loc["ev00000", "sigma"] or rows.loc["ev00000", "status"] != "ok"

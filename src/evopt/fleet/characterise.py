@@ -88,10 +88,36 @@ def read_trip(path: str | Path, columns: LogColumns = TUM_I3, dt_s: float = 1.0)
         if missing:
             raise InputError(f"{path}: missing columns {missing} (evopt's log columns: time_s, speed_mps, "
                              "battery_power_w, optional altitude_m, ambient_c)")
-        log = TripLog(table.reset_index(drop=True), name=path.name.split(".")[0])
+        table = _checked_log(table.reset_index(drop=True), path)
+        log = TripLog(table, name=path.name.split(".")[0])
         step = float(np.median(np.diff(table["time_s"].to_numpy()))) if len(table) > 1 else dt_s
         return reduce_log(log, dt_s) if step < dt_s else log
     return read_trip_log(path, columns, dt_s=dt_s)
+
+
+def _checked_log(table: pd.DataFrame, path: Path | str, sort: bool = False) -> pd.DataFrame:
+    """A trip log's columns as finite numbers and its times increasing; the error names the file,
+    the column and the row (a vehicle with such a log is refused, its fleet goes on)."""
+    for col in ("time_s", "speed_mps", "battery_power_w", "altitude_m", "ambient_c"):
+        if col not in table.columns:
+            continue
+        raw = table[col]
+        values = pd.to_numeric(raw, errors="coerce") if not pd.api.types.is_bool_dtype(raw) else raw * np.nan
+        bad = ~np.isfinite(values.to_numpy(dtype=float))
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            x = raw.iat[k].item() if hasattr(raw.iat[k], "item") else raw.iat[k]
+            shown = "NaN" if isinstance(x, float) and np.isnan(x) else repr(x)
+            raise InputError(f"{path}: {col} is {shown} at row {k}: not a finite number")
+        table[col] = values.astype(float)
+    if sort:  # rows of a partitioned frame come in any order
+        table = table.sort_values("time_s", kind="stable").reset_index(drop=True)
+    steps = np.diff(table["time_s"].to_numpy())
+    if (steps <= 0).any():
+        k = int(np.flatnonzero(steps <= 0)[0]) + 1
+        raise InputError(f"{path}: time_s does not increase at row {k} ({table['time_s'].iat[k - 1]:g} then "
+                         f"{table['time_s'].iat[k]:g} s)")
+    return table
 
 
 def _row(vehicle_id: str, vehicle: str, trips: int, logs, **options: Any) -> dict:
@@ -184,9 +210,13 @@ def _characterise_partition(frame: pd.DataFrame, vehicle: str, **options: Any) -
     if missing:
         raise InputError(f"fleet logs: missing columns {missing}; found {list(frame.columns)}")
     for vid, logs in frame.groupby("vehicle_id", sort=True):
-        trips = [TripLog(t.drop(columns=["vehicle_id", "trip_id"]).sort_values("time_s").reset_index(drop=True),
-                         name=str(tid)) for tid, t in logs.groupby("trip_id", sort=True)]
-        rows.append(_row(str(vid), vehicle, len(trips), lambda trips=trips: trips, **options))
+        groups = list(logs.groupby("trip_id", sort=True))
+
+        def trips(groups=groups, vid=vid):
+            # checked inside the row: a bad log refuses its vehicle, not the partition
+            return [TripLog(_checked_log(t.drop(columns=["vehicle_id", "trip_id"]).reset_index(drop=True),
+                                         f"vehicle {vid} trip {tid}", sort=True), name=str(tid)) for tid, t in groups]
+        rows.append(_row(str(vid), vehicle, len(groups), trips, **options))
     return rows
 
 
