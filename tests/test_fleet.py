@@ -106,6 +106,10 @@ def test_a_vehicle_that_cannot_be_estimated_is_a_row_with_its_reason(tmp_path):
 def test_bad_fleet_folders_name_the_fault(tmp_path):
     with pytest.raises(evopt.InputError, match="no vehicle sub-folders"):
         fleet.characterise(tmp_path, workers=0)
+    (tmp_path / "vehicles.csv").write_text("")
+    with pytest.raises(evopt.InputError, match=r"fleet vehicles table .*vehicles.csv is empty"):
+        fleet.characterise(tmp_path, workers=0)
+    (tmp_path / "vehicles.csv").unlink()
     with pytest.raises(evopt.InputError, match="not a folder"):
         fleet.characterise(tmp_path / "missing", workers=0)
     with pytest.raises(evopt.InputError, match="scheduler"):

@@ -54,7 +54,9 @@ def fleet_folders(root: str | Path, vehicle: str = "generic-compact-ev") -> list
     priors: dict[str, str] = {}
     table = root / "vehicles.csv"
     if table.is_file():
-        frame = pd.read_csv(table, dtype=str)
+        from ..checks import read_csv
+
+        frame = read_csv(table, "fleet vehicles table", dtype=str)
         missing = [c for c in ("vehicle_id", "vehicle") if c not in frame.columns]
         if missing:
             raise InputError(f"{table}: missing columns {missing}; found {list(frame.columns)}")
