@@ -609,12 +609,12 @@ def _(tmp):
 cmd("trips", "cli_no_motion_json_is_strict", Ok(), lambda tmp: ["simulate", I3, csv(tmp, "still.csv", STILL), "--json"])
 
 
-@api("trips", "no_motion_estimation", Err("0 moving windows"))
+@api("trips", "no_motion_estimation", Err(r"barely moves \(0 of 120 samples"))
 def _(tmp):
     return evopt.estimate_road_load(evopt.synthesize_measurements(I3, STILL, seed=0), I3)
 
 
-cmd("trips", "cli_no_motion_estimation", Err("0 moving windows"), lambda tmp: [
+cmd("trips", "cli_no_motion_estimation", Err(r"still.csv: measurements: the vehicle barely moves"), lambda tmp: [
     "estimate", csv(tmp, "still.csv", evopt.synthesize_measurements(I3, STILL, seed=0).table), "--vehicle", I3])
 
 GPS = pd.DataFrame({"time_s": np.arange(0.0, 60.0), "lat": 48.15 + np.arange(60) * 1e-4, "lon": 11.57 + np.zeros(60),

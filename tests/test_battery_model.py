@@ -6,7 +6,7 @@ import pandas as pd
 import pytest
 
 import evopt
-from evopt.estimation.battery_model import PARAMETERS, BatteryModel, _columns, estimate_battery_model, trip_steps
+from evopt.estimation.battery_model import PARAMETERS, BatteryModel, estimate_battery_model, regressor_columns, trip_steps
 from evopt.io import LogColumns, TripLog, list_trip_logs, load_trip_log, read_trip_log, reduce_log
 from evopt.units import G_MPS2
 
@@ -101,7 +101,7 @@ def synthetic_logs(noise, seed=3, truth=TRUTH):
         trip = evopt.load_cycle(cycle)
         table = trip[["time_s", "speed_mps"]].assign(altitude_m=200 + 20 * np.sin(trip.time_s / 200), ambient_c=ambient)
         s = trip_steps(table)
-        power = _columns(s, VEH, TRUTH) @ TRUTH.to_numpy() + VEH.mass_kg * G_MPS2 * s.sin * s.v
+        power = regressor_columns(s, VEH, TRUTH) @ TRUTH.to_numpy() + VEH.mass_kg * G_MPS2 * s.sin * s.v
         power = np.maximum(power, -60e3) + noise(rng, len(power))
         logs.append(TripLog(table.assign(battery_power_w=np.r_[power[0], power]), name=f"{cycle}-{k}"))
     return logs
@@ -197,7 +197,7 @@ def test_battery_side_stage_b_recovers_a_trip_mass():
     trip = evopt.load_cycle("wltc_3b")
     table = trip[["time_s", "speed_mps"]].assign(altitude_m=200 + 20 * np.sin(trip.time_s / 200), ambient_c=12.0)
     s = trip_steps(table)
-    power = _columns(s, heavy_veh, TRUTH) @ TRUTH.to_numpy() + heavy_veh.mass_kg * G_MPS2 * s.sin * s.v
+    power = regressor_columns(s, heavy_veh, TRUTH) @ TRUTH.to_numpy() + heavy_veh.mass_kg * G_MPS2 * s.sin * s.v
     power = np.maximum(power, -60e3) + np.random.default_rng(5).normal(0, 500.0, len(power))
     log = TripLog(table.assign(battery_power_w=np.r_[power[0], power]), name="heavy")
     from evopt.estimation.battery_model import estimate_battery_mass

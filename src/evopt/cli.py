@@ -658,20 +658,21 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="evopt", description=__doc__.split("\n")[0])
     parser.add_argument("--version", action="version", version=f"evopt {_version()}")
     # -v, -q and --debug go before or after the command; a subcommand's value wins
-    common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
-                        help="diagnostics on stderr: -v progress and timings, -vv debugging (default: warnings only)")
-    common.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
-                        help="errors only: no progress bars, no warnings")
-    common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
-                        help="show Python tracebacks (for bug reports)")
-    for action in common._actions:
-        parser._add_action(action)
+    def common(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+        p.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
+                       help="diagnostics on stderr: -v progress and timings, -vv debugging (default: warnings only)")
+        p.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                       help="errors only: no progress bars, no warnings")
+        p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                       help="show Python tracebacks (for bug reports)")
+        return p
+
+    common(parser)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _add_parser = sub.add_parser
 
     def add_parser(name, **kwargs):
-        return _add_parser(name, parents=[common], **kwargs)
+        return common(_add_parser(name, **kwargs))
 
     sub.add_parser = add_parser
 

@@ -147,7 +147,7 @@ class BatteryModel:
 
     def columns(self, s: Steps, params: pd.Series | None = None) -> np.ndarray:
         """The regressors of each step (W per unit of each parameter), torque from ``params``."""
-        return _columns(s, self.vehicle, self.params if params is None else params)
+        return regressor_columns(s, self.vehicle, self.params if params is None else params)
 
     def power_w(self, s: Steps) -> np.ndarray:
         """Modelled battery power of each step [W], recuperation capped at ``regen_cap_w``."""
@@ -190,7 +190,10 @@ class BatteryModel:
                              "prior_sd": prior_sd, "prior_weight": weight, "flag": flags})
 
 
-def _columns(s: Steps, veh: Vehicle, params: pd.Series) -> np.ndarray:
+def regressor_columns(s: Steps, veh: Vehicle, params: pd.Series) -> np.ndarray:
+    """The battery model's regressors at each step (one column per :data:`PARAMETERS` entry, in W
+    per unit of the parameter): the battery power is ``regressor_columns(...) @ params`` plus the
+    grade's work."""
     m, r, ig = veh.mass_kg, veh.wheel_radius_m, veh.gear_ratio
     load = float(params.get("payload_kg", 0.0))
     # the road load at the ambient temperature, as the simulation takes it (tyres by ISO 28580, air by density)
@@ -296,7 +299,7 @@ def default_prior(vehicle: Vehicle) -> BatteryPrior:
 
 def _windows(s: Steps, veh: Vehicle, params: pd.Series, regen_cap_w: float, friction_decel: float,
              window_s: float) -> tuple[np.ndarray, np.ndarray]:
-    X = _columns(s, veh, params)
+    X = regressor_columns(s, veh, params)
     m = veh.mass_kg
     y = s.power - m * G_MPS2 * s.sin * s.v
     # wheel power: the first 4 columns, the grade and the payload
@@ -600,7 +603,7 @@ def estimate_battery_mass(log: TripLog, model: BatteryModel, *, window_s: float 
     p["payload_kg"] = 0.0  # the trip's mass is the whole moving mass, the model's payload included
     for _ in range(max(1, iterations)):
         veh = model.vehicle.replace(mass_kg=mass)
-        X = _columns(s, veh, p)
+        X = regressor_columns(s, veh, p)
         per_kg = p["sigma"] * s.a * s.v + G_MPS2 * s.sin * s.v
         rest = X[:, 1:-1] @ p.to_numpy()[1:-1]  # every term but the inertial one and the payload (mass carries them)
         wheel = mass * per_kg + X[:, 1:4] @ p.to_numpy()[1:4]

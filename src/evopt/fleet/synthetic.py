@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import InputError
-from ..estimation.battery_model import PARAMETERS, _columns, trip_steps
+from ..estimation.battery_model import PARAMETERS, regressor_columns, trip_steps
 from ..units import G_MPS2
 from ..vehicles.cycles import load_cycle
 from ..vehicles.vehicle import load_vehicle
@@ -79,7 +79,7 @@ def write_synthetic_fleet(folder: str | Path, vehicles: int = 10, trips: int = 1
             table = trip[["time_s", "speed_mps"]].assign(
                 altitude_m=200 + 20 * np.sin(trip.time_s / 200 + rng.uniform(0, 6.3)), ambient_c=ambient)
             s = trip_steps(table)
-            power = _columns(s, veh, truth) @ truth.reindex(PARAMETERS).to_numpy() + veh.mass_kg * G_MPS2 * s.sin * s.v
+            power = regressor_columns(s, veh, truth) @ truth.reindex(PARAMETERS).to_numpy() + veh.mass_kg * G_MPS2 * s.sin * s.v
             power = np.maximum(power, -REGEN_CAP_W) + rng.normal(0.0, noise_w, len(power))
             table.assign(battery_power_w=np.r_[power[0], power]).to_parquet(out / f"trip-{j:03d}.parquet", index=False)
         truths.append({"vehicle_id": vid, **truth.to_dict()})

@@ -20,7 +20,6 @@ from ..checks import read_csv
 from ..errors import InputError
 
 #: the standard columns of a trip log [SI]
-LOG_COLUMNS = ("time_s", "speed_mps", "battery_power_w", "altitude_m", "ambient_c", "hvac_power_w", "motor_torque_nm")
 
 
 @dataclass(frozen=True)

@@ -428,7 +428,7 @@ def _payload(result) -> dict:
 MAX_BODY_BYTES = 2_000_000
 
 
-def _body_limit(app, limit: int):
+def body_limit(app, limit: int):
     """ASGI middleware: a request body over ``limit`` bytes gets a 413 before it is read in full."""
 
     async def middleware(scope, receive, send):
@@ -765,4 +765,4 @@ def serve(host: str = "127.0.0.1", port: int = 8000, state: str | None = "evopt-
                         logging.getLogger("evopt").warning("tick: %s", exc)
 
         threading.Thread(target=ticker, daemon=True, name="evopt-clock").start()
-    uvicorn.run(_body_limit(app, MAX_BODY_BYTES), host=host, port=port, log_level="info")
+    uvicorn.run(body_limit(app, MAX_BODY_BYTES), host=host, port=port, log_level="info")

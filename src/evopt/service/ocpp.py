@@ -498,7 +498,7 @@ def run_csms(live: LiveStation, chargers: Mapping, *, host: str = "127.0.0.1", p
     """Run the CSMS and, on ``http_port``, the REST service on the same live station (blocking)."""
     import uvicorn
 
-    from .app import MAX_BODY_BYTES, _body_limit, create_app
+    from .app import MAX_BODY_BYTES, body_limit, create_app
 
     async def main() -> None:
         csms = CSMS(live, chargers, clock=clock)
@@ -506,7 +506,7 @@ def run_csms(live: LiveStation, chargers: Mapping, *, host: str = "127.0.0.1", p
         tasks = [asyncio.ensure_future(server.serve_forever())]
         if http_port is not None:
             app = create_app(live.store, token=token, live=live)
-            config = uvicorn.Config(_body_limit(app, MAX_BODY_BYTES), host=host, port=http_port, log_level="warning")
+            config = uvicorn.Config(body_limit(app, MAX_BODY_BYTES), host=host, port=http_port, log_level="warning")
             tasks.append(asyncio.ensure_future(uvicorn.Server(config).serve()))
         await asyncio.gather(*tasks)
 

@@ -337,7 +337,7 @@ class EVFleet:
         return {"ev_power_kw": power, "shortfall_kwh": np.clip(_value(self.shortfall), 0.0, None) + self.structural_kwh}
 
 
-def _cheapest_segments(prices: np.ndarray, counts: np.ndarray, segments: int) -> tuple[np.ndarray, np.ndarray]:
+def cheapest_segments(prices: np.ndarray, counts: np.ndarray, segments: int) -> tuple[np.ndarray, np.ndarray]:
     """A convex piecewise-linear cost of energy bought in the cheapest of some future steps.
 
     prices : the price of each step [$/kWh]; counts : how many kWh each step can take. Returns

@@ -31,7 +31,7 @@ import pandas as pd
 import scipy.sparse as sp
 
 from .model import Day, cell_fractions
-from .policies import Policy, State, _steps
+from .policies import Policy, State, duration_steps
 
 
 def _rates(day: Day, fleet: pd.DataFrame, w0: int) -> tuple[np.ndarray, np.ndarray]:
@@ -139,7 +139,7 @@ class AdaptiveChargingACN(Policy):
     replans = True
 
     def restarts(self, day: Day) -> np.ndarray:
-        grid = np.arange(0, day.steps, _steps(self.restart, day, "restart"))
+        grid = np.arange(0, day.steps, duration_steps(self.restart, day, "restart"))
         v = day.vehicles
         arrivals = v["first_step"].to_numpy(int)[(v["status"] != "rejected").to_numpy()]
         return np.union1d(grid, arrivals[arrivals < day.steps])

@@ -34,7 +34,7 @@ import pandas as pd
 
 from ..checks import parse_timedelta
 from ..errors import InputError
-from .builders import DeferredEnergy, EarlyCharging, FrozenEV, _cheapest_segments
+from .builders import DeferredEnergy, EarlyCharging, FrozenEV, cheapest_segments
 from .model import Day
 
 #: a vehicle whose remaining need is below this is served [kWh]
@@ -72,7 +72,8 @@ class State:
         return ev.sum(axis=1) * dt
 
 
-def _steps(value, day: Day, name: str) -> int:
+def duration_steps(value, day: Day, name: str) -> int:
+    """A policy's duration (``value``, e.g. ``"3h"``) in steps of ``day``; it must be a whole number of them."""
     steps = parse_timedelta(value, name) / pd.Timedelta(hours=day.dt_h)
     if steps < 1 or abs(steps - round(steps)) > 1e-9:
         raise InputError(f"{name} = {value!r} must be a positive multiple of the resolution "
@@ -211,14 +212,14 @@ class MPC(Policy):
             return self.admit
         v = day.vehicles
         arrivals = np.unique(v["first_step"].to_numpy(int)[(v["status"] != "rejected").to_numpy()])
-        regular = len(range(0, day.steps, _steps(self.restart, day, "restart")))
+        regular = len(range(0, day.steps, duration_steps(self.restart, day, "restart")))
         return "arrival" if len(arrivals) <= self.arrivals_per_restart * regular else "immediate"
 
     def horizon_steps(self, day: Day) -> int:
-        return _steps(self.horizon, day, "horizon")
+        return duration_steps(self.horizon, day, "horizon")
 
     def restarts(self, day: Day) -> np.ndarray:
-        grid = np.arange(0, day.steps, _steps(self.restart, day, "restart"))
+        grid = np.arange(0, day.steps, duration_steps(self.restart, day, "restart"))
         self._mode = self.admission(day)
         if self._mode != "arrival":
             return grid
@@ -252,7 +253,7 @@ class MPC(Policy):
         rest = day.price[w1:]
         # a stored kWh costs price / charge efficiency; a step stores at most power x dt x efficiency
         kwh = np.full(len(rest), s.power_kw * day.dt_h * s.charge_efficiency)
-        price, seg = _cheapest_segments(rest / s.charge_efficiency, kwh, self.segments)
+        price, seg = cheapest_segments(rest / s.charge_efficiency, kwh, self.segments)
         return price, seg
 
 
@@ -325,7 +326,7 @@ class ScenarioMPC(MPC):
             raise InputError(f"ScenarioMPC: uniform_share = {self.uniform_share!r} must be in [0, 1)")
 
     def horizon_steps(self, day: Day) -> int:
-        return min(_steps(self.horizon, day, "horizon"), day.steps)
+        return min(duration_steps(self.horizon, day, "horizon"), day.steps)
 
     def builders(self, day: Day, state: State, fleet, w0: int, w1: int) -> list:
         from .builders import ScenarioEnergy
@@ -356,10 +357,10 @@ class ThesisPolicy(Policy):
     name: str = "thesis"
 
     def horizon_steps(self, day: Day) -> int:
-        return _steps(self.horizon, day, "horizon")
+        return duration_steps(self.horizon, day, "horizon")
 
     def restarts(self, day: Day) -> np.ndarray:
-        return np.arange(0, day.steps, _steps(self.restart, day, "restart"))
+        return np.arange(0, day.steps, duration_steps(self.restart, day, "restart"))
 
     def select(self, day: Day, state: State, w0: int) -> np.ndarray:
         v = day.vehicles

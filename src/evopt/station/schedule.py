@@ -29,7 +29,6 @@ from ..checks import check_solver
 from ..errors import InputError
 
 log = logging.getLogger("evopt")
-POLICIES = ("mpc", "offline", "single", "thesis")
 
 
 @dataclass
