@@ -270,3 +270,27 @@ def test_sessions_show_each_kind_of_refusal_by_a_real_example(capsys):
     reasons = set(read_dundee(path).refused.reason)
     assert lines and all(x.split(" x ", 1)[1].removesuffix(" (and the like)") in reasons for x in lines), lines
     assert not any("#" in x for x in lines)
+
+
+def test_tables_are_written_atomically(tmp_path, monkeypatch):
+    # a write interrupted halfway (here: the CSV writer raises KeyboardInterrupt after its first
+    # bytes) leaves the file as it was and no partial file beside it
+    from evopt.checks import write_table
+
+    path = tmp_path / "vehicles.csv"
+    path.write_text("old\n")
+    frame = pd.DataFrame({"a": range(1000)})
+    real = pd.DataFrame.to_csv
+
+    def interrupted(self, target, *a, **k):
+        with open(target, "w") as f:
+            f.write("a\n0\n1\n")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pd.DataFrame, "to_csv", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        write_table(frame, path, index=False)
+    assert path.read_text() == "old\n" and sorted(p.name for p in tmp_path.iterdir()) == ["vehicles.csv"]
+    monkeypatch.setattr(pd.DataFrame, "to_csv", real)
+    write_table(frame, path, index=False)
+    assert pd.read_csv(path).a.tolist() == list(range(1000))

@@ -284,6 +284,28 @@ def read_csv(path: str | Path, what: str, **kwargs) -> pd.DataFrame:
     return frame
 
 
+def write_table(frame: pd.DataFrame, path: str | Path, **kwargs: Any) -> Path:
+    """Write ``frame`` to ``path`` as CSV (Parquet for a ``.parquet`` name), atomically: into a
+    temporary file beside it, then renamed over it. An interrupted run (Ctrl-C, a kill) leaves the
+    old file or none, never a truncated one beside complete ones."""
+    import os
+    import tempfile
+
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    os.close(fd)
+    try:
+        if path.suffix == ".parquet":
+            frame.to_parquet(tmp, **kwargs)
+        else:
+            frame.to_csv(tmp, **kwargs)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
 def check_output_file(path: str | Path | None, option: str, inputs: Iterable[str | Path | None] = ()) -> Path | None:
     """Check, before any work, that ``path`` can be written and is not one of the inputs."""
     if path is None:

@@ -21,7 +21,7 @@ from typing import Sequence
 
 import pandas as pd
 
-from .checks import check_output_dir, check_output_file, read_csv, strict_json
+from .checks import check_output_dir, check_output_file, read_csv, strict_json, write_table
 from .errors import EvoptError, InputError
 
 
@@ -92,7 +92,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         vehicle = vehicle.replace(brake_blending=args.brake_blending)
     result = simulate(vehicle, args.cycle)
     if args.out:
-        result.steps.to_csv(args.out, index=False)
+        write_table(result.steps, args.out, index=False)
     totals = result.totals()
     if args.json:
         _json(totals)
@@ -231,9 +231,9 @@ def _cmd_sessions(args: argparse.Namespace) -> int:
     else:
         log = read_dundee(args.log, site=args.site)
     if out is not None:
-        log.vehicles.to_csv(out, index=False)
+        write_table(log.vehicles, out, index=False)
     if rep is not None:
-        log.report.to_csv(rep, index=False)
+        write_table(log.report, rep, index=False)
     refused = log.refused
     # refusals grouped by their reason with each number, date and time as "#"; shown by one example
     kinds = refused.reason.str.replace(r"\d+(?:[-.:/+]\d+)*", "#", regex=True)
@@ -246,7 +246,7 @@ def _cmd_sessions(args: argparse.Namespace) -> int:
         rolled = rolling_predictions(log.vehicles, args.predict)
         errors = prediction_errors(rolled, "month")
         if pred_out is not None:
-            rolled.to_csv(pred_out, index=False)
+            write_table(rolled, pred_out, index=False)
     if args.json:
         _json({"summary": log.summary(), "zone": log.zone, "notes": log.notes,
                "refused_by_reason": reasons.to_dict(),
@@ -294,7 +294,7 @@ def _cmd_fleet(args: argparse.Namespace) -> int:
             options["friction_decel_mps2"] = args.friction_decel_mps2
         table = fleet.characterise(args.dir, args.vehicle, workers=workers, scheduler=args.scheduler, **options)
         if out is not None:
-            table.to_parquet(out, index=False) if out.suffix == ".parquet" else table.to_csv(out, index=False)
+            write_table(table, out, index=False)
         ok = int((table.status == "ok").sum())
         notes = [f"{len(table) - ok} vehicles refused, each with its reason"] if ok < len(table) else []
         if args.json:
@@ -368,7 +368,7 @@ def _cmd_synthesize(args: argparse.Namespace) -> int:
     check_output_file(args.out, "--out", [args.cycle, args.vehicle])
     errors = [GrossError()] if args.gross_error else None
     m = synthesize_measurements(args.vehicle, args.cycle, seed=args.seed, noise=_noise(args), gross_errors=errors)
-    m.table.to_csv(args.out, index=False)
+    write_table(m.table, args.out, index=False)
     print(f"{len(m.table)} samples of {m.vehicle.name} on {args.cycle} written to {args.out}")
     return 0
 
@@ -446,7 +446,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
         notes.append(f"interval (95 %): {100 * spread['q025']:+.1f} % / {100 * spread['q975']:+.1f} %, the spread of "
                      f"the US EPA population's {which}")
     if args.out:
-        table.to_csv(args.out, index=False)
+        write_table(table, args.out, index=False)
     if args.json:
         _json(table, notes)
     else:
@@ -466,7 +466,7 @@ def _cmd_day(args: argparse.Namespace) -> int:
     table = cost_analysis(sc, policy=args.policy, solver=args.solver,
                           progress=False if (args.json or args.quiet) else None)
     if args.out:
-        table.to_csv(args.out, index=False)
+        write_table(table, args.out, index=False)
     fallbacks = _fallbacks(table.attrs["results"].values())
     currency = next(iter(table.attrs["results"].values())).currency
     if args.json:
@@ -569,9 +569,9 @@ def _schedule_output(args: argparse.Namespace, res, out) -> int:
     if out is not None and args.parquet:
         res.export(out, fmt="parquet")
     elif out is not None:
-        res.vehicles.to_csv(out / "vehicles.csv", index=False)
-        res.power.to_csv(out / "power.csv", index_label="time")
-        res.ev_power.to_csv(out / "ev_power_kw.csv", index_label="time")
+        write_table(res.vehicles, out / "vehicles.csv", index=False)
+        write_table(res.power, out / "power.csv", index_label="time")
+        write_table(res.ev_power, out / "ev_power_kw.csv", index_label="time")
     fallbacks = _fallbacks([res])
     if args.json:
         _json({"summary": res.summary, "costs": res.costs.to_dict(), "vehicles": res.vehicles,
@@ -618,7 +618,7 @@ def _cmd_queue(args: argparse.Namespace) -> int:
     station = Station(slots=args.slots, slot_kw=args.slot_kw, capacity_kw=args.capacity_kw)
     res = run_queue(station, vehicles, order=args.order, aging=args.aging, backfill=args.backfill)
     if args.out:
-        res.vehicles.to_csv(args.out, index=False)
+        write_table(res.vehicles, args.out, index=False)
     comparison = None
     if args.compare_lp:
         comparison = compare_queue_with_lp(sc, capacity_kw=args.capacity_kw, order=args.order, aging=args.aging)

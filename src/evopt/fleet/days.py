@@ -16,6 +16,7 @@ from typing import Any, Sequence
 
 import pandas as pd
 
+from ..checks import write_table
 from ..errors import InputError, SolverError
 from ..station.model import Station
 from ._cluster import check_cluster_args, run_tasks
@@ -118,7 +119,7 @@ def schedule_one(item: Any, *, out: str | None = None, name: str | None = None) 
     if out is not None:
         folder = Path(out) / "vehicles" / f"station_day={name}"
         folder.mkdir(parents=True, exist_ok=True)
-        table.drop(columns="station_day").to_parquet(folder / "part-0.parquet", index=False)
+        write_table(table.drop(columns="station_day"), folder / "part-0.parquet", index=False)
         return row, None
     return row, table
 
@@ -159,6 +160,6 @@ def schedule_days(scenarios: str | Path | Sequence, *, out: str | Path | None = 
     days = pd.DataFrame([r for r, _ in pairs]).sort_values("station_day", kind="stable").reset_index(drop=True)
     tables = [t for _, t in pairs if t is not None]
     if out_dir is not None:
-        days.to_parquet(out_dir / "days.parquet", index=False)
+        write_table(days, out_dir / "days.parquet", index=False)
     vehicles = pd.concat(tables, ignore_index=True) if tables else None
     return DaysResult(days=days, vehicles=vehicles, out=out_dir)

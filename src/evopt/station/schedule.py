@@ -112,7 +112,7 @@ class ScheduleResult:
 
         Parquet needs pyarrow (``pip install pyarrow``); returns the paths written.
         """
-        from ..checks import check_output_dir
+        from ..checks import check_output_dir, write_table
 
         if fmt not in ("csv", "parquet"):
             raise InputError(f"export format {fmt!r} must be 'csv' or 'parquet'")
@@ -126,12 +126,7 @@ class ScheduleResult:
                   "ev_power_long": self.power_long()}
         paths = []
         for name, table in tables.items():
-            path = folder / f"{name}.{fmt}"
-            if fmt == "csv":
-                table.to_csv(path, index=False)
-            else:
-                table.to_parquet(path, index=False)
-            paths.append(path)
+            paths.append(write_table(table, folder / f"{name}.{fmt}", index=False))
         return paths
 
     def plot(self, path: str | None = None, title: str | None = None):
