@@ -858,14 +858,16 @@ def _script() -> list[str]:
     return [sys.executable, "-c", "import sys; from evopt.cli import main; sys.exit(main())"]
 
 
-def test_ctrl_c_ends_with_one_line_and_exit_130():
+@pytest.mark.parametrize("delay_s", [0.0, 2.0])
+def test_ctrl_c_ends_with_one_line_and_exit_130(delay_s):
     # wait until evopt is imported and main() runs (a slow machine must not interrupt the import)
     script = ("import sys; from evopt.cli import main; sys.stderr.write('ready\\n'); sys.stderr.flush(); "
               "sys.exit(main())")
     proc = subprocess.Popen([sys.executable, "-c", script, "day"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             text=True)
     assert proc.stderr.readline().strip() == "ready"
-    time.sleep(2.0)  # inside the day's work (about 10 s)
+    # at once (while the command line is read: the failure of one run in ten) and inside the day's work
+    time.sleep(delay_s)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err

@@ -927,12 +927,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     Exit codes: 0 done, 2 bad input (one line on stderr naming the culprit), 1 an internal
     failure (one line; ``--debug`` shows the traceback), 130 interrupted (Ctrl-C).
     """
-    args = build_parser().parse_args(argv)
-    _COMMAND[:] = [args.command] + [c for c in (getattr(args, "zoo_command", None),
-                                                 getattr(args, "fleet_command", None)) if c]
-    debug = bool(getattr(args, "debug", False))
-    args.verbose, args.quiet = int(getattr(args, "verbose", 0)), bool(getattr(args, "quiet", False))
-    _configure_logging(args.verbose, args.quiet)
+    try:
+        args = build_parser().parse_args(argv)
+        _COMMAND[:] = [args.command] + [c for c in (getattr(args, "zoo_command", None),
+                                                     getattr(args, "fleet_command", None)) if c]
+        debug = bool(getattr(args, "debug", False))
+        args.verbose, args.quiet = int(getattr(args, "verbose", 0)), bool(getattr(args, "quiet", False))
+        _configure_logging(args.verbose, args.quiet)
+    except KeyboardInterrupt:  # Ctrl-C before the command runs: the same one line as during it
+        print("evopt: interrupted", file=sys.stderr)
+        return 130
     try:
         return _run(args, debug)
     finally:
