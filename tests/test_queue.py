@@ -135,3 +135,21 @@ def test_bad_input_is_named():
         run_queue(7.0, v, order="random")
     big = run_queue(5.0, v, resolution="1h")
     assert "ask more than P_CS alone" in big.notes[0] and big.summary["peak_power_kw"] <= 5.0
+
+
+def test_a_gap_in_the_capacity_is_refused_where_it_is():
+    v = hand_case()
+    cap = pd.Series([7.0, np.nan, 7.0], index=[T0, T0 + H, T0 + 2 * H])
+    with pytest.raises(evopt.InputError, match=r"capacity_kw is NaN at 2025-01-31 10:00:00: not a number >= 0"):
+        run_queue(7.0, v, capacity_kw=cap, resolution="1h")
+
+
+def test_beside_a_schedule_a_short_vehicle_gets_the_schedules_reason():
+    # hand-worked: the schedule plans A 3.5 kW for one hour (3.5 of its 7 kWh), C 7 kWh, B nothing
+    v = hand_case()
+    times = pd.date_range(T0, periods=5, freq="1h")
+    sched = pd.DataFrame({"A": [3.5, 0, 0, 0, 0], "C": [0, 7.0, 0, 0, 0]}, index=times)
+    out = run_queue(21.0, v, schedule=sched, resolution="1h", start=T0, end=T0 + 5 * H).vehicles.set_index("vehicle_id")
+    assert out.delivered_kwh.to_dict() == {"A": 3.5, "B": 0.0, "C": 7.0}
+    assert out.reason["A"] == "the schedule planned 3.500 of its 7.000 kWh"
+    assert out.reason["B"] == "not in the schedule" and out.status["C"] == "served"

@@ -31,6 +31,12 @@ _TRUE = {"true", "1", "yes", "y", "t", "1.0"}
 _FALSE = {"false", "0", "no", "n", "f", "0.0", ""}
 
 
+def shown(value: Any) -> str:
+    """A value as an error names it: ``NaN`` for a missing number, else its Python repr (no numpy types)."""
+    x = value.item() if hasattr(value, "item") else value
+    return "NaN" if isinstance(x, float) and math.isnan(x) else repr(x)
+
+
 def is_number(value: Any) -> bool:
     """Whether ``value`` is a real number (Python or numpy), not a bool and not a string."""
     return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))

@@ -108,9 +108,9 @@ def _checked_log(table: pd.DataFrame, path: Path | str, sort: bool = False) -> p
         bad = ~np.isfinite(values.to_numpy(dtype=float))
         if bad.any():
             k = int(np.flatnonzero(bad)[0])
-            x = raw.iat[k].item() if hasattr(raw.iat[k], "item") else raw.iat[k]
-            shown = "NaN" if isinstance(x, float) and np.isnan(x) else repr(x)
-            raise InputError(f"{path}: {col} is {shown} at row {k}: not a finite number")
+            from ..checks import shown
+
+            raise InputError(f"{path}: {col} is {shown(raw.iat[k])} at row {k}: not a finite number")
         table[col] = values.astype(float)
     if sort:  # rows of a partitioned frame come in any order
         table = table.sort_values("time_s", kind="stable").reset_index(drop=True)

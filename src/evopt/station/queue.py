@@ -40,7 +40,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import InputError
-from ..checks import as_float, parse_timedelta, parse_timestamp
+from ..checks import as_float, parse_timedelta, parse_timestamp, shown
 from .model import Station, check_vehicles, reject_without_slot
 
 ORDERS = ("energy", "fifo", "deadline")
@@ -102,6 +102,13 @@ def _grid(vehicles: pd.DataFrame, resolution, start, end, capacity_kw):
         end = vehicles["departure"].max().ceil(res) if end is None else parse_timestamp(end, "end")
         times = pd.date_range(start, end, freq=res, inclusive="left")
     if isinstance(capacity_kw, pd.Series):
+        given = pd.to_numeric(capacity_kw, errors="coerce").to_numpy(float)
+        bad = ~(np.isfinite(given) & (given >= 0))
+        if bad.any():
+            # a gap in the series is refused where it is, not filled from the value before it
+            k = int(np.flatnonzero(bad)[0])
+            raise InputError(f"capacity_kw is {shown(capacity_kw.iat[k])} at {capacity_kw.index[k]}: "
+                             "not a number >= 0 (fill gaps explicitly)")
         cap = capacity_kw.reindex(capacity_kw.index.union(times)).ffill().loc[times].to_numpy(float)
         if not np.isfinite(cap).all() or (cap < 0).any():
             k = int(np.flatnonzero(~(np.isfinite(cap) & (cap >= 0)))[0])
@@ -287,10 +294,19 @@ def run_queue(station: Station | float, vehicles: pd.DataFrame, *, order: str = 
     short[short < 1e-9] = 0.0
     rejected = status == "rejected"
     status = np.where(rejected, "rejected", np.where(short == 0.0, "served", "partly served"))
+    planned = sched.sum(axis=1) * dt if sched is not None else None
+    listed = set(map(str, schedule.columns)) if schedule is not None else set()
     for i in np.flatnonzero(status == "partly served"):
         own = max_kw[i] * (last[i] - first[i]) * dt
-        reason[i] = ("dwell x power below demand" if own + 1e-9 < energy[i]
-                     else f"left after {waited[i]:.0f} min in the queue")
+        if own + 1e-9 < energy[i]:
+            reason[i] = "dwell x power below demand"
+        elif planned is not None and str(v.vehicle_id.iat[i]) not in listed:
+            # beside a schedule, the queue gives what the schedule plans: a vehicle it leaves out gets nothing
+            reason[i] = "not in the schedule"
+        elif planned is not None and planned[i] + 1e-9 < energy[i]:
+            reason[i] = f"the schedule planned {planned[i]:.3f} of its {energy[i]:.3f} kWh"
+        else:
+            reason[i] = f"left after {waited[i]:.0f} min in the queue"
     table = pd.DataFrame({
         "vehicle_id": v.vehicle_id, "arrival": v.arrival, "departure": v.departure, "energy_kwh": energy,
         "start": [times[s] if s >= 0 else pd.NaT for s in start_step],
