@@ -379,7 +379,8 @@ _ROLLING_CACHE: dict[str, pd.DataFrame] = {}
 def run_rolling_day(scenario: dict[str, Any], folder: Path) -> Metrics:
     """Kind ``rolling_day``: the thesis's four tests (:func:`evopt.cost_analysis`) on :func:`evopt.thesis_day`.
 
-    Metrics ``cost.T``, ``ratio.T`` (T = 1.1, 1.2, 2.1, 3.1), ``delivered.T``, ``shortfall.T``.
+    Metrics ``cost.T``, ``ratio.T`` (T = 1.1, 1.2, 2.1, 3.1), ``delivered.T``, ``shortfall.T``, and
+    ``v2g_saving`` (ratio 1.2 less ratio 2.1: what V2G saves).
     """
     from .station.scenarios import cost_analysis, thesis_day
 
@@ -395,6 +396,9 @@ def run_rolling_day(scenario: dict[str, Any], folder: Path) -> Metrics:
         out[f"ratio.{row.test}"] = float(row.ratio)
         out[f"delivered.{row.test}"] = float(row.delivered_kwh)
         out[f"shortfall.{row.test}"] = float(row.shortfall_kwh)
+    if "ratio.1.2" in out and "ratio.2.1" in out:
+        # what V2G saves on the optimised day (1.2 without it, 2.1 with it), as a share of test 1.1
+        out["v2g_saving"] = out["ratio.1.2"] - out["ratio.2.1"]
     return out
 
 
