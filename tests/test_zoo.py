@@ -1,6 +1,7 @@
 """Every problem-zoo instance is one test; plus the runner's own behaviour."""
 
 import shutil
+from pathlib import Path
 
 import pytest
 
@@ -97,3 +98,35 @@ def test_runner_errors_name_the_instance(tmp_path):
         zoo.discover(tmp_path)
     with pytest.raises(InputError, match="unknown zoo instances"):
         zoo.run(["nope"])
+
+
+def test_the_readmes_known_misses_are_the_reference_files():
+    # problems/README.md lists each known miss as tools/zoo_readme.py writes it from the reference
+    # files: a band or a reference changed without it (or a README edited by hand) fails here
+    import importlib.util
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("zoo_readme", root / "tools" / "zoo_readme.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    text = (root / "problems" / "README.md").read_text()
+    assert tool.section() in text, "problems/README.md: run python tools/zoo_readme.py"
+    assert "| `rolling_day_thesis_v2g_ratios` | ratio.2.1 |" in tool.section()
+
+
+def test_the_zoo_is_found_from_any_working_directory(tmp_path):
+    # from a checkout (the source tree's problems/) or an installed wheel (the zoo it ships inside the
+    # package): evopt zoo list works outside the repository too
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "EVOPT_PROBLEMS"}
+    out = subprocess.run([sys.executable, "-m", "evopt.cli", "zoo", "list", "--json"], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    names = [i["name"] for i in json.loads(out.stdout)["result"]["instances"]]
+    from evopt import zoo
+
+    assert names == [i.name for i in zoo.discover()]

@@ -887,7 +887,7 @@ class CheckResult:
 def default_root() -> Path:
     """The zoo folder: ``$EVOPT_PROBLEMS``, else ``problems/`` next to the source tree (a checkout),
     else the first ``problems/`` holding zoo instances in the working directory or a parent of it
-    (an installed wheel run inside the repository)."""
+    (an installed wheel run inside the repository), else the zoo the wheel ships (``evopt/problems``)."""
     import os
 
     env = os.environ.get("EVOPT_PROBLEMS")
@@ -898,6 +898,10 @@ def default_root() -> Path:
         candidate = parent / "problems"
         if candidate.is_dir() and any(candidate.glob("*/scenario.toml")):
             return candidate
+    # an installed wheel carries the zoo inside the package (setup.py's build step)
+    packaged = here.parent / "problems"
+    if packaged.is_dir() and any(packaged.glob("*/scenario.toml")):
+        return packaged
     raise InputError("no problem zoo found: run evopt zoo inside the evopt repository, or pass --root "
                      "(its problems/ folder), or set EVOPT_PROBLEMS")
 
@@ -961,6 +965,21 @@ def _check(check: dict[str, Any], value: float) -> tuple[str, float, bool]:
     ok = math.isfinite(value) and lo <= value <= hi
     err = max(lo - value, value - hi, 0.0) if math.isfinite(value) else math.inf
     return f"[{lo:g}, {hi:g}]", err, ok
+
+
+def known_miss_table(instances: list["Instance"] | None = None) -> str:
+    """The zoo's known misses as a Markdown table (instance, metric, reference, the band it is
+    expected in), from the reference files: what ``problems/README.md`` lists, generated so that it
+    cannot drift from them."""
+    rows = ["| instance | metric | reference | expected in |", "|---|---|---|---|"]
+    for inst in discover() if instances is None else instances:
+        for c in inst.reference.get("check", []):
+            if c.get("expect") != "miss":
+                continue
+            ref, _, _ = _check(c, float(c.get("value", c.get("min", 0.0))))
+            lo, hi = c["band"]
+            rows.append(f"| `{inst.name}` | {c['metric']} | {ref} | [{float(lo):g}, {float(hi):g}] |")
+    return "\n".join(rows)
 
 
 def validate_reference(inst: "Instance") -> None:
