@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import os
 from datetime import datetime
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import pandas as pd
 
@@ -31,7 +31,7 @@ try:
     from fastapi import FastAPI, Request
     from fastapi.exceptions import RequestValidationError
     from fastapi.responses import JSONResponse
-    from pydantic import BaseModel, ConfigDict, Field, StrictFloat, field_validator
+    from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StrictFloat
 except ImportError as exc:  # pragma: no cover - reported by evopt serve in one line
     raise ImportError("the evopt service needs fastapi and uvicorn: pip install 'evopt-charge[service]'") from exc
 
@@ -59,6 +59,47 @@ Times: a time with an offset is converted to the station's zone; a naive time is
 class _Model(BaseModel):
     # NaN and infinity are no number a station has: refused where they are sent
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+def _known_zone(zone: str) -> str:
+    from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
+
+    try:
+        ZoneInfo(zone)
+    except (ZoneInfoNotFoundError, ValueError):
+        raise ValueError(f"{zone!r} is not an IANA time zone (e.g. 'Europe/Amsterdam')") from None
+    return zone
+
+
+def _checked_tou(rows: list) -> list:
+    from ..checks import check_tou
+
+    return [list(r) for r in check_tou([list(r) for r in rows], "tou")]
+
+
+def _bundled_vehicle(name: str) -> str:
+    # a client names a bundled vehicle, never a file: the service reads no path it is sent
+    from ..vehicles.vehicle import list_vehicles
+
+    if name not in list_vehicles():
+        raise ValueError(f"{name!r} is not a bundled vehicle (GET /vehicles lists them)")
+    return name
+
+
+def _bundled_cycle(name: str) -> str:
+    from ..vehicles.cycles import is_bundled_cycle, list_cycles
+
+    if not is_bundled_cycle(name):
+        raise ValueError(f"{name!r} is not a bundled cycle {list_cycles()}")
+    return name
+
+
+# a client's names and rows, checked where they are sent: bundled vehicles and cycles only (the
+# service reads no file a client names), IANA zones, time-of-use rows that cover the day once
+BundledVehicle = Annotated[str, AfterValidator(_bundled_vehicle)]
+BundledCycle = Annotated[str, AfterValidator(_bundled_cycle)]
+Zone = Annotated[str, AfterValidator(_known_zone)]
+TouRows = Annotated[list[tuple[StrictFloat, StrictFloat, StrictFloat]], AfterValidator(_checked_tou)]
 
 
 class Port(_Model):
@@ -114,17 +155,15 @@ class ScheduleIn(_Model):
     station: StationIn
     vehicles: list[VehicleIn]
     prices: list[PricePoint] | None = Field(default=None, min_length=1, description="the price (and load, PV) series")
-    tou: list[tuple[StrictFloat, StrictFloat, StrictFloat]] | None = Field(default=None,
+    tou: TouRows | None = Field(default=None,
                                                           description="[start hour, end hour, $/kWh] rows")
     start: datetime
     end: datetime
-    zone: str | None = None
+    zone: Zone | None = None
     resolution: str = "5min"
     policy: PolicyIn = PolicyIn()
     currency: str | None = Field(default=None, description="the tariff's currency, ISO 4217 (e.g. USD)")
 
-    _zone = field_validator("zone")(classmethod(lambda cls, v: _known_zone(v)))
-    _tou = field_validator("tou")(classmethod(lambda cls, v: _checked_tou(v)))
 
 
 class WindowIn(_Model):
@@ -145,76 +184,21 @@ class QueueIn(_Model):
     resolution: str = "1min"
 
 
-def _known_zone(zone: str | None) -> str | None:
-    from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
-
-    if zone is None:
-        return None
-    try:
-        ZoneInfo(zone)
-    except (ZoneInfoNotFoundError, ValueError):
-        raise ValueError(f"{zone!r} is not an IANA time zone (e.g. 'Europe/Amsterdam')") from None
-    return zone
-
-
-def _checked_tou(rows):
-    from ..checks import check_tou
-
-    return None if rows is None else [list(r) for r in check_tou([list(r) for r in rows], "tou")]
-
-
 class NamesOut(_Model):
     names: list[str]
 
 
-def _bundled_vehicle(name: str) -> str:
-    # a client names a bundled vehicle, never a file: the service reads no path it is sent
-    from ..vehicles.vehicle import list_vehicles
-
-    if name not in list_vehicles():
-        raise ValueError(f"{name!r} is not a bundled vehicle (GET /vehicles lists them)")
-    return name
-
-
-def _bundled_cycle(name: str) -> str:
-    from ..vehicles.cycles import CYCLES, list_cycles
-
-    if name.lower() not in CYCLES and name.lower() not in ("wltc", "wltp", "wltc3b", "ftp72"):
-        raise ValueError(f"{name!r} is not a bundled cycle {list_cycles()}")
-    return name
-
-
 class PredictIn(_Model):
     range_km: list[float] = Field(min_length=1)
-    vehicle: str = Field("generic-compact-ev", description="a bundled vehicle (GET /vehicles)")
+    vehicle: BundledVehicle = Field("generic-compact-ev", description="a bundled vehicle (GET /vehicles)")
     kwh_per_km: float | None = None
-    station_trips: list[str] = Field(["wltc_3b"], min_length=1, description="bundled cycles (GET /cycles)")
-
-    @field_validator("vehicle")
-    @classmethod
-    def _vehicle(cls, v: str) -> str:
-        return _bundled_vehicle(v)
-
-    @field_validator("station_trips")
-    @classmethod
-    def _trips(cls, v: list[str]) -> list[str]:
-        return [_bundled_cycle(x) for x in v]
+    station_trips: list[BundledCycle] = Field(["wltc_3b"], min_length=1, description="bundled cycles (GET /cycles)")
 
 
 class SimulateIn(_Model):
-    vehicle: str = Field(description="a bundled vehicle (GET /vehicles)")
-    cycle: str = Field("wltc_3b", description="a bundled cycle (GET /cycles)")
+    vehicle: BundledVehicle = Field(description="a bundled vehicle (GET /vehicles)")
+    cycle: BundledCycle = Field("wltc_3b", description="a bundled cycle (GET /cycles)")
     ambient_c: float | None = None
-
-    @field_validator("vehicle")
-    @classmethod
-    def _vehicle(cls, v: str) -> str:
-        return _bundled_vehicle(v)
-
-    @field_validator("cycle")
-    @classmethod
-    def _cycle(cls, v: str) -> str:
-        return _bundled_cycle(v)
 
 
 class LiveStationIn(_Model):
@@ -228,18 +212,16 @@ class LiveStationIn(_Model):
 
 class StationSetupIn(_Model):
     station: LiveStationIn
-    zone: str = Field(description="IANA time zone: days run from its midnight; naive times are read in it")
+    zone: Zone = Field(description="IANA time zone: days run from its midnight; naive times are read in it")
     resolution: str = Field(default="1min", description="the plan's step")
     horizon: str = Field(default="3h", description="the rolling window")
     restart: str = Field(default="5min", description="re-plan at least this often")
     overstay: str = "1h"
     own_sessions: int = Field(default=100, ge=10, description=(
         "ended sessions of its own the station predicts unstated needs from (before: the bundled prior)"))
-    tariff: list[tuple[StrictFloat, StrictFloat, StrictFloat]] | None = Field(
+    tariff: TouRows | None = Field(
         default=None, description="[start hour, end hour, price per kWh] rows where no forecast was sent")
 
-    _zone = field_validator("zone")(classmethod(lambda cls, v: _known_zone(v)))
-    _tariff = field_validator("tariff")(classmethod(lambda cls, v: _checked_tou(v)))
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={"examples": [
         {"station": {"ports": [{"name": "L2", "count": 50, "kw": 6.6}], "capacity_kw": 150},

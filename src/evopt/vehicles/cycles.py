@@ -39,6 +39,12 @@ def list_cycles() -> list[str]:
     return sorted(CYCLES)
 
 
+def is_bundled_cycle(name: str) -> bool:
+    """Whether ``name`` names a bundled cycle (or one of its aliases, e.g. ``"wltp"``)."""
+    text = str(name).lower()
+    return _ALIASES.get(text, text) in CYCLES
+
+
 def load_cycle(name_or_path: str | Path | pd.DataFrame) -> pd.DataFrame:
     """A bundled cycle by name (``"wltc_3b"``, ``"udds"``, ...) or a trip CSV by path, as a trip."""
     if isinstance(name_or_path, pd.DataFrame):
