@@ -294,3 +294,11 @@ def test_tables_are_written_atomically(tmp_path, monkeypatch):
     monkeypatch.setattr(pd.DataFrame, "to_csv", real)
     write_table(frame, path, index=False)
     assert pd.read_csv(path).a.tolist() == list(range(1000))
+
+
+def test_predict_names_the_vehicle_and_the_side_of_its_energy(capsys):
+    assert main(["predict", "--range-km", "50", "--vehicle", "bmw-i3-120ah", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["notes"][0] == "vehicle: bmw-i3-120ah" and data["notes"][1].startswith("energy_kwh is battery side")
+    assert main(["predict", "--range-km", "50"]) == 0
+    assert "note: vehicle: generic-compact-ev (the default" in capsys.readouterr().out

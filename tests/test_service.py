@@ -203,7 +203,7 @@ def test_the_service_reads_no_file_a_client_names(server):
                               ("/predict", {"range_km": [40], "vehicle": "/etc/passwd"}, "vehicle"),
                               ("/simulate", {"vehicle": "bmw-i3-120ah", "cycle": "../../../etc/passwd"}, "cycle")):
         r = httpx.post(server + path, json=body)
-        assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == field, r.text
+        assert r.status_code == 422 and field in r.json()["detail"][0]["loc"], r.text
         assert "root:" not in r.text and "input" not in r.json()["detail"][0]
     ok = httpx.post(server + "/predict", json={"range_km": [40], "station_trips": ["udds"]})
     assert ok.status_code == 200

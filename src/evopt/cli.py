@@ -438,6 +438,13 @@ def _cmd_predict(args: argparse.Namespace) -> int:
         notes.append(f"eta_traction {vehicle.eta_traction:.4f}: calibrated to {figure:g} kWh/100 km on {cycle}")
     table = predict_demand(ranges, vehicle, history=history, station_trips=trips,
                            kwh_per_km=args.kwh_per_km, method=args.method, uncertainty=args.uncertainty)
+    if not (isinstance(ranges, pd.DataFrame) and "vehicle" in ranges.columns):
+        name = getattr(vehicle, "name", vehicle) or "generic-compact-ev"
+        notes.insert(0, f"vehicle: {name}" + ("" if args.vehicle or args.figure else
+                                              " (the default: the median of the bundled compact cars)"))
+    notes.insert(1 if notes and notes[0].startswith("vehicle:") else 0,
+                 "energy_kwh is battery side: what the battery must take in; the charger draws more from the "
+                 "grid by its losses")
     if "energy_low_kwh" in table and table.source.eq("station_trips").any():
         from .vehicles.population import CALIBRATED_SPREAD, UNFITTED_SPREAD
 
