@@ -391,3 +391,16 @@ def test_a_dundee_log_with_every_row_refused_is_an_empty_log(tmp_path):
     assert len(log.vehicles) == 0 and list(log.refused.row) == [0, 1, 2]
     assert all("is missing or not dd/mm/yyyy HH:MM" in r for r in log.refused.reason)
     assert log.summary()["rows"] == 3
+
+
+def test_the_autumn_clock_change_is_read_as_the_first_occurrence(tmp_path):
+    # UK, 28 October 2018: 01:30 happens twice (BST, then GMT); the reader takes the first, 00:30 UTC
+    from evopt.io.sessions import read_dundee
+
+    head = "Charging event,CP ID,Connector,Start Date,Start Time,End Date,End Time,Total kWh,Cost,Site,Group,Model"
+    row = '9000001,50230,2,28/10/2018,01:30,28/10/2018,03:00,5.0,,"Marchbanks, Dundee",CPS,APT 7kW Dual Outlet'
+    path = tmp_path / "dundee.csv"
+    path.write_text(head + "\n" + row + "\n")
+    v = read_dundee(path).vehicles
+    assert v.arrival.iat[0].tz_convert("UTC") == pd.Timestamp("2018-10-28 00:30", tz="UTC")
+    assert v.departure.iat[0].tz_convert("UTC") == pd.Timestamp("2018-10-28 03:00", tz="UTC")

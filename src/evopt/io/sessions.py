@@ -339,7 +339,8 @@ def read_dundee(path: str | Path, *, zone: str = "Europe/London", site: str | No
 
     def local(date: pd.Series, clock: pd.Series) -> pd.Series:
         naive = pd.to_datetime(date.str.strip() + " " + clock.str.strip(), format="%d/%m/%Y %H:%M", errors="coerce")
-        return naive.dt.tz_localize(zone, nonexistent="shift_forward", ambiguous=np.zeros(len(naive), bool))
+        # ambiguous True: summer time, the first of the autumn's two occurrences (as documented)
+        return naive.dt.tz_localize(zone, nonexistent="shift_forward", ambiguous=np.ones(len(naive), bool))
 
     start = local(raw["Start Date"], raw["Start Time"])
     end = local(raw["End Date"], raw["End Time"])
