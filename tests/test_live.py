@@ -246,3 +246,16 @@ def test_a_station_with_a_history_predicts_from_its_own_sessions():
     s = live.sessions["said"]
     assert "energy_kwh" in s.predicted and s.stated_energy_kwh == 2.0
     assert live.plan_table().query("session_id == 'said'").power_kw.sum() * 5 / 60 == pytest.approx(2.0, abs=1e-6)
+
+
+def test_a_live_tariff_is_checked_as_scenario_files_and_the_service_check_it():
+    from evopt.service.live import LiveStation
+
+    live = LiveStation()
+    base = {"station": {"slots": 2, "slot_kw": 7.0, "capacity_kw": 10.0}, "zone": "America/Los_Angeles"}
+    from evopt import InputError
+
+    with pytest.raises(InputError, match=r"live station setup: tariff: rows \[0, 12\] and \[10, 24\] overlap"):
+        live.configure({**base, "tariff": [[0, 12, 0.2], [10, 24, 0.3]]})
+    with pytest.raises(InputError, match=r"tariff row 0 .*price True is not a finite number"):
+        live.configure({**base, "tariff": [[0, 24, True]]})

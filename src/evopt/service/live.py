@@ -157,7 +157,9 @@ class LiveConfig:
                              "(e.g. 'America/Los_Angeles')") from None
         station = Station(ports=ports, **s)
         cfg = cls(station=station, **{k: v for k, v in d.items() if k != "station"})
-        cfg.tariff = tuple(tuple(float(x) for x in row) for row in cfg.tariff)
+        from ..checks import check_tou
+
+        cfg.tariff = check_tou([list(r) for r in cfg.tariff], "live station setup: tariff")
         if not (isinstance(cfg.own_sessions, int) and cfg.own_sessions >= 10):
             raise InputError(f"live station setup: own_sessions = {cfg.own_sessions!r} must be a whole number >= 10")
         for name in ("resolution", "horizon", "restart", "overstay"):
