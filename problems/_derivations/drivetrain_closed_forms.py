@@ -32,3 +32,10 @@ v2 = step_at_force(v1, f_ct)
 print("trace miss: v(1)", v1, "v(2)", v2, "base speed", p_max / t_max * r / ig)
 x = 2.0 * 0.55 / (g * 2.57)
 print("fwd/rwd regen ratio", (0.5 + x) / (0.5 - x))
+
+# climb at 50 km/h for 300 s up a constant 5 % grade (rise over run): theta = atan(0.05); the normal load
+# carries the rolling resistance, the slope's component of the weight is the grade force
+v, theta = 50 / 3.6, math.atan(0.05)
+force = m * g * math.cos(theta) * f_rc * (1 + 0.036 * v) + a2 * v * v + m * g * math.sin(theta)
+print("climb 5 %: energy_kwh", (force * v / eta + aux) * 300 / 3.6e6, "distance_km", v * 300 / 1000,
+      "climb_m", v * 300 * math.sin(theta), "force_n", force)

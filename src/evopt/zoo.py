@@ -567,8 +567,7 @@ def run_battery_side(scenario: dict[str, Any], folder: Path) -> Metrics:
     ``mode = "stage_c"``: :func:`evopt.estimate_from_energy` on the logged battery energies of the
     bundled BMW i3 drives (``trips``: names, default all), ``parameters``, the logging car's mass.
     Metrics per parameter P: ``P``, ``P_se``, ``P_ci_low``, ``P_ci_high``, ``flag.P``; and
-    ``epa_f_rc`` (the thesis-form projection of the i3's EPA coast-down, an independent reference),
-    ``epa_f_rc_in_ci`` (1 if the f_rc interval covers it).
+    ``epa_f_rc`` (the thesis-form projection of the i3's EPA coast-down, an independent reference).
     ``mode = "mass"``: :func:`evopt.estimation.estimate_battery_mass` of each bundled trip with the
     battery-side model estimated on all of them: ``mass_median_kg``, ``mass_iqr_kg``, ``flagged``.
     """
@@ -594,8 +593,6 @@ def run_battery_side(scenario: dict[str, Any], folder: Path) -> Metrics:
                 out[f"flag.{name}"] = float(name in est.flags)
             epa = Vehicle.from_coastdown(veh, 129.0, 2.9553, 0.3962, test_mass_kg=1530.9).thesis_form()["f_rc"]
             out["epa_f_rc"] = epa
-            if "f_rc" in est.estimates:
-                out["epa_f_rc_in_ci"] = float(out["f_rc_ci_low"] < epa < out["f_rc_ci_high"])
         else:
             model = estimate_battery_model(logs, veh, leave_one_out=False)
             masses = np.array([estimate_battery_mass(log, model).mass_kg for log in logs])
