@@ -56,6 +56,14 @@ def test_invariants_on_the_thesis_day(day, order, backfill):
     np.testing.assert_allclose(p.sum(axis=0) / 60.0, v.delivered_kwh, atol=1e-9)   # energy conservation
     np.testing.assert_allclose(v.delivered_kwh + v.shortfall_kwh, v.energy_kwh, atol=1e-9)
     assert r.summary["max_queue"] > 0 and r.summary["energy_owed_kwh"] > 0         # the queue binds
+    # no power outside the stay: a step [t, t + 1 min) with power lies inside [arrival, departure)
+    t = r.power.index.to_numpy()[:, None]
+    arrival = v.set_index("vehicle_id").loc[r.power.columns, "arrival"].to_numpy()[None, :]
+    departure = v.set_index("vehicle_id").loc[r.power.columns, "departure"].to_numpy()[None, :]
+    outside = (t < arrival) | (t + np.timedelta64(60, "s") > departure)
+    assert not np.any(p[outside] > 0)
+    # and the departures bind: some cars leave short while still charging or queued
+    assert (v.shortfall_kwh > 1e-9).sum() > 10
     if order == "fifo" and not backfill:
         # nobody starts while an earlier arrival is queued
         arrival = v.arrival.to_numpy()

@@ -100,12 +100,28 @@ def check_invariants(res, station, day, v2g, tol=1e-6):
     assert res.cost == pytest.approx(net_cost + extra, rel=1e-9, abs=1e-9)
 
 
-@pytest.mark.parametrize("policy", ["single", "mpc", "thesis"])
-def test_rolling_policies_keep_the_invariants_and_order(policy):
+@pytest.fixture(scope="module")
+def rolling_case():
     station, vehicles, series = random_instance(5, steps=120, n=25)
+    offline = schedule_day(station, vehicles, series, policy="single")
+    return station, vehicles, series, offline
+
+
+@pytest.mark.parametrize("policy", ["mpc", "thesis"])
+def test_rolling_policies_keep_the_invariants_and_order(policy, rolling_case):
+    station, vehicles, series, offline = rolling_case
     day = prepare_day(station, vehicles, series)
     res = schedule_day(station, vehicles, series, policy=policy, horizon="40min", restart="10min")
     check_invariants(res, station, day, False)
+    check_invariants(offline, station, day, False)
+    # the lexicographic order: no online policy delivers more than the offline optimum, and one that
+    # delivers as much costs at least as much (the instance is one where the rolling policy falls short)
+    got, best = res.summary["energy_delivered_kwh"], offline.summary["energy_delivered_kwh"]
+    assert got <= best + 1e-6
+    assert got < best - 1e-3 or res.cost >= offline.cost - 1e-9
+    # and the offline optimum is the independent LP's (tests/direct_lp.py: the same energy)
+    ref = solve_direct(day, v2g=False, details=True)
+    assert best == pytest.approx(ref["delivered_kwh"], abs=1e-6)
 
 
 def test_offline_optimum_bounds_the_online_policies():
