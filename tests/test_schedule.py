@@ -310,3 +310,36 @@ def test_demand_beyond_dwell_x_power_is_short_outside_the_lp(seed):
     assert out.loc["big", "delivered_kwh"] == pytest.approx(7.0 * dwell_h, abs=1e-6)
     assert out.loc["big", "reason"].startswith("dwell x power below demand")
     np.testing.assert_allclose(out.delivered_kwh.drop("big"), without.delivered_kwh, atol=1e-6)
+
+
+@pytest.mark.parametrize("seed, storage", [(0, True), (0, False), (3, True)])
+def test_price_spikes_of_1e9_solve_and_match_the_direct_lp(seed, storage):
+    # two steps at 1e9 $/kWh on a capacity-bound day: the penalised phase at 1e12 failed in HiGHS and
+    # Clarabel before the objective was scaled. The independent LP (scipy's HiGHS) solves these days;
+    # energy to 1e-6 kWh, and the cost to what 1e-6 kWh at the spike price is (1e3 $ of ~1e9)
+    station, vehicles, series = random_instance(seed, steps=120, n=20, tight=True, storage=storage)
+    series = series.copy()
+    series.iloc[[5, 9], 0] = 1e9
+    res = schedule_day(station, vehicles, series, policy="single", progress=False)
+    ref = solve_direct(prepare_day(station, vehicles, series), v2g=False, details=True)
+    assert res.summary["energy_delivered_kwh"] == pytest.approx(ref["delivered_kwh"], abs=1e-6)
+    assert res.cost == pytest.approx(ref["cost"], abs=1e3)
+    online = schedule_day(station, vehicles, series, policy="mpc", progress=False)
+    assert online.summary["energy_delivered_kwh"] <= res.summary["energy_delivered_kwh"] + 1e-6
+
+
+def test_pv_above_the_export_limit_is_the_least_excess_and_named():
+    # 1 h of 10-min steps: 30 kW of PV that cannot be curtailed, 5 kW of load, export limit 10 kW.
+    # One car (7 kW, 09:20-09:40, 5 kWh) absorbs what it can. By hand: the excess is 15 kW where the
+    # car is away and 15 - 7 = 8 kW while it charges; the window was infeasible before the limit was soft
+    idx = pd.date_range(T0, periods=6, freq="10min")
+    series = pd.DataFrame({"price_per_kwh": 0.2, "load_kw": 5.0, "pv_kw": 30.0}, index=idx)
+    vehicles = pd.DataFrame({"vehicle_id": ["a"], "arrival": [T0 + pd.Timedelta("20min")],
+                             "departure": [T0 + pd.Timedelta("40min")], "energy_kwh": [5.0]})
+    station = Station(slots=1, slot_kw=7.0, grid_export_kw=10.0)
+    for policy in ("single", "mpc"):
+        res = schedule_day(station, vehicles, series, policy=policy, resolution="10min", progress=False)
+        net = res.power.net_kw.to_numpy()
+        np.testing.assert_allclose(-net - 10.0, [15, 15, 8, 8, 15, 15], atol=1e-6)
+        assert res.vehicles.delivered_kwh.iloc[0] == pytest.approx(7.0 * 20 / 60, abs=1e-6)
+        assert any("grid_export_kw = 10 kW at 6 steps" in n and "by up to 15 kW" in n for n in res.notes), res.notes

@@ -31,7 +31,7 @@ import pandas as pd
 import scipy.sparse as sp
 
 from ..checks import check_solver
-from ..errors import InputError
+from ..errors import InputError, SolverError
 from .model import Day, Storage
 
 
@@ -803,6 +803,10 @@ class FrozenEV:
 class Grid:
     """The grid connection: net import <= import_kw, net export <= export_kw, export price.
 
+    The limits hold wherever a schedule can hold them; where the site's fixed flows alone pass one
+    (a load above the import limit, PV that cannot be curtailed above the export limit), the excess
+    is the least possible and reported (``grid_over_kw``; the schedule's notes name the steps).
+
     With an export price below the import price, exported energy earns less: an extra cost
     (price - export price) x export, with export >= -net, which is convex because the gap is >= 0.
     """
@@ -812,17 +816,25 @@ class Grid:
     export_price: np.ndarray | None = None
     name: str = "grid"
     _export: Any = None
+    _over: Any = None
 
     def build(self, ctx: Context) -> None:
         net = ctx.net()
         if not isinstance(net, cp.Expression):
-            # nothing to decide in this window (no vehicle, no storage): the fixed flows were
-            # checked against the limits when the day was prepared
+            # nothing to decide in this window (no vehicle, no storage): where the fixed flows pass
+            # a limit, the schedule's notes say so (schedule._grid_notes)
             return
+        # the limits are soft, at the price of unserved energy: where the site's own load (or its PV,
+        # not curtailable) alone passes a limit, no schedule can hold it, and the window would be
+        # infeasible; the excess [kWh] is a lexicographic-first penalty, so any schedule that keeps
+        # within the limit (EVs absorbing the PV, the storage discharging) is taken before cost
+        if self.import_kw is not None or self.export_kw is not None:
+            self._over = cp.Variable(ctx.steps, bounds=[np.zeros(ctx.steps), None], name="grid_over_kw")
+            ctx.penalties["grid.over_limit"] = ctx.dt * cp.sum(self._over)
         if self.import_kw is not None:
-            ctx.add_constraint("grid.import_max", net <= self.import_kw)
+            ctx.add_constraint("grid.import_max", net <= self.import_kw + self._over)
         if self.export_kw is not None:
-            ctx.add_constraint("grid.export_max", net >= -self.export_kw)
+            ctx.add_constraint("grid.export_max", net >= -self.export_kw - self._over)
         if self.export_price is not None:
             gap = ctx.price - self.export_price[ctx.start:ctx.stop]
             self._export = cp.Variable(ctx.steps, bounds=[np.zeros(ctx.steps), None], name="export_kw")
@@ -830,15 +842,18 @@ class Grid:
             ctx.costs["export_adjustment"] = ctx.dt * (gap @ self._export)
 
     def values(self, ctx: Context) -> dict[str, Any]:
-        if self._export is None:
-            return {}
-        return {"export_kw": _value(self._export)}
+        out = {} if self._over is None else {"grid_over_kw": _value(self._over)}
+        if self._export is not None:
+            out["export_kw"] = _value(self._export)
+        return out
 
 
 # The problem -------------------------------------------------------------------------------
 _HIGHS_QUIET = False
 #: slack on the least total shortfall in the cost phase of the lexicographic solve [kWh]
 LEX_TOL_KWH = 1e-7
+#: above this price [$/kWh] anywhere in a window the LP is solved as a price-spike day (see StationProblem.solve)
+SPIKE_PRICE = 1e4
 
 
 def _time_limit(options: dict) -> float | None:
@@ -932,7 +947,6 @@ class StationProblem:
             if status == cp.OPTIMAL:
                 return float(problem.value)
             tried.append(f"{name}: {status}")
-        from ..errors import SolverError
 
         raise SolverError(f"station LP (steps {self.ctx.start}-{self.ctx.stop}) failed with every solver: "
                           + "; ".join(tried))
@@ -947,12 +961,28 @@ class StationProblem:
         self._deadline = None
         options = {} if options is None else dict(options)
         constraints = list(self.ctx.constraints.values())
+        # a price spike (1e9 $/kWh) and a penalty above it leave the LP too badly scaled for HiGHS and
+        # Clarabel: on such a day the penalised phase is solved in units of the largest price (which
+        # does not move its optimum) and the cost phase is tried in $ first, where the ordinary prices
+        # keep their precision (in units of 1e9 $ they are below the solvers' tolerances)
+        scale = max(1.0, float(np.max(np.abs(self.ctx.price), initial=0.0)))
+        spiky = scale > SPIKE_PRICE
+
+        def cost_phase(objective, cons) -> None:
+            if spiky:
+                try:
+                    self._solve(objective, cons, solver, options)
+                    return
+                except SolverError:
+                    pass
+            self._solve(objective / scale, cons, solver, options)
+
         if isinstance(self.shortfall, (int, float)):
-            self._solve(self.cost, constraints, solver, options)
+            cost_phase(self.cost, constraints)
             return float(_value(self.cost))
-        big = penalty if penalty is not None else 1e3 * (float(np.max(np.abs(self.ctx.price))) + 1.0)
-        self._solve(self.cost + big * self.shortfall, constraints, solver, options)
-        if float(_value(self.shortfall)) <= 1e-7:
+        big = penalty if penalty is not None else 1e3 * (scale + 1.0)
+        self._solve((self.cost + big * self.shortfall) / scale, constraints, solver, options)
+        if float(_value(self.shortfall)) <= 1e-7 and not spiky:
             return float(_value(self.cost))
         # some demand cannot be met: serve the most energy, then at least cost. The min-shortfall LP
         # is highly degenerate (many schedules serve the same energy): HiGHS's interior point solves
@@ -968,8 +998,8 @@ class StationProblem:
         # the secondary shortfalls (deadlines) stay penalised in the cost phase: the slack on the
         # weighted first phase must not buy lateness (100 kWh of it per kWh of slack) for cost
         secondary = sum(v for k, v in self.ctx.penalties.items() if k != "ev.shortfall")
-        self._solve(self.cost + big * secondary,
-                    constraints + [self.shortfall <= least + LEX_TOL_KWH + 1e-9 * abs(least)], solver, options)
+        cost_phase(self.cost + big * secondary,
+                   constraints + [self.shortfall <= least + LEX_TOL_KWH + 1e-9 * abs(least)])
         return float(_value(self.cost))
 
     def values(self) -> dict[str, Any]:

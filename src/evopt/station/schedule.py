@@ -282,7 +282,22 @@ def _finish(day: Day, policy: str, ev: np.ndarray, ess_kw: np.ndarray, ess_energ
     costs_s = pd.Series(costs, name="cost")
     return ScheduleResult(policy=policy, cost=float(costs_s.sum()), costs=costs_s, vehicles=table, power=power,
                           ev_power=pd.DataFrame(ev.T, index=day.times, columns=v["vehicle_id"].to_list()),
-                          solves=pd.DataFrame(solves), v2g=v2g, notes=list(day.notes))
+                          solves=pd.DataFrame(solves), v2g=v2g, notes=list(day.notes) + _grid_notes(day, net))
+
+
+def _grid_notes(day: Day, net: np.ndarray) -> list[str]:
+    """A line per grid limit the schedule passes (only where the site's fixed flows leave no choice)."""
+    st, out = day.station, []
+    for limit, over, what in ((st.grid_import_kw, net, "import"), (st.grid_export_kw, -net, "export")):
+        if limit is None:
+            continue
+        excess = over - limit
+        bad = np.flatnonzero(excess > 1e-6)
+        if bad.size:
+            out.append(f"the site's net {what} passes grid_{what}_kw = {limit:g} kW at {bad.size} steps (first "
+                       f"{day.times[bad[0]]}), by up to {excess.max():.3g} kW: its load and PV alone pass it there "
+                       "and no schedule could hold it")
+    return out
 
 
 class _Progress:
