@@ -45,7 +45,9 @@ def random_day(seed, n=60, resolution_min=5, tight=False, negative=False, ports=
 
 CASES = [dict(seed=s) for s in range(4)] + [dict(seed=10, tight=True), dict(seed=11, tight=True, negative=True),
                                             dict(seed=12, ports=True), dict(seed=13, resolution_min=1, tight=True),
-                                            dict(seed=14, resolution_min=15, ports=True, tight=True)]
+                                            dict(seed=14, resolution_min=15, ports=True, tight=True),
+                                            dict(seed=31, resolution_min=1, tight=True, n=400),
+                                            dict(seed=33, resolution_min=1, tight=True, n=800, ports=True)]
 
 
 @pytest.mark.parametrize("case", CASES, ids=[str(c) for c in CASES])
@@ -60,7 +62,9 @@ def test_the_flow_is_the_lp_optimum(case):
     a, b = mcf.vehicles.set_index("vehicle_id"), lp.vehicles.set_index("vehicle_id")
     # the total energy is the same optimum; which vehicles go short when not all can be served is
     # not unique (both are optima of the same order), so per vehicle only when every one is served
-    assert abs(a.delivered_kwh.sum() - b.delivered_kwh.sum()) <= 1e-5 * max(1.0, b.delivered_kwh.sum())
+    # to 1e-7 relative, the flow's unit (before the floors' leftovers were given back: 1.9e-7 on
+    # the 400-vehicle one-minute day)
+    assert abs(a.delivered_kwh.sum() - b.delivered_kwh.sum()) <= 1e-7 * max(1.0, b.delivered_kwh.sum())
     assert (a.status == "rejected").equals(b.status == "rejected")
     if b.shortfall_kwh.sum() < 1e-6:
         np.testing.assert_allclose(a.delivered_kwh, b.delivered_kwh, atol=1e-5)

@@ -7,9 +7,11 @@ step), and a kWh in step t costs that step's price whichever vehicle takes it. T
 the most energy first and then the least cost, is the maximum flow of least cost, which a network
 simplex (OR-tools' ``SimpleMinCostFlow``) solves exactly in integers. Energies are counted in
 units of 1e-7 kWh and prices in integer units fine enough that the flow's total cost fits in 64
-bits, so the flow's optimum is the LP's to about 1e-7 relative (the tests hold it to 1e-6 against
-the LP on random days); each vehicle served but for that rounding has its cells scaled to deliver
-its need (to within the rounding where a cell or a step is at its limit: limits are never exceeded).
+bits, so the flow's optimum is the LP's to about 1e-7 relative (the tests hold its energy to 1e-7
+and its cost to 1e-6 against the LP on random days, up to 800 vehicles on a one-minute grid); each
+vehicle served but for that rounding has its cells scaled to deliver its need, and what the units'
+floors leave unused goes to vehicles still short where their power and the step have room (limits
+are never exceeded).
 
 A rolling window (MPC, the thesis policy) is a flow too: the early-charging tie-break is a cost per
 cell, the energy a vehicle staying past the window defers an arc into a chain of departures bounded by
@@ -79,7 +81,9 @@ def solve_flow(layout: dict[str, np.ndarray], price: np.ndarray, capacity_kw: fl
     # floors: a cell or a step never carries more than its limit, whatever the rounding
     cell_cap = np.floor(upper * dt_h / unit * (1 + 1e-12)).astype(np.int64)
     supply = np.round(np.maximum(need, 0.0) / unit).astype(np.int64)
-    step_cap = np.floor(np.maximum(cap_kw, 0.0) * dt_h / unit).astype(np.int64)
+    # a step's capacity rounded up: the flow may pass it by less than a unit, which the scaling
+    # below takes back (rounded down, a capacity-bound day lost a unit a step: 5e-8 relative)
+    step_cap = np.ceil(np.maximum(cap_kw, 0.0) * dt_h / unit * (1 - 1e-12)).astype(np.int64)
     unit_cost = price[step] if cell_cost is None else price[step] + cell_cost
     tails, heads, caps, costs = [veh, nv + np.arange(steps)], [nv + step, np.full(steps, -1)], [cell_cap, step_cap], [unit_cost, np.zeros(steps)]
     nodes = nv + steps
@@ -126,17 +130,35 @@ def solve_flow(layout: dict[str, np.ndarray], price: np.ndarray, capacity_kw: fl
         got = got + np.bincount(deferred["rows"], weights=flows[first:first + len(deferred["rows"])].astype(float),
                                 minlength=nv)
     power = cells * unit / dt_h
+    # a cell the flow filled to its floored limit is at the limit itself (the floor cost it up to a
+    # unit a cell: 1e-6 relative on a capacity-bound one-minute day)
+    power = np.where(flows[:len(veh)] >= cell_cap, upper, power)
     # a vehicle served but for the units' rounding (at most one unit a cell) gets its need: scaled to
     # it, but never past a cell's power limit or a step's capacity (the limits are hard, the last
     # 1e-7 kWh of a need is not)
     full = got >= supply - layout["n_i"] - 2
-    inside = np.bincount(veh, weights=cells, minlength=nv) * unit
-    owed_inside = need - (got * unit - inside)  # the need less what was deferred
+    inside = np.bincount(veh, weights=power, minlength=nv) * dt_h
+    owed_inside = need - (got - np.bincount(veh, weights=cells, minlength=nv)) * unit  # less what was deferred
     ratio = np.where(full & (inside > 0), owed_inside / np.maximum(inside, 1e-300), 1.0)
     power = np.minimum(power * ratio[veh], upper)
     per_step = np.bincount(step, weights=power, minlength=steps)
     over = np.where(per_step > cap_kw, cap_kw / np.maximum(per_step, 1e-300), 1.0)
     power = power * over[step]
+    # what the units' floors left unused (a step's capacity, a cell's power, the share of a full
+    # vehicle that its cells at their limit could not take) goes to the vehicles still short, where
+    # both their power and the step's capacity have room: the flow's optimum to float precision
+    deferred_in = (got - np.bincount(veh, weights=cells, minlength=nv)) * unit
+    left = np.maximum(need - deferred_in - np.bincount(veh, weights=power, minlength=nv) * dt_h, 0.0)
+    per_step = np.bincount(step, weights=power, minlength=steps)
+    slack = np.maximum(cap_kw - per_step, 0.0)
+    room = np.where(left[veh] > 0, np.minimum(np.maximum(upper - power, 0.0), slack[step]), 0.0)
+    if room.any():
+        head = np.bincount(step, weights=room, minlength=steps)
+        give = room * np.minimum(1.0, slack[step] / np.maximum(head[step], 1e-300))
+        # never past what the vehicle still needs inside the window
+        asked = np.bincount(veh, weights=give, minlength=nv) * dt_h
+        give = give * np.minimum(1.0, left / np.maximum(asked, 1e-300))[veh]
+        power = power + give
     # what the vehicle did not get, from the power as it is now: a step's capacity may have taken
     # back a little of a full vehicle's scaling, which is then short (not served beyond its power)
     deferred_kwh = (got - np.bincount(veh, weights=cells, minlength=nv)) * unit
