@@ -120,11 +120,56 @@ def bench_battery_map() -> bool:
     return ratio <= 3.0
 
 
+def bench_qp_solvers(record_path=None) -> None:
+    """The estimators' QPs by Clarabel (interior point, the default) and OSQP (ADMM): time per solve and
+    the distance of the answer from scipy's (``lsq_linear`` for the bounded squared loss,
+    ``least_squares(loss="huber")`` for Huber), after evopt's polish (which both get)."""
+    from scipy.optimize import least_squares, lsq_linear
+
+    rng = np.random.default_rng(3)
+    rows = {}
+    for label, n, loss, lower in (("squared, 1800 rows, bound free", 1800, "squared", [1.0, 0.0, 0.0]),
+                                  ("squared, 1800 rows, bound active", 1800, "squared", [1.0, 0.02, 0.0]),
+                                  ("huber, 1800 rows", 1800, "huber", None),
+                                  ("huber, 18000 rows", 18000, "huber", None)):
+        A = np.column_stack([1500 * rng.normal(0, 3, n), 1500 * 9.8 * rng.uniform(5, 15, n), rng.uniform(50, 3000, n)])
+        sd = 50 + 0.02 * np.abs(A @ [1.1, 0.01, 0.74])
+        y = A @ [1.1, 0.01, 0.74] + rng.standard_t(3, n) * sd
+        w = 1 / sd
+        lo = None if lower is None else np.asarray(lower, float)
+        if loss == "squared":
+            ref = lsq_linear(A * w[:, None], y * w, bounds=(lo, np.inf), tol=1e-14, lsmr_tol="auto").x
+        else:
+            scale = np.linalg.norm(A * w[:, None], axis=0)
+            fit = least_squares(lambda u: (y - A @ (u / scale)) * w, np.linalg.lstsq(A * w[:, None], y * w, rcond=None)[0]
+                                * scale, loss="huber", f_scale=1.345, xtol=1e-15, ftol=1e-15, gtol=1e-15)
+            ref = fit.x / scale
+        for solver in ("CLARABEL", "OSQP"):
+            def run():
+                return solve_weighted(A, y, w, names=("sigma", "f_rc", "f_aero"), lower=lo, loss=loss, solver=solver)
+            fit = run()
+            t = median_time(run, 5)
+            err = float(np.max(np.abs(np.asarray(fit.p, float) - ref) / np.abs(ref)))
+            rows[f"{label}, {solver}"] = {"seconds": t, "max_rel_error": err, "status": fit.status}
+            print(f"{label:34s} {solver:8s}: {t * 1e3:7.2f} ms, max relative distance from scipy {err:.1e} "
+                  f"({fit.status})")
+    if record_path is not None:
+        from _timing import record
+
+        record(record_path, {"benchmark": "benchmarks/bench_estimation.py --solvers", "qp_solvers": rows})
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--coverage", action="store_true", help="run the 200-replication Monte Carlo")
     parser.add_argument("--reps", type=int, default=200)
+    parser.add_argument("--solvers", action="store_true", help="only the estimators' QPs by Clarabel and OSQP")
+    parser.add_argument("--record", default=None, help="with --solvers: write the figures as JSON "
+                        "(docs/_measured/qp_solvers.json is what docs/dependencies.md shows)")
     args = parser.parse_args()
+    if args.solvers:
+        bench_qp_solvers(args.record)
+        return 0
     ok = bench_state_estimation()
     ok &= bench_stage_a_solve()
     ok &= bench_battery_map()

@@ -14,6 +14,7 @@ Run: python benchmarks/bench_station.py [--quick]
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 import os
 import time
 
@@ -111,26 +112,30 @@ def bench_single(v2g: bool) -> bool:
     return ok
 
 
-def bench_day(quick: bool) -> None:
-    """The thesis day by every policy, each beside the offline LP's time (the ratio is printed)."""
+def bench_day(quick: bool) -> dict:
+    """The thesis day by every policy, each beside the offline LP's time (the ratio is printed);
+    returns the times [s] and LP counts by policy and V2G."""
     from evopt.station import MPC
 
     sc = evopt.thesis_day()
     kw = dict(horizon=sc.horizon, restart=sc.restart, progress=False)
     policies = {"thesis": "thesis", "mpc-immediate": MPC(horizon=sc.horizon, restart=sc.restart, admit="immediate")}
     if not quick:
-        policies["mpc-arrival"] = MPC(horizon=sc.horizon, restart=sc.restart)
+        policies["mpc-auto"] = MPC(horizon=sc.horizon, restart=sc.restart)
+    out: dict = {}
     for v2g in (False, True):
         start = time.perf_counter()
         off = evopt.schedule_day(sc.station, sc.vehicles, sc.series, policy="offline", v2g=v2g, **kw)
         t_off = time.perf_counter() - start
+        out[f"offline{'-v2g' if v2g else ''}"] = {"seconds": t_off, "lps": len(off.solves)}
         print(f"thesis day, offline LP{' V2G' if v2g else '    '}: {t_off:6.2f} s, cost {off.cost:.3f} $")
         for name, policy in policies.items():
-            if name == "mpc-arrival" and v2g:
+            if name == "mpc-auto" and v2g:
                 continue  # 529 LPs with V2G: minutes
             start = time.perf_counter()
             res = evopt.schedule_day(sc.station, sc.vehicles, sc.series, policy=policy, v2g=v2g, **kw)
             t = time.perf_counter() - start
+            out[f"{name}{'-v2g' if v2g else ''}"] = {"seconds": t, "lps": len(res.solves)}
             print(f"thesis day, {name:13s}{' V2G' if v2g else '    '}: {t:6.2f} s ({len(res.solves)} LPs, solver "
                   f"{res.solves.seconds.sum():.2f} s) = {t / t_off:.1f} x offline; cost {res.cost:.3f} $ "
                   f"({res.cost / off.cost:.4f} x offline)")
@@ -139,14 +144,22 @@ def bench_day(quick: bool) -> None:
         evopt.schedule_day(sc.station, sc.vehicles, sc.series, policy=policies["mpc-immediate"], v2g=True,
                            solver_options={"presolve": presolve}, **kw)
         print(f"thesis day, mpc-immediate V2G, HiGHS presolve {presolve:3s}: {time.perf_counter() - start:.2f} s")
+    return out
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--record", type=Path, default=None,
+                        help="write the thesis day's times as JSON (docs/_measured/station_speed.json is what "
+                             "docs/station.md shows)")
     args = parser.parse_args()
     ok = bench_single(False) & bench_single(True)
-    bench_day(args.quick)
+    day = bench_day(args.quick)
+    if args.record is not None:
+        from _timing import record
+
+        record(args.record, {"benchmark": "benchmarks/bench_station.py", "thesis_day": day})
     return 0 if ok else 1
 
 

@@ -24,3 +24,30 @@ def test_broken_files_and_anchors_are_found(tmp_path):
     broken = _load().check(tmp_path)
     assert sorted(broken) == sorted(["index.html: a/#nope (no anchor #nope)", "index.html: missing/ (no such file)",
                                      "index.html: /gone.css (no such file)"])
+
+
+def test_rendering_defects_are_found():
+    # what mkdocstrings leaves when a docstring uses Sphinx roles, an autoref that did not resolve,
+    # a Returns table with nothing in its Description, and a parameter whose description went into Type
+    page = ('<p>See :func:<code>schedule_day</code> and [<code>x</code>][evopt.nowhere.x].</p>'
+            '<table><thead><tr><th>Type</th><th>Description</th></tr></thead>'
+            '<tbody><tr><td>Vehicle</td><td> </td></tr></tbody></table>'
+            '<table><thead><tr><th>Name</th><th>Type</th><th>Description</th><th>Default</th></tr></thead>'
+            '<tbody><tr><td>mass_kg</td><td>vehicle test mass m [kg] (kerb mass + driver).</td><td></td>'
+            '<td>required</td></tr><tr><td>sigma</td><td>float</td><td>the factor</td><td>1.05</td></tr>'
+            '</tbody></table>')
+    found = _load().render_defects("api/index.html", page)
+    assert len(found) == 4, found
+    assert "1 Sphinx roles shown as text" in found[0]
+    assert "unresolved cross-references" in found[1] and "evopt.nowhere.x" in found[1]
+    assert "column 'Description' is empty in all 1 rows" in found[2]
+    assert "a description in the Type column of 1 rows (first: 'mass_kg'" in found[3]
+
+
+def test_a_clean_page_has_no_rendering_defects():
+    page = ('<p>See <a href="#evopt.schedule_day"><code>schedule_day</code></a>; a role in code is '
+            'text: <code>:func:</code> is not followed by a name.</p><pre><code>[a][evopt.b]</code></pre>'
+            '<table><thead><tr><th>Name</th><th>Type</th><th>Description</th><th>Default</th></tr></thead>'
+            '<tbody><tr><td>horizon</td><td>str | pd.Timedelta | None</td><td>the window</td><td>3h</td></tr>'
+            '</tbody></table>')
+    assert _load().render_defects("api/index.html", page) == []

@@ -6,6 +6,7 @@ matplotlib.use("Agg")
 
 import pandas as pd
 import pytest
+from pathlib import Path
 
 import evopt
 from evopt.cli import main
@@ -49,6 +50,18 @@ def test_validate_table_prints(capsys):
     assert main(["validate"]) == 0
     text = capsys.readouterr().out
     assert "Table 3.2" in text and "tesla-model3-lr-awd" in text
+    # each known miss of a printed table is explained under it, with the band the zoo holds it in
+    import tomllib
+
+    root = Path(__file__).resolve().parents[1] / "problems"
+    for prefix in ("table_3_2_", "epa_dyno_", "epa_population_"):
+        for folder in sorted(root.glob(f"{prefix}*")):
+            ref = tomllib.loads((folder / "reference.toml").read_text())
+            misses = [c for c in ref["check"] if c.get("expect") == "miss"]
+            if misses:
+                c = misses[0]
+                band = f"{c['metric']} in [{float(c['band'][0]):g}, {float(c['band'][1]):g}]"
+                assert f"known miss {folder.name} ({band}" in " ".join(text.split()), folder.name
 
 
 def test_errors_are_one_line_and_exit_2(capsys):

@@ -23,6 +23,7 @@ def test_tutorial_runs(page, tmp_path, monkeypatch):
     monkeypatch.syspath_prepend(str(DOCS.parent / "tools"))  # the pages' figure helper
     if not __import__("os").environ.get("EVOPT_PROBLEMS"):
         monkeypatch.setenv("EVOPT_PROBLEMS", str(DOCS.parent / "problems"))  # the zoo page's zoo
+    monkeypatch.setenv("EVOPT_DOCS_DIR", str(DOCS))  # the benchmarks' recorded figures
     namespace: dict = {"__name__": f"docs.{page.stem}"}
     for i, code in enumerate(BLOCK.findall(page.read_text())):
         exec(compile(code, f"{page.name}[block {i}]", "exec"), namespace)

@@ -60,3 +60,14 @@ def test_scenario_errors_name_the_key(tmp_path, capsys, change, message):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1
     assert __import__("re").search(message, err[0]), err[0]
+
+
+def test_run_scenario_refuses_an_override_it_does_not_know(tmp_path):
+    # policy="uncontrolled" (the policy is name=...) was silently ignored and ran MPC
+    from evopt.station.scenario_file import run_scenario, write_example
+
+    scenario = write_example(tmp_path)[0]
+    with pytest.raises(evopt.InputError, match=r"unknown override\(s\) \['policy'\].*name="):
+        run_scenario(scenario, policy="uncontrolled")
+    base = run_scenario(scenario, name="uncontrolled")
+    assert base.policy == "uncontrolled"

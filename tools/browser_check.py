@@ -6,7 +6,9 @@ Serves the built site (``mkdocs build -d SITE_DIR``) and starts ``evopt serve`` 
 ports, then for each page has Chromium render it (JavaScript run), takes a screenshot and dumps
 the rendered DOM. It checks what only a browser shows: the theme's script ran (the search box is
 built), the inline figures decode, and Swagger UI built its operation list from the OpenAPI
-schema. Exit 1 naming the page and what is missing; exit 0 with "skipped" if no Chromium is
+schema; and the static site's rendering checks (tools/check_site.py: no Sphinx role or unresolved
+cross-reference shown as text, no table column empty in every row) on the rendered DOM. Exit 1
+naming the page and what is missing; exit 0 with "skipped" if no Chromium is
 installed (the CI machine has only Python).
 """
 
@@ -24,6 +26,9 @@ import threading
 import time
 import urllib.request
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from check_site import render_defects  # noqa: E402  (the same checks on the DOM the browser built)
 
 BROWSERS = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -108,6 +113,8 @@ def main(argv: list[str]) -> int:
                 _browser([f"--screenshot={png}", f"--window-size=1280,{height}", url], profile)
                 dom = _browser(["--dump-dom", url], profile)
                 missing = [w for w in wanted if w not in dom]
+                if name.startswith("site-"):
+                    failures.extend(render_defects(f"{name}: {url}", dom))
                 if not png.exists() or _blank(png):
                     failures.append(f"{name}: {url}: the screenshot is missing or blank")
                 if missing:

@@ -21,6 +21,8 @@ def on_pre_build(config, **kwargs) -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     # the zoo page lists the repository's zoo, whether evopt is installed editable or not
     os.environ.setdefault("EVOPT_PROBLEMS", str(Path(__file__).resolve().parents[1] / "problems"))
+    # the benchmarks' recorded figures (docs/_measured, written by benchmarks/*.py --record)
+    os.environ.setdefault("EVOPT_DOCS_DIR", str(Path(__file__).resolve().parents[1] / "docs"))
     _saved.append(os.getcwd())
     os.chdir(tempfile.mkdtemp(prefix="evopt-docs-"))
 

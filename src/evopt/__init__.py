@@ -2,17 +2,26 @@
 
 The public API (the names that docs, the problem zoo and users call):
 
-- vehicles: :class:`Vehicle`, :func:`load_vehicle`, :func:`list_vehicles`
-- trips: :func:`load_cycle`, :func:`list_cycles`, :func:`as_trip`, :func:`trip_from_gps`
-- drivetrain: :func:`simulate`, :func:`simulate_many`, :class:`SimulationResult`
-- validation: :func:`validate_table`, :func:`cycle_consumption_table`
-- measurements and state estimation: :func:`synthesize_measurements`, :func:`estimate_states`
-- parameter estimation: :func:`estimate_road_load` (stage A), :func:`estimate_mass` (stage B),
-  :func:`estimate_from_energy` (stage C), :func:`characterise` (the two-stage strategy)
-- energy requirement: :func:`predict_demand`, :func:`consumption_kwh_per_km`, :func:`mean_trip`
-- station schedule: :class:`Station`, :class:`Storage`, :func:`schedule_day`, :func:`uncontrolled_day`,
-  :func:`cost_analysis` (thesis Table 4.3), :func:`thesis_day`; policies and builders in :mod:`evopt.station`
-- charging queue: :func:`run_queue`, :func:`compare_queue_with_lp`
+- vehicles: [`Vehicle`][evopt.vehicles.vehicle.Vehicle], [`load_vehicle`][evopt.vehicles.vehicle.load_vehicle],
+[`list_vehicles`][evopt.vehicles.vehicle.list_vehicles]
+- trips: `load_cycle`, `list_cycles`, `as_trip`, `trip_from_gps`
+- drivetrain: [`simulate`][evopt.vehicles.drivetrain.simulate],
+[`simulate_many`][evopt.vehicles.drivetrain.simulate_many],
+[`SimulationResult`][evopt.vehicles.drivetrain.SimulationResult]
+- validation: `validate_table`, `cycle_consumption_table`
+- measurements and state estimation: `synthesize_measurements`,
+[`estimate_states`][evopt.estimation.state_estimation.estimate_states]
+- parameter estimation: [`estimate_road_load`][evopt.estimation.parameters.estimate_road_load] (stage A),
+[`estimate_mass`][evopt.estimation.parameters.estimate_mass] (stage B),
+  [`estimate_from_energy`][evopt.estimation.parameters.estimate_from_energy] (stage C),
+  [`characterise`][evopt.estimation.parameters.characterise] (the two-stage strategy)
+- energy requirement: [`predict_demand`][evopt.demand.prediction.predict_demand],
+[`consumption_kwh_per_km`][evopt.demand.prediction.consumption_kwh_per_km],
+[`mean_trip`][evopt.demand.prediction.mean_trip]
+- station schedule: [`Station`][evopt.station.model.Station], [`Storage`][evopt.station.model.Storage],
+[`schedule_day`][evopt.station.schedule.schedule_day], [`uncontrolled_day`][evopt.station.schedule.uncontrolled_day],
+  `cost_analysis` (thesis Table 4.3), `thesis_day`; policies and builders in `evopt.station`
+- charging queue: [`run_queue`][evopt.run_queue], `compare_queue_with_lp`
 """
 
 from .vehicles.cycles import as_trip, list_cycles, load_cycle, trip_from_gps

@@ -1,6 +1,6 @@
 """Input checks shared by every edge of evopt: numbers, times, flags, output paths and strict JSON.
 
-Each check raises :class:`~evopt.errors.InputError` with one line that names the culprit (the
+Each check raises `InputError` with one line that names the culprit (the
 file, column, row, key or vehicle) and, where it can, the likely fix. Nothing here guesses:
 
 - times are ISO 8601 unless a ``date_format`` or ``dayfirst=True`` is given (``01/02/2025`` is

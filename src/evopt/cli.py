@@ -142,12 +142,14 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     _print_frame(table)
     inside = int(table["within_5pct"].sum())
     print(f"{inside} of {len(table)} cars within {TABLE_3_2_TOLERANCE_PCT:g} %; "
-          f"worst {table['difference_pct'].abs().max():.2f} % (thesis worst 4.44 %)\n")
+          f"worst {table['difference_pct'].abs().max():.2f} % (thesis worst 4.44 %)")
+    _print_misses("table_3_2_")
     print("What the thesis's stated model would need to print its Table 3.2, car by car (no one setting serves all):")
     _print_frame(gap, "{:.4g}")
     print("\nUS EPA dynamometer: UDDS and HWFET with the EPA's own road load and test mass, at the wall, "
           "against the EPA's unadjusted results (bar 5 %)")
     _print_frame(dyno, "{:.2f}")
+    _print_misses("epa_dyno_")
     cols = ["by", "group", "cycle", "rows", "mae_pct", "median_pct", "within_5pct"]
     keep = ["all", "era", "motor rating"]
     print("\nUS EPA population (bundled, 25 makes): every car with its own road load, at the defaults (in sample)")
@@ -157,6 +159,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     spread = population.UNFITTED_SPREAD
     print(f"a car with no logs: 95 % of unseen cars within {100 * spread['q025']:+.1f} % / {100 * spread['q975']:+.1f} % "
           "of the prediction (the interval evopt predict gives it)")
+    _print_misses("epa_population_")
     print()
     print("kWh/100 km on UDDS and HWFET (battery side) beside US EPA label figures (wall, derated)")
     _print_frame(cycles.pivot(index="vehicle", columns="cycle").reset_index(), "{:.2f}")
@@ -171,7 +174,20 @@ def _cmd_validate(args: argparse.Namespace) -> int:
               f"{100 * floor['mae']:.1f} % of the trip energy on average ({100 * floor['mae_winter']:.1f} % below "
               f"10 C, {100 * floor['mae_summer']:.1f} % above; {floor['trips']} trips, {floor['excluded']} with a "
               "broken HVAC channel left out)")
+        _print_misses("real_trips_")
     return 0
+
+
+def _print_misses(prefix: str) -> None:
+    """The zoo's known misses of a table, under it: each is held in a band (a change outside it fails
+    the zoo), and why it misses (from the instance's reference file)."""
+    from . import zoo
+
+    lines = zoo.known_miss_notes(prefix)
+    if lines:
+        print("\n".join(lines) + "\n(each held in its band by `evopt zoo run`, so a change outside it fails)\n")
+    else:
+        print()
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:

@@ -1,4 +1,5 @@
-"""Error types. Every input check raises :class:`InputError` with a message that names the field,
+"""Error types. Every input check raises [`InputError`][evopt.vehicles.drivetrain.InputError] with a message that
+names the field,
 column, row or vehicle at fault and, where it can, says how to fix it."""
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 Table 3.2 of the thesis multiplies each car's WLTC class 3b battery consumption [kWh/km] by its
 WLTP range and compares the product with the manufacturer's usable battery energy; the thesis's
-bar is 5 %. :func:`validate_table` reproduces it with the bundled, cited vehicle data and the
+bar is 5 %. `validate_table` reproduces it with the bundled, cited vehicle data and the
 shared defaults (no per-car factor), beside the thesis's own computed figures.
 """
 
@@ -40,7 +40,7 @@ def _mpge_to_kwh_per_100km(mpge: float) -> float:
 
 #: US EPA label figures (fueleconomy.gov), city (UDDS-based) and highway (HWFET-based), MPGe.
 #: Label values are at the wall and include the EPA's 0.7 derating for on-road conditions, so they
-#: are not the raw battery-side cycle consumption; :func:`cycle_consumption_table` converts them.
+#: are not the raw battery-side cycle consumption; `cycle_consumption_table` converts them.
 EPA_LABEL_MPGE: dict[str, dict[str, float]] = {
     "bmw-i3-120ah": {"udds": 124.0, "hwfet": 102.0},  # 2019 BMW i3 (120 Ah)
     "nissan-leaf-40kwh": {"udds": 124.0, "hwfet": 99.0},  # 2019 Nissan Leaf (40 kWh)
@@ -60,18 +60,23 @@ def validate_table(vehicles: Iterable[str | Vehicle] | None = None, *, cycle: st
 
     Parameters
     ----------
-    vehicles : vehicles or their names; default the five thesis cars.
-    cycle : the cycle (default WLTC class 3b, as the thesis).
-    bench : the WLTP range is measured on a chassis dynamometer: simulate in test-bench mode (the
+    vehicles
+        vehicles or their names; default the five thesis cars.
+    cycle
+        the cycle (default WLTC class 3b, as the thesis).
+    bench
+        the WLTP range is measured on a chassis dynamometer: simulate in test-bench mode (the
         dynamometer standby draw ``bench_aux_power_w``, no HVAC); False: the road standby draw.
-    **overrides : vehicle fields applied to every car alike (e.g. ``brake_blending="regen_first"``),
+    **overrides
+        vehicle fields applied to every car alike (e.g. ``brake_blending="regen_first"``),
         after the bench mode.
 
     Returns
     -------
-    DataFrame, one row per car: ``kwh_per_km`` (battery, aux included), ``computed_kwh`` =
-    kWh/km x WLTP range, ``difference_pct`` against the manufacturer's usable kWh, the thesis's
-    computed kWh and difference, and whether the row is within the thesis's 5 % bar.
+    pandas.DataFrame
+        One row per car: ``kwh_per_km`` (battery, aux included), ``computed_kwh`` = kWh/km x WLTP
+        range, ``difference_pct`` against the manufacturer's usable kWh, the thesis's computed kWh
+        and difference, and whether the row is within the thesis's 5 % bar.
     """
     from .vehicles.population import bench as bench_mode
 
@@ -110,7 +115,7 @@ THESIS_MODEL = {"drivetrain_losses": "constant", "brake_blending": "axle_load", 
 def thesis_table_3_2_gap(vehicles: Iterable[str | Vehicle] | None = None) -> pd.DataFrame:
     """Why thesis Table 3.2 cannot be reached with the thesis's stated model and the cars' public specs.
 
-    For each car: the thesis model's computed kWh (:data:`THESIS_MODEL`), the thesis's printed figure,
+    For each car: the thesis model's computed kWh (`THESIS_MODEL`), the thesis's printed figure,
     and what the model would need to print it: the auxiliary power at f_rc 0.004 (``aux_needed_w``,
     negative: no auxiliary load is low enough) and the rolling-resistance constant at 750 W
     (``f_rc_needed``; NaN: none in [0, 0.03] reaches it). One stated model reproduces the table only
@@ -142,7 +147,7 @@ def cycle_consumption_table(vehicles: Iterable[str | Vehicle] | None = None,
     """kWh/100 km on UDDS and HWFET (battery side, aux included) beside EPA label figures.
 
     ``epa_label_kwh_per_100km`` is the published label value (at the wall, derated);
-    ``epa_battery_estimate_kwh_per_100km`` = label x :data:`EPA_LABEL_TO_BATTERY`, a rough
+    ``epa_battery_estimate_kwh_per_100km`` = label x `EPA_LABEL_TO_BATTERY`, a rough
     battery-side equivalent. NaN where no official figure exists (cars not sold in the US).
     """
     cars = [v.replace(**overrides) if overrides else v for v in _vehicles(vehicles)]
@@ -180,7 +185,8 @@ def real_trip_table(*, seed: int = 2024, confidence: float = 0.95, vehicle: str 
     """Battery energy of the 60 bundled real BMW i3 trips, predicted from speed, altitude and ambient only.
 
     Two-fold cross-validation on a seeded split: the trips are shuffled (``seed``) into two halves;
-    each half is predicted by the battery-side model (:func:`evopt.estimation.battery_model.estimate_battery_model`,
+    each half is predicted by the battery-side model
+    ([`evopt.estimation.battery_model.estimate_battery_model`][evopt.estimation.battery_model.estimate_battery_model],
     with its default priors) estimated on the other, whose trip-level error comes from leaving each of
     its own trips out. No power signal of a predicted trip is used. Beside it, the unfitted default
     model: the bundled ``vehicle`` at the logging car's mass, simulated on the same trace at the
@@ -200,7 +206,7 @@ def real_trip_table(*, seed: int = 2024, confidence: float = 0.95, vehicle: str 
 
 @lru_cache(maxsize=64)
 def _real_trip_table(seed: int, confidence: float, vehicle: str, drive_only: bool) -> pd.DataFrame:
-    """The uncached :func:`real_trip_table`."""
+    """The uncached `real_trip_table`."""
     from .estimation.battery_model import estimate_battery_model
     from .vehicles.drivetrain import simulate_arrays
     from .io import list_trip_logs, load_trip_log
@@ -244,7 +250,7 @@ SPLIT_SEEDS = tuple(range(10))
 
 
 def real_trip_splits(seeds: Iterable[int] = SPLIT_SEEDS, *, drive_only: bool = False) -> pd.DataFrame:
-    """:func:`real_trip_table` over several seeded two-fold splits: one row per seed with mae_pct,
+    """`real_trip_table` over several seeded two-fold splits: one row per seed with mae_pct,
     mean_error_pct, coverage_pct, the fitted models' implausibility flags (both folds) and the unfitted default's mae and
     mean error; summarise with ``.agg(["mean", "min", "max"])``."""
     rows = []
@@ -367,7 +373,8 @@ def epa_dyno_table(**overrides) -> pd.DataFrame:
 
 def epa_dyno_cross_table() -> pd.DataFrame:
     """Each EPA row of the three-car file with its eta_traction calibrated to one cycle's measured result,
-    predicting the other cycle (:func:`evopt.vehicles.population.calibrate_to_figure`).
+    predicting the other cycle
+    ([`evopt.vehicles.population.calibrate_to_figure`][evopt.vehicles.population.calibrate_to_figure]).
 
     Columns: vehicle, model_year, calibrated_on, cycle (predicted), wall_kwh_per_100km,
     epa_kwh_per_100km, difference_pct, eta_traction.

@@ -8,11 +8,11 @@ whose honest result is known to leave its reference sets ``expect = "miss"`` wit
 each check expected to miss carries ``expect = "miss"`` and the ``band = [low, high]`` it is
 expected in. It then reports ``known-miss``; a value outside its band (or NaN) is ``FAIL``, and
 should it ever pass its reference, ``unexpected-pass`` (a failure too, so that the reason is
-revisited). ``how`` is one of :data:`HOW`, and says truthfully how the reference was obtained.
+revisited). ``how`` is one of `HOW`, and says truthfully how the reference was obtained.
 An instance with ``seeds = {first, count}`` runs once per seed and checks ``mean.M``, ``min.M``
 and ``max.M`` of every metric M (a flag's mean is its rate).
 
-Kinds are the functions in :data:`KINDS`; adding an instance of an existing kind is adding a
+Kinds are the functions in `KINDS`; adding an instance of an existing kind is adding a
 folder, nothing else.
 """
 
@@ -198,7 +198,8 @@ def _truth_and_prior(inputs: dict[str, Any], folder: Path) -> tuple[Vehicle, Veh
 
 
 def run_state_estimation(scenario: dict[str, Any], folder: Path) -> Metrics:
-    """Kind ``state_estimation``: synthetic trip -> :func:`evopt.estimate_states`, against the truth."""
+    """Kind ``state_estimation``: synthetic trip ->
+    [`evopt.estimate_states`][evopt.estimation.state_estimation.estimate_states], against the truth."""
     from .estimation.state_estimation import estimate_states
 
     inputs = scenario["inputs"]
@@ -285,7 +286,8 @@ def run_least_squares(scenario: dict[str, Any], folder: Path) -> Metrics:
 
 
 def run_demand(scenario: dict[str, Any], folder: Path) -> Metrics:
-    """Kind ``demand``: :func:`evopt.predict_demand`; metrics ``kwh_per_km``, ``energy_kwh.<vehicle_id>``."""
+    """Kind ``demand``: [`evopt.predict_demand`][evopt.predict_demand]; metrics ``kwh_per_km``,
+    ``energy_kwh.<vehicle_id>``."""
     from .demand.prediction import predict_demand
 
     inputs = scenario["inputs"]
@@ -320,7 +322,7 @@ def _station_inputs(inputs: dict[str, Any], folder: Path):
 
 
 def run_station_lp(scenario: dict[str, Any], folder: Path) -> Metrics:
-    """Kind ``station_lp``: :func:`evopt.schedule_day` (or ``uncontrolled = true``) on a small day.
+    """Kind ``station_lp``: [`evopt.schedule_day`][evopt.schedule_day] (or ``uncontrolled = true``) on a small day.
 
     Metrics: ``cost``, ``cost.<part>``, ``delivered_kwh``, ``shortfall_kwh``, ``served``,
     ``partly_served``, ``rejected``, ``delivered.<id>``, ``shortfall.<id>``, ``ess_final_kwh``, ``peak_ev_kw``.
@@ -348,7 +350,7 @@ def run_station_lp(scenario: dict[str, Any], folder: Path) -> Metrics:
 
 
 def run_queue_kind(scenario: dict[str, Any], folder: Path) -> Metrics:
-    """Kind ``queue``: :func:`evopt.run_queue` on ``vehicles`` (inline or CSV) at ``capacity_kw``.
+    """Kind ``queue``: [`evopt.run_queue`][evopt.run_queue] on ``vehicles`` (inline or CSV) at ``capacity_kw``.
 
     Metrics: the summary's numbers, ``queue_length@K`` for every step K, and per vehicle
     ``start.ID``/``finish.ID`` (minutes from the first step, -1 if never), ``waiting.ID``, ``delivered.ID``.
@@ -377,7 +379,7 @@ _ROLLING_CACHE: dict[str, pd.DataFrame] = {}
 
 
 def run_rolling_day(scenario: dict[str, Any], folder: Path) -> Metrics:
-    """Kind ``rolling_day``: the thesis's four tests (:func:`evopt.cost_analysis`) on :func:`evopt.thesis_day`.
+    """Kind ``rolling_day``: the thesis's four tests (`evopt.cost_analysis`) on `evopt.thesis_day`.
 
     Metrics ``cost.T``, ``ratio.T`` (T = 1.1, 1.2, 2.1, 3.1), ``delivered.T``, ``shortfall.T``, and
     ``v2g_saving`` (ratio 1.2 less ratio 2.1: what V2G saves).
@@ -403,7 +405,7 @@ def run_rolling_day(scenario: dict[str, Any], folder: Path) -> Metrics:
 
 
 def run_load_sensitivity(scenario: dict[str, Any], folder: Path) -> Metrics:
-    """Kind ``load_sensitivity``: :func:`evopt.station.scenarios.load_peak_sensitivity` over ``peaks_kw``.
+    """Kind ``load_sensitivity``: `evopt.station.scenarios.load_peak_sensitivity` over ``peaks_kw``.
 
     Metrics per peak P: ``ratio@P`` (test 1.2 / 1.1, site costs), ``ev_ratio@P`` (EV costs only);
     ``ratio_min``, ``ratio_max``, ``ratio_increases`` (1 if the ratio rises with every step of the
@@ -424,13 +426,13 @@ def run_load_sensitivity(scenario: dict[str, Any], folder: Path) -> Metrics:
 
 
 def run_real_trips(scenario: dict[str, Any], folder: Path) -> Metrics:
-    """Kind ``real_trips``: :func:`evopt.validation.real_trip_table` on the bundled BMW i3 logs.
+    """Kind ``real_trips``: `evopt.validation.real_trip_table` on the bundled BMW i3 logs.
 
-    ``inputs.drive_only``: the drive's energy alone (the logged HVAC taken out, :func:`real_trip_table`).
+    ``inputs.drive_only``: the drive's energy alone (the logged HVAC taken out, `real_trip_table`).
     Metrics: ``mae``, ``mean_error``, ``coverage`` (of the prediction intervals), ``default_mae``,
     ``default_mean_error`` (the unfitted default model), ``mae.BIN`` and ``coverage.BIN`` per
-    ambient and mean-speed bin of :func:`evopt.validation.real_trip_summary`, ``trips``, and
-    ``hvac_floor_mae`` (``.winter``, ``.summer``): :func:`evopt.validation.real_trip_hvac_floor`,
+    ambient and mean-speed bin of `evopt.validation.real_trip_summary`, ``trips``, and
+    ``hvac_floor_mae`` (``.winter``, ``.summer``): `evopt.validation.real_trip_hvac_floor`,
     ``implausible_flags`` (of the two folds' fitted models).
     """
     from .validation import real_trip_hvac_floor, real_trip_summary, real_trip_table
@@ -456,7 +458,7 @@ def run_real_trips(scenario: dict[str, Any], folder: Path) -> Metrics:
 
 
 def run_real_day(scenario: dict[str, Any], folder: Path) -> Metrics:
-    """Kind ``real_day``: one bundled real charging day (:func:`evopt.station.real_days.real_day`).
+    """Kind ``real_day``: one bundled real charging day (`evopt.station.real_days.real_day`).
 
     inputs: source (``acn`` or ``dundee``), date (local), site (Dundee), resolution, capacity_share.
     Metrics: vehicles; offline_ev_cost, offline_delivered_kwh; energy_ratio, cost_ratio,
@@ -480,7 +482,7 @@ def run_real_day(scenario: dict[str, Any], folder: Path) -> Metrics:
 
 
 def run_epa_dyno(scenario: dict[str, Any], folder: Path) -> Metrics:
-    """Kind ``epa_dyno``: one row of :func:`evopt.validation.epa_dyno_table` (``vehicle`` prefix and
+    """Kind ``epa_dyno``: one row of `evopt.validation.epa_dyno_table` (``vehicle`` prefix and
     ``model_year``), with ``overrides`` of vehicle fields. Metrics: ``difference_pct.CYCLE``,
     ``wall_kwh_per_100km.CYCLE``, ``epa_kwh_per_100km.CYCLE`` for udds and hwfet."""
     from .validation import epa_dyno_table
@@ -501,12 +503,15 @@ def run_epa_population(scenario: dict[str, Any], folder: Path) -> Metrics:
     """Kind ``epa_population``: the bundled US EPA battery-electric population (test-bench mode).
 
     ``inputs.mode = "defaults"``: every unflagged row with evopt's defaults as they are
-    (:func:`evopt.vehicles.population.epa_population_table`); ``"unseen_makes"``: each make predicted by
-    the chain defaults fitted on the other makes (:func:`evopt.vehicles.population.leave_one_make_out`);
+    ([`evopt.vehicles.population.epa_population_table`][evopt.vehicles.population.epa_population_table]);
+    ``"unseen_makes"``: each make predicted by
+    the chain defaults fitted on the other makes
+    ([`evopt.vehicles.population.leave_one_make_out`][evopt.vehicles.population.leave_one_make_out]);
     ``"fit"``: the chain fit on every row; ``"one_figure"``: each configuration calibrated to one cycle's
-    result predicting the other (:func:`evopt.vehicles.population.calibrated_spread`: ``mae``,
+    result predicting the other
+    ([`evopt.vehicles.population.calibrated_spread`][evopt.vehicles.population.calibrated_spread]: ``mae``,
     ``within_5pct``, ``q025``, ``q975``, ``robust_sd``); ``"three_cars_one_figure"``: the same on the
-    three-car file (:func:`evopt.validation.epa_dyno_cross_table`: ``max_abs_difference_pct``). Metrics per cycle C (udds, hwfet): ``mae_pct.C``,
+    three-car file (`evopt.validation.epa_dyno_cross_table`: ``max_abs_difference_pct``). Metrics per cycle C (udds, hwfet): ``mae_pct.C``,
     ``median_pct.C``, ``within_5pct.C`` (share of rows, %), ``rows.C``; with ``"fit"``: ``eta_traction``,
     ``eta_regen``, ``bench_aux_power_w``; with ``"unseen_makes"`` also ``q025``, ``q975``, ``robust_sd``
     (the unfitted spread).
@@ -546,7 +551,7 @@ def run_epa_population(scenario: dict[str, Any], folder: Path) -> Metrics:
 
 
 def run_thesis_gap(scenario: dict[str, Any], folder: Path) -> Metrics:
-    """Kind ``thesis_gap``: :func:`evopt.validation.thesis_table_3_2_gap`. Metrics per car V:
+    """Kind ``thesis_gap``: `evopt.validation.thesis_table_3_2_gap`. Metrics per car V:
     ``thesis_model_kwh.V``, ``aux_needed_w.V``, ``f_rc_needed.V``; and ``f_rc_needed_spread`` (largest
     over smallest f_rc needed: 1 if one setting served every car)."""
     from .validation import thesis_table_3_2_gap
@@ -564,11 +569,14 @@ def run_thesis_gap(scenario: dict[str, Any], folder: Path) -> Metrics:
 def run_battery_side(scenario: dict[str, Any], folder: Path) -> Metrics:
     """Kind ``battery_side``: battery-side estimation on the bundled real logs.
 
-    ``mode = "stage_c"``: :func:`evopt.estimate_from_energy` on the logged battery energies of the
+    ``mode = "stage_c"``: [`evopt.estimate_from_energy`][evopt.estimation.parameters.estimate_from_energy] on the
+    logged battery energies of the
     bundled BMW i3 drives (``trips``: names, default all), ``parameters``, the logging car's mass.
     Metrics per parameter P: ``P``, ``P_se``, ``P_ci_low``, ``P_ci_high``, ``flag.P``; and
     ``epa_f_rc`` (the thesis-form projection of the i3's EPA coast-down, an independent reference).
-    ``mode = "mass"``: :func:`evopt.estimation.estimate_battery_mass` of each bundled trip with the
+    ``mode = "mass"``:
+    [`evopt.estimation.estimate_battery_mass`][evopt.estimation.battery_model.estimate_battery_mass] of each bundled
+    trip with the
     battery-side model estimated on all of them: ``mass_median_kg``, ``mass_iqr_kg``, ``flagged``.
     """
     import warnings
@@ -604,13 +612,16 @@ def run_battery_side(scenario: dict[str, Any], folder: Path) -> Metrics:
 def run_fleet(scenario: dict[str, Any], folder: Path) -> Metrics:
     """Kind ``fleet``: the scale-out's units, run on the serial path (the tests hold Dask's equal).
 
-    ``mode = "characterise"``: a synthetic fleet (:func:`evopt.fleet.write_synthetic_fleet` with
-    ``vehicles``, ``trips``, ``seed``) characterised by :func:`evopt.fleet.characterise`; metrics
+    ``mode = "characterise"``: a synthetic fleet
+    ([`evopt.fleet.write_synthetic_fleet`][evopt.fleet.synthetic.write_synthetic_fleet] with
+    ``vehicles``, ``trips``, ``seed``) characterised by [`evopt.fleet.characterise`][evopt.fleet.characterise];
+    metrics
     ``ok`` (vehicles estimated), ``max_abs_z`` and ``z_sd`` (estimate - truth over its standard error,
     every parameter of every vehicle) and ``coverage95`` (share with |z| < 1.96); ``prior`` =
     ``"default"`` or ``"none"`` (the data alone: frequentist coverage needs no prior, or the true one).
-    ``mode = "schedule_days"``: synthetic station-days (:func:`evopt.fleet.synthetic_station_day`,
-    ``sizes``, ``seed``) by :func:`evopt.fleet.schedule_days`; metrics ``cost_ev.K`` and
+    ``mode = "schedule_days"``: synthetic station-days
+    ([`evopt.fleet.synthetic_station_day`][evopt.fleet.synthetic.synthetic_station_day],
+    ``sizes``, ``seed``) by [`evopt.fleet.schedule_days`][evopt.fleet.days.schedule_days]; metrics ``cost_ev.K`` and
     ``delivered_kwh.K`` of day K.
     """
     import tempfile
@@ -644,7 +655,8 @@ def run_fleet(scenario: dict[str, Any], folder: Path) -> Metrics:
 
 
 def run_session_predictors(scenario: dict[str, Any], folder: Path) -> Metrics:
-    """Kind ``session_predictors``: the session predictors (:mod:`evopt.demand.sessions`) rolled day
+    """Kind ``session_predictors``: the session predictors ([`evopt.demand.sessions`][evopt.demand.sessions]) rolled
+    day
     by day over a bundled log (inputs: source, predictors, warmup_days). Metrics per predictor P:
     ``energy_mae_kwh.P``, ``departure_mae_h.P``, ``energy_coverage.P``, ``departure_coverage.P`` (all
     sessions predicted), ``sessions.P``; and ``energy_mae_ratio`` / ``departure_mae_ratio`` of the
@@ -678,7 +690,8 @@ def run_session_predictors(scenario: dict[str, Any], folder: Path) -> Metrics:
 
 def run_session_day(scenario: dict[str, Any], folder: Path) -> Metrics:
     """Kind ``session_day``: one real day of the value-of-prediction table
-    (:func:`evopt.station.value.session_day`; inputs: source, date, site, resolution, predictors,
+    ([`evopt.station.value.session_day`][evopt.station.value.session_day]; inputs: source, date, site, resolution,
+    predictors,
     policies, capacity_share). Metrics: ``offline_delivered_kwh``, ``energy_ratio.I.P`` and
     ``cost_per_kwh_ratio.I.P`` for information I and policy P, ``max_online_energy_ratio`` (the
     most any row but the offline one delivers, against it) and ``margin.I.P.J.Q`` (energy_ratio of
@@ -708,8 +721,9 @@ def run_session_day(scenario: dict[str, Any], folder: Path) -> Metrics:
 
 def run_live_day(scenario: dict[str, Any], folder: Path) -> Metrics:
     """Kind ``live_day``: a real day replayed through the live station
-    (:class:`evopt.service.live.LiveStation` on an SQLite file, restarted from it at step
-    ``restart_at_step``; :func:`evopt.service.replay.replay_day`'s simulated chargers) on the
+    ([`evopt.service.live.LiveStation`][evopt.service.live.LiveStation] on an SQLite file, restarted from it at step
+    ``restart_at_step``; [`evopt.service.replay.replay_day`][evopt.service.replay.replay_day]'s simulated chargers) on
+    the
     drivers' stated inputs (inputs: source, date, resolution, hours, restart, restart_at_step).
     Metrics: ``delivered_kwh``, ``cost`` (the EV charging's), ``sessions``, ``events_kept`` (events in
     the store over events acknowledged, ticks aside)."""
@@ -805,9 +819,9 @@ def window_objective(day, fleet_vehicles, lay, cells, short, terms, w0: int, w1:
 
 def run_rolling_window(scenario: dict[str, Any], folder: Path) -> Metrics:
     """Kind ``rolling_window``: one MPC window of a real day from its state mid-day
-    (:func:`rolling_window_case`) solved as evopt solves it, a minimum-cost flow. Metrics:
+    (`rolling_window_case`) solved as evopt solves it, a minimum-cost flow. Metrics:
     ``vehicles`` (in the window), ``shortfall_kwh`` (owed energy neither delivered nor left to the rest
-    of a stay), ``objective`` (:func:`window_objective`), ``seconds``."""
+    of a stay), ``objective`` (`window_objective`), ``seconds``."""
     import time
 
     from .station import flow
@@ -979,8 +993,34 @@ def known_miss_table(instances: list["Instance"] | None = None) -> str:
     return "\n".join(rows)
 
 
+def known_miss_notes(prefix: str, instances: list["Instance"] | None = None, width: int = 110) -> list[str]:
+    """One line per known miss whose instance name starts with ``prefix``: the instance, the band its
+    value is held in and the first sentence of its reason, from the reference files (what
+    ``evopt validate`` prints under each table, so that a miss is explained where it is shown)."""
+    import re
+    import textwrap
+
+    out = []
+    for inst in discover() if instances is None else instances:
+        if not inst.name.startswith(prefix):
+            continue
+        bands = [f"{c['metric']} in [{float(c['band'][0]):g}, {float(c['band'][1]):g}]"
+                 for c in inst.reference.get("check", []) if c.get("expect") == "miss"]
+        if not bands:
+            continue
+        reason = " ".join(str(inst.reference.get("reason", "")).split())
+        sentences, first = re.split(r"(?<=\.)\s(?=[A-Z(])", reason), ""
+        for sentence in sentences:  # enough sentences to say why (some open with the measured values)
+            first = f"{first} {sentence}".strip()
+            if len(first) >= 120:
+                break
+        text = f"known miss {inst.name} ({'; '.join(bands)}): {first}"
+        out.append(textwrap.fill(text, width, subsequent_indent="    "))
+    return out
+
+
 def validate_reference(inst: "Instance") -> None:
-    """Refuse a reference.toml whose checks could not fail or whose label is not one of :data:`HOW`."""
+    """Refuse a reference.toml whose checks could not fail or whose label is not one of `HOW`."""
     ref = inst.reference
     how = ref.get("how")
     if how not in HOW:
@@ -1071,7 +1111,7 @@ def _seeded_metrics(inst: "Instance") -> Metrics:
 
 def run_instance(inst: Instance, metrics: Metrics | None = None) -> tuple[str, list[CheckResult]]:
     """Run one instance; returns its status and one result per check. ``metrics`` already computed by
-    :func:`instance_metrics` are evaluated as they are (the instance is not run again)."""
+    `instance_metrics` are evaluated as they are (the instance is not run again)."""
     if inst.kind not in KINDS:
         raise InputError(f"zoo instance {inst.name}: unknown kind {inst.kind!r}; known: {sorted(KINDS)}")
     validate_reference(inst)

@@ -2,7 +2,8 @@
 
 demand [kWh] = range [km] x consumption [kWh/km], the consumption from the drivetrain model:
 
-- with history: the vehicle's parameters estimated from its own trips (:func:`evopt.characterise`)
+- with history: the vehicle's parameters estimated from its own trips
+([`evopt.characterise`][evopt.estimation.parameters.characterise])
   and its typical trip built from those trips;
 - without history: a typical trip of the trips recorded near the station, simulated with generic
   parameters (``generic-compact-ev``, the median of the bundled compact cars).
@@ -141,7 +142,7 @@ def predict_demand(range_km: float | Sequence[float] | pd.DataFrame, vehicle: Ve
         The vehicle (or generic parameters) when the table has no ``vehicle`` column; default
         ``generic-compact-ev``.
     history
-        The vehicle's own trips (power-measured :class:`Measurements`: characterised with the
+        The vehicle's own trips (power-measured `Measurements`: characterised with the
         two-stage strategy, their speed traces are its typical trip), or a mapping vehicle_id -> such
         trips.
     station_trips
@@ -158,7 +159,8 @@ def predict_demand(range_km: float | Sequence[float] | pd.DataFrame, vehicle: Ve
     ambient_c
         The expected ambient temperature [degC]: adds the vehicle's HVAC load.
     battery_model
-        A :class:`evopt.estimation.battery_model.BatteryModel` estimated from the vehicle's own
+        A [`evopt.estimation.battery_model.BatteryModel`][evopt.estimation.battery_model.BatteryModel] estimated from
+        the vehicle's own
         battery-side logs: the energy of ``station_trips`` (at ``ambient_c``) is predicted by it and
         the table gets ``energy_low_kwh`` / ``energy_high_kwh``, the prediction interval at
         ``confidence`` for one drive of that range.
@@ -166,12 +168,14 @@ def predict_demand(range_km: float | Sequence[float] | pd.DataFrame, vehicle: Ve
         Of the prediction interval (default 0.95): with ``battery_model``, from its parameters and
         trip-level error; for a vehicle with no history (``source == "station_trips"``), from the
         spread of the US EPA population around evopt's unfitted defaults on makes they were not
-        fitted on (:func:`evopt.vehicles.population.unfitted_interval`), narrower for a vehicle
-        calibrated to one published figure (:func:`evopt.vehicles.population.calibrate_to_figure`).
+        fitted on ([`evopt.vehicles.population.unfitted_interval`][evopt.vehicles.population.unfitted_interval]),
+        narrower for a vehicle
+        calibrated to one published figure
+        ([`evopt.vehicles.population.calibrate_to_figure`][evopt.vehicles.population.calibrate_to_figure]).
     vehicle_ids
         Names for the ranges when ``range_km`` is a number or a list (default ``ev0``, ``ev1``, ...).
     **estimation
-        Passed to :func:`evopt.characterise` for vehicles with ``history``.
+        Passed to [`evopt.characterise`][evopt.estimation.parameters.characterise] for vehicles with ``history``.
 
     Returns
     -------

@@ -5,15 +5,19 @@ A charging operator knows, when a car plugs in, at most what the driver said (AC
 predictors here turn that into a point value and an interval for each session's energy [kWh] and
 departure, with a common interface (like the policies):
 
-- :class:`StatedInputs`: what the driver said (a session without inputs falls back to the site);
-- :class:`SiteHistory`: the site's past sessions arriving at a similar hour on the same kind of port
+- [`StatedInputs`][evopt.demand.sessions.StatedInputs]: what the driver said (a session without inputs falls back to
+the site);
+- [`SiteHistory`][evopt.demand.sessions.SiteHistory]: the site's past sessions arriving at a similar hour on the same
+kind of port
   (the only one for a log without driver accounts, such as Dundee's);
-- :class:`UserHistory`: each user's own past sessions (median energy; the departure as the median
+- [`UserHistory`][evopt.demand.sessions.UserHistory]: each user's own past sessions (median energy; the departure as
+the median
   stay or the median clock time, whichever the user keeps more regularly), the site for new users;
-- :class:`RangeBased`: the driver's milesRequested at a consumption evopt estimates (the EPA
+- [`RangeBased`][evopt.demand.sessions.RangeBased]: the driver's milesRequested at a consumption evopt estimates (the
+EPA
   population's measured wall consumption by default, a known car's own if given) instead of the
   driver's WhPerMile; the stated departure;
-- :class:`Blend`: a convex combination of predictors, its weights chosen on the history.
+- [`Blend`][evopt.demand.sessions.Blend]: a convex combination of predictors, its weights chosen on the history.
 
 ``fit(history)`` learns from sessions that have ended (their truth known); ``predict(sessions)``
 returns, per session, ``energy_kwh``, ``energy_low_kwh``, ``energy_high_kwh``, ``departure``,
@@ -21,10 +25,12 @@ returns, per session, ``energy_kwh``, ``energy_low_kwh``, ``energy_high_kwh``, `
 calibrated the same way, by time (split-conformal): the predictor is refitted on the history before
 each of the history's last ``calibration_days`` days and its out-of-sample errors on that day are
 collected; the interval is the point moved by their quantiles (energy as a ratio, departure as a
-shift in hours), per kind of port where it has :data:`GROUP_MIN` of them, so it says how far this
+shift in hours), per kind of port where it has `GROUP_MIN` of them, so it says how far this
 predictor has really been off at this site.
-:func:`rolling_predictions` runs a predictor day by day, each day fitted only on the sessions that
-ended before it; :func:`prediction_errors` gives the errors and coverages by month.
+[`rolling_predictions`][evopt.demand.sessions.rolling_predictions] runs a predictor day by day, each day fitted only
+on the sessions that
+ended before it; [`prediction_errors`][evopt.demand.sessions.prediction_errors] gives the errors and coverages by
+month.
 """
 
 from __future__ import annotations
@@ -189,7 +195,7 @@ class SessionPredictor(ABC):
         return self
 
     def _set_quantiles(self, e_err: np.ndarray, d_err: np.ndarray, groups: np.ndarray | None = None) -> None:
-        """The errors' quantiles, pooled, and per kind of port where it has :data:`GROUP_MIN` calibration
+        """The errors' quantiles, pooled, and per kind of port where it has `GROUP_MIN` calibration
         sessions: a DC session's stay is mispredicted differently from a workplace Level 2 one's."""
         a = (1 - self.level) / 2
         self._energy_q = tuple(np.quantile(e_err, [a, 1 - a])) if len(e_err) else (0.0, 0.0)
@@ -238,9 +244,9 @@ class SessionPredictor(ABC):
 
     def predict(self, sessions: pd.DataFrame, quantiles: bool = False) -> pd.DataFrame:
         """Point and interval per session (module docstring), indexed like ``sessions``; with
-        ``quantiles`` also the calibrated quantiles at :data:`QUANTILE_LEVELS` (``energy_q10_kwh``, ...,
+        ``quantiles`` also the calibrated quantiles at `QUANTILE_LEVELS` (``energy_q10_kwh``, ...,
         ``departure_q10``, ...: the point moved by the errors' quantiles, as the interval's ends are),
-        which scenario planning reads (:class:`evopt.station.ScenarioMPC`)."""
+        which scenario planning reads ([`evopt.station.ScenarioMPC`][evopt.station.policies.ScenarioMPC])."""
         if not self.fitted_on:
             raise InputError(f"{self.name}: call fit(history) before predict")
         _need(sessions, ("arrival",), self.name)
@@ -337,7 +343,7 @@ class UserHistory(SessionPredictor):
     user's median stay after arrival or the user's median clock time of departure, whichever has the
     smaller median absolute deviation in the user's past (commuters leave at a time, others after a
     stay). A user with fewer than ``min_sessions`` ended sessions, or a session without a user,
-    gets ``fallback`` (default :class:`SiteHistory`)."""
+    gets ``fallback`` (default [`SiteHistory`][evopt.demand.sessions.SiteHistory])."""
 
     min_sessions: int = 3
     fallback: SessionPredictor | None = None
@@ -404,7 +410,8 @@ def _group_median(code: np.ndarray, x: np.ndarray, groups: int) -> np.ndarray:
 @dataclass
 class StatedInputs(SessionPredictor):
     """What the driver said at arrival: ``requested_kwh`` and ``requested_departure``; a session
-    without them gets ``fallback`` (default :class:`SiteHistory`, which learns from the site)."""
+    without them gets ``fallback`` (default [`SiteHistory`][evopt.demand.sessions.SiteHistory], which learns from the
+    site)."""
 
     fallback: SessionPredictor | None = None
     name: str = "stated"
@@ -433,7 +440,7 @@ EPA_LABEL_FACTOR = 0.7
 
 def population_wall_kwh_per_km() -> tuple[float, str]:
     """The EPA population's median on-road wall consumption [kWh/km]: each configuration's measured
-    55/45 UDDS/HWFET mix at the wall divided by :data:`EPA_LABEL_FACTOR`; and what it was taken from."""
+    55/45 UDDS/HWFET mix at the wall divided by `EPA_LABEL_FACTOR`; and what it was taken from."""
     from ..vehicles.population import epa_population
 
     pop = epa_population()
@@ -449,8 +456,10 @@ class RangeBased(SessionPredictor):
     """The driver's ``miles_requested`` at evopt's consumption instead of the driver's WhPerMile.
 
     ``kwh_per_km`` is the consumption at the wall [kWh/km] for every car (default: the EPA
-    population's, :func:`population_wall_kwh_per_km`); ``per_user`` maps a user_id to its own car's
-    (e.g. from :func:`evopt.demand.consumption_kwh_per_km` on its estimated parameters). The departure
+    population's, [`population_wall_kwh_per_km`][evopt.demand.sessions.population_wall_kwh_per_km]); ``per_user`` maps
+    a user_id to its own car's
+    (e.g. from [`evopt.demand.consumption_kwh_per_km`][evopt.demand.prediction.consumption_kwh_per_km] on its
+    estimated parameters). The departure
     is the stated one; a session without miles or departure gets ``fallback``."""
 
     kwh_per_km: float | None = None
@@ -554,7 +563,7 @@ DC_ABOVE_KW = 22.0
 
 
 def charger_kind(max_kw: np.ndarray | float) -> np.ndarray:
-    """``"AC"`` or ``"DC"`` per charging point of power ``max_kw`` [kW] (DC above :data:`DC_ABOVE_KW`)."""
+    """``"AC"`` or ``"DC"`` per charging point of power ``max_kw`` [kW] (DC above `DC_ABOVE_KW`)."""
     return np.where(np.asarray(max_kw, float) > DC_ABOVE_KW, "DC", "AC").astype(object)
 
 
@@ -570,12 +579,15 @@ _PRIOR_LOCK = __import__("threading").Lock()
 
 
 def bundled_prior() -> tuple[SessionPredictor, str]:
-    """A :class:`SiteHistory` for a station without a history of its own, and what it was fitted on.
+    """A [`SiteHistory`][evopt.demand.sessions.SiteHistory] for a station without a history of its own, and what it
+    was fitted on.
 
-    It pools the bundled logs by kind of charging point (AC or DC, :func:`charger_kind`), each site
+    It pools the bundled logs by kind of charging point (AC or DC,
+    [`charger_kind`][evopt.demand.sessions.charger_kind]), each site
     weighing the same: every ACN session (JPL, May-July 2021) and as many of Dundee's (public, March-May
     2018) of each kind, taken evenly through its log. Arrivals are compared by local clock time. Predict
-    with ``port`` set to the session's kind and ``arrival`` as :func:`local_naive` reads it. Fitted once
+    with ``port`` set to the session's kind and ``arrival`` as [`local_naive`][evopt.demand.sessions.local_naive]
+    reads it. Fitted once
     per process."""
     with _PRIOR_LOCK:
         return _fit_prior()
@@ -592,11 +604,12 @@ def _fit_prior() -> tuple[SessionPredictor, str]:
 
 
 def fit_prior(logs: Mapping[str, pd.DataFrame]) -> tuple[SessionPredictor, str]:
-    """A :class:`SiteHistory` pooled across session logs (name -> ended sessions with ``arrival``,
+    """A [`SiteHistory`][evopt.demand.sessions.SiteHistory] pooled across session logs (name -> ended sessions with
+    ``arrival``,
     ``departure``, ``energy_kwh``, ``max_kw``) by kind of charging point, each log weighing the same
     (as many sessions of each kind from each, taken evenly through it), its interval calibrated across
     the logs (each log's sessions predicted from the others'); and what it was fitted on.
-    :func:`bundled_prior` is it on the bundled logs."""
+    [`bundled_prior`][evopt.demand.sessions.bundled_prior] is it on the bundled logs."""
     if len(logs) < 2:
         raise InputError("fit_prior: at least two session logs are needed (its interval is calibrated across them)")
     parts, source, counts = [], [], []
@@ -635,7 +648,8 @@ def fit_prior(logs: Mapping[str, pd.DataFrame]) -> tuple[SessionPredictor, str]:
 
 
 def prior_on_unseen_sites(seeds: Sequence[int] = range(10), max_sessions: int = 1500) -> pd.DataFrame:
-    """How :func:`fit_prior` does on sites it has not seen, from the bundled logs, per seed: Dundee's
+    """How [`fit_prior`][evopt.demand.sessions.fit_prior] does on sites it has not seen, from the bundled logs, per
+    seed: Dundee's
     30 sites split at random into halves A and B; a prior fitted on ACN and A predicts B's sessions
     (``"Dundee, unseen sites"``), one fitted on A and B predicts ACN's (``"ACN, an unseen workplace"``).
     Columns: ``test``, ``seed``, ``sessions``, ``energy_coverage``, ``departure_coverage`` (the share in
@@ -684,7 +698,7 @@ def rolling_predictions(sessions: pd.DataFrame, predictor: "str | SessionPredict
     sessions
         A session log's vehicles table (arrival, departure, energy_kwh, and the predictor's inputs).
     predictor
-        A :class:`SessionPredictor` or its name.
+        A [`SessionPredictor`][evopt.demand.sessions.SessionPredictor] or its name.
     warmup_days
         Days at the start of the log only learnt from (default 14).
     days
@@ -724,7 +738,8 @@ def rolling_predictions(sessions: pd.DataFrame, predictor: "str | SessionPredict
 
 
 def prediction_errors(rolled: pd.DataFrame, by: str = "month") -> pd.DataFrame:
-    """Errors of :func:`rolling_predictions`' output by ``by`` ("month", "day" or "all"): sessions,
+    """Errors of [`rolling_predictions`][evopt.demand.sessions.rolling_predictions]' output by ``by`` ("month", "day"
+    or "all"): sessions,
     energy_mae_kwh, energy_bias_kwh (predicted - true), departure_mae_h, departure_bias_h, and the
     intervals' coverage (energy_coverage, departure_coverage) and mean widths."""
     r = rolled

@@ -1,11 +1,16 @@
 """Learning a car's parameters from its logs, each estimator a cvxpy least-squares problem.
 
-- wheel-side logs (power, GPS and wheel speed): :func:`synthesize_measurements` (known truth),
-  :func:`estimate_states` (Gauss-Newton states, bad data), stage A :func:`estimate_road_load`,
-  stage B :func:`estimate_mass`, stage C :func:`estimate_from_energy`, the strategy :func:`characterise`
-- battery-side logs (voltage x current, speed, altitude, ambient): :func:`estimate_battery_model`
-  (road load, losses, HVAC, with trip prediction intervals), :func:`estimate_battery_mass` (stage B)
-- the least-squares core: :mod:`evopt.estimation.lsq`
+- wheel-side logs (power, GPS and wheel speed): `synthesize_measurements` (known truth),
+  [`estimate_states`][evopt.estimation.state_estimation.estimate_states] (Gauss-Newton states, bad data), stage A
+  [`estimate_road_load`][evopt.estimation.parameters.estimate_road_load],
+  stage B [`estimate_mass`][evopt.estimation.parameters.estimate_mass], stage C
+  [`estimate_from_energy`][evopt.estimation.parameters.estimate_from_energy], the strategy
+  [`characterise`][evopt.estimation.parameters.characterise]
+- battery-side logs (voltage x current, speed, altitude, ambient):
+[`estimate_battery_model`][evopt.estimation.battery_model.estimate_battery_model]
+  (road load, losses, HVAC, with trip prediction intervals),
+  [`estimate_battery_mass`][evopt.estimation.battery_model.estimate_battery_mass] (stage B)
+- the least-squares core: `evopt.estimation.lsq`
 """
 
 from .battery_model import BatteryModel, MassEstimate, estimate_battery_mass, estimate_battery_model

@@ -13,7 +13,7 @@ with m known, a payload dm beyond it, and the road load at the ambient temperatu
 simulation's ISO 28580 tyre and air-density factors). It is linear in p = (sigma, A, B, C, k1,
 c_conv, p0, h_heat, h_cool, w_up, c_cold, dm) once the torque and the payload's inertia are taken at
 the previous iterate, so the estimator is one
-weighted linear least-squares problem (a cvxpy problem, :func:`evopt.estimation.lsq.solve_weighted`) over
+weighted linear least-squares problem (a cvxpy problem, `evopt.estimation.lsq.solve_weighted`) over
 windows of consecutive steps (sums of the balance over ``window_s``, so that the time alignment of
 power and speed does not matter inside a window). Losses linear in motor speed (k2 w, k3 w^2: bearing
 and iron losses) are proportional to v and v^2 and so are the same columns as A and B: they are
@@ -24,7 +24,8 @@ out of the windows, and the prediction caps the recuperated power at the limit. 
 the model's own (F_wheel r / i_g, iterated to a fixed point), so that training and prediction use the
 same inputs: a trip to predict has no power or torque signal.
 
-Stage B on the same inputs, :func:`estimate_battery_mass`, estimates one trip's mass (load,
+Stage B on the same inputs, [`estimate_battery_mass`][evopt.estimation.battery_model.estimate_battery_mass], estimates
+one trip's mass (load,
 passengers) with the rest of the model known.
 
 A trip's predicted energy carries a prediction interval from the parameters' covariance (the
@@ -111,7 +112,7 @@ class BatteryModel:
     Attributes
     ----------
     params
-        Series over :data:`PARAMETERS`
+        Series over `PARAMETERS`
     covariance
         Their covariance
     trip_rel_sd
@@ -191,7 +192,7 @@ class BatteryModel:
 
 
 def regressor_columns(s: Steps, veh: Vehicle, params: pd.Series) -> np.ndarray:
-    """The battery model's regressors at each step (one column per :data:`PARAMETERS` entry, in W
+    """The battery model's regressors at each step (one column per `PARAMETERS` entry, in W
     per unit of the parameter): the battery power is ``regressor_columns(...) @ params`` plus the
     grade's work."""
     m, r, ig = veh.mass_kg, veh.wheel_radius_m, veh.gear_ratio
@@ -241,7 +242,7 @@ class BatteryPrior:
     """Gaussian priors on the battery-side parameters: a mean and a standard deviation each.
 
     A parameter whose sd is ``inf`` (or that is not in ``sd``) has no prior. ``source`` says where
-    each came from. :func:`default_prior` gives the one evopt uses.
+    each came from. [`default_prior`][evopt.estimation.battery_model.default_prior] gives the one evopt uses.
     """
 
     mean: pd.Series
@@ -264,10 +265,10 @@ def default_prior(vehicle: Vehicle) -> BatteryPrior:
 
     sigma 1.065 +- 0.035 (single-reduction EVs: 1.03-1.10); A, B, C the vehicle's road load (its
     coast-down, or the thesis form's image) with the US EPA population's spread
-    (:data:`POPULATION_SPREAD`); the copper loss of the operating-point model scaled to this motor
+    (`POPULATION_SPREAD`); the copper loss of the operating-point model scaled to this motor
     (+- 100 %); a conversion loss 0.15 +- 0.10 of |wheel power| (the chain defaults: 11.7 % on
     traction, 29 % on recuperation); the standby draw ``aux_power_w`` +- 200 W; the HVAC slopes of
-    :data:`evopt.SHARED_DEFAULTS` +- 100 %; no prior on the warm-up; a payload beyond the vehicle's
+    `evopt.SHARED_DEFAULTS` +- 100 %; no prior on the warm-up; a payload beyond the vehicle's
     mass of 0 +- 100 kg (passengers, luggage, a logger), which keeps sigma from absorbing a wrong mass.
     """
     a, b, c = vehicle.road_load
@@ -330,7 +331,8 @@ def estimate_battery_model(logs: Sequence[TripLog], vehicle: Vehicle | str, *, w
                            hvac: str = "on") -> BatteryModel:
     """Estimate the battery-side model of a vehicle from its trip logs (module docstring).
 
-    With a prior (the default, :func:`default_prior`) the estimate is the maximum a posteriori one:
+    With a prior (the default, [`default_prior`][evopt.estimation.battery_model.default_prior]) the estimate is the
+    maximum a posteriori one:
     one weighted least-squares problem (a cvxpy problem) whose rows are the logs' windows and, for
     each parameter with a prior, one row (p_j - mean_j) / sd_j, the windows' noise scale estimated
     from their residuals. ``BatteryModel.prior_weight`` says how much of each estimate is the prior
@@ -339,7 +341,7 @@ def estimate_battery_model(logs: Sequence[TripLog], vehicle: Vehicle | str, *, w
     Parameters
     ----------
     logs
-        :class:`evopt.io.TripLog` with battery power, speed, ambient temperature (altitude
+        [`evopt.io.TripLog`][evopt.io.trip_logs.TripLog] with battery power, speed, ambient temperature (altitude
         optional).
     vehicle
         Gives the mass (known), wheel radius and gear ratio, and the start.
@@ -363,10 +365,11 @@ def estimate_battery_model(logs: Sequence[TripLog], vehicle: Vehicle | str, *, w
     confidence
         Of the parameters' confidence intervals (default 0.95).
     prior
-        ``"default"`` (:func:`default_prior` of ``vehicle``), a :class:`BatteryPrior`, or None (plain
+        ``"default"`` ([`default_prior`][evopt.estimation.battery_model.default_prior] of ``vehicle``), a
+        [`BatteryPrior`][evopt.estimation.battery_model.BatteryPrior], or None (plain
         least squares: every parameter from the data alone).
     fixed
-        Parameters held at given values, by name (:data:`PARAMETERS`), e.g. ``{"warmup_j_per_k": 0}``.
+        Parameters held at given values, by name (`PARAMETERS`), e.g. ``{"warmup_j_per_k": 0}``.
     hvac
         ``"on"`` (default: the HVAC terms are estimated, the drive's own cold loss held at 0: the heating
         slope carries it) or ``"off"`` (heating, cooling and warm-up held at 0: a dynamometer log, logs
@@ -376,6 +379,7 @@ def estimate_battery_model(logs: Sequence[TripLog], vehicle: Vehicle | str, *, w
     Returns
     -------
     BatteryModel
+        The fitted battery-side parameters with their covariance, the per-trip spread, flags and (if asked) the leave-one-out errors.
     """
     veh = load_vehicle(vehicle)
     logs = list(logs)
@@ -589,7 +593,8 @@ def estimate_battery_mass(log: TripLog, model: BatteryModel, *, window_s: float 
     P_batt = m (sigma a + g sin(theta)) v + the model's other terms, whose copper loss depends on m
     through the motor torque: a one-parameter linear LS (a cvxpy problem) on the windows of the
     trip, iterated to a fixed point from the model's mass. Friction-braking windows are left out
-    as in :func:`estimate_battery_model`. The standard error holds the windows' noise and the
+    as in [`estimate_battery_model`][evopt.estimation.battery_model.estimate_battery_model]. The standard error holds
+    the windows' noise and the
     model's own sigma uncertainty (the mass is read through sigma where the trip accelerates).
     """
     if not isinstance(model, BatteryModel):

@@ -1,6 +1,7 @@
 """Small weighted least-squares problems as cvxpy problems, compressed so that N rows cost O(N) numpy.
 
-Every parameter estimator in :mod:`evopt.estimation.parameters` ends in ``min ||W^1/2 (y - A p)||`` over
+Every parameter estimator in [`evopt.estimation.parameters`][evopt.estimation.parameters] ends in ``min ||W^1/2 (y - A
+p)||`` over
 k <= 4 parameters, with optional lower bounds, or the same with a Huber loss. For the squared
 loss the problem handed to cvxpy is the k x k one it is equivalent to:
 

@@ -2,7 +2,7 @@
 
 A measurement table has ``time_s``, GPS ``speed_mps``, ``wheel_speed_radps`` and ``power_w``
 (power applied at the wheels), optional ``grade``; each sensor has a standard deviation
-(:class:`SensorNoise`). :func:`synthesize_measurements` makes such a table from the drivetrain
+(`SensorNoise`). `synthesize_measurements` makes such a table from the drivetrain
 model for a known vehicle, with seeded Gaussian noise and optional gross errors, so that every
 estimator can be tested against the truth.
 """
@@ -155,7 +155,7 @@ def synthesize_measurements(vehicle: Vehicle | str, trip: pd.DataFrame | str, *,
 
 def read_measurements(path: str, noise: SensorNoise | None = None) -> Measurements:
     """Read a measurement CSV (``time_s``, ``speed_mps`` or ``speed_kph``, ``wheel_speed_radps``,
-    ``power_w`` or ``power_kw``, optional ``grade``) into :class:`Measurements`."""
+    ``power_w`` or ``power_kw``, optional ``grade``) into `Measurements`."""
     from ..checks import read_csv
 
     table = read_csv(path, "measurement file")

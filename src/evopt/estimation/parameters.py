@@ -21,7 +21,7 @@ noise of two speeds against a signal of a whole acceleration phase (default 10 s
 (estimated speed below ``MOVING_MPS``), where the model's resistances switch off and the torque is
 unobservable. Rows are weighted by 1/variance propagated from the state estimate.
 
-Each stage is a cvxpy problem (:mod:`evopt.estimation.lsq`): stage A linear in (sigma, f_rc, f_aero) with
+Each stage is a cvxpy problem (`evopt.estimation.lsq`): stage A linear in (sigma, f_rc, f_aero) with
 mass known; stage B in (m, f_rc) with sigma and f_aero known, solved as the thesis's sequence of
 linear LS problems (Gauss-Newton on the product m f_rc) and, exactly, as the linear problem in
 (m, q = m f_rc); stage C from trip energies only, by Gauss-Newton on E_i(p) through the
@@ -284,7 +284,8 @@ def _interval_flags(names: Sequence[str], p: np.ndarray, se: np.ndarray, fit: Fi
 def known_params(veh: Vehicle) -> dict[str, float]:
     """A vehicle's sigma, f_rc, f_aero [kg/m] and mass [kg] in the thesis form the estimators use.
 
-    A coast-down road load (A, B, C) is projected onto the thesis form (:meth:`Vehicle.thesis_form`),
+    A coast-down road load (A, B, C) is projected onto the thesis form
+    ([`Vehicle.thesis_form`][evopt.vehicles.vehicle.Vehicle.thesis_form]),
     so that a parameter held known, a start and a plausibility prior all describe the same road load.
     """
     if veh.has_coastdown:
@@ -301,7 +302,7 @@ PLAUSIBLE_ESTIMATES = {"sigma": (1.0, 1.2), "f_rc": (0.0005, 0.03), "f_aero_rati
 
 
 def implausible(name: str, value: float, prior: Vehicle | None) -> str:
-    """Why an estimate is physically implausible ('' if it is not); see :data:`PLAUSIBLE_ESTIMATES`."""
+    """Why an estimate is physically implausible ('' if it is not); see `PLAUSIBLE_ESTIMATES`."""
     hint = "(the wrong vehicle's log, a wrong mass, or a speed or power channel in the wrong unit or sign?)"
     if name == "sigma":
         lo, hi = PLAUSIBLE_ESTIMATES["sigma"]
@@ -465,7 +466,8 @@ def estimate_road_load(measurements: Measurements | pd.DataFrame, vehicle: Vehic
                        prior: dict[str, tuple[float, float]] | str | None = None) -> ParameterEstimate:
     """Stage A: sigma, f_rc and f_aero [kg/m] of one trip, with the vehicle's mass known.
 
-    With ``prior`` (``"default"``: :func:`stage_c_prior`'s sigma, f_rc and f_aero; or name -> (mean,
+    With ``prior`` (``"default"``: [`stage_c_prior`][evopt.estimation.parameters.stage_c_prior]'s sigma, f_rc and
+    f_aero; or name -> (mean,
     sd)) the estimate is the maximum a posteriori one: one more row per prior in the same LS problem,
     the rows' noise scale estimated first when ``scale="estimated"``; ``details["prior_weight"]``
     says how much of each estimate is the prior's (0-1).
@@ -473,13 +475,14 @@ def estimate_road_load(measurements: Measurements | pd.DataFrame, vehicle: Vehic
     Parameters
     ----------
     measurements
-        The trip's measurement table (or :class:`Measurements` with its sensor noise); ``grade``
+        The trip's measurement table (or `Measurements` with its sensor noise); ``grade``
         [rise/run] (or ``altitude_m``, turned into grade over the GPS distance) and ``wind_mps``
         columns are used when present.
     vehicle
         Supplies the known mass ``mass_kg`` [kg] (and sigma as the prior for row weights).
     states
-        A state estimate of these measurements (else :func:`estimate_states` is run).
+        A state estimate of these measurements (else
+        [`estimate_states`][evopt.estimation.state_estimation.estimate_states] is run).
     loss
         ``"squared"`` (weighted LS with the bad-data loop) or ``"huber"`` (robust, one full-data cvxpy
         problem, sandwich covariance).
@@ -508,6 +511,7 @@ def estimate_road_load(measurements: Measurements | pd.DataFrame, vehicle: Vehic
     Returns
     -------
     ParameterEstimate
+        Estimates, standard errors, 95 % intervals, flags and the vehicle with the estimates applied.
     """
     veh = load_vehicle(vehicle)
     states, grade, wind = _states_and_trip(measurements, states, "estimate_road_load")
@@ -543,7 +547,8 @@ def estimate_road_load(measurements: Measurements | pd.DataFrame, vehicle: Vehic
 
 def _prior_rows(prior: dict | str | None, names: Sequence[str], veh: Vehicle
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """(P, mean, sd) of the priors on ``names`` (``"default"``: :func:`stage_c_prior`), or None."""
+    """(P, mean, sd) of the priors on ``names`` (``"default"``:
+    [`stage_c_prior`][evopt.estimation.parameters.stage_c_prior]), or None."""
     if prior is None:
         return None
     if isinstance(prior, str):
@@ -580,11 +585,13 @@ def estimate_mass(measurements: Measurements | pd.DataFrame, vehicle: Vehicle | 
     Parameters
     ----------
     measurements
-        The trip's measurement table or :class:`Measurements`, as for :func:`estimate_road_load`.
+        The trip's measurement table or `Measurements`, as for
+        [`estimate_road_load`][evopt.estimation.parameters.estimate_road_load].
     vehicle
         Supplies sigma, f_aero and the starting point.
     states
-        A state estimate of these measurements (else :func:`estimate_states` is run).
+        A state estimate of these measurements (else
+        [`estimate_states`][evopt.estimation.state_estimation.estimate_states] is run).
     method
         ``"sequential"`` (the thesis's sequence of linear LS problems: Gauss-Newton on the model
         y = m x1 + m f_rc x2, each step a cvxpy problem) or ``"linear"`` (exact: the model is linear
@@ -596,13 +603,14 @@ def estimate_mass(measurements: Measurements | pd.DataFrame, vehicle: Vehicle | 
         The sequential method stops when a step changes m and f_rc by less than ``tol`` relative;
         not converging in ``max_iter`` steps is an error (``method="linear"`` is the exact form).
     bounds, bad_data, lnr_threshold, solver, window_steps, confidence, scale, max_rel_se
-        As for :func:`estimate_road_load`.
+        As for [`estimate_road_load`][evopt.estimation.parameters.estimate_road_load].
     prior
         None (default), ``"default"`` or ``{"mass_kg": (mean, sd)}``: see above.
 
     Returns
     -------
     ParameterEstimate
+        Estimates, standard errors, 95 % intervals, flags and the vehicle with the estimates applied.
     """
     veh = load_vehicle(vehicle)
     states, grade, wind = _states_and_trip(measurements, states, "estimate_mass")
@@ -720,7 +728,7 @@ def stage_c_prior(vehicle: Vehicle) -> dict[str, tuple[float, float]]:
 
 
 def trip_energies_kwh(vehicle: Vehicle, trips: Sequence[tuple], ambient_c: Sequence[float | None] | None = None) -> np.ndarray:
-    """Battery energy of each trip [kWh] (trips as checked arrays from :func:`as_trip`; an ambient
+    """Battery energy of each trip [kWh] (trips as checked arrays from `as_trip`; an ambient
     temperature per trip [degC] adds the HVAC load)."""
     amb = [None] * len(trips) if ambient_c is None else list(ambient_c)
     return np.array([simulate_arrays(vehicle, *arrs, ambient_c=a).energy_kwh for arrs, a in zip(trips, amb)])
@@ -739,18 +747,21 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
     Gauss-Newton on E_i(p) (the drivetrain model's battery energy of trip i), with H = dE/dp by central
     differences; each step is a cvxpy LS problem with the bounds on the new iterate. The weighted
     Jacobian's rank and condition number are reported; a parameter combination the trips cannot
-    identify (relative singular value below :data:`evopt.estimation.lsq.RANK_TOL`) raises an error
+    identify (relative singular value below `evopt.estimation.lsq.RANK_TOL`) raises an error
     naming the parameters involved, and one they identify only weakly is flagged.
 
     A vehicle with a coast-down road load is projected onto the thesis form first when f_rc or
-    f_aero is estimated (:func:`known_params`), so that the estimates are what the returned vehicle
+    f_aero is estimated ([`known_params`][evopt.estimation.parameters.known_params]), so that the estimates are what
+    the returned vehicle
     uses. A Gauss-Newton that stops at ``max_iter`` without converging says so in ``flags``
-    (key ``"convergence"``) and with an :class:`IdentifiabilityWarning`.
+    (key ``"convergence"``) and with an
+    [`IdentifiabilityWarning`][evopt.estimation.parameters.IdentifiabilityWarning].
 
     Parameters
     ----------
     trips
-        Speed traces (DataFrames, cycle names, or :class:`evopt.io.TripLog`, whose speed and altitude
+        Speed traces (DataFrames, cycle names, or [`evopt.io.TripLog`][evopt.io.trip_logs.TripLog], whose speed and
+        altitude
         are used).
     energies_kwh
         The battery energy each trip used [kWh].
@@ -788,7 +799,8 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
         temperature, whatever the ambient: a dynamometer test, or logs whose HVAC draw is not in the
         energy).
     prior
-        None (default: the trips alone, as the thesis), ``"default"`` (:func:`stage_c_prior`), or
+        None (default: the trips alone, as the thesis), ``"default"``
+        ([`stage_c_prior`][evopt.estimation.parameters.stage_c_prior]), or
         name -> (mean, sd) Gaussian priors: the estimate is then the maximum a posteriori one, each
         prior one more row (p - mean) / sd in every Gauss-Newton step, and
         ``details["prior_weight"]`` says how much of each estimate is the prior's (0-1).
@@ -953,7 +965,7 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
 # The two-stage strategy (thesis Fig. 4.3) ---------------------------------------------------
 @dataclass(frozen=True)
 class Characterisation:
-    """Result of :func:`characterise`.
+    """Result of [`characterise`][evopt.estimation.parameters.characterise].
 
     Attributes
     ----------
@@ -963,7 +975,8 @@ class Characterisation:
         One row per trip: stage used, estimates and standard errors after the trip, J/dof, rows
         removed, flags.
     results
-        The per-trip :class:`ParameterEstimate` (stage A, B) or one stage C result.
+        The per-trip [`ParameterEstimate`][evopt.estimation.parameters.ParameterEstimate] (stage A, B) or one stage C
+        result.
     road_load
         The fused stage A estimate (sigma, f_rc, f_aero) over every stage A trip so far, with its
         covariance, or None.
@@ -986,9 +999,9 @@ def characterise(vehicle: Vehicle | str, trips: Sequence, *, road_load_known: bo
     Parameters
     ----------
     vehicle
-        The vehicle's prior (a :class:`Vehicle` or its name), with its known mass.
+        The vehicle's prior (a [`Vehicle`][evopt.vehicles.vehicle.Vehicle] or its name), with its known mass.
     trips
-        Power-measured trips (:class:`Measurements` or measurement tables), in the order driven; or,
+        Power-measured trips (`Measurements` or measurement tables), in the order driven; or,
         with ``energies_kwh``, speed traces whose battery energy is all that is known.
     road_load_known
         Whether the vehicle's sigma, f_rc and f_aero are already trusted. If not, the first trip runs
@@ -1004,6 +1017,7 @@ def characterise(vehicle: Vehicle | str, trips: Sequence, *, road_load_known: bo
     Returns
     -------
     Characterisation
+        The vehicle with every estimate applied, the history of stages and each stage's result.
     """
     veh = load_vehicle(vehicle)
     if energies_kwh is not None:

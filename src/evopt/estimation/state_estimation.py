@@ -34,7 +34,7 @@ from .measurements import Measurements, check_measurements
 
 SENSORS = ("power_w", "speed_mps", "wheel_speed_radps")
 #: below this speed a vehicle is at a standstill [m/s] (a GPS sample here; a regression window's
-#: estimated mean speed in :mod:`evopt.estimation.parameters`)
+#: estimated mean speed in [`evopt.estimation.parameters`][evopt.estimation.parameters])
 MOVING_MPS = 0.5
 #: the moving samples a trip needs to estimate anything from (one second at the 10 Hz of the loggers)
 MIN_MOVING_SAMPLES = 10
@@ -44,7 +44,7 @@ TORQUE_PRIOR_SD_NM = 3e3
 
 @dataclass(frozen=True)
 class StateEstimate:
-    """Result of :func:`estimate_states`.
+    """Result of [`estimate_states`][evopt.estimation.state_estimation.estimate_states].
 
     Attributes
     ----------
@@ -204,7 +204,7 @@ def estimate_states(measurements: Measurements | pd.DataFrame, *, tol: float = 1
     Parameters
     ----------
     measurements
-        A :class:`~evopt.estimation.measurements.Measurements` (table + sensor noise), or a bare table
+        A `Measurements` (table + sensor noise), or a bare table
         (default sensor noise).
     tol
         Convergence when max |dx| of a Gauss-Newton step is below ``tol`` standard errors of each state
@@ -241,6 +241,7 @@ def estimate_states(measurements: Measurements | pd.DataFrame, *, tol: float = 1
     Returns
     -------
     StateEstimate
+        The estimated states per step, the wheel radius with its standard deviation, the residuals, J against its chi-square threshold and the flagged rows.
     """
     if loss not in ("squared", "huber"):
         raise InputError(f"loss must be 'squared' or 'huber', got {loss!r}")

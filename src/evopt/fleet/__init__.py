@@ -3,10 +3,12 @@
 Both jobs are parallel over independent units (a vehicle, a station-day), each unit one task that
 runs exactly what the serial path runs, so the numbers are the same (a test holds them equal).
 
-- :func:`characterise`: a folder of battery-side trip logs, one sub-folder per vehicle, gives one
+- [`characterise`][evopt.fleet.characterise]: a folder of battery-side trip logs, one sub-folder per vehicle, gives
+one
   row per vehicle: the estimates of the battery-side model with their standard errors, its flags
   and the number of trips used.
-- :func:`schedule_days`: scenario files (or Python objects) give one row per station-day and the
+- [`schedule_days`][evopt.fleet.days.schedule_days]: scenario files (or Python objects) give one row per station-day
+and the
   per-vehicle tables, written partitioned to Parquet.
 
 ``workers=0`` runs serially in this process; otherwise a ``dask.distributed`` ``LocalCluster`` of

@@ -3,7 +3,8 @@
 Layout of a fleet folder: one sub-folder per vehicle, named by its id, holding that vehicle's
 trips, one file a trip: Parquet in evopt's own columns (``time_s``, ``speed_mps``,
 ``battery_power_w``, optional ``altitude_m``, ``ambient_c``), or CSV/CSV.gz as
-:func:`evopt.io.read_trip_log` reads them (``columns`` says which column is which). An optional
+[`evopt.io.read_trip_log`][evopt.io.trip_logs.read_trip_log] reads them (``columns`` says which column is which). An
+optional
 ``vehicles.csv`` at the top maps ``vehicle_id`` to ``vehicle`` (a bundled vehicle or a vehicle file,
 relative to the folder), the prior each vehicle's mass, wheel and gear come from.
 
@@ -79,7 +80,8 @@ def fleet_folders(root: str | Path, vehicle: str = "generic-compact-ev") -> list
 
 
 def read_trip(path: str | Path, columns: LogColumns = TUM_I3, dt_s: float = 1.0) -> TripLog:
-    """One trip file as a :class:`TripLog` reduced to ``dt_s``: Parquet in evopt's columns, or a CSV."""
+    """One trip file as a [`TripLog`][evopt.io.trip_logs.TripLog] reduced to ``dt_s``: Parquet in evopt's columns, or
+    a CSV."""
     path = Path(path)
     if path.suffix == ".parquet":
         try:
@@ -142,7 +144,8 @@ def _row(vehicle_id: str, vehicle: str, trips: int, logs, **options: Any) -> dic
 
 def characterise_vehicle(item: VehicleLogs, *, columns: LogColumns = TUM_I3, dt_s: float = 1.0,
                          **options: Any) -> dict:
-    """One vehicle's row: the battery-side model of its trips (:func:`estimate_battery_model`).
+    """One vehicle's row: the battery-side model of its trips
+    ([`estimate_battery_model`][evopt.estimation.battery_model.estimate_battery_model]).
 
     A vehicle whose logs cannot be read or estimated is a row with ``status = "refused"`` and the
     reason (the file or column at fault), not an exception: one bad vehicle does not stop a fleet.
@@ -160,7 +163,8 @@ def characterise(source: str | Path | Sequence[VehicleLogs] | Any, vehicle: str 
     Parameters
     ----------
     source
-        A fleet folder (module docstring), the list :func:`fleet_folders` gives, or a Dask DataFrame
+        A fleet folder (module docstring), the list [`fleet_folders`][evopt.fleet.characterise.fleet_folders] gives,
+        or a Dask DataFrame
         of logs with ``vehicle_id``, ``trip_id`` and evopt's log columns, partitioned by vehicle.
     vehicle
         The prior of vehicles that ``vehicles.csv`` does not name (a bundled name or a file).
@@ -174,9 +178,11 @@ def characterise(source: str | Path | Sequence[VehicleLogs] | Any, vehicle: str 
     progress
         Dask's progress bar (default: on a terminal; else a log line every 10 s).
     columns, dt_s
-        How CSV trip files are read (:func:`evopt.io.read_trip_log`) and the step they are reduced to [s].
+        How CSV trip files are read ([`evopt.io.read_trip_log`][evopt.io.trip_logs.read_trip_log]) and the step they
+        are reduced to [s].
     **options
-        Passed to :func:`evopt.estimation.battery_model.estimate_battery_model`.
+        Passed to
+        [`evopt.estimation.battery_model.estimate_battery_model`][evopt.estimation.battery_model.estimate_battery_model].
 
     Returns
     -------

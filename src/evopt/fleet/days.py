@@ -1,8 +1,8 @@
 """Many station-days scheduled at once, one Dask task per station-day.
 
 Each task loads its day (a scenario file is read inside the task, so memory per task is one day),
-schedules it exactly as :func:`evopt.station.scenario_file.run_scenario` or
-:func:`evopt.schedule_day` would, writes the day's per-vehicle table to
+schedules it exactly as [`evopt.station.scenario_file.run_scenario`][evopt.station.scenario_file.run_scenario] or
+[`evopt.schedule_day`][evopt.schedule_day] would, writes the day's per-vehicle table to
 ``out/vehicles/station_day=<name>/part-0.parquet`` and returns one summary row. A day that
 cannot be scheduled (bad input, every solver failing) is a row with its status and reason.
 """
@@ -24,16 +24,16 @@ from ._cluster import check_cluster_args, run_tasks
 
 @dataclass
 class StationDay:
-    """One station-day as Python objects: what :func:`evopt.schedule_day` takes, with a name.
+    """One station-day as Python objects: what [`evopt.schedule_day`][evopt.schedule_day] takes, with a name.
 
     Attributes
     ----------
     name
         The station-day's name (unique in a run; the Parquet partition).
     station, vehicles, series
-        As for :func:`evopt.schedule_day`.
+        As for [`evopt.schedule_day`][evopt.schedule_day].
     options
-        Keywords of :func:`evopt.schedule_day` (``policy``, ``v2g``, ``horizon``, ``past_end``, ...).
+        Keywords of [`evopt.schedule_day`][evopt.schedule_day] (``policy``, ``v2g``, ``horizon``, ``past_end``, ...).
     """
 
     name: str
@@ -132,17 +132,18 @@ def schedule_days(scenarios: str | Path | Sequence, *, out: str | Path | None = 
     ----------
     scenarios
         A folder of scenario files (``*.toml`` or ``*/scenario.toml``), or a list of scenario paths
-        and :class:`StationDay` objects.
+        and [`StationDay`][evopt.fleet.days.StationDay] objects.
     out
         A folder for ``days.parquet`` and the per-vehicle tables, partitioned by ``station_day``
         (Hive style: ``pd.read_parquet(out / "vehicles")`` reads them back with the column). Without
         it the per-vehicle tables come back in memory.
     workers, scheduler, client, progress
-        As for :func:`evopt.fleet.characterise` (0 workers: serial).
+        As for [`evopt.fleet.characterise`][evopt.fleet.characterise] (0 workers: serial).
 
     Returns
     -------
     DaysResult
+        One row per station-day (its cost, energy and shortfall, or why it was refused), one row per vehicle, and where they were written.
     """
     check_cluster_args(workers, scheduler)
     items = _items(scenarios)

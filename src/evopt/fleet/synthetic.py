@@ -2,11 +2,12 @@
 
 Each vehicle's true battery-side parameters are drawn around a base set (seeded by the fleet's
 seed and the vehicle's index, so a vehicle's data do not depend on the fleet's size), and each
-trip's battery power is the battery-side model's own (:mod:`evopt.estimation.battery_model`) on a
+trip's battery power is the battery-side model's own
+([`evopt.estimation.battery_model`][evopt.estimation.battery_model]) on a
 standard cycle at a random ambient temperature, plus Gaussian noise. The estimator must invert it:
 a consistency check of the implementation and of the scale-out, not of the model. The generator
 has no friction braking: estimate with ``friction_decel_mps2`` above any deceleration (9 m/s^2)
-and ``regen_cap_w`` = :data:`REGEN_CAP_W`.
+and ``regen_cap_w`` = `REGEN_CAP_W`.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ def write_synthetic_fleet(folder: str | Path, vehicles: int = 10, trips: int = 1
     noise_w
         Sd of the Gaussian noise on each 1 s battery power sample [W].
     spread
-        Relative sd of each vehicle's parameters around :data:`BASE`.
+        Relative sd of each vehicle's parameters around `BASE`.
 
     Returns
     -------

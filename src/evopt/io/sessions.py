@@ -2,17 +2,19 @@
 
 Two formats:
 
-- :func:`read_acn`: ACN-Data JSON (the Caltech Adaptive Charging Network's API records: a list,
+- [`read_acn`][evopt.io.sessions.read_acn]: ACN-Data JSON (the Caltech Adaptive Charging Network's API records: a
+list,
   or a dict with ``_items``). Times are RFC 1123 strings in GMT; each record's ``timezone`` is
   the site's, and the table is in that zone. The driver's own inputs (``userInputs``; the latest
   revision counts) become ``requested_kwh``, ``requested_departure``, ``miles_requested``,
   ``wh_per_mile`` and ``minutes_available``, with ``user_id`` (the account; None for a guest), and
   ``done_charging`` (doneChargingTime: when the car stopped drawing, inside the stay, else NaT). A
   ``label`` and ``deadline`` mark the requested departure when it is before the car actually left.
-- :func:`read_dundee`: the Dundee City Council CSV (one row per charging event: CP ID,
+- [`read_dundee`][evopt.io.sessions.read_dundee]: the Dundee City Council CSV (one row per charging event: CP ID,
   Connector, Start/End Date dd/mm/yyyy and Time in local UK time, Total kWh, Site, Model).
 
-Both return a :class:`SessionLog`: ``vehicles`` (the rows kept, in evopt's columns: vehicle_id,
+Both return a [`SessionLog`][evopt.io.sessions.SessionLog]: ``vehicles`` (the rows kept, in evopt's columns:
+vehicle_id,
 arrival, departure, energy_kwh, max_kw, port, label, deadline) and ``report`` (one row per input
 row that was refused or changed, with the row number, the session id and the reason). Nothing is
 dropped silently: every input row is either in ``vehicles`` or in ``report`` as refused.
@@ -319,6 +321,7 @@ def read_dundee(path: str | Path, *, zone: str = "Europe/London", site: str | No
     Returns
     -------
     SessionLog
+        The vehicles table, the per-row report and the port groups.
     """
     from ..checks import read_csv
 

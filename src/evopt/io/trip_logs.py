@@ -1,6 +1,6 @@
 """Battery-side trip logs: what real users log, read with a stated sign convention.
 
-A :class:`TripLog` is a DataFrame on a regular grid with ``time_s``, ``speed_mps`` and
+A [`TripLog`][evopt.io.trip_logs.TripLog] is a DataFrame on a regular grid with ``time_s``, ``speed_mps`` and
 ``battery_power_w`` (discharge positive: the power the battery gives), and optionally
 ``altitude_m``, ``ambient_c``, ``hvac_power_w`` (heating + air conditioning, as logged),
 ``motor_torque_nm``. Logs at 10-20 Hz are reduced to ``dt_s`` (default 1 s) by block means: the
@@ -103,7 +103,7 @@ class TripLog:
         return float(self.table["ambient_c"].mean()) if "ambient_c" in self.table else None
 
     def trip(self, *, smooth_s: float = 30.0, max_grade: float = 0.3) -> pd.DataFrame:
-        """The speed trace with its road grade, as :func:`evopt.as_trip` takes it (no power signal).
+        """The speed trace with its road grade, as `evopt.as_trip` takes it (no power signal).
 
         Loggers quantise altitude (1 m steps) and splice it (TripB02: 25 m at a standstill), so the
         altitude is smoothed over ``smooth_s`` before the grade is taken over the distance driven,
@@ -132,7 +132,7 @@ DELIMITERS = (",", ";", "\t", "|")
 
 
 def sniff_delimiter(head: str, origin: str = "log") -> str:
-    """The delimiter of a CSV from its first lines: the candidate (:data:`DELIMITERS`) that splits the
+    """The delimiter of a CSV from its first lines: the candidate (`DELIMITERS`) that splits the
     header into the most fields and every following line into as many; an error if none splits it."""
     lines = [ln for ln in head.splitlines()[:50] if ln.strip()]
     if len(lines) > 1 and not head.endswith("\n"):
@@ -162,7 +162,7 @@ def list_trip_logs() -> list[str]:
 
 
 def load_trip_log(name: str) -> TripLog:
-    """A bundled real trip log by name (see :func:`list_trip_logs`).
+    """A bundled real trip log by name (see [`list_trip_logs`][evopt.io.trip_logs.list_trip_logs]).
 
     Parameters
     ----------
@@ -172,6 +172,7 @@ def load_trip_log(name: str) -> TripLog:
     Returns
     -------
     TripLog
+        The trip's table (time, speed, altitude and grade, battery V and I, ambient temperature as logged), its name and the reader's notes.
     """
     from importlib import resources
 
@@ -209,7 +210,8 @@ def read_trip_log(path: str | Path, columns: LogColumns = TUM_I3, *, dt_s: float
     path
         The log file (CSV, optionally gzipped).
     columns
-        Which column is which, with units and the current's sign (:class:`LogColumns`; default the
+        Which column is which, with units and the current's sign ([`LogColumns`][evopt.io.trip_logs.LogColumns];
+        default the
         TUM BMW i3 logs' layout).
     dt_s
         The step to reduce to [s] (default 1 s: means over each step, so energy is kept).
@@ -219,6 +221,7 @@ def read_trip_log(path: str | Path, columns: LogColumns = TUM_I3, *, dt_s: float
     Returns
     -------
     TripLog
+        The trip's table (time, speed, altitude and grade, battery V and I, ambient temperature as logged), its name and the reader's notes.
     """
     path = Path(path)
     origin = str(path)

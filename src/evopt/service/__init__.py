@@ -1,11 +1,13 @@
 """evopt as a service: the HTTP API for station systems and the live station behind it.
 
-- :mod:`evopt.service.app`: the FastAPI application (``evopt serve``), stateless day and window
+- `evopt.service.app`: the FastAPI application (``evopt serve``), stateless day and window
   calls and the live station's REST endpoints;
-- :mod:`evopt.service.live`: :class:`LiveStation`, a station that keeps its state (sessions, meter
+- [`evopt.service.live`][evopt.service.live]: [`LiveStation`][evopt.service.live.LiveStation], a station that keeps
+its state (sessions, meter
   values, the committed plan, the event log) and re-plans on each event with the rolling policy;
-- :mod:`evopt.service.store`: where that state lives, :class:`SQLiteStore` (one file, WAL mode) behind
-  the small :class:`Store` interface.
+- [`evopt.service.store`][evopt.service.store]: where that state lives,
+[`SQLiteStore`][evopt.service.store.SQLiteStore] (one file, WAL mode) behind
+  the small [`Store`][evopt.service.store.Store] interface.
 
 The HTTP parts need the ``service`` extra (FastAPI, uvicorn); the live station and its store need
 only the core dependencies.

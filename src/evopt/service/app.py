@@ -455,7 +455,7 @@ def create_app(store: "Store | str | None" = None, token: str | None = None,
                max_body_bytes: int = MAX_BODY_BYTES, live=None) -> FastAPI:
     """The service's FastAPI application (module docstring).
 
-    ``store`` keeps the live station's state: a :class:`~evopt.service.store.Store`, a path to an
+    ``store`` keeps the live station's state: a [`Store`][evopt.service.store.Store], a path to an
     SQLite file, or None (in memory); ``live`` an existing live station (the OCPP CSMS's) instead.
     With ``token`` every endpoint but ``/health`` and the docs asks for ``Authorization: Bearer
     <token>`` (or ``X-API-Key: <token>``)."""
@@ -625,7 +625,7 @@ def create_app(store: "Store | str | None" = None, token: str | None = None,
 
 
 def _live_routes(app: FastAPI, live) -> None:
-    """The live station's endpoints (module docstring of :mod:`evopt.service.live`)."""
+    """The live station's endpoints (module docstring of [`evopt.service.live`][evopt.service.live])."""
     from fastapi import Query
 
     def iso(x: datetime | None) -> str | None:

@@ -1,11 +1,13 @@
 """Simulated OCPP 2.0.1 charging stations: the charger side of the ``ocpp`` package, for rehearsals and tests.
 
-:class:`SimulatedStation` connects to a CSMS (:mod:`evopt.service.ocpp`) with its id and password,
+[`SimulatedStation`][evopt.service.chargers.SimulatedStation] connects to a CSMS
+([`evopt.service.ocpp`][evopt.service.ocpp]) with its id and password,
 boots, reports transactions and meter values, and keeps the charging profiles it is sent: its
 EVSEs draw what their profile allows. It can be told to reject profiles, or to drop its connection
 and come back.
 
-:class:`OCPPSender` turns the event batches of :class:`~evopt.service.replay.DayReplay` into what
+[`OCPPSender`][evopt.service.chargers.OCPPSender] turns the event batches of
+[`DayReplay`][evopt.service.replay.DayReplay] into what
 real chargers send (``TransactionEvent`` Started/Updated/Ended with the energy register,
 ``NotifyEVChargingNeeds`` with the driver's departure and energy), ticks the service's clock over
 REST, and reads each car's set-point from its charger's profile: a day replayed end to end through
@@ -112,7 +114,7 @@ async def connect(url: str, cid: str, password: str) -> tuple[SimulatedStation, 
 
 
 class OCPPSender:
-    """Send :class:`~evopt.service.replay.DayReplay`'s batches as chargers and a station system
+    """Send [`DayReplay`][evopt.service.replay.DayReplay]'s batches as chargers and a station system
     would (module docstring). ``chargers`` is the CSMS's (``{id: {password, port, evses}}``); a
     session starts on the first free EVSE of a charger of its port group. ``http`` is the REST
     service's base URL and ``token`` its API token."""

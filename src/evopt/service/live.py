@@ -1,17 +1,19 @@
 """A live station: sessions as they happen, the state kept, the rolling policy re-planned on events.
 
-:class:`LiveStation` is what sits between a station's chargers and the grid. It takes the events a
-station management system (REST, :mod:`evopt.service.app`) or the chargers themselves (OCPP,
-:mod:`evopt.service.ocpp`) report: a session starts (with what the driver said, if anything), its
+[`LiveStation`][evopt.service.live.LiveStation] is what sits between a station's chargers and the grid. It takes the
+events a
+station management system (REST, `evopt.service.app`) or the chargers themselves (OCPP,
+[`evopt.service.ocpp`][evopt.service.ocpp]) report: a session starts (with what the driver said, if anything), its
 meter advances, its car is full, it ends; a price or PV forecast arrives; time passes. Each event
-is logged durably (:mod:`evopt.service.store`) before it is acknowledged, and the state is a
+is logged durably ([`evopt.service.store`][evopt.service.store]) before it is acknowledged, and the state is a
 function of the log, so a killed service restarts where it was.
 
-The plan is the rolling policy's (:class:`~evopt.station.policies.MPC`, every vehicle's arrival
-planned with everyone present) on the day as the operator knows it (:mod:`evopt.station.unfolding`:
+The plan is the rolling policy's ([`MPC`][evopt.station.policies.MPC], every vehicle's arrival
+planned with everyone present) on the day as the operator knows it
+([`evopt.station.unfolding`][evopt.station.unfolding]:
 stated departures and energies, a car still there after its stated departure expected to stay
 another ``overstay``, a full car needing nothing more). The live station re-plans when the
-offline engine :func:`~evopt.station.schedule_day` would, from what it can observe:
+offline engine [`schedule_day`][evopt.station.schedule.schedule_day] would, from what it can observe:
 
 - a vehicle arrives, a price or PV forecast or a stated need changes;
 - the restart period passes (default 5 min, from the day's start);
@@ -19,7 +21,8 @@ offline engine :func:`~evopt.station.schedule_day` would, from what it can obser
 - a full car is offered power, a car outstays the plan's end, or a car reaches the plan's energy
   and still draws.
 
-So a day replayed through it gives the day :func:`schedule_day` gives with the same information
+So a day replayed through it gives the day [`schedule_day`][evopt.station.schedule.schedule_day] gives with the same
+information
 (the tests check this on a real ACN day). Times: every time is read in the station's zone, stated
 once in its setup; a time with an offset is converted to it.
 """
@@ -80,7 +83,8 @@ class _Session:
     start: dict = field(default_factory=dict)
     #: the known interval (a predictor's): departure_early/late, energy_low/high_kwh
     interval: dict = field(default_factory=dict)
-    #: what the station predicted of what the driver did not state (:meth:`LiveStation.predict`)
+    #: what the station predicted of what the driver did not state
+    #: ([`LiveStation.predict`][evopt.service.live.LiveStation.predict])
     predicted: dict = field(default_factory=dict)
 
     @property
@@ -101,7 +105,7 @@ class LiveConfig:
     Attributes
     ----------
     station
-        The :class:`~evopt.station.Station` (ports or slots, capacity) without storage.
+        The [`Station`][evopt.station.model.Station] (ports or slots, capacity) without storage.
     zone
         The station's IANA time zone: days run from its local midnight, naive times are read in it.
     resolution
@@ -113,8 +117,8 @@ class LiveConfig:
         How much longer a car still there after its stated departure is expected to stay (default 1 h).
     own_sessions
         The ended sessions of its own from which the station predicts what a session that states
-        nothing (departure, energy) will need (:class:`~evopt.demand.SiteHistory`, refitted each day;
-        default 100); before that, from :func:`~evopt.demand.sessions.bundled_prior`, fitted across the
+        nothing (departure, energy) will need ([`SiteHistory`][evopt.demand.sessions.SiteHistory], refitted each day;
+        default 100); before that, from [`bundled_prior`][evopt.demand.sessions.bundled_prior], fitted across the
         bundled ACN and Dundee logs. The prediction, its interval and what it rests on are logged with
         the session's start.
     tariff
@@ -132,7 +136,8 @@ class LiveConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "LiveConfig":
-        """From the JSON form (:meth:`to_dict`): ``station`` as ``ports`` ([name, count, kw] rows or
+        """From the JSON form ([`to_dict`][evopt.Vehicle.to_dict]): ``station`` as ``ports`` ([name, count, kw] rows
+        or
         dicts), ``slots``/``slot_kw``, ``capacity_kw``, ``grid_import_kw``."""
         known = {"station", "zone", "resolution", "horizon", "restart", "overstay", "own_sessions", "tariff"}
         extra = sorted(set(d) - known)
@@ -197,7 +202,8 @@ def to_periods(ev_kw: np.ndarray) -> list[list[list[float]]]:
 
 
 def plan_rows(plan: dict) -> np.ndarray:
-    """A stored plan's power per session and step of its window [kW] (the inverse of :func:`to_periods`)."""
+    """A stored plan's power per session and step of its window [kW] (the inverse of
+    [`to_periods`][evopt.service.live.to_periods])."""
     n = int(plan["w1"]) - int(plan["w0"])
     out = np.zeros((len(plan["sessions"]), n))
     for i, periods in enumerate(plan["periods"]):
@@ -219,7 +225,7 @@ def power_at(plan: dict, i: int, k: int) -> float:
 class LiveStation:
     """A station run live (module docstring): events in, set-points and the plan out.
 
-    ``store`` keeps the state (default in memory; :class:`~evopt.service.store.SQLiteStore` for a
+    ``store`` keeps the state (default in memory; [`SQLiteStore`][evopt.service.store.SQLiteStore] for a
     service that must survive a restart). A store that has events is replayed on construction.
     Thread-safe: each call holds the station's lock.
     """
@@ -260,7 +266,7 @@ class LiveStation:
 
     # ---- setup -----------------------------------------------------------------------------
     def configure(self, config: dict | LiveConfig) -> None:
-        """Set (or change) the station's setup (:class:`LiveConfig` or its dict form)."""
+        """Set (or change) the station's setup ([`LiveConfig`][evopt.service.live.LiveConfig] or its dict form)."""
         cfg = config if isinstance(config, LiveConfig) else LiveConfig.from_dict(config)
         if cfg.station.storage is not None:
             raise InputError("live station setup: stationary storage is not run live yet (plan it with schedule_day)")
@@ -335,7 +341,8 @@ class LiveStation:
 
     def handle_many(self, events: list[dict]) -> dict:
         """Several events (``{"kind": ..., **payload}`` each) taken in order, then one re-plan check:
-        how a station system sends what happened since its last call. Returns as :meth:`handle`, with
+        how a station system sends what happened since its last call. Returns as
+        [`handle`][evopt.service.live.LiveStation.handle], with
         the sequence number of the last event logged."""
         if not isinstance(events, list):
             raise InputError("events: expected a list of {kind, ...} objects")
@@ -450,7 +457,8 @@ class LiveStation:
         not say: departure and energy with their intervals, ``basis`` (what the prediction rests on).
 
         From the station's own ended sessions once it has ``own_sessions`` of them (refitted once a
-        day), else from the bundled prior (:func:`evopt.demand.sessions.bundled_prior`)."""
+        day), else from the bundled prior
+        ([`evopt.demand.sessions.bundled_prior`][evopt.demand.sessions.bundled_prior])."""
         from ..demand.sessions import charger_kind, local_naive
 
         cfg = self._need_config()

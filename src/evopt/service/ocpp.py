@@ -1,8 +1,8 @@
 """OCPP 2.0.1 smart charging: evopt as the central system (CSMS) that runs the chargers.
 
-:class:`CSMS` is a websocket endpoint (``ws://host:port/ocpp/<charging station id>``, subprotocol
+[`CSMS`][evopt.service.ocpp.CSMS] is a websocket endpoint (``ws://host:port/ocpp/<charging station id>``, subprotocol
 ``ocpp2.0.1``, the ``ocpp`` package over ``websockets``). It takes the chargers' messages into the
-live station (:class:`~evopt.service.live.LiveStation`):
+live station ([`LiveStation`][evopt.service.live.LiveStation]):
 
 - ``BootNotification`` (accepted; the profiles of the charger's transactions are sent again: a
   charger that reconnects is brought back to the plan), ``Heartbeat``, ``StatusNotification``,
@@ -514,7 +514,8 @@ def run_csms(live: LiveStation, chargers: Mapping, *, host: str = "127.0.0.1", p
 
 
 class CSMSThread:
-    """A :class:`CSMS` (and optionally the REST app) in a background thread with its own event loop:
+    """A [`CSMS`][evopt.service.ocpp.CSMS] (and optionally the REST app) in a background thread with its own event
+    loop:
     for tests, notebooks and benchmarks. ``port`` 0 picks a free port (``.port`` after start)."""
 
     def __init__(self, live: LiveStation, chargers: Mapping, *, host: str = "127.0.0.1", port: int = 0,

@@ -1,15 +1,17 @@
 """Replay a day of sessions through a live station, with simulated chargers that draw what they are allowed.
 
-:func:`replay_day` is the operator's dress rehearsal and the live station's test: each step it sends
+[`replay_day`][evopt.service.replay.replay_day] is the operator's dress rehearsal and the live station's test: each
+step it sends
 what a station management system would (a car plugs in with what its driver said, the meters
 advance, a full car stops drawing, a car leaves), lets the station re-plan, and has every car draw
 its set-point as a real one does: nothing outside its true stay, its partial first and last steps
 by their shares, nothing once its battery is full (its true energy). The result is the energy each
-car really took per step, so it can be put beside :func:`~evopt.station.schedule_day` with the
+car really took per step, so it can be put beside [`schedule_day`][evopt.station.schedule.schedule_day] with the
 same information.
 
 ``send(events)`` is how a step's events reach the station, as one batch (the station re-plans once,
-after all of them, as :func:`schedule_day` does at a step): :meth:`LiveStation.handle_many`
+after all of them, as [`schedule_day`][evopt.station.schedule.schedule_day] does at a step):
+[`LiveStation.handle_many`][evopt.service.live.LiveStation.handle_many]
 directly, or a client of the REST service's ``POST /events``.
 """
 
@@ -52,7 +54,7 @@ class DayReplay:
 
     ``vehicles`` holds the truth (``arrival``, ``departure``, ``energy_kwh``) and what is known
     (``known_departure``, ``known_energy_kwh`` and optionally their intervals, as
-    :func:`~evopt.station.unfolding.with_known` gives them); ``series`` (``price_per_kwh`` [$/kWh],
+    [`with_known`][evopt.station.unfolding.with_known] gives them); ``series`` (``price_per_kwh`` [$/kWh],
     ``load_kw``, ``pv_kw``) is sent as the day's forecast before its first step. Meters report
     every ``meter_every`` steps (and at each stop). ``send`` can be replaced between steps (a
     restarted service, a new client)."""
@@ -156,6 +158,6 @@ class DayReplay:
 
 def replay_day(send: Callable[[list[dict]], dict], station: Station, vehicles: pd.DataFrame, series: pd.DataFrame, *,
                resolution: str = "5min", start=None, end=None, meter_every: int = 1) -> ReplayResult:
-    """The whole day of :class:`DayReplay` at once: what the cars took."""
+    """The whole day of [`DayReplay`][evopt.service.replay.DayReplay] at once: what the cars took."""
     return DayReplay(send, station, vehicles, series, resolution=resolution, start=start, end=end,
                      meter_every=meter_every).run()

@@ -1,9 +1,12 @@
 """Where a live station keeps its state: an append-only event log, the committed plans, the setup.
 
-:class:`Store` is the interface (four methods and a config pair); :class:`SQLiteStore` keeps it in
-one SQLite file in WAL mode (no server to start), :class:`MemoryStore` in memory (tests, a replay).
+[`Store`][evopt.service.store.Store] is the interface (four methods and a config pair);
+[`SQLiteStore`][evopt.service.store.SQLiteStore] keeps it in
+one SQLite file in WAL mode (no server to start), [`MemoryStore`][evopt.service.store.MemoryStore] in memory (tests, a
+replay).
 
-An event is *acknowledged* when :meth:`Store.append` returns: SQLite has committed it with
+An event is *acknowledged* when [`Store.append`][evopt.service.store.Store.append] returns: SQLite has committed it
+with
 ``synchronous=FULL``, so neither a killed process (SIGKILL) nor a power cut loses it. The live
 station's state is a function of its events (it is rebuilt from them on start), and each plan is
 stored as it was made, so a restarted station gives back the same plan.
@@ -24,7 +27,7 @@ SCHEMA_VERSION = 1
 
 
 class Store(ABC):
-    """The state a :class:`~evopt.service.live.LiveStation` needs kept (module docstring)."""
+    """The state a [`LiveStation`][evopt.service.live.LiveStation] needs kept (module docstring)."""
 
     @abstractmethod
     def append(self, kind: str, time: str, payload: dict) -> int:
@@ -55,7 +58,7 @@ class Store(ABC):
 
 
 class MemoryStore(Store):
-    """A :class:`Store` in memory: nothing survives the process."""
+    """A [`Store`][evopt.service.store.Store] in memory: nothing survives the process."""
 
     def __init__(self) -> None:
         self._events: list[dict] = []
@@ -86,7 +89,7 @@ class MemoryStore(Store):
 
 
 class SQLiteStore(Store):
-    """A :class:`Store` in one SQLite file (WAL mode, ``synchronous=FULL``).
+    """A [`Store`][evopt.service.store.Store] in one SQLite file (WAL mode, ``synchronous=FULL``).
 
     ``keep_plans`` bounds the plans kept (the latest are kept; the event log is never pruned).
     Safe to share between threads (one connection behind a lock)."""

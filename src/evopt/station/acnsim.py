@@ -1,14 +1,15 @@
 """ACN-Sim (``acnportal``, the Caltech ACN's simulator) as an independent simulator of a session day.
 
-:func:`acnsim_day` runs one day's sessions through ACN-Sim with an algorithm (acnportal's own, or
-:class:`EvoptAlgorithm`, evopt's LP inside it) and returns what each car received. The information
-is the same as evopt's unfolding engine gives its policies (:mod:`evopt.station.unfolding`): ACN-Sim's
+`acnsim_day` runs one day's sessions through ACN-Sim with an algorithm (acnportal's own, or
+`EvoptAlgorithm`, evopt's LP inside it) and returns what each car received. The information
+is the same as evopt's unfolding engine gives its policies ([`evopt.station.unfolding`][evopt.station.unfolding]):
+ACN-Sim's
 ``requested_energy`` and ``estimated_departure`` are the ``known_*`` values, its battery holds the true
 energy (a car stops drawing when full) and its unplug event is the true departure. The network is
 one EVSE per session (the port groups never run short on these days) at 208 V, single phase, with the
 station's capacity as one aggregate current limit.
 
-``acnportal`` is optional (``pip install "evopt[acn]"``); :func:`available` says whether it imports.
+``acnportal`` is optional (``pip install "evopt[acn]"``); `available` says whether it imports.
 """
 
 from __future__ import annotations
@@ -46,12 +47,12 @@ def acnsim_day(vehicles: pd.DataFrame, capacity_kw: float, start: pd.Timestamp, 
         vehicle_id, arrival, departure, energy_kwh (the truth), max_kw, and optionally
         known_energy_kwh and known_departure (what the algorithm sees; default the truth).
     capacity_kw
-        The station's capacity [kW], an aggregate current limit at :data:`VOLTAGE_V`.
+        The station's capacity [kW], an aggregate current limit at `VOLTAGE_V`.
     start
         The day's first period (local midnight).
     algorithm
         An acnportal algorithm (``acnportal.algorithms.SortedSchedulingAlgo(...)``, ``RoundRobin``,
-        ``UncontrolledCharging``) or :class:`EvoptAlgorithm`.
+        ``UncontrolledCharging``) or `EvoptAlgorithm`.
     period_min, hours
         ACN-Sim's period [min] and the day's length [h]; a stay beyond it is cut there.
     max_recompute
@@ -117,11 +118,11 @@ class EvoptAlgorithm:
     remaining requested energy by their estimated departure, at their EVSE's rate) are scheduled
     by ``evopt.schedule_day`` from now to the last estimated departure with ``policy`` (default
     offline over what is known: one LP), and ACN-Sim applies the plan until its next call. ``series``
-    is the day's price series. Built by :func:`evopt_algorithm`."""
+    is the day's price series. Built by `evopt_algorithm`."""
 
 
 def evopt_algorithm(series: pd.DataFrame, capacity_kw: float, *, policy="offline"):
-    """An :class:`EvoptAlgorithm` instance (a subclass of acnportal's BaseAlgorithm) for ``series``."""
+    """An `EvoptAlgorithm` instance (a subclass of acnportal's BaseAlgorithm) for ``series``."""
     base = _base()
     from .model import Station
     from .schedule import schedule_day

@@ -6,7 +6,8 @@ site's net power [kW per step] and, if it has one, a cost term [$]. The station 
     minimise  sum_t price[t] * net[t] * dt  +  sum of the builders' cost terms
     net[t]  = sum of the builders' flows (load + EV + ESS - PV)                    (thesis 4.1)
 
-assembled from a list of builders by :class:`StationProblem`. A new builder is a class with a
+assembled from a list of builders by [`StationProblem`][evopt.station.builders.StationProblem]. A new builder is a
+class with a
 ``name`` and a ``build(ctx)`` method that adds to ``ctx.flows``, ``ctx.constraints`` and
 ``ctx.costs`` (and may read the flows of builders built before it); ``values(ctx)`` returns its
 part of the result. Nothing else has to change.
@@ -151,7 +152,7 @@ class StorageUnit:
     initial_kwh: float
     final_kwh: float | None = None
     name: str = "ess"
-    #: the tie-break among equal-cost plans [$/kWh charged or discharged] (:data:`THROUGHPUT_COST`)
+    #: the tie-break among equal-cost plans [$/kWh charged or discharged] (`THROUGHPUT_COST`)
     throughput_cost: float | None = None
     #: terminal value: (price per stored kWh, stored kWh) pieces of restoring ``target_kwh`` after the window
     terminal: tuple[np.ndarray, np.ndarray] | None = None
@@ -238,7 +239,8 @@ class EVFleet:
         end: what it can get after it is not owed inside the day).
     v2g
         Let the vehicles marked ``v2g`` discharge (power down to -max_kw); their energy limits are
-        the :class:`V2GLimits` builder's, which must then be built too (the problem checks).
+        the [`V2GLimits`][evopt.station.builders.V2GLimits] builder's, which must then be built too (the problem
+        checks).
     """
 
     vehicles: pd.DataFrame
@@ -259,7 +261,7 @@ class EVFleet:
         """The window's cells and limits as numpy arrays, before any cvxpy object: ``veh``, ``step``
         (within the window) and ``n_i`` of the cells, their power bounds ``lower``/``upper`` [kW],
         and per vehicle ``need`` [kWh] (after ``structural``, what no schedule can deliver),
-        ``later_kwh`` and ``leaves_inside``. :meth:`build` and the flow solver share it."""
+        ``later_kwh`` and ``leaves_inside``. `build` and the flow solver share it."""
         from .model import cell_fractions, plugged_steps
 
         v, dt = self.vehicles, ctx.dt
@@ -385,8 +387,8 @@ class DeferredEnergy:
     name: str = "deferred"
 
     def terms(self, ctx: Context, vehicles: pd.DataFrame, need: np.ndarray, leaves_inside: np.ndarray) -> dict | None:
-        """The numbers of the deferred-energy terms, shared by the LP (:meth:`build`) and the
-        minimum-cost flow (:mod:`evopt.station.flow`): ``out`` (the vehicles that stay past the
+        """The numbers of the deferred-energy terms, shared by the LP (`build`) and the
+        minimum-cost flow (`evopt.station.flow`): ``out`` (the vehicles that stay past the
         window and are owed energy), and with ``linear`` ``unit`` (their price of a deferred kWh
         [$/kWh], 0 for vehicles carried past the day's end), then ``order`` (positions in ``out``
         of the vehicles bounded by the capacity after the window, by departure) and ``room`` (the
@@ -496,7 +498,7 @@ class EarlyCharging:
     inside): an online schedule that does not know the next arrivals then charges now rather than
     later at the same price, inside the window or past it, which keeps capacity free for those
     arrivals whatever the price's shape. The ramp of a car leaving earlier is up to
-    :data:`URGENCY_SHARE` steeper: at a full station the car that leaves first charges first, in one
+    `URGENCY_SHARE` steeper: at a full station the car that leaves first charges first, in one
     piece, and a re-plan keeps the other cars' plans (the steps are not shared out at random). The
     offline optimum does not need it.
     """
@@ -553,7 +555,7 @@ class V2GLimits:
 
     fleet: EVFleet
     name: str = "v2g"
-    #: the tie-break [$/kWh discharged] (:data:`THROUGHPUT_COST`)
+    #: the tie-break [$/kWh discharged] (`THROUGHPUT_COST`)
     throughput_cost: float | None = None
 
     def build(self, ctx: Context) -> None:
@@ -608,7 +610,7 @@ class DeadlineLabels:
     a target inside it: what could not be delivered between the window's end and the deadline at
     full power (so that no window is infeasible by construction). Uses the fleet's variables; its
     energy missing at the deadline is ``late_kwh``, minimised with the shortfalls at
-    :data:`LATE_WEIGHT` (energy delivered after a missed deadline still counts at departure).
+    `LATE_WEIGHT` (energy delivered after a missed deadline still counts at departure).
     """
 
     fleet: EVFleet
@@ -661,7 +663,7 @@ class SecuredEnergy:
 
     A step beyond the window becomes a target inside it: what the steps between the window's end and
     the secure step cannot deliver at full power. Missing secured energy is ``unsecured_kwh``,
-    minimised with the shortfalls at :data:`SECURE_WEIGHT`.
+    minimised with the shortfalls at `SECURE_WEIGHT`.
     """
 
     fleet: EVFleet
@@ -699,7 +701,8 @@ class SecuredEnergy:
 class ScenarioEnergy:
     """Expected energy over each vehicle's (departure, energy) scenarios: a vehicle with scenarios
     ``scenario_end`` (end steps on the day grid), ``scenario_kwh`` (total energy, delivered before the
-    window included) and ``scenario_p`` (probabilities, :meth:`evopt.station.unfolding.Beliefs.scenarios`)
+    window included) and ``scenario_p`` (probabilities,
+    [`evopt.station.unfolding.Beliefs.scenarios`][evopt.station.unfolding.Beliefs.scenarios])
     is short, in scenario s, of what it has not received by that scenario's end: ``missing_kwh``,
     at least the scenario's energy less what the window delivers by then and what the steps between the
     window's end and that end could deliver at full power. The expected missing energy,

@@ -15,8 +15,8 @@ are never exceeded).
 
 A rolling window (MPC, the thesis policy) is a flow too: the early-charging tie-break is a cost per
 cell, the energy a vehicle staying past the window defers an arc into a chain of departures bounded by
-the capacity left by each (:class:`~evopt.station.builders.DeferredEnergy`), frozen power a lower
-step capacity (:func:`window_terms`); a window whose builders have no such form takes the LP.
+the capacity left by each ([`DeferredEnergy`][evopt.station.builders.DeferredEnergy]), frozen power a lower
+step capacity (`window_terms`); a window whose builders have no such form takes the LP.
 
 Measured on this machine (one core, one-minute day 09:00-22:00, capacity 0.15 x n x 7 kW,
 ``benchmarks/bench_large_station.py``): 4000 vehicles in 1.3 s, where the same LP built directly
@@ -62,10 +62,11 @@ def solve_flow(layout: dict[str, np.ndarray], price: np.ndarray, capacity_kw: fl
                steps: int, *, cell_cost: np.ndarray | None = None, deferred: dict | None = None
                ) -> tuple[np.ndarray, np.ndarray, dict]:
     """The maximum flow of least cost of one window; returns (cell power [kW], shortfall per
-    vehicle [kWh], a solve record). ``layout`` is :meth:`EVFleet.layout`'s; ``capacity_kw`` the
+    vehicle [kWh], a solve record). ``layout`` is [`EVFleet.layout`][evopt.station.builders.EVFleet.layout]'s;
+    ``capacity_kw`` the
     station's capacity for EV power, one value or one per step.
 
-    A rolling window adds (:func:`window_terms`): ``cell_cost``, a cost per kWh of each cell on
+    A rolling window adds (`window_terms`): ``cell_cost``, a cost per kWh of each cell on
     top of its step's price (the early-charging tie-break), and ``deferred``, the energy that
     vehicles staying past the window may leave to the rest of their stay: per vehicle ``cap``
     [kWh] (what the window need not deliver) and ``cost`` [$/kWh], and ``order``/``room`` (vehicles
@@ -171,7 +172,7 @@ def solve_flow(layout: dict[str, np.ndarray], price: np.ndarray, capacity_kw: fl
 
 def window_terms(builders: list, ctx: Any, layout: dict[str, np.ndarray]) -> tuple[np.ndarray | None, dict | None] | None:
     """The flow's form of a rolling policy's builders (``cell_cost``, ``deferred`` for
-    :func:`solve_flow`), or None if one of them has no such form (the window then needs the LP)."""
+    `solve_flow`), or None if one of them has no such form (the window then needs the LP)."""
     from .builders import DeferredEnergy, EarlyCharging, FrozenEV
 
     veh, need, leaves = layout["veh"], layout["need"], layout["leaves_inside"]

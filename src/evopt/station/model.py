@@ -1,7 +1,9 @@
 """The charging station's description and the checked inputs of a scheduling day.
 
-:class:`Station` and :class:`Storage` hold validated data in the units their names say;
-:func:`prepare_day` turns the user's tables (vehicles, a time-indexed series at any resolution)
+[`Station`][evopt.station.model.Station] and [`Storage`][evopt.station.model.Storage] hold validated data in the units
+their names say;
+[`prepare_day`][evopt.station.model.prepare_day] turns the user's tables (vehicles, a time-indexed series at any
+resolution)
 into the step grid every schedule works on, with an error that names the vehicle or row at fault.
 
 Step grid: steps of ``resolution`` from the series' first timestamp (or ``start``); step k covers
@@ -25,9 +27,9 @@ from ..checks import align_zone, as_float, is_number, parse_bool, parse_times, p
 from ..errors import InputError
 
 SERIES_COLUMNS = ("price_per_kwh", "load_kw", "pv_kw")
-#: what to do with a vehicle that departs after the day's end (see :func:`prepare_day`)
+#: what to do with a vehicle that departs after the day's end (see [`prepare_day`][evopt.station.model.prepare_day])
 PAST_END = ("error", "cut", "carry")
-#: what to do with a vehicle plugged in before the day's start (see :func:`prepare_day`)
+#: what to do with a vehicle plugged in before the day's start (see [`prepare_day`][evopt.station.model.prepare_day])
 BEFORE_START = ("error", "carry")
 
 
@@ -140,10 +142,11 @@ class Station:
     capacity_kw
         P_CS, the most the chargers may draw together [kW] (default slots x slot_kw).
     ports
-        Instead of slots and slot_kw, groups of chargers with their own power (:class:`PortGroup`);
+        Instead of slots and slot_kw, groups of chargers with their own power
+        ([`PortGroup`][evopt.station.model.PortGroup]);
         then ``slots`` is their total count and ``slot_kw`` the largest power.
     storage
-        An optional :class:`Storage`.
+        An optional [`Storage`][evopt.station.model.Storage].
     grid_import_kw
         Limit on the site's net import [kW] (None: unlimited).
     grid_export_kw
@@ -319,7 +322,7 @@ def check_vehicles(vehicles: pd.DataFrame, *, dayfirst: bool = False, date_forma
     """Validate a vehicles table; the error names the vehicle and the column.
 
     Times are ISO 8601 unless ``date_format`` or ``dayfirst`` says otherwise; ``label`` takes
-    true/false, yes/no or 1/0 (see :mod:`evopt.checks`).
+    true/false, yes/no or 1/0 (see `evopt.checks`).
     """
     if not isinstance(vehicles, pd.DataFrame):
         raise InputError(f"vehicles: expected a DataFrame, got {type(vehicles).__name__}")

@@ -1,13 +1,16 @@
 """The policies evopt's are compared with, in the same simulation and with the same information.
 
-- :class:`LeastLaxityFirst`, :class:`EarliestDeadlineFirst`: at every step the station's capacity
+- [`LeastLaxityFirst`][evopt.station.peers.LeastLaxityFirst],
+[`EarliestDeadlineFirst`][evopt.station.peers.EarliestDeadlineFirst]: at every step the station's capacity
   goes to the plugged-in vehicles in order of priority (laxity: the time left before the
   departure less the time still needed at full power; deadline: the departure), each up to its
   power and what it still needs (the sorting algorithms of ACN-Sim, Lee et al. 2021, sec. V-A);
-- :class:`RoundRobin`: every step an equal share of the capacity, water-filled (a vehicle that
+- [`RoundRobin`][evopt.station.peers.RoundRobin]: every step an equal share of the capacity, water-filled (a vehicle
+that
   needs less than its share frees the rest for the others), the limit of ACN-Sim's round robin as
   its increment goes to zero;
-- :class:`AdaptiveChargingACN`: the ACN's own adaptive scheduling algorithm (Lee, Lee, Low,
+- [`AdaptiveChargingACN`][evopt.station.peers.AdaptiveChargingACN]: the ACN's own adaptive scheduling algorithm (Lee,
+Lee, Low,
   "Adaptive Charging Networks: A Framework for Smart Electric Vehicle Charging", IEEE Trans.
   Smart Grid 12(5), 2021, sec. IV and VI): at each restart, over the rest of the plugged-in
   vehicles' stays, maximise the quick-charge utility sum_t sum_i (T - t)/T r_i(t) with the
@@ -16,7 +19,8 @@
   from the paper (its code is not on PyPI): a QP in cvxpy, solved by Clarabel.
 
 They know what evopt's policies know: the departure and energy a vehicle's ``known_*`` columns
-give (:mod:`evopt.station.unfolding`), or the truth where the table gives only that. None of them
+give ([`evopt.station.unfolding`][evopt.station.unfolding]), or the truth where the table gives only that. None of
+them
 uses the price: they deliver energy, and the comparison says at what cost.
 """
 

@@ -1,6 +1,6 @@
 """Scheduling policies: objects that own their windows (thesis 4.3).
 
-A policy says, for the rolling engine of :func:`evopt.station.schedule.schedule_day`:
+A policy says, for the rolling engine of [`evopt.station.schedule.schedule_day`][evopt.station.schedule.schedule_day]:
 
 - ``restarts(day)``: the steps where a window starts;
 - ``horizon_steps(day)``: how far a window looks ahead;
@@ -10,14 +10,17 @@ A policy says, for the rolling engine of :func:`evopt.station.schedule.schedule_
   (terminal values, frozen schedules);
 - ``commit(day, state, rows, values, w0, w1, next_start)``: what of the window's plan is kept.
 
-Three are built in. :class:`Offline` is one LP over the whole day with every arrival known (the
-optimum online policies are judged against). :class:`MPC` (the default) re-optimises every
+Three are built in. [`Offline`][evopt.station.policies.Offline] is one LP over the whole day with every arrival known
+(the
+optimum online policies are judged against). [`MPC`][evopt.station.policies.MPC] (the default) re-optimises every
 vehicle present at each restart and commits until the next; it restarts at every arrival as
 well as every ``restart`` period, prices energy deferred past its window at the cheapest steps
 left in each vehicle's stay and bounds it by the capacity left, and values a storage's energy
-at the window's end at what buying it back will cost. :class:`ThesisPolicy` is the thesis's:
+at the window's end at what buying it back will cost. [`ThesisPolicy`][evopt.station.policies.ThesisPolicy] is the
+thesis's:
 vehicles are scheduled once, at the first restart after they arrive, within one optimisation
-period, and frozen. A user's policy is a class with the same methods (subclass :class:`Policy`).
+period, and frozen. A user's policy is a class with the same methods (subclass
+[`Policy`][evopt.station.policies.Policy]).
 
 Prices are the day's series: a time-of-use tariff or a day-ahead price is known in advance, so
 the terminal values use it as the forecast. Future arrivals are not known to the rolling policies.
@@ -176,7 +179,8 @@ class MPC(Policy):
         thesis day (1000 arrivals) "arrival" takes 529 LPs and 78 s, "immediate" 26 LPs and 2.6 s,
         which is what "auto" chooses there.
     terminal
-        Price and bound the energy deferred past the window (:class:`DeferredEnergy`) and value the
+        Price and bound the energy deferred past the window
+        ([`DeferredEnergy`][evopt.station.builders.DeferredEnergy]) and value the
         storage's end energy; ``False`` reproduces the plain window LP (deferred energy free).
     arrivals_per_restart
         With ``admit="auto"``: restart at arrivals while the day's arrival steps are at most this
@@ -184,7 +188,8 @@ class MPC(Policy):
     segments
         Pieces of each terminal price curve (default 6).
     early_share
-        Scale of the early-charging hedge (:class:`EarlyCharging`; default 1: up to the day's price
+        Scale of the early-charging hedge ([`EarlyCharging`][evopt.station.builders.EarlyCharging]; default 1: up to
+        the day's price
         spread per kWh, scaled by how tight the station is); 0 turns it off.
     name
         The policy's name in results (default ``"mpc"``).
@@ -260,9 +265,10 @@ class MPC(Policy):
 @dataclass
 class IntervalMPC(MPC):
     """MPC on intervals: secure the low end of each vehicle's energy interval by the early end of its
-    departure interval (:class:`~evopt.station.builders.SecuredEnergy`, first), then fill towards the
+    departure interval ([`SecuredEnergy`][evopt.station.builders.SecuredEnergy], first), then fill towards the
     high end by the late end as capacity and price allow. Needs the ``known_*`` interval columns
-    (:mod:`evopt.station.unfolding`); with the truth alone it is MPC. Attributes as :class:`MPC`,
+    ([`evopt.station.unfolding`][evopt.station.unfolding]); with the truth alone it is MPC. Attributes as
+    [`MPC`][evopt.station.policies.MPC],
     but ``early_share`` defaults to 10: with departures known only as intervals, energy deferred is
     energy a car may leave without (``benchmarks/value_of_prediction.py --early-share`` prints the
     measurement that chose it on the bundled ACN days)."""
@@ -289,16 +295,19 @@ class IntervalMPC(MPC):
 @dataclass
 class ScenarioMPC(MPC):
     """MPC on scenarios: serve the most energy in expectation over each vehicle's departure and energy
-    scenarios, then at least cost (:class:`~evopt.station.builders.ScenarioEnergy`).
+    scenarios, then at least cost ([`ScenarioEnergy`][evopt.station.builders.ScenarioEnergy]).
 
     The scenarios are quantiles of what is known (a predictor's point and interval; see
-    :meth:`evopt.station.unfolding.Beliefs.scenarios`), conditioned on what the operator has seen
+    [`evopt.station.unfolding.Beliefs.scenarios`][evopt.station.unfolding.Beliefs.scenarios]), conditioned on what the
+    operator has seen
     by each restart. A kWh given now counts in every scenario where the car is still there; one left
     for later counts only in those where it stays: the plan front-loads the cars likely to leave
-    soon and defers the ones that surely stay. Attributes as :class:`MPC`, plus the quantile levels
+    soon and defers the ones that surely stay. Attributes as [`MPC`][evopt.station.policies.MPC], plus the quantile
+    levels
     and the uniform share; the window is the rest of the day by default (every scenario's end is
     inside it). With a predictor's calibrated quantiles (``predict(..., quantiles=True)``, which
-    :func:`evopt.station.value.session_day` uses) the scenarios follow the predictor's real errors;
+    [`evopt.station.value.session_day`][evopt.station.value.session_day] uses) the scenarios follow the predictor's
+    real errors;
     with only an interval they are interpolated from its ends and the point.
     """
 

@@ -128,7 +128,7 @@ def run_queue(station: Station | float, vehicles: pd.DataFrame, *, order: str = 
     Parameters
     ----------
     station
-        A :class:`~evopt.station.Station` (its slots, slot_kw and capacity_kw = P_CS), or P_CS
+        A [`Station`][evopt.station.model.Station] (its slots, slot_kw and capacity_kw = P_CS), or P_CS
         alone [kW] (then slots are unlimited and ``max_kw`` must be in the table).
     vehicles
         ``vehicle_id``, ``arrival``, ``departure``, ``energy_kwh``, optional ``max_kw``.
@@ -147,13 +147,14 @@ def run_queue(station: Station | float, vehicles: pd.DataFrame, *, order: str = 
     capacity_kw
         P_CS [kW], or a time series of it (e.g. less PV than forecast); default the station's.
     resolution, start, end
-        The step grid, as for :func:`evopt.schedule_day`.
+        The step grid, as for [`evopt.schedule_day`][evopt.schedule_day].
     keep_power
         Keep the time x vehicle power and state tables (memory: two floats per vehicle and step).
 
     Returns
     -------
     QueueResult
+        Per-vehicle rows (waiting, delivered, shortfall, status and reason), the queue per step, the summary and notes.
     """
     if order not in ORDERS:
         raise InputError(f"order must be one of {ORDERS}, got {order!r}")

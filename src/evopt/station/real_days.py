@@ -1,10 +1,10 @@
 """Real charging days: the bundled ACN-Data and Dundee sessions scheduled by every policy.
 
-A real day is the sessions arriving on one local day at one site (read by :mod:`evopt.io.sessions`),
+A real day is the sessions arriving on one local day at one site (read by [`evopt.io.sessions`][evopt.io.sessions]),
 its chargers as port groups (the most sessions seen at once on each kind of port), a
-time-of-use tariff (:data:`PGE_EV_SUMMER`), no site load or PV, and a binding station capacity:
+time-of-use tariff (`PGE_EV_SUMMER`), no site load or PV, and a binding station capacity:
 ``capacity_share`` of the uncontrolled day's peak EV power. Each day is scheduled offline (every
-arrival known), by the default rolling policy, and uncontrolled; :func:`real_day_table` gives
+arrival known), by the default rolling policy, and uncontrolled; `real_day_table` gives
 the figures the policies are judged by (energy, cost, cost per kWh) for the five busiest ACN
 weekdays and the busiest day of the Dundee rapid hub.
 """
@@ -99,7 +99,7 @@ def real_day(log: SessionLog, date: pd.Timestamp, *, site: str | None = None, ca
 
 
 def real_day_figures(run: dict) -> dict:
-    """The figures a real day is judged by, from :func:`real_day`: for offline, policy and uncontrolled
+    """The figures a real day is judged by, from `real_day`: for offline, policy and uncontrolled
     the delivered_kwh, cost (EV charging only) and cost_per_kwh; then energy_ratio, cost_ratio and
     cost_per_kwh_ratio (policy against offline), energy_over_uncontrolled_kwh,
     cost_per_kwh_over_uncontrolled and worse_than_uncontrolled (delivers less and costs more)."""

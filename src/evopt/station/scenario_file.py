@@ -45,7 +45,7 @@ Relative paths are relative to the scenario file. An error names the file and th
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -56,13 +56,62 @@ from ..checks import check_flag, read_csv
 from ..errors import InputError
 from .model import PortGroup, Station, Storage
 
-SECTIONS = {"station", "tariff", "load", "pv", "fleet", "day", "policy"}
-POLICY_KEYS = {"name", "horizon", "restart", "admit", "v2g", "past_end", "before_start", "solver"}
+def _field_docs(cls: type) -> dict[str, str]:
+    """A dataclass's fields with the first sentence of each one's docstring entry (numpy style)."""
+    import re
+
+    doc = cls.__doc__ or ""
+    out = {}
+    for f in fields(cls):
+        m = re.search(rf"^\s*{f.name}\n((?:\s{{8}}.*\n?)+)", doc, re.M)
+        text = " ".join(m.group(1).split()) if m else ""
+        out[f.name] = text.split(". ")[0].rstrip(".")
+    return out
+
+
+#: every key of a scenario file, by table, with what it means (docs/scenarios.md prints this table,
+#: and the reader refuses any other key naming the allowed ones)
+KEYS: dict[str, dict[str, str]] = {
+    "day": {"start": "the day's first time (local)", "end": "the day's end (local, after start)",
+            "zone": "an IANA time zone, e.g. 'America/Los_Angeles' (default: the times as given)",
+            "resolution": "the schedule's step, e.g. '5min' (default '5min')"},
+    "tariff": {"tou": "a time-of-use table: [[start hour, end hour, price per kWh], ...] covering 0-24 h",
+               "file": "a CSV: time, price_per_kwh [, load_kw, pv_kw] (one of tou and file)",
+               "currency": "the prices' currency, e.g. 'USD' (shown with every cost)"},
+    "load": {"file": "a CSV: time, load_kw (the site's own load, held until the next value)"},
+    "pv": {"file": "a CSV: time, pv_kw (held until the next value)"},
+    "fleet": {"file": "evopt's vehicles table (vehicle_id, arrival, departure, energy_kwh [, max_kw, ...])",
+              "reader": "a session log's reader: 'acn' or 'dundee' (with log)",
+              "log": "the session log (ACN-Data JSON or a Dundee CSV)",
+              "site": "the Dundee log's site to keep", "energy": "ACN: 'delivered' (default) or 'requested'"},
+    "station": {"slots": "chargers of one kind: their number", "slot_kw": "their power [kW]",
+                "ports": "[[station.ports]] groups instead: name, count, kw",
+                "capacity_kw": "the station's limit on EV power [kW] (default: every charger at full power)",
+                "grid_import_kw": "the grid connection's import limit [kW]",
+                "grid_export_kw": "its export limit [kW]",
+                "export_price_per_kwh": "what exported energy earns (default: the import price)",
+                "pv_curtailable": "whether the schedule may use less PV than produced (true/false)",
+                "storage": "[station.storage]: a stationary battery (the fields of evopt.Storage)",
+                "name": "the station's name in reports"},
+    "station.ports": {"name": "the group's name (a vehicle's port column names it)", "count": "chargers in it",
+                      "kw": "each charger's power [kW]"},
+    "station.storage": _field_docs(Storage),
+    "policy": {"name": "'mpc' (default), 'offline', 'thesis' or 'uncontrolled'",
+               "horizon": "the rolling window, e.g. '3h'", "restart": "how often it re-plans, e.g. '30min'",
+               "admit": "MPC: when an arrival enters the plan: 'auto' (default), 'arrival', 'immediate' or 'restart'",
+               "v2g": "whether vehicles may discharge (true/false)",
+               "past_end": "a vehicle leaving after the day's end: 'error' (default), 'cut' or 'carry'",
+               "before_start": "a vehicle plugged in before the day's start: 'error' (default) or 'carry'",
+               "solver": "'HIGHS' or 'CLARABEL' for the LPs (default: the flow where it applies, else HiGHS)"},
+}
+SECTIONS = {k for k in KEYS if "." not in k}
+POLICY_KEYS = set(KEYS["policy"])
 
 
 @dataclass
 class ScenarioSpec:
-    """A scenario file read and checked: what :func:`run_scenario` passes to the scheduler."""
+    """A scenario file read and checked: what [`run_scenario`][evopt.station.scenario_file.run_scenario] passes to the
+    scheduler."""
 
     path: Path
     station: Station
@@ -109,11 +158,9 @@ def load_scenario(path: str | Path) -> ScenarioSpec:
     Returns
     -------
     ScenarioSpec
-        The checked station, vehicles, series and policy, ready for :func:`run_scenario`.
+        The checked station, vehicles, series and policy, ready for
+        [`run_scenario`][evopt.station.scenario_file.run_scenario].
     """
-    from ..io.sessions import read_acn, read_dundee
-    from .real_days import tou_series
-
     path = Path(path)
     if not path.is_file():
         raise InputError(f"scenario file {path} does not exist")
@@ -123,12 +170,24 @@ def load_scenario(path: str | Path) -> ScenarioSpec:
         raise InputError(f"{path}: not valid TOML ({exc})") from None
     name = path.name
     _unknown(data, SECTIONS, name)
-    base = path.parent
-    notes: list[str] = []
+    start, end, zone, resolution = _read_day(data, name)
+    series = _read_series(data, name, path.parent, start, end, zone, resolution)
+    vehicles, notes = _read_fleet(data, name, path.parent, start, end)
+    station = _read_station(data, name)
+    policy = _table(data, "policy", name)
+    _unknown(policy, POLICY_KEYS, f"{name} [policy]")
+    if "v2g" in policy:
+        check_flag(policy["v2g"], f"{name} [policy] v2g")
+    return ScenarioSpec(path=path, station=station, vehicles=vehicles, series=series, start=start, end=end,
+                        resolution=resolution, policy=dict(policy), notes=notes)
 
-    # the day
+
+def _read_day(data: dict, name: str) -> tuple[pd.Timestamp, pd.Timestamp, str | None, str]:
+    """[day]: start, end (in the zone, if given), zone and resolution, checked."""
+    from ..checks import parse_timedelta
+
     day = _table(data, "day", name)
-    _unknown(day, {"start", "end", "zone", "resolution"}, f"{name} [day]")
+    _unknown(day, set(KEYS["day"]), f"{name} [day]")
     zone = day.get("zone")
     try:
         start = pd.Timestamp(day["start"])
@@ -143,24 +202,25 @@ def load_scenario(path: str | Path) -> ScenarioSpec:
         except Exception as exc:  # an unknown zone name
             raise InputError(f"{name} [day] zone = {zone!r}: {exc}") from None
     resolution = str(day.get("resolution", "5min"))
-    from ..checks import parse_timedelta
-
     if parse_timedelta(resolution, f"{name} [day] resolution") <= pd.Timedelta(0):
         raise InputError(f"{name} [day] resolution = {resolution!r} must be a positive duration (e.g. '5min')")
     if end <= start:
         raise InputError(f"{name} [day]: end {end} is not after start {start}")
+    return start, end, zone, resolution
 
-    # the series: a tariff file or table, then load and PV
+
+def _read_series(data: dict, name: str, base: Path, start: pd.Timestamp, end: pd.Timestamp, zone: str | None,
+                 resolution: str) -> pd.DataFrame:
+    """[tariff], [load], [pv]: the price, load and PV series."""
+    from ..checks import check_currency, check_tou
+    from .real_days import tou_series
+
     tariff = _table(data, "tariff", name)
-    _unknown(tariff, {"file", "tou", "currency"}, f"{name} [tariff]")
-    from ..checks import check_currency
-
+    _unknown(tariff, set(KEYS["tariff"]), f"{name} [tariff]")
     currency = check_currency(tariff.get("currency"), f"{name} [tariff] currency")
     if ("file" in tariff) == ("tou" in tariff):
         raise InputError(f"{name} [tariff]: give exactly one of file (a price series) or tou (a time-of-use table)")
     if "tou" in tariff:
-        from ..checks import check_tou
-
         series = tou_series(start, end, tariff=check_tou(tariff["tou"], f"{name} [tariff] tou"), resolution=resolution)
     else:
         series = _series_file(_path(base, tariff["file"], f"{name} [tariff] file"), zone, "price_per_kwh")
@@ -172,75 +232,65 @@ def load_scenario(path: str | Path) -> ScenarioSpec:
         series.attrs["currency"] = currency
     for section, col in (("load", "load_kw"), ("pv", "pv_kw")):
         part = _table(data, section, name)
-        _unknown(part, {"file"}, f"{name} [{section}]")
+        _unknown(part, set(KEYS[section]), f"{name} [{section}]")
         if "file" in part:
             extra = _series_file(_path(base, part["file"], f"{name} [{section}] file"), zone, col)[col]
             series[col] = extra.reindex(series.index.union(extra.index)).ffill().reindex(series.index)
             if series[col].isna().any():
                 raise InputError(f"{name} [{section}] file does not cover the start of the day")
+    return series
 
-    # the fleet
+
+def _read_fleet(data: dict, name: str, base: Path, start: pd.Timestamp, end: pd.Timestamp
+                ) -> tuple[pd.DataFrame, list[str]]:
+    """[fleet]: a vehicles table, or the day's sessions of a session log (with a note of what was kept)."""
+    from ..io.sessions import read_acn, read_dundee
+
     fleet = _table(data, "fleet", name)
-    _unknown(fleet, {"file", "reader", "log", "site", "energy"}, f"{name} [fleet]")
+    _unknown(fleet, set(KEYS["fleet"]), f"{name} [fleet]")
     if "file" in fleet:
-        vehicles = read_csv(_path(base, fleet["file"], f"{name} [fleet] file"), "vehicles file")
-    elif "reader" in fleet:
-        log_path = _path(base, fleet.get("log"), f"{name} [fleet] log")
-        if fleet["reader"] == "acn":
-            log = read_acn(log_path, energy=fleet.get("energy", "delivered"))
-        elif fleet["reader"] == "dundee":
-            log = read_dundee(log_path, site=fleet.get("site"))
-        else:
-            raise InputError(f"{name} [fleet] reader = {fleet['reader']!r} must be 'acn' or 'dundee'")
-        v = log.vehicles
-        vehicles = v[(v.arrival >= start) & (v.arrival < end)].reset_index(drop=True)
-        notes.append(f"{len(vehicles)} sessions from {log_path.name} arrive in the day "
-                     f"({len(log.refused)} rows of the log refused; see evopt sessions)")
-    else:
+        return read_csv(_path(base, fleet["file"], f"{name} [fleet] file"), "vehicles file"), []
+    if "reader" not in fleet:
         raise InputError(f"{name} [fleet]: give file (a vehicles table) or reader and log (a session log)")
+    log_path = _path(base, fleet.get("log"), f"{name} [fleet] log")
+    if fleet["reader"] == "acn":
+        log = read_acn(log_path, energy=fleet.get("energy", "delivered"))
+    elif fleet["reader"] == "dundee":
+        log = read_dundee(log_path, site=fleet.get("site"))
+    else:
+        raise InputError(f"{name} [fleet] reader = {fleet['reader']!r} must be 'acn' or 'dundee'")
+    v = log.vehicles
+    vehicles = v[(v.arrival >= start) & (v.arrival < end)].reset_index(drop=True)
+    return vehicles, [f"{len(vehicles)} sessions from {log_path.name} arrive in the day "
+                      f"({len(log.refused)} rows of the log refused; see evopt sessions)"]
 
-    # the station
+
+def _read_station(data: dict, name: str) -> Station:
+    """[station], [[station.ports]], [station.storage]: the checked station."""
     st = _table(data, "station", name)
-    _unknown(st, {"slots", "slot_kw", "capacity_kw", "grid_import_kw", "grid_export_kw", "export_price_per_kwh",
-                  "pv_curtailable", "ports", "storage", "name"}, f"{name} [station]")
+    _unknown(st, set(KEYS["station"]), f"{name} [station]")
     kwargs = {k: v for k, v in st.items() if k not in ("ports", "storage")}
     if "ports" in st:
         ports = st["ports"]
         if not isinstance(ports, list) or not all(isinstance(g, dict) for g in ports):
             raise InputError(f"{name} [[station.ports]] must be tables with name, count, kw")
         for k, g in enumerate(ports):
-            _unknown(g, {"name", "count", "kw"}, f"{name} [[station.ports]] #{k + 1}")
-        from dataclasses import fields
-
-        for g in ports:
-            if isinstance(g, dict):
-                _unknown(g, {f.name for f in fields(PortGroup)}, f"{name} [[station.ports]]")
+            _unknown(g, set(KEYS["station.ports"]), f"{name} [[station.ports]] #{k + 1}")
         try:
             kwargs["ports"] = tuple(PortGroup(**g) for g in ports)
         except TypeError as exc:
             raise InputError(f"{name} [[station.ports]]: {exc}") from None
     if "storage" in st:
-        from dataclasses import fields
-
         table = _table(st, "storage", f"{name} [station]")
-        _unknown(table, {f.name for f in fields(Storage)}, f"{name} [station.storage]")
+        _unknown(table, set(KEYS["station.storage"]), f"{name} [station.storage]")
         try:
             kwargs["storage"] = Storage(**table)
         except TypeError as exc:
             raise InputError(f"{name} [station.storage]: {exc}") from None
     try:
-        station = Station(**kwargs)
-    except TypeError as exc:
+        return Station(**kwargs)
+    except (TypeError, InputError) as exc:
         raise InputError(f"{name} [station]: {exc}") from None
-    except InputError as exc:
-        raise InputError(f"{name} [station]: {exc}") from None
-
-    policy = _table(data, "policy", name)
-    _unknown(policy, POLICY_KEYS, f"{name} [policy]")
-    if "v2g" in policy:
-        check_flag(policy["v2g"], f"{name} [policy] v2g")
-    return ScenarioSpec(path=path, station=station, vehicles=vehicles, series=series, start=start, end=end,
-                        resolution=resolution, policy=dict(policy), notes=notes)
 
 
 def _series_file(path: Path, zone: str | None, column: str) -> pd.DataFrame:
@@ -264,18 +314,25 @@ def run_scenario(spec: ScenarioSpec | str | Path, **overrides):
     Parameters
     ----------
     spec
-        A scenario file's path or a :class:`ScenarioSpec` (:func:`load_scenario`).
+        A scenario file's path or a [`ScenarioSpec`][evopt.station.scenario_file.ScenarioSpec]
+        ([`load_scenario`][evopt.station.scenario_file.load_scenario]).
     **overrides
-        Replace keys of the scenario's ``[policy]`` table (``policy="offline"``, ``v2g=True``, ...).
+        Replace keys of the scenario's ``[policy]`` table (``name="offline"``, ``v2g=True``, ...); any
+        other key is refused.
 
     Returns
     -------
     ScheduleResult
+        The day's schedule under the scenario's policy (costs, vehicles, power flows).
     """
     from .policies import MPC
     from .schedule import schedule_day, uncontrolled_day
 
     spec = spec if isinstance(spec, ScenarioSpec) else load_scenario(spec)
+    unknown = sorted(set(overrides) - POLICY_KEYS)
+    if unknown:
+        raise InputError(f"run_scenario: unknown override(s) {unknown}; the [policy] table's keys are "
+                         f"{sorted(POLICY_KEYS)} (the policy is name=...)")
     pol = {**spec.policy, **overrides}
     name = pol.pop("name", "mpc")
     common = dict(resolution=spec.resolution, start=spec.start, end=spec.end,

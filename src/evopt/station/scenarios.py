@@ -8,13 +8,13 @@ and energies. Choices the thesis does not state, and this scenario fixes (all pa
 
 - site load: the G4 shape scaled to a ``load_peak_kw`` of 800 kW (a choice: the thesis's load is a
   figure only; the ratio 1.2/1.1 moves from 0.753 at 400 kW to 0.857 at 1200 kW, the EV-only ratio
-  stays 0.749: :func:`load_peak_sensitivity`); PV: the AEMO shape scaled to a
+  stays 0.749: `load_peak_sensitivity`); PV: the AEMO shape scaled to a
   ``pv_peak_kw`` of 400 kWp ("scaled up to be comparable to the system load");
 - arrivals: 1000, drawn (seeded) from the ElaadNL public arrival density between 09:00 and
   21:00 (none in the last hour, which leaves every vehicle a restart period and a minimum stay);
   stay 3 h, the optimisation period the thesis bases on the average mall visit, ended by closing;
 - demand: a range demand in km, the ElaadNL public session energy converted at the generic car's
-  consumption on the bundled cycles, then turned back into kWh by :func:`evopt.predict_demand`
+  consumption on the bundled cycles, then turned back into kWh by [`evopt.predict_demand`][evopt.predict_demand]
   (the energy predictor is in the loop); capped at what a slot delivers in the stay less one
   restart period, so that every vehicle can be served under every policy (the share capped is
   reported in ``notes``);
@@ -171,14 +171,14 @@ def cost_analysis(scenario: Scenario | None = None, *, policy: str = "thesis", s
     return table
 
 
-#: site-load peaks over which :func:`load_peak_sensitivity` reports the Table 4.3 ratio [kW]
+#: site-load peaks over which `load_peak_sensitivity` reports the Table 4.3 ratio [kW]
 LOAD_PEAKS_KW = (400.0, 600.0, 800.0, 1000.0, 1200.0)
 
 
 def load_peak_sensitivity(peaks_kw=LOAD_PEAKS_KW, *, seed: int = 2024, policy: str = "thesis") -> pd.DataFrame:
     """Test 1.2 / test 1.1 of thesis Table 4.3 as a function of the site-load peak ``load_peak_kw``.
 
-    The thesis shows its mall load only as a figure, so :func:`thesis_day` scales the BDEW G4 shape
+    The thesis shows its mall load only as a figure, so `thesis_day` scales the BDEW G4 shape
     to a peak of 800 kW: a choice, not a measurement. The ratio includes the site's own load cost
     in both tests, so it moves with that choice; this table reports by how much (columns
     load_peak_kw, cost_1_1, cost_1_2, ratio, ev_cost_1_1, ev_cost_1_2, ev_ratio: the EV cost alone).

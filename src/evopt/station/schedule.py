@@ -1,8 +1,10 @@
 """Scheduling a station day: the rolling engine, the uncontrolled baseline, the result.
 
-:func:`schedule_day` runs a policy (:mod:`evopt.station.policies`: ``"mpc"``, the default,
-``"offline"``, ``"thesis"`` or a user's :class:`~evopt.station.policies.Policy`) over the day: at each
-of the policy's restarts it builds the window's LP from the builders (:mod:`evopt.station.builders`)
+[`schedule_day`][evopt.station.schedule.schedule_day] runs a policy
+([`evopt.station.policies`][evopt.station.policies]: ``"mpc"``, the default,
+``"offline"``, ``"thesis"`` or a user's [`Policy`][evopt.station.policies.Policy]) over the day: at each
+of the policy's restarts it builds the window's LP from the builders
+([`evopt.station.builders`][evopt.station.builders])
 and the policy's own, solves it and commits what the policy keeps. It does not branch on policy
 names. Every vehicle that goes in comes out in ``result.vehicles``: served, partly served (with
 its shortfall and the binding reason), carried over past the day's end, or rejected (with the
@@ -341,7 +343,7 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
     Parameters
     ----------
     station
-        The :class:`~evopt.station.Station` (slots or port groups, capacity_kw, storage, grid limits).
+        The [`Station`][evopt.station.model.Station] (slots or port groups, capacity_kw, storage, grid limits).
     vehicles
         ``vehicle_id``, ``arrival``, ``departure``, ``energy_kwh``; optional ``max_kw``, ``port``
         (the station's port group), ``v2g_kwh`` (how far below its arrival energy a vehicle may be
@@ -349,14 +351,14 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
         its demand), ``label`` and ``deadline`` (a labelled vehicle's demand is due then, though it
         stays until departure). With ``known_departure`` and ``known_energy_kwh`` (and optionally their
         intervals) the policy plans on those and the day runs on the truth
-        (:mod:`evopt.station.unfolding`).
+        ([`evopt.station.unfolding`][evopt.station.unfolding]).
     series
         Time-indexed ``price_per_kwh`` [$/kWh], ``load_kw``, ``pv_kw``, at any resolution.
     v2g
         Allow vehicles to discharge (bidirectional power within their floors and headroom).
     policy
         ``"mpc"`` (default), ``"offline"`` (alias ``"single"``), ``"thesis"``, or a
-        :class:`~evopt.station.policies.Policy` object.
+        [`Policy`][evopt.station.policies.Policy] object.
     horizon, restart
         The window length and the period between restarts of the named rolling policies
         (default 3 h and 30 min; ignored for a policy object, which carries its own).
@@ -364,7 +366,7 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
         None (default): a day that is a transportation problem (no storage, V2G, deadlines, grid
         limits, export price or extra builders) has each window solved as a minimum-cost flow where
         its policy's builders have a flow form (the offline day, MPC, the thesis policy:
-        :mod:`evopt.station.flow`, exact and 20-30x faster on large stations; no capacity shadow
+        `evopt.station.flow`, exact and 20-30x faster on large stations; no capacity shadow
         prices), anything else by HiGHS. ``"MCF"`` asks for the flow (an error where it does not
         apply); a cvxpy solver name (``"HIGHS"``, ``"CLARABEL"``) for the LPs, with Clarabel the
         fallback, tried automatically if the first solver fails or is not optimal, which
@@ -380,11 +382,13 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
         A progress bar (default: on a terminal, for more than 8 windows) and the work it names
         (default the policy's name).
     builders
-        Extra constraint builders (:mod:`evopt.station.builders`), built after the standard ones in
+        Extra constraint builders ([`evopt.station.builders`][evopt.station.builders]), built after the standard ones
+        in
         every LP, e.g. a demand charge; their cost terms are minimised with the energy cost.
     past_end, before_start
         Vehicles that depart after the day's end or are plugged in before its start
-        (:func:`evopt.station.model.prepare_day`); both default to an error naming the vehicle.
+        ([`evopt.station.model.prepare_day`][evopt.station.model.prepare_day]); both default to an error naming the
+        vehicle.
     dayfirst, date_format
         How time strings are read: day-first dates are read only when asked.
     overstay
@@ -493,7 +497,8 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
 
 @dataclass
 class WindowPlan:
-    """One window's plan (:func:`solve_window`): rows are the vehicles in it (day rows), each array
+    """One window's plan ([`solve_window`][evopt.station.schedule.solve_window]): rows are the vehicles in it (day
+    rows), each array
     from the window's first step; storage and PV are None where the window did not plan them."""
 
     rows: np.ndarray
@@ -512,8 +517,8 @@ def solve_window(view: Day, state: State, pol: Policy, w0: int, w1: int, *, seen
     """The plan of ``pol`` for steps [w0, w1) of the day as known (``view``) from ``state``: the
     vehicles it selects, planned by the policy's rule, the minimum-cost flow or the station LP.
 
-    The one window of :func:`schedule_day`'s loop, and of a live station's re-plan
-    (:mod:`evopt.service.live`). ``seen`` (vehicles already in a window) is updated in place."""
+    The one window of [`schedule_day`][evopt.station.schedule.schedule_day]'s loop, and of a live station's re-plan
+    ([`evopt.service.live`][evopt.service.live]). ``seen`` (vehicles already in a window) is updated in place."""
     from . import flow
 
     station, dt = view.station, view.dt_h
@@ -643,21 +648,22 @@ def uncontrolled_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFr
     """The baseline (thesis test 1.1): every vehicle charges at full power from arrival until served.
 
     If the plugged-in vehicles together ask for more than the station's capacity at a step, each
-    gets the same share of what it asks (the rule-based queue of :func:`evopt.run_queue` is the
+    gets the same share of what it asks (the rule-based queue of [`evopt.run_queue`][evopt.run_queue] is the
     alternative). The storage stays idle and PV is used as it comes.
 
     Parameters
     ----------
     station, vehicles, series
-        As for :func:`schedule_day`.
+        As for [`schedule_day`][evopt.station.schedule.schedule_day].
     resolution, start, end
-        The step grid, as for :func:`schedule_day`.
+        The step grid, as for [`schedule_day`][evopt.station.schedule.schedule_day].
     past_end, before_start, dayfirst, date_format, currency
-        As for :func:`schedule_day`.
+        As for [`schedule_day`][evopt.station.schedule.schedule_day].
 
     Returns
     -------
     ScheduleResult
+        Costs, per-vehicle rows, power flows of the uncontrolled baseline.
     """
     cur = _currency(currency, series)
     day = prepare_day(station, vehicles, series, resolution=resolution, start=start, end=end, past_end=past_end,

@@ -2,18 +2,19 @@
 
 A vehicles table may carry, beside the truth (``departure``, ``energy_kwh``), what the operator
 knows at arrival: ``known_departure`` and ``known_energy_kwh`` (a driver's stated inputs, or a
-prediction from :mod:`evopt.demand.sessions`), optionally with an interval
+prediction from [`evopt.demand.sessions`][evopt.demand.sessions]), optionally with an interval
 (``known_departure_early``/``known_departure_late``, ``known_energy_low_kwh``/``known_energy_high_kwh``).
-Then :func:`evopt.station.schedule_day` runs the day in two layers:
+Then [`evopt.station.schedule_day`][evopt.station.schedule.schedule_day] runs the day in two layers:
 
-- the policy plans on a :class:`Beliefs` view of the day, refreshed at every restart: a vehicle
+- the policy plans on a [`Beliefs`][evopt.station.unfolding.Beliefs] view of the day, refreshed at every restart: a
+vehicle
   that has left is gone, a vehicle whose battery is full needs nothing more, a vehicle still there
   past its known departure is expected to stay until the late end of its interval (else another
   ``overstay``), and one that still draws after its known energy is expected to take up to the high end
   of its interval (else another ``overstay`` at full power);
 - the committed power is what the cars really take: nothing after a car truly leaves, nothing
   after its battery is full (its true ``energy_kwh``; ACN's ``doneChargingTime`` bounds it in
-  :func:`session_vehicles`).
+  `session_vehicles`).
 
 A policy that re-plans (``Policy.replans``) restarts at once when the plan meets the truth: a car
 leaves, fills up, or outstays what was known. The result's per-vehicle table reports the known
@@ -51,7 +52,8 @@ def has_known(vehicles: pd.DataFrame) -> bool:
 class Beliefs:
     """The known view of a day that the policy plans on (module docstring).
 
-    Built once per day from the prepared (true) day; :meth:`at` gives the day as known at a step.
+    Built once per day from the prepared (true) day; [`at`][evopt.station.unfolding.Beliefs.at] gives the day as known
+    at a step.
     """
 
     day: Day
@@ -199,7 +201,8 @@ class Beliefs:
         end (a car still there after it is expected to stay until its known departure, then until
         the late end), and ``secure_kwh`` by ``secure_step`` is the low end by the early end. With
         ``interval="scenarios"`` and ``levels`` (departure levels, energy levels, uniform share) the view carries
-        :meth:`scenarios` per vehicle (``scenario_end``, ``scenario_kwh``, ``scenario_p``, arrays) and
+        [`scenarios`][evopt.station.unfolding.Beliefs.scenarios] per vehicle (``scenario_end``, ``scenario_kwh``,
+        ``scenario_p``, arrays) and
         plans to the latest end and the highest energy among them."""
         if interval == "scenarios":
             return self._at_scenarios(w0, delivered, *levels)
@@ -314,7 +317,8 @@ def first_surprise(day: Day, beliefs: Day, ev_plan: np.ndarray, rows: np.ndarray
 
 
 def with_known(vehicles: pd.DataFrame, prediction: pd.DataFrame) -> pd.DataFrame:
-    """``vehicles`` with a predictor's output (:meth:`evopt.demand.SessionPredictor.predict`, same
+    """``vehicles`` with a predictor's output
+    ([`evopt.demand.SessionPredictor.predict`][evopt.demand.sessions.SessionPredictor.predict], same
     index) as what is known: ``known_energy_kwh``, ``known_departure`` and their intervals."""
     missing = [c for c in ("energy_kwh", "departure") if c not in prediction.columns]
     if missing:

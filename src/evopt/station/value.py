@@ -1,15 +1,16 @@
 """The value of prediction: real days scheduled on what the operator knows, against the truth.
 
-For each real day (:mod:`evopt.station.real_days`: its sessions, port groups, the PG&E EV tariff, a
+For each real day (`evopt.station.real_days`: its sessions, port groups, the PG&E EV tariff, a
 station capacity of ``capacity_share`` of the uncontrolled day's peak) the table gives one row per
 (information, policy):
 
 - ``truth``: the offline optimum and evopt's MPC with every arrival's true departure and energy
   (the reference every other row is measured against is the offline optimum);
-- a predictor's name (``stated``, ``site``, ``user``, ``blend``; :mod:`evopt.demand.sessions`),
+- a predictor's name (``stated``, ``site``, ``user``, ``blend``; [`evopt.demand.sessions`][evopt.demand.sessions]),
   fitted only on the sessions that ended before the day: evopt's MPC, its interval-aware and
-  scenario policies (the latter on the predictor's calibrated quantiles) and the peers (:mod:`evopt.station.peers`) plan on it while the day runs on the truth
-  (:mod:`evopt.station.unfolding`);
+  scenario policies (the latter on the predictor's calibrated quantiles) and the peers
+  ([`evopt.station.peers`][evopt.station.peers]) plan on it while the day runs on the truth
+  ([`evopt.station.unfolding`][evopt.station.unfolding]);
 - ``none``: uncontrolled charging (every car at full power from arrival, capacity shared).
 
 Each row has the energy delivered, its cost (the EV charging's own), the cost per kWh, and their

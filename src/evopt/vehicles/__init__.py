@@ -1,12 +1,19 @@
 """What a car is and what a trip costs it: vehicles, road load, losses, the drivetrain, cycles and trips.
 
-- :class:`Vehicle` (validated SI record; coast-down road load :meth:`Vehicle.from_coastdown`),
-  :func:`load_vehicle`, :func:`list_vehicles`, :data:`SHARED_DEFAULTS`
-- :func:`simulate`, :func:`simulate_many`, :func:`simulate_arrays`, :class:`SimulationResult`;
-  the force, loss and HVAC laws :func:`wheel_force_terms`, :func:`motor_loss_w`, :func:`hvac_power_w`
-- :func:`load_cycle`, :func:`list_cycles`, :func:`as_trip`, :func:`trip_from_gps`
-- cars in general (:mod:`evopt.vehicles.population`): the US EPA population the defaults are fitted
-  on, :func:`calibrate_to_figure` (one published figure), :func:`unfitted_interval`
+- [`Vehicle`][evopt.vehicles.vehicle.Vehicle] (validated SI record; coast-down road load
+[`Vehicle.from_coastdown`][evopt.vehicles.vehicle.Vehicle.from_coastdown]),
+  [`load_vehicle`][evopt.vehicles.vehicle.load_vehicle], [`list_vehicles`][evopt.vehicles.vehicle.list_vehicles],
+  `SHARED_DEFAULTS`
+- [`simulate`][evopt.vehicles.drivetrain.simulate], [`simulate_many`][evopt.vehicles.drivetrain.simulate_many],
+[`simulate_arrays`][evopt.vehicles.drivetrain.simulate_arrays],
+[`SimulationResult`][evopt.vehicles.drivetrain.SimulationResult];
+  the force, loss and HVAC laws [`wheel_force_terms`][evopt.vehicles.drivetrain.wheel_force_terms],
+  [`motor_loss_w`][evopt.vehicles.losses.motor_loss_w], [`hvac_power_w`][evopt.vehicles.losses.hvac_power_w]
+- `load_cycle`, `list_cycles`, `as_trip`, `trip_from_gps`
+- cars in general ([`evopt.vehicles.population`][evopt.vehicles.population]): the US EPA population the defaults are
+fitted
+  on, [`calibrate_to_figure`][evopt.vehicles.population.calibrate_to_figure] (one published figure),
+  [`unfitted_interval`][evopt.vehicles.population.unfitted_interval]
 """
 
 from .cycles import as_trip, grade_from_altitude, list_cycles, load_cycle, trip_from_gps

@@ -2,7 +2,7 @@
 
 It is the model as the thesis's flowchart (Fig. 3.2) states it, one step at a time with scalar
 math and no shared helpers, so that it can serve twice: as the independent second
-implementation the tests compare :func:`evopt.simulate` against, and as the straightforward
+implementation the tests compare [`evopt.simulate`][evopt.simulate] against, and as the straightforward
 baseline the benchmark measures the vectorised version's speed-up on.
 """
 

@@ -2,7 +2,7 @@
 
 A *trip* is a DataFrame with columns ``time_s`` [s, strictly increasing], ``speed_mps`` [m/s,
 >= 0], ``grade`` [rise/run] and ``wind_mps`` [m/s, head wind positive: it adds to the air
-speed]. :func:`as_trip` turns any accepted table into one and checks it, naming the row at fault.
+speed]. `as_trip` turns any accepted table into one and checks it, naming the row at fault.
 """
 
 from __future__ import annotations

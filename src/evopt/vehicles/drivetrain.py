@@ -61,12 +61,13 @@ def wheel_force_terms(veh: Vehicle, v_bar: np.ndarray, accel: np.ndarray, cos_t:
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Inertial, rolling, aerodynamic and grade forces at the wheels [N] (thesis 2.2-2.5, 2.7).
 
-    The road load is the vehicle's F = A + B v + C v^2 (:attr:`Vehicle.road_load`): with the thesis
+    The road load is the vehicle's F = A + B v + C v^2
+    ([`Vehicle.road_load`][evopt.vehicles.vehicle.Vehicle.road_load]): with the thesis
     form, A + B v = m g f_rc (1 + 3.6 v / 100) and C = f_aero / 2 exactly. The "rolling" term is
     the part on the normal load, (A + B v) cos(theta); the "aero" term C (v + v_wind)|v + v_wind|.
     Rolling resistance acts only while the vehicle moves (v_bar > 0); the air-speed term keeps
     the sign of (v + v_wind), so a tail wind faster than the vehicle pushes it. ``factors`` scale the
-    rolling and air parts (:func:`road_load_factors`, per step or one value).
+    rolling and air parts ([`road_load_factors`][evopt.vehicles.drivetrain.road_load_factors], per step or one value).
     """
     moving = v_bar > 0.0
     inertia = veh.sigma * veh.mass_kg * accel
@@ -185,9 +186,10 @@ def _actual_speed(veh: Vehicle, t: np.ndarray, v_ref: np.ndarray, cos_t: np.ndar
 # Results -----------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class SimulationResult:
-    """Outcome of :func:`simulate`.
+    """Outcome of [`simulate`][evopt.vehicles.drivetrain.simulate].
 
-    Totals are attributes; :attr:`steps` is the per-sample DataFrame (row i holds the actual
+    Totals are attributes; [`steps`][evopt.vehicles.drivetrain.SimulationResult.steps] is the per-sample DataFrame
+    (row i holds the actual
     speed at sample i and the step (i-1 -> i) quantities; row 0 has no step and zero power).
     """
 
@@ -281,10 +283,13 @@ TRACE_TOP_SPEED_FACTOR = 1.25
 def simulate_arrays(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, grade: np.ndarray,
                     wind_mps: np.ndarray, ambient_c: np.ndarray | float | None = None,
                     soc_start: float | None = None) -> SimulationResult:
-    """:func:`simulate` on already checked float arrays (no validation; for batch use).
+    """[`simulate`][evopt.vehicles.drivetrain.simulate] on already checked float arrays (no validation; for batch
+    use).
 
-    ``ambient_c`` [degC] (per sample, or one value) adds the HVAC load (:func:`hvac_power_w`) and
-    moves the road load off its reference temperature (:func:`road_load_factors`); None leaves HVAC
+    ``ambient_c`` [degC] (per sample, or one value) adds the HVAC load
+    ([`hvac_power_w`][evopt.vehicles.losses.hvac_power_w]) and
+    moves the road load off its reference temperature
+    ([`road_load_factors`][evopt.vehicles.drivetrain.road_load_factors]); None leaves HVAC
     off and the road load at its reference, as on a test bench. ``soc_start`` (0-1) tracks the state of charge for
     the recuperation taper at high charge (``Vehicle.regen_taper_start_soc``)."""
     t = time_s
@@ -427,9 +432,10 @@ def simulate(vehicle: Vehicle | str, trip: pd.DataFrame | str, *, ambient_c: flo
     Parameters
     ----------
     vehicle
-        A :class:`Vehicle`, or the name or file of one (:func:`evopt.load_vehicle`).
+        A [`Vehicle`][evopt.vehicles.vehicle.Vehicle], or the name or file of one
+        ([`evopt.load_vehicle`][evopt.load_vehicle]).
     trip
-        A trip DataFrame (:func:`evopt.vehicles.cycles.as_trip` columns: ``time_s``, ``speed_mps``,
+        A trip DataFrame (`evopt.vehicles.cycles.as_trip` columns: ``time_s``, ``speed_mps``,
         optional ``grade``, ``wind_mps``), or a cycle name or CSV path.
     ambient_c
         Ambient temperature [degC]: adds the vehicle's HVAC load and moves the road load off its
@@ -509,7 +515,7 @@ def simulate_many(pairs: Iterable[tuple[Vehicle | str, pd.DataFrame | str]]) -> 
     Parameters
     ----------
     pairs
-        (vehicle, trip) pairs, each as :func:`simulate` takes them.
+        (vehicle, trip) pairs, each as [`simulate`][evopt.vehicles.drivetrain.simulate] takes them.
 
     Returns
     -------

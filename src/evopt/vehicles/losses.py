@@ -1,6 +1,6 @@
 """Drivetrain losses by operating point and the auxiliary (HVAC) load: what the battery pays beyond the wheels.
 
-Both are pure functions of a :class:`~evopt.vehicles.vehicle.Vehicle` and arrays; their default
+Both are pure functions of a [`Vehicle`][evopt.vehicles.vehicle.Vehicle] and arrays; their default
 coefficients are measured on the BMW i3 logs bundled with evopt (``SHARED_DEFAULTS``, docs/real-data.md).
 """
 
@@ -18,7 +18,7 @@ def motor_loss_w(veh: Vehicle, torque_nm: np.ndarray, speed_radps: np.ndarray) -
     losses of a permanent-magnet drive, with the coefficients scaled to the motor's rating:
     k_cu = c_cu P_max / T_max^2 (copper loss at full torque as a share of P_max) and
     k_fe = c_fe P_max / w_max^2 (speed losses at top speed as a share of P_max). The shares are
-    :data:`evopt.vehicles.vehicle.SHARED_DEFAULTS` (``loss_*_share``), measured on the BMW i3 logs bundled
+    `evopt.vehicles.vehicle.SHARED_DEFAULTS` (``loss_*_share``), measured on the BMW i3 logs bundled
     with evopt (motor torque, motor speed and battery power at 10 Hz; docs/real-data.md).
 
     With ``secondary_motor_share`` s (two motors, torque referred to the common reduction), the

@@ -4,17 +4,20 @@ an unfitted prediction can be trusted.
 The bundled US EPA Test Car List rows (``data/vehicles/epa_bev_population.csv``: 198 configurations of 25
 makes, model years 2011-2023, UDDS and HWFET at the wall) give each car's own coast-down road load, test
 weight, motor rating and driven axles. Every row becomes a vehicle on the generic compact drivetrain with
-those values (:func:`population_vehicle`) and is simulated in test-bench mode: no HVAC, the road load at
+those values ([`population_vehicle`][evopt.vehicles.population.population_vehicle]) and is simulated in test-bench
+mode: no HVAC, the road load at
 its reference, the dynamometer standby draw (``bench_aux_power_w``). With ``drivetrain_losses="chain"``
 the battery energy of a cycle is linear in the three defaults,
 
     E_batt = E_traction / eta_traction - eta_regen E_recoverable + P_standby t,
 
 where E_traction is the positive wheel energy and E_recoverable the braking energy the driven axles can
-recover within the motor envelope and above the low-speed cut-off; :func:`fit_chain` fits them by
-non-negative least squares on the relative errors at the wall. :func:`leave_one_make_out` refits without
+recover within the motor envelope and above the low-speed cut-off; [`fit_chain`][evopt.vehicles.population.fit_chain]
+fits them by
+non-negative least squares on the relative errors at the wall.
+[`leave_one_make_out`][evopt.vehicles.population.leave_one_make_out] refits without
 each make in turn and predicts that make's cars: the error a car of a make the defaults never saw should
-expect, which is what :data:`UNFITTED_SPREAD` reports and :func:`evopt.predict_demand` turns into the
+expect, which is what `UNFITTED_SPREAD` reports and [`evopt.predict_demand`][evopt.predict_demand] turns into the
 interval of a car with no logs.
 """
 
@@ -39,9 +42,10 @@ DRIVES = {"FWD": "FWD", "RWD": "RWD", "AWD": "4WD", "4WD": "4WD", "4WD(part-time
 CYCLES = ("udds", "hwfet")
 
 #: Relative error of an unfitted car's cycle energy, measured / predicted - 1, over the EPA population
-#: with each make predicted by defaults fitted without it (:func:`leave_one_make_out`, both cycles):
+#: with each make predicted by defaults fitted without it
+#: ([`leave_one_make_out`][evopt.vehicles.population.leave_one_make_out], both cycles):
 #: quantiles 2.5 % / 50 % / 97.5 % and the robust sd of log(measured / predicted). Recomputed from the
-#: bundled table by the tests; :func:`unfitted_interval` uses it.
+#: bundled table by the tests; [`unfitted_interval`][evopt.vehicles.population.unfitted_interval] uses it.
 UNFITTED_SPREAD: dict[str, float] = {"q025": -0.1626, "q50": -0.0025, "q975": 0.3168, "robust_sd": 0.0956}
 
 
@@ -112,7 +116,8 @@ def _features(include_flagged: bool, base: str) -> pd.DataFrame:
 
 
 def population_features(*, include_flagged: bool = False, base: str = "generic-compact-ev") -> pd.DataFrame:
-    """:func:`epa_population` with each row's cycle terms [J, s]: traction_j (positive wheel energy),
+    """[`epa_population`][evopt.vehicles.population.epa_population] with each row's cycle terms [J, s]: traction_j
+    (positive wheel energy),
     recoverable_j (what the driven axles can recuperate), duration_s, distance_m, and wall_j (measured)."""
     return _features(include_flagged, base).copy()
 
@@ -163,7 +168,7 @@ def leave_one_make_out(feats: pd.DataFrame | None = None) -> pd.DataFrame:
 
 
 def unfitted_spread(table: pd.DataFrame | None = None) -> dict[str, float]:
-    """:data:`UNFITTED_SPREAD` computed from a leave-one-make-out table (default: the bundled population)."""
+    """`UNFITTED_SPREAD` computed from a leave-one-make-out table (default: the bundled population)."""
     table = leave_one_make_out() if table is None else table
     ratio = 1.0 / (1.0 + table.rel_error.to_numpy())  # measured / predicted
     log_r = np.log(ratio)
@@ -177,7 +182,7 @@ def unfitted_interval(energy_kwh: float | np.ndarray, confidence: float = 0.95,
     """The interval [kWh] of an energy predicted for a car with no logs, from the population spread.
 
     At 0.95 the empirical 2.5 % and 97.5 % quantiles of measured / predicted over unseen makes
-    (``spread``, default :data:`UNFITTED_SPREAD`; :data:`CALIBRATED_SPREAD` for a car calibrated to
+    (``spread``, default `UNFITTED_SPREAD`; `CALIBRATED_SPREAD` for a car calibrated to
     one published figure); at another level the log-normal with the population's robust sd.
     """
     from scipy import stats
@@ -194,9 +199,10 @@ def unfitted_interval(energy_kwh: float | np.ndarray, confidence: float = 0.95,
 
 
 def spread_for(vehicle: Vehicle) -> dict[str, float]:
-    """The population spread that applies to a vehicle with no logs: :data:`CALIBRATED_SPREAD` when its
-    eta_traction was calibrated to a published figure (:func:`calibrate_to_figure`), else
-    :data:`UNFITTED_SPREAD`."""
+    """The population spread that applies to a vehicle with no logs: `CALIBRATED_SPREAD` when its
+    eta_traction was calibrated to a published figure
+    ([`calibrate_to_figure`][evopt.vehicles.population.calibrate_to_figure]), else
+    `UNFITTED_SPREAD`."""
     calibrated = str(vehicle.sources.get("eta_traction", "")).startswith(CALIBRATED)
     return CALIBRATED_SPREAD if calibrated else UNFITTED_SPREAD
 
@@ -245,11 +251,14 @@ def population_summary(table: pd.DataFrame, error: str = "difference_pct") -> pd
 
 # One published figure ------------------------------------------------------------------------
 #: Relative error (measured / predicted - 1) of a car's other cycle once its eta_traction is calibrated
-#: to one published cycle figure (:func:`calibrate_to_figure`), over the bundled EPA population (each
+#: to one published cycle figure ([`calibrate_to_figure`][evopt.vehicles.population.calibrate_to_figure]), over the
+#: bundled EPA population (each
 #: configuration's HWFET fixing its UDDS and the reverse, pooled): quantiles 2.5 / 50 / 97.5 % and the
-#: robust sd of the log ratio. Recomputed from the bundled table by the tests (:func:`calibrated_spread`).
+#: robust sd of the log ratio. Recomputed from the bundled table by the tests
+#: ([`calibrated_spread`][evopt.vehicles.population.calibrated_spread]).
 CALIBRATED_SPREAD: dict[str, float] = {"q025": -0.0946, "q50": 0.0, "q975": 0.1020, "robust_sd": 0.0516}
-#: what vehicle.sources["eta_traction"] says after :func:`calibrate_to_figure`
+#: what vehicle.sources["eta_traction"] says after
+#: [`calibrate_to_figure`][evopt.vehicles.population.calibrate_to_figure]
 CALIBRATED = "calibrated to a published figure"
 
 
@@ -265,8 +274,8 @@ def calibrate_to_figure(vehicle: Vehicle | str, cycle: str | pd.DataFrame, wall_
     measured on a chassis dynamometer, fixes the one number a published spec sheet lacks: how
     efficient its drivetrain is. The cycle is simulated in test-bench mode; the energy is linear in
     1 / eta_traction, so the value is exact. Over the bundled EPA population one cycle's figure
-    predicts the other cycle within :data:`CALIBRATED_SPREAD` (measured), against
-    :data:`UNFITTED_SPREAD` without it.
+    predicts the other cycle within `CALIBRATED_SPREAD` (measured), against
+    `UNFITTED_SPREAD` without it.
 
     Parameters
     ----------
@@ -308,7 +317,7 @@ def calibrate_to_figure(vehicle: Vehicle | str, cycle: str | pd.DataFrame, wall_
 
 
 def calibrated_spread(feats: pd.DataFrame | None = None) -> dict[str, float]:
-    """:data:`CALIBRATED_SPREAD` from the population: each configuration's eta_traction from one cycle,
+    """`CALIBRATED_SPREAD` from the population: each configuration's eta_traction from one cycle,
     its other cycle predicted (both directions, pooled); also ``mae`` and ``within_5pct`` (share)."""
     feats = population_features() if feats is None else feats
     veh = bench(load_vehicle("generic-compact-ev"))
@@ -334,7 +343,8 @@ def calibrated_spread(feats: pd.DataFrame | None = None) -> dict[str, float]:
 
 def cycle_error_correlation(table: pd.DataFrame | None = None) -> float:
     """Correlation across configurations of a car's UDDS and HWFET errors (``rel_error`` of a
-    :func:`leave_one_make_out` table, default the bundled population): near 1, the errors are the
+    [`leave_one_make_out`][evopt.vehicles.population.leave_one_make_out] table, default the bundled population): near
+    1, the errors are the
     cars' own efficiencies, which a car's own figure or logs must tell."""
     table = leave_one_make_out() if table is None else table
     both = table.pivot_table(index="config_id", columns="cycle", values="rel_error").dropna()

@@ -1,9 +1,9 @@
-"""The :class:`Vehicle` description, the bundled vehicle library and vehicle files.
+"""The [`Vehicle`][evopt.vehicles.vehicle.Vehicle] description, the bundled vehicle library and vehicle files.
 
 A vehicle is a flat, validated record of SI quantities. The five thesis cars ship as TOML files
 under ``evopt/data/vehicles/``, each value with its public source; parameters that no public
 source gives (efficiencies, sigma, f_rc, CG height) take the shared defaults of
-:data:`SHARED_DEFAULTS`, the same for every car, so that no car carries a fudge factor.
+`SHARED_DEFAULTS`, the same for every car, so that no car carries a fudge factor.
 """
 
 from __future__ import annotations
@@ -164,40 +164,63 @@ class Vehicle:
 
     Parameters
     ----------
-    name : identifier, e.g. ``"bmw-i3-120ah"``.
-    mass_kg : vehicle test mass m [kg] (kerb mass + driver + load).
-    sigma : rotational-inertia factor (>= 1) on the inertial force sigma m a [-].
-    f_rc : rolling-resistance constant of f_r = f_rc (1 + 3.6 v / 100), v in m/s [-].
-    air_density_kgpm3 : air density rho [kg/m^3].
-    drag_coef : aerodynamic drag coefficient C_d [-].
-    frontal_area_m2 : frontal area A_f [m^2].
-    wheel_radius_m : dynamic wheel radius r_d [m].
-    gear_ratio : reduction ratio i_g, motor speed over wheel speed [-].
-    eta_motor, eta_mech, eta_batt : motor (+inverter), gearbox and battery efficiencies (0, 1].
-    motor_max_torque_nm : constant-torque limit T_max at the motor shaft [N m].
-    motor_max_power_w : constant-power limit P_max at the motor shaft [W].
-    top_speed_mps : top speed [m/s]; fixes the motor's maximum speed.
-    traction : driven axle(s): ``"FWD"``, ``"RWD"`` or ``"4WD"``.
-    wheelbase_m, cg_height_m : geometry for weight transfer under braking [m].
-    front_static_share : share of the weight on the front axle at rest [-].
-    aux_power_w : auxiliary electrical load, drawn at every step [W].
-    regen_min_speed_mps : below this mean step speed no energy is regenerated [m/s].
-    brake_blending : how braking is shared: ``"regen_first"`` (the default: series blending as in
+    name
+        identifier, e.g. ``"bmw-i3-120ah"``.
+    mass_kg
+        vehicle test mass m [kg] (kerb mass + driver + load).
+    sigma
+        rotational-inertia factor (>= 1) on the inertial force sigma m a [-].
+    f_rc
+        rolling-resistance constant of f_r = f_rc (1 + 3.6 v / 100), v in m/s [-].
+    air_density_kgpm3
+        air density rho [kg/m^3].
+    drag_coef
+        aerodynamic drag coefficient C_d [-].
+    frontal_area_m2
+        frontal area A_f [m^2].
+    wheel_radius_m
+        dynamic wheel radius r_d [m].
+    gear_ratio
+        reduction ratio i_g, motor speed over wheel speed [-].
+    eta_motor, eta_mech, eta_batt
+        motor (+inverter), gearbox and battery efficiencies (0, 1].
+    motor_max_torque_nm
+        constant-torque limit T_max at the motor shaft [N m].
+    motor_max_power_w
+        constant-power limit P_max at the motor shaft [W].
+    top_speed_mps
+        top speed [m/s]; fixes the motor's maximum speed.
+    traction
+        driven axle(s): ``"FWD"``, ``"RWD"`` or ``"4WD"``.
+    wheelbase_m, cg_height_m
+        geometry for weight transfer under braking [m].
+    front_static_share
+        share of the weight on the front axle at rest [-].
+    aux_power_w
+        auxiliary electrical load, drawn at every step [W].
+    regen_min_speed_mps
+        below this mean step speed no energy is regenerated [m/s].
+    brake_blending
+        how braking is shared: ``"regen_first"`` (the default: series blending as in
         production EVs, the driven axles brake first, up to tyre grip mu N and the motor envelope,
         friction brakes take the rest) or ``"axle_load"`` (the thesis's: by the axles' normal
         loads with weight transfer, only the driven axles regenerate). Measured on the 60 real BMW
         i3 drives bundled with evopt: the car recuperated 33.1 kWh at its battery; the model with
         ``"regen_first"`` recovers 28.7 kWh of it (median trip 0.89 of the measured), with
         ``"axle_load"`` 14.5 kWh (0.45).
-    tyre_road_mu : tyre-road friction coefficient for ``"regen_first"`` [-].
-    road_load_a_n, road_load_b_n_per_mps, road_load_c_n_per_mps2 : coast-down road load
+    tyre_road_mu
+        tyre-road friction coefficient for ``"regen_first"`` [-].
+    road_load_a_n, road_load_b_n_per_mps, road_load_c_n_per_mps2
+        coast-down road load
         F = A + B v + C v^2 [N, N/(m/s), N/(m/s)^2] (optional, all three together): the form
         the industry publishes (US EPA Test Car List), which then replaces the thesis's
         f_rc (1 + 3.6 v/100) and f_aero terms; A and B act on the grade's normal load (cos theta),
         C on the air speed. Without them the thesis form is used, which maps exactly onto A, B, C
-        (:attr:`road_load`).
-    charger_efficiency : AC wall to battery energy, charging losses included (0, 1].
-    regen_max_w : the most recuperation the battery takes, at the motor shaft [W] (optional; the
+        ([`road_load`][evopt.vehicles.vehicle.Vehicle.road_load]).
+    charger_efficiency
+        AC wall to battery energy, charging losses included (0, 1].
+    regen_max_w
+        the most recuperation the battery takes, at the motor shaft [W] (optional; the
         BMW i3 logs show about 50 kW below 80 % charge). regen_taper_start_soc, regen_taper_end_soc :
         with ``simulate(..., soc_start=)``, the limit falls linearly from 1 to 0 between these states
         of charge (the i3 logs: 0.76 and 0.97, fitted to the 0.1 % quantiles of recuperation of 35 kW
@@ -205,27 +228,36 @@ class Vehicle:
     hvac_base_w, hvac_heating_w_per_k, hvac_cooling_w_per_k, hvac_heat_below_c, hvac_cool_above_c :
         the HVAC load at an ambient temperature T [W, W/K, degC]: base + heating (below - T)+ +
         cooling (T - above)+, added when the simulation is given an ambient temperature.
-    drivetrain_losses : ``"chain"`` (default: traction draws wheel power / ``eta_traction`` from the
+    drivetrain_losses
+        ``"chain"`` (default: traction draws wheel power / ``eta_traction`` from the
         battery, recuperation returns ``eta_regen`` x the wheel power the driven axles recover; both
-        fitted across the US EPA population, :data:`SHARED_DEFAULTS`), ``"operating_point"`` (battery
+        fitted across the US EPA population, `SHARED_DEFAULTS`), ``"operating_point"`` (battery
         power = motor shaft power + motor and inverter losses by torque and speed,
-        :func:`evopt.vehicles.losses.motor_loss_w`, measured on the BMW i3 logs; the gear keeps
+        [`evopt.vehicles.losses.motor_loss_w`][evopt.vehicles.losses.motor_loss_w], measured on the BMW i3 logs; the
+        gear keeps
         ``eta_mech``) or ``"constant"`` (the thesis: eta_motor eta_mech eta_batt both ways).
-    eta_traction, eta_regen : wheel-to-battery efficiencies of traction and of recuperation
+    eta_traction, eta_regen
+        wheel-to-battery efficiencies of traction and of recuperation
         (``drivetrain_losses="chain"``) (0, 1].
-    road_load_ref_c, tyre_rr_temp_coef_per_k : the road load holds at ``road_load_ref_c`` [degC];
+    road_load_ref_c, tyre_rr_temp_coef_per_k
+        the road load holds at ``road_load_ref_c`` [degC];
         with an ambient temperature T, A and B scale by 1 / (1 + K_t (T - ref)) (tyres, ISO 28580) and
         C by the air density (273.15 + ref) / (273.15 + T).
-    loss_copper_share, loss_iron_share, loss_standby_share : the loss model's coefficients as
-        shares of the motor's rated power (see :data:`SHARED_DEFAULTS`).
-    secondary_motor_share : on a car with two motors, the share (0-1) of the combined power and
+    loss_copper_share, loss_iron_share, loss_standby_share
+        the loss model's coefficients as
+        shares of the motor's rated power (see `SHARED_DEFAULTS`).
+    secondary_motor_share
+        on a car with two motors, the share (0-1) of the combined power and
         torque that comes from a secondary motor left unexcited at part load (an induction motor:
         no magnets, so no drag losses when it idles). The primary motor carries the torque up to
         its own share, the secondary the rest; each motor's losses scale to its own rating.
         ``None``: one motor (or two that share every load alike).
-    battery_usable_j : usable battery energy [J] (optional; for range checks).
-    wltp_range_m : published WLTP range [m] (optional; for validation).
-    description, sources : free text and per-value citations.
+    battery_usable_j
+        usable battery energy [J] (optional; for range checks).
+    wltp_range_m
+        published WLTP range [m] (optional; for validation).
+    description, sources
+        free text and per-value citations.
     """
 
     name: str
@@ -357,7 +389,7 @@ class Vehicle:
     def check_plausible(self, origin: str | None = None) -> "Vehicle":
         """Refuse values no road vehicle has, with the likely unit mistake (used for every vehicle file).
 
-        The ranges (:data:`PLAUSIBLE`) span cars to heavy trucks; a value outside one is almost
+        The ranges (`PLAUSIBLE`) span cars to heavy trucks; a value outside one is almost
         always a unit slip: a motor of 125 W (kW meant), a wheel radius of 350 m (mm meant).
         """
         where = origin or f"vehicle {self.name!r}"
@@ -479,8 +511,9 @@ class Vehicle:
         """Build a vehicle from a mapping whose keys may carry units (``motor_max_power_kw``).
 
         ``kerb_mass_kg`` is accepted instead of ``mass_kg``: the test mass is then kerb mass plus
-        the WLTP allowance of :data:`SHARED_DEFAULTS`. Values are checked against what road
-        vehicles have (:meth:`check_plausible`), so a unit slip is refused with its likely fix.
+        the WLTP allowance of `SHARED_DEFAULTS`. Values are checked against what road
+        vehicles have ([`check_plausible`][evopt.vehicles.vehicle.Vehicle.check_plausible]), so a unit slip is refused
+        with its likely fix.
         """
         if not isinstance(data, dict):
             raise InputError(f"vehicle file {origin}: expected a table of keys and values, got a "
@@ -577,17 +610,20 @@ def list_vehicles() -> list[str]:
 
 
 def load_vehicle(name_or_path: str | Path | Vehicle) -> Vehicle:
-    """A bundled vehicle by name (see :func:`list_vehicles`) or a vehicle file by path.
+    """A bundled vehicle by name (see [`list_vehicles`][evopt.vehicles.vehicle.list_vehicles]) or a vehicle file by
+    path.
 
     Parameters
     ----------
     name_or_path
-        A bundled name (``"bmw-i3-120ah"``), a TOML/JSON/YAML vehicle file, or a :class:`Vehicle`
+        A bundled name (``"bmw-i3-120ah"``), a TOML/JSON/YAML vehicle file, or a
+        [`Vehicle`][evopt.vehicles.vehicle.Vehicle]
         (returned as it is).
 
     Returns
     -------
     Vehicle
+        The checked vehicle (SI units inside).
     """
     if isinstance(name_or_path, Vehicle):
         return name_or_path
