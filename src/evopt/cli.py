@@ -17,7 +17,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from typing import Sequence
+from typing import Any, Sequence
 
 import pandas as pd
 
@@ -80,6 +80,30 @@ def _print_frame(frame: pd.DataFrame, floatfmt: str = "{:.4f}") -> None:
         print(frame.to_string(index=False))
 
 
+#: the subcommands: each registers its parser beside its handler (the order is ``evopt --help``'s)
+_COMMANDS: list[tuple[int, Any]] = []
+
+
+def _command(order: int):
+    """Register a function that adds one subcommand's parser."""
+    def register(fn):
+        _COMMANDS.append((order, fn))
+        return fn
+    return register
+
+
+@_command(0)
+def _add_simulate(sub) -> None:
+    p = sub.add_parser("simulate", help="simulate a vehicle on a cycle or trip CSV")
+    p.add_argument("vehicle", help="bundled vehicle name (evopt vehicles) or a .toml/.json/.yaml file")
+    p.add_argument("cycle", nargs="?", default="wltc_3b", help="bundled cycle name (evopt cycles) or a trip CSV (default wltc_3b)")
+    p.add_argument("--json", action="store_true", help="print the totals as one JSON envelope")
+    p.add_argument("--out", help="write the per-step table to this CSV")
+    p.add_argument("--plot", help="save speed, battery power and motor operating points to this PNG")
+    p.add_argument("--brake-blending", choices=["axle_load", "regen_first"], help="braking split (default: the vehicle's, regen_first)")
+    p.set_defaults(func=_cmd_simulate)
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .vehicles.drivetrain import simulate
     from .vehicles.vehicle import load_vehicle
@@ -107,6 +131,18 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.plot:
         result.plot(args.plot)
     return 0
+
+
+@_command(1)
+def _add_validate(sub) -> None:
+    p = sub.add_parser("validate", help="thesis Table 3.2, the US EPA dynamometer results and population, and "
+                                        "(--real-trips) 60 real drives")
+    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
+    p.add_argument("--real-trips", action="store_true",
+                   help="also predict the 60 bundled real BMW i3 drives over 10 seeded two-fold splits, whole "
+                        "trip and drive alone (about 2.5 min)")
+    p.add_argument("--brake-blending", choices=["axle_load", "regen_first"], help="braking split for every car (default: each vehicle's, regen_first)")
+    p.set_defaults(func=_cmd_validate)
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
@@ -190,6 +226,23 @@ def _print_misses(prefix: str) -> None:
         print()
 
 
+@_command(8)
+def _add_serve(sub) -> None:
+    p = sub.add_parser("serve", help="an HTTP API for station management systems (OpenAPI docs at /docs)",
+                       epilog="example: evopt serve --port 8000, then POST a scenario to /schedule")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    p.add_argument("--state", default="evopt-state.sqlite",
+                   help="the live station's SQLite file (default evopt-state.sqlite; ':memory:' keeps nothing)")
+    p.add_argument("--token", default=None,
+                   help="API token clients must send (default the EVOPT_TOKEN environment variable); required "
+                        "unless --host is 127.0.0.1")
+    p.add_argument("--clock", choices=("wall", "events"), default="wall",
+                   help="wall (default): the live station's clock ticks every minute; events: it moves only with "
+                        "the times sent (replays)")
+    p.set_defaults(func=_cmd_serve)
+
+
 def _cmd_serve(args: argparse.Namespace) -> int:
     import importlib.util
 
@@ -201,6 +254,25 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     token = args.token or os.environ.get("EVOPT_TOKEN") or None
     serve(args.host, args.port, state=None if args.state == ":memory:" else args.state, token=token, clock=args.clock)
     return 0
+
+
+@_command(9)
+def _add_ocpp(sub) -> None:
+    p = sub.add_parser("ocpp", help="an OCPP 2.0.1 central system (CSMS) that runs the chargers, with the REST API",
+                       epilog="example: evopt ocpp --chargers chargers.toml; chargers connect to "
+                              "ws://HOST:9000/ocpp/<id> with their id and password")
+    p.add_argument("--chargers", required=True,
+                   help="TOML or JSON: {chargers: {<id>: {password, port, max_kw, evses}}}")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=9000, help="the websocket port (default 9000)")
+    p.add_argument("--http-port", type=int, default=8000, help="the REST API's port (default 8000)")
+    p.add_argument("--state", default="evopt-state.sqlite",
+                   help="the live station's SQLite file (default evopt-state.sqlite; ':memory:' keeps nothing)")
+    p.add_argument("--token", default=None, help="REST API token (default the EVOPT_TOKEN environment variable)")
+    p.add_argument("--clock", choices=("wall", "events"), default="wall",
+                   help="wall (default): the server's clock; events: the messages' timestamps, re-plans on "
+                        "POST /tick (replays)")
+    p.set_defaults(func=_cmd_ocpp)
 
 
 def _cmd_ocpp(args: argparse.Namespace) -> int:
@@ -223,6 +295,14 @@ def _cmd_ocpp(args: argparse.Namespace) -> int:
     return 0
 
 
+@_command(10)
+def _add_example(sub) -> None:
+    p = sub.add_parser("example", help="write a complete, runnable example scenario (a real charging day) to DIR",
+                       epilog="example: evopt example demo && evopt schedule demo/scenario.toml")
+    p.add_argument("dir", help="the folder to write scenario.toml, vehicles.csv and load.csv to")
+    p.set_defaults(func=_cmd_example)
+
+
 def _cmd_example(args: argparse.Namespace) -> int:
     from .station.scenario_file import write_example
 
@@ -230,6 +310,25 @@ def _cmd_example(args: argparse.Namespace) -> int:
         print(path)
     print(f"run it: evopt schedule {os.path.join(args.dir, 'scenario.toml')}")
     return 0
+
+
+@_command(11)
+def _add_sessions(sub) -> None:
+    p = sub.add_parser("sessions", help="read a real charging-session log (ACN-Data JSON, Dundee CSV) into a "
+                                        "vehicles table, with a per-row report of what was refused")
+    p.add_argument("log", help="the session log (.json, .csv, or gzipped)")
+    p.add_argument("--format", choices=["acn", "dundee"], required=True, help="acn (ACN-Data JSON) or dundee (CSV)")
+    p.add_argument("--site", help="dundee: keep one site's rows (the Site column)")
+    p.add_argument("--energy", choices=["delivered", "requested"], default="delivered",
+                   help="acn: the energy each vehicle needs: kWhDelivered (default) or the driver's kWhRequested")
+    p.add_argument("--out", help="write the vehicles table (CSV) here, for evopt schedule")
+    p.add_argument("--report", help="write the per-row report (CSV) here")
+    p.add_argument("--predict", choices=["stated", "site", "user", "range", "blend"],
+                   help="predict every day's sessions (after a 14-day warm-up) from the sessions that ended before "
+                        "it, and print the predictor's errors and interval coverage by month")
+    p.add_argument("--predictions", help="with --predict: write each session's truth and prediction (CSV) here")
+    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
+    p.set_defaults(func=_cmd_sessions)
 
 
 def _cmd_sessions(args: argparse.Namespace) -> int:
@@ -284,6 +383,14 @@ def _cmd_sessions(args: argparse.Namespace) -> int:
     return 0
 
 
+@_command(2)
+def _add_list(sub) -> None:
+    for name in ("vehicles", "cycles"):
+        lp = sub.add_parser(name, help=f"list bundled {name}")
+        lp.add_argument("--json", action="store_true", help="the names as a JSON list in the envelope")
+        lp.set_defaults(func=_cmd_list)
+
+
 def _cmd_list(args: argparse.Namespace) -> int:
     from .vehicles.cycles import list_cycles
     from .vehicles.vehicle import list_vehicles
@@ -295,6 +402,38 @@ def _cmd_list(args: argparse.Namespace) -> int:
     for name in names:
         print(name)
     return 0
+
+
+@_command(13)
+def _add_fleet(sub) -> None:
+    p = sub.add_parser("fleet", help="scale-out on Dask: characterise a fleet's vehicles, schedule many station-days")
+    fsub = p.add_subparsers(dest="fleet_command", required=True)
+    cluster_help = {"workers": "Dask worker processes of a LocalCluster (default: one per core; 0: serial, in "
+                               "this process)",
+                    "scheduler": "address of a running Dask scheduler, e.g. tcp://10.0.0.5:8786, instead of a "
+                                 "LocalCluster"}
+    fc = fsub.add_parser("characterise", help="one row per vehicle: battery-side estimates, standard errors, flags",
+                         epilog="example: evopt fleet characterise logs/ --workers 2 --out fleet.csv  "
+                                "(logs/<vehicle_id>/<trip>.parquet|.csv, optional logs/vehicles.csv: vehicle_id,vehicle)")
+    fc.add_argument("dir", help="the fleet folder: one sub-folder of trip logs per vehicle")
+    fc.add_argument("--vehicle", default="generic-compact-ev",
+                    help="prior of vehicles vehicles.csv does not name (default generic-compact-ev)")
+    fc.add_argument("--workers", type=int, help=cluster_help["workers"])
+    fc.add_argument("--scheduler", help=cluster_help["scheduler"])
+    fc.add_argument("--regen-cap-kw", type=float, help="largest recuperated battery power [kW] (default: from the logs)")
+    fc.add_argument("--friction-decel-mps2", type=float,
+                    help="steps braking harder than this [m/s^2] are left out (default 1.3)")
+    fc.add_argument("--out", help="write the table here (.csv, or .parquet)")
+    fc.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
+    fs = fsub.add_parser("schedule", help="schedule every station-day scenario of a folder, one row per day",
+                         epilog="example: evopt fleet schedule days/ --workers 2 --out results/  "
+                                "(days/*.toml or days/*/scenario.toml)")
+    fs.add_argument("dir", help="a folder of scenario files (*.toml or */scenario.toml)")
+    fs.add_argument("--workers", type=int, help=cluster_help["workers"])
+    fs.add_argument("--scheduler", help=cluster_help["scheduler"])
+    fs.add_argument("--out", help="folder for days.parquet and the per-vehicle tables (vehicles/station_day=NAME/)")
+    fs.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
+    p.set_defaults(func=_cmd_fleet)
 
 
 def _cmd_fleet(args: argparse.Namespace) -> int:
@@ -338,6 +477,20 @@ def _cmd_fleet(args: argparse.Namespace) -> int:
     return 0
 
 
+@_command(14)
+def _add_zoo(sub) -> None:
+    p = sub.add_parser("zoo", help="the problem zoo")
+    zsub = p.add_subparsers(dest="zoo_command", required=True)
+    zl = zsub.add_parser("list", help="list instances")
+    zl.add_argument("--root", help="zoo folder (default: problems/)")
+    zl.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of a table")
+    zr = zsub.add_parser("run", help="run instances, exit 1 if any leaves its tolerance")
+    zr.add_argument("names", nargs="*", help="instances to run (default: all)")
+    zr.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
+    zr.add_argument("--root", help="zoo folder (default: problems/)")
+    p.set_defaults(func=_cmd_zoo)
+
+
 def _cmd_zoo(args: argparse.Namespace) -> int:
     from . import zoo
 
@@ -378,6 +531,18 @@ def _add_noise_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--power-abs-sd-w", type=float, default=200.0, help="power, absolute [W] (default 200)")
 
 
+@_command(3)
+def _add_synthesize(sub) -> None:
+    p = sub.add_parser("synthesize", help="write a synthetic trip-measurement CSV with known truth")
+    p.add_argument("vehicle", help="a bundled vehicle name (evopt vehicles) or a vehicle TOML file")
+    p.add_argument("cycle", nargs="?", default="wltc_3b", help="a bundled cycle (evopt cycles) or a trip CSV (default wltc_3b)")
+    p.add_argument("--seed", type=_whole, default=0, help="random seed of the sensor noise (default 0)")
+    p.add_argument("--out", required=True, help="the measurements CSV to write")
+    p.add_argument("--gross-error", action="store_true", help="+500 N m on power between 44 and 50 s (thesis Fig. 3.15)")
+    _add_noise_options(p)
+    p.set_defaults(func=_cmd_synthesize)
+
+
 def _cmd_synthesize(args: argparse.Namespace) -> int:
     from .estimation.measurements import GrossError, synthesize_measurements
 
@@ -387,6 +552,22 @@ def _cmd_synthesize(args: argparse.Namespace) -> int:
     write_table(m.table, args.out, index=False)
     print(f"{len(m.table)} samples of {m.vehicle.name} on {args.cycle} written to {args.out}")
     return 0
+
+
+@_command(4)
+def _add_estimate(sub) -> None:
+    p = sub.add_parser("estimate", help="estimate states and parameters (with intervals) from a trip CSV")
+    p.add_argument("trip", help="CSV: time_s, speed_mps|speed_kph, wheel_speed_radps, power_w|power_kw, [grade]")
+    p.add_argument("--vehicle", required=True, help="the vehicle; its mass (stage A) or sigma, f_aero (stage B) are known")
+    p.add_argument("--stage", choices=["A", "B"], default="A",
+                   help="A (default): sigma, f_rc, f_aero with mass known; B: mass, f_rc with sigma, f_aero known")
+    p.add_argument("--loss", choices=["squared", "huber"], default="squared", help="least-squares loss (default squared; huber resists gross errors)")
+    p.add_argument("--no-bad-data", action="store_true", help="skip the chi-square / normalised-residual loop")
+    p.add_argument("--solver", help="cvxpy solver (default CLARABEL)")
+    p.add_argument("--confidence", type=float, default=0.95, help="level of the intervals (default 0.95)")
+    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
+    _add_noise_options(p)
+    p.set_defaults(func=_cmd_estimate)
 
 
 def _cmd_estimate(args: argparse.Namespace) -> int:
@@ -421,6 +602,28 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         print("rows removed as bad data:")
         _print_frame(result.removed, "{:.1f}")
     return 0
+
+
+@_command(5)
+def _add_predict(sub) -> None:
+    p = sub.add_parser("predict", help="energy demand [kWh] from range demand [km]: a vehicles table")
+    p.add_argument("--range-km", type=float, nargs="+", help="range demand(s) [km], one vehicle each")
+    p.add_argument("--demand", help="CSV with vehicle_id, range_km [, vehicle]")
+    p.add_argument("--vehicle", help="vehicle or generic parameters (default generic-compact-ev)")
+    p.add_argument("--kwh-per-km", type=float, help="a known consumption [kWh/km] instead of simulating")
+    p.add_argument("--figure", metavar="CYCLE=KWH_PER_100KM",
+                   help="the car's own published consumption on one cycle at the wall (e.g. hwfet=14.8, "
+                        "wltc_3b=16.1): calibrates its drivetrain efficiency and narrows the interval")
+    p.add_argument("--station-trips", nargs="+",
+                   help="trips recorded near the station (cycle names or CSVs; default, with no --history: wltc_3b)")
+    p.add_argument("--history", nargs="+", help="the vehicle's own measured trips (CSV)")
+    p.add_argument("--method", choices=["per_trip", "profile"], default="per_trip",
+                   help="per_trip (default: mean kWh/km over the trips) or profile (one mean trip)")
+    p.add_argument("--uncertainty", action="store_true", help="add the parameters' standard deviation [kWh]")
+    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
+    p.add_argument("--out", help="write the vehicles table to this CSV")
+    _add_noise_options(p)
+    p.set_defaults(func=_cmd_predict)
 
 
 def _cmd_predict(args: argparse.Namespace) -> int:
@@ -479,6 +682,20 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     return 0
 
 
+@_command(6)
+def _add_day(sub) -> None:
+    p = sub.add_parser("day", help="the thesis's four cost tests (Table 4.3) on the bundled Table 4.1 day")
+    p.add_argument("--policy", choices=["thesis", "mpc", "single"], default="thesis", help="scheduling policy of the optimised tests (default thesis, as in Table 4.3)")
+    p.add_argument("--seed", type=_whole, default=2024, help="seed of the day's fleet (default 2024)")
+    p.add_argument("--vehicles", type=_whole, default=1000, help="arrivals over the day (default 1000, Table 4.1)")
+    p.add_argument("--v2g-kwh", type=float, default=0.0, help="how far below arrival energy V2G may discharge [kWh] (default 0)")
+    p.add_argument("--solver", default="HIGHS", help="cvxpy LP solver (default HIGHS; Clarabel is the fallback)")
+    p.add_argument("--plots", help="write thesis Figs. 4.11-4.14 (EV power per test) to this folder")
+    p.add_argument("--out", help="write the cost table to this CSV")
+    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
+    p.set_defaults(func=_cmd_day)
+
+
 def _cmd_day(args: argparse.Namespace) -> int:
     from .station.scenarios import cost_analysis, thesis_day
 
@@ -529,6 +746,49 @@ def _fallbacks(results) -> list[str]:
             lines.append(f"{res.policy}: window at {row.get('window_start')}: solved by {row['solver']} after "
                          f"{row['fallback_from']}")
     return lines
+
+
+@_command(7)
+def _add_schedule(sub) -> None:
+    p = sub.add_parser("schedule", help="schedule a station day from a vehicles CSV and a time-series CSV")
+    p.add_argument("vehicles", help="a scenario TOML file (see evopt example), or a vehicles CSV: vehicle_id, "
+                                    "arrival, departure, energy_kwh [, max_kw, port, v2g_kwh, label, deadline]")
+    p.add_argument("series", nargs="?", help="with a vehicles CSV: the series CSV (time, price_per_kwh, load_kw, pv_kw)")
+    p.add_argument("--slots", type=int, help="with a vehicles CSV: number of chargers")
+    p.add_argument("--slot-kw", type=float, help="with a vehicles CSV: power of each charger [kW]")
+    p.add_argument("--capacity-kw", type=float, help="station capacity P_CS [kW] (default slots x slot-kw)")
+    p.add_argument("--storage-kwh", type=float, help="stationary battery capacity [kWh] (with --storage-kw; default none)")
+    p.add_argument("--storage-kw", type=float, help="stationary battery power [kW] (with --storage-kwh)")
+    p.add_argument("--v2g", action="store_true", help="let vehicles discharge (within v2g_kwh of their arrival energy)")
+    p.add_argument("--policy", choices=["mpc", "offline", "single", "thesis", "uncontrolled"], default=None,
+                   dest="policy_given",
+                   help="mpc (default: rolling, admission on arrival), offline (alias single: every arrival "
+                        "known), thesis (the thesis's rolling policy) or uncontrolled")
+    p.add_argument("--horizon", default="3h", help="rolling window length (default 3h)")
+    p.add_argument("--restart", default="30min", help="period between restarts (default 30min)")
+    p.add_argument("--admit", choices=["auto", "arrival", "immediate", "restart"], default="auto",
+                   help="mpc: a vehicle arriving between restarts gets a window at once (arrival; auto, the default, "
+                        "does so unless arrivals outnumber restarts 4 to 1), "
+                        "charges at once at full power (immediate) or waits (restart)")
+    p.add_argument("--resolution", default="1min", help="step of the schedule (default 1min)")
+    p.add_argument("--grid-import-kw", type=float, help="limit on the site's net grid import [kW] (default: none)")
+    p.add_argument("--solver", help="MCF (the min-cost flow of a plain offline day), HIGHS or CLARABEL (default: "
+                                    "MCF where the day allows it, else HIGHS; Clarabel is the fallback)")
+    p.add_argument("--currency", help="the tariff's currency, ISO 4217 (e.g. USD, EUR, AUD), shown with every cost "
+                                      "(default: the scenario file's [tariff] currency, else none)")
+    p.add_argument("--past-end", choices=["error", "cut", "carry"], default="error",
+                   help="a vehicle departing after the series' end: error (default), cut its stay at the end, "
+                        "or carry what it still needs over to the next day")
+    p.add_argument("--before-start", choices=["error", "carry"], default="error",
+                   help="a vehicle plugged in before the series' start: error (default) or carried over "
+                        "(its energy_kwh is what it still needs)")
+    p.add_argument("--parquet", action="store_true", help="with --out-dir: Parquet files (needs pyarrow), not CSV")
+    p.add_argument("--plot", help="draw the day (power, energy owed, storage, price) to this PNG, after the table")
+    p.add_argument("--dayfirst", action="store_true", help="times are day-first (31/01/2025 09:00), not ISO 8601")
+    p.add_argument("--date-format", help="strftime format of the times, e.g. '%%d/%%m/%%Y %%H:%%M' (default ISO 8601)")
+    p.add_argument("--out-dir", help="write vehicles.csv, power.csv and ev_power_kw.csv here")
+    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
+    p.set_defaults(func=_cmd_schedule)
 
 
 def _cmd_schedule(args: argparse.Namespace) -> int:
@@ -621,6 +881,24 @@ def _schedule_output(args: argparse.Namespace, res, out) -> int:
     return 0
 
 
+@_command(12)
+def _add_queue(sub) -> None:
+    p = sub.add_parser("queue", help="the rule-based charging queue over a day (thesis 4.4, Fig. 4.15)")
+    p.add_argument("scenario", help="'thesis' (the bundled Table 4.1 day) or a vehicles CSV")
+    p.add_argument("--capacity-kw", type=float, default=700.0, help="P_CS [kW] (default 700: binds on the thesis day)")
+    p.add_argument("--slots", type=int, default=600, help="chargers (default 600, thesis Table 4.1)")
+    p.add_argument("--slot-kw", type=float, default=7.0, help="power of each charger [kW] (default 7)")
+    p.add_argument("--order", choices=["energy", "fifo", "deadline"], default="energy", help="priority rule (default energy: least energy first, with waiting-time aging)")
+    p.add_argument("--aging", type=float, default=0.1, help="priority gained per minute waited (kWh/min for energy order; default 0.1)")
+    p.add_argument("--backfill", action="store_true", help="admit later vehicles that fit when the next does not")
+    p.add_argument("--seed", type=_whole, default=2024, help="seed of the thesis day's fleet (default 2024)")
+    p.add_argument("--compare-lp", action="store_true", help="beside the LP optimum at the same P_CS (about 10 s)")
+    p.add_argument("--plot", help="save queue length over the day and the waiting-time histogram to this PNG")
+    p.add_argument("--out", help="write the per-vehicle record to this CSV")
+    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
+    p.set_defaults(func=_cmd_queue)
+
+
 def _cmd_queue(args: argparse.Namespace) -> int:
     from .station.queue import run_queue
     from .station.scenarios import compare_queue_with_lp, thesis_day
@@ -698,227 +976,8 @@ def build_parser() -> argparse.ArgumentParser:
         return common(_add_parser(name, **kwargs))
 
     sub.add_parser = add_parser
-
-    p = sub.add_parser("simulate", help="simulate a vehicle on a cycle or trip CSV")
-    p.add_argument("vehicle", help="bundled vehicle name (evopt vehicles) or a .toml/.json/.yaml file")
-    p.add_argument("cycle", nargs="?", default="wltc_3b", help="bundled cycle name (evopt cycles) or a trip CSV (default wltc_3b)")
-    p.add_argument("--json", action="store_true", help="print the totals as one JSON envelope")
-    p.add_argument("--out", help="write the per-step table to this CSV")
-    p.add_argument("--plot", help="save speed, battery power and motor operating points to this PNG")
-    p.add_argument("--brake-blending", choices=["axle_load", "regen_first"], help="braking split (default: the vehicle's, regen_first)")
-    p.set_defaults(func=_cmd_simulate)
-
-    p = sub.add_parser("validate", help="thesis Table 3.2, the US EPA dynamometer results and population, and "
-                                        "(--real-trips) 60 real drives")
-    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
-    p.add_argument("--real-trips", action="store_true",
-                   help="also predict the 60 bundled real BMW i3 drives over 10 seeded two-fold splits, whole "
-                        "trip and drive alone (about 2.5 min)")
-    p.add_argument("--brake-blending", choices=["axle_load", "regen_first"], help="braking split for every car (default: each vehicle's, regen_first)")
-    p.set_defaults(func=_cmd_validate)
-
-    for name in ("vehicles", "cycles"):
-        lp = sub.add_parser(name, help=f"list bundled {name}")
-        lp.add_argument("--json", action="store_true", help="the names as a JSON list in the envelope")
-        lp.set_defaults(func=_cmd_list)
-
-    p = sub.add_parser("synthesize", help="write a synthetic trip-measurement CSV with known truth")
-    p.add_argument("vehicle", help="a bundled vehicle name (evopt vehicles) or a vehicle TOML file")
-    p.add_argument("cycle", nargs="?", default="wltc_3b", help="a bundled cycle (evopt cycles) or a trip CSV (default wltc_3b)")
-    p.add_argument("--seed", type=_whole, default=0, help="random seed of the sensor noise (default 0)")
-    p.add_argument("--out", required=True, help="the measurements CSV to write")
-    p.add_argument("--gross-error", action="store_true", help="+500 N m on power between 44 and 50 s (thesis Fig. 3.15)")
-    _add_noise_options(p)
-    p.set_defaults(func=_cmd_synthesize)
-
-    p = sub.add_parser("estimate", help="estimate states and parameters (with intervals) from a trip CSV")
-    p.add_argument("trip", help="CSV: time_s, speed_mps|speed_kph, wheel_speed_radps, power_w|power_kw, [grade]")
-    p.add_argument("--vehicle", required=True, help="the vehicle; its mass (stage A) or sigma, f_aero (stage B) are known")
-    p.add_argument("--stage", choices=["A", "B"], default="A",
-                   help="A (default): sigma, f_rc, f_aero with mass known; B: mass, f_rc with sigma, f_aero known")
-    p.add_argument("--loss", choices=["squared", "huber"], default="squared", help="least-squares loss (default squared; huber resists gross errors)")
-    p.add_argument("--no-bad-data", action="store_true", help="skip the chi-square / normalised-residual loop")
-    p.add_argument("--solver", help="cvxpy solver (default CLARABEL)")
-    p.add_argument("--confidence", type=float, default=0.95, help="level of the intervals (default 0.95)")
-    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
-    _add_noise_options(p)
-    p.set_defaults(func=_cmd_estimate)
-
-    p = sub.add_parser("predict", help="energy demand [kWh] from range demand [km]: a vehicles table")
-    p.add_argument("--range-km", type=float, nargs="+", help="range demand(s) [km], one vehicle each")
-    p.add_argument("--demand", help="CSV with vehicle_id, range_km [, vehicle]")
-    p.add_argument("--vehicle", help="vehicle or generic parameters (default generic-compact-ev)")
-    p.add_argument("--kwh-per-km", type=float, help="a known consumption [kWh/km] instead of simulating")
-    p.add_argument("--figure", metavar="CYCLE=KWH_PER_100KM",
-                   help="the car's own published consumption on one cycle at the wall (e.g. hwfet=14.8, "
-                        "wltc_3b=16.1): calibrates its drivetrain efficiency and narrows the interval")
-    p.add_argument("--station-trips", nargs="+",
-                   help="trips recorded near the station (cycle names or CSVs; default, with no --history: wltc_3b)")
-    p.add_argument("--history", nargs="+", help="the vehicle's own measured trips (CSV)")
-    p.add_argument("--method", choices=["per_trip", "profile"], default="per_trip",
-                   help="per_trip (default: mean kWh/km over the trips) or profile (one mean trip)")
-    p.add_argument("--uncertainty", action="store_true", help="add the parameters' standard deviation [kWh]")
-    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
-    p.add_argument("--out", help="write the vehicles table to this CSV")
-    _add_noise_options(p)
-    p.set_defaults(func=_cmd_predict)
-
-    p = sub.add_parser("day", help="the thesis's four cost tests (Table 4.3) on the bundled Table 4.1 day")
-    p.add_argument("--policy", choices=["thesis", "mpc", "single"], default="thesis", help="scheduling policy of the optimised tests (default thesis, as in Table 4.3)")
-    p.add_argument("--seed", type=_whole, default=2024, help="seed of the day's fleet (default 2024)")
-    p.add_argument("--vehicles", type=_whole, default=1000, help="arrivals over the day (default 1000, Table 4.1)")
-    p.add_argument("--v2g-kwh", type=float, default=0.0, help="how far below arrival energy V2G may discharge [kWh] (default 0)")
-    p.add_argument("--solver", default="HIGHS", help="cvxpy LP solver (default HIGHS; Clarabel is the fallback)")
-    p.add_argument("--plots", help="write thesis Figs. 4.11-4.14 (EV power per test) to this folder")
-    p.add_argument("--out", help="write the cost table to this CSV")
-    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
-    p.set_defaults(func=_cmd_day)
-
-    p = sub.add_parser("schedule", help="schedule a station day from a vehicles CSV and a time-series CSV")
-    p.add_argument("vehicles", help="a scenario TOML file (see evopt example), or a vehicles CSV: vehicle_id, "
-                                    "arrival, departure, energy_kwh [, max_kw, port, v2g_kwh, label, deadline]")
-    p.add_argument("series", nargs="?", help="with a vehicles CSV: the series CSV (time, price_per_kwh, load_kw, pv_kw)")
-    p.add_argument("--slots", type=int, help="with a vehicles CSV: number of chargers")
-    p.add_argument("--slot-kw", type=float, help="with a vehicles CSV: power of each charger [kW]")
-    p.add_argument("--capacity-kw", type=float, help="station capacity P_CS [kW] (default slots x slot-kw)")
-    p.add_argument("--storage-kwh", type=float, help="stationary battery capacity [kWh] (with --storage-kw; default none)")
-    p.add_argument("--storage-kw", type=float, help="stationary battery power [kW] (with --storage-kwh)")
-    p.add_argument("--v2g", action="store_true", help="let vehicles discharge (within v2g_kwh of their arrival energy)")
-    p.add_argument("--policy", choices=["mpc", "offline", "single", "thesis", "uncontrolled"], default=None,
-                   dest="policy_given",
-                   help="mpc (default: rolling, admission on arrival), offline (alias single: every arrival "
-                        "known), thesis (the thesis's rolling policy) or uncontrolled")
-    p.add_argument("--horizon", default="3h", help="rolling window length (default 3h)")
-    p.add_argument("--restart", default="30min", help="period between restarts (default 30min)")
-    p.add_argument("--admit", choices=["auto", "arrival", "immediate", "restart"], default="auto",
-                   help="mpc: a vehicle arriving between restarts gets a window at once (arrival; auto, the default, "
-                        "does so unless arrivals outnumber restarts 4 to 1), "
-                        "charges at once at full power (immediate) or waits (restart)")
-    p.add_argument("--resolution", default="1min", help="step of the schedule (default 1min)")
-    p.add_argument("--grid-import-kw", type=float, help="limit on the site's net grid import [kW] (default: none)")
-    p.add_argument("--solver", help="MCF (the min-cost flow of a plain offline day), HIGHS or CLARABEL (default: "
-                                    "MCF where the day allows it, else HIGHS; Clarabel is the fallback)")
-    p.add_argument("--currency", help="the tariff's currency, ISO 4217 (e.g. USD, EUR, AUD), shown with every cost "
-                                      "(default: the scenario file's [tariff] currency, else none)")
-    p.add_argument("--past-end", choices=["error", "cut", "carry"], default="error",
-                   help="a vehicle departing after the series' end: error (default), cut its stay at the end, "
-                        "or carry what it still needs over to the next day")
-    p.add_argument("--before-start", choices=["error", "carry"], default="error",
-                   help="a vehicle plugged in before the series' start: error (default) or carried over "
-                        "(its energy_kwh is what it still needs)")
-    p.add_argument("--parquet", action="store_true", help="with --out-dir: Parquet files (needs pyarrow), not CSV")
-    p.add_argument("--plot", help="draw the day (power, energy owed, storage, price) to this PNG, after the table")
-    p.add_argument("--dayfirst", action="store_true", help="times are day-first (31/01/2025 09:00), not ISO 8601")
-    p.add_argument("--date-format", help="strftime format of the times, e.g. '%%d/%%m/%%Y %%H:%%M' (default ISO 8601)")
-    p.add_argument("--out-dir", help="write vehicles.csv, power.csv and ev_power_kw.csv here")
-    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
-    p.set_defaults(func=_cmd_schedule)
-
-    p = sub.add_parser("serve", help="an HTTP API for station management systems (OpenAPI docs at /docs)",
-                       epilog="example: evopt serve --port 8000, then POST a scenario to /schedule")
-    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
-    p.add_argument("--port", type=int, default=8000, help="port (default 8000)")
-    p.add_argument("--state", default="evopt-state.sqlite",
-                   help="the live station's SQLite file (default evopt-state.sqlite; ':memory:' keeps nothing)")
-    p.add_argument("--token", default=None,
-                   help="API token clients must send (default the EVOPT_TOKEN environment variable); required "
-                        "unless --host is 127.0.0.1")
-    p.add_argument("--clock", choices=("wall", "events"), default="wall",
-                   help="wall (default): the live station's clock ticks every minute; events: it moves only with "
-                        "the times sent (replays)")
-    p.set_defaults(func=_cmd_serve)
-
-    p = sub.add_parser("ocpp", help="an OCPP 2.0.1 central system (CSMS) that runs the chargers, with the REST API",
-                       epilog="example: evopt ocpp --chargers chargers.toml; chargers connect to "
-                              "ws://HOST:9000/ocpp/<id> with their id and password")
-    p.add_argument("--chargers", required=True,
-                   help="TOML or JSON: {chargers: {<id>: {password, port, max_kw, evses}}}")
-    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
-    p.add_argument("--port", type=int, default=9000, help="the websocket port (default 9000)")
-    p.add_argument("--http-port", type=int, default=8000, help="the REST API's port (default 8000)")
-    p.add_argument("--state", default="evopt-state.sqlite",
-                   help="the live station's SQLite file (default evopt-state.sqlite; ':memory:' keeps nothing)")
-    p.add_argument("--token", default=None, help="REST API token (default the EVOPT_TOKEN environment variable)")
-    p.add_argument("--clock", choices=("wall", "events"), default="wall",
-                   help="wall (default): the server's clock; events: the messages' timestamps, re-plans on "
-                        "POST /tick (replays)")
-    p.set_defaults(func=_cmd_ocpp)
-
-    p = sub.add_parser("example", help="write a complete, runnable example scenario (a real charging day) to DIR",
-                       epilog="example: evopt example demo && evopt schedule demo/scenario.toml")
-    p.add_argument("dir", help="the folder to write scenario.toml, vehicles.csv and load.csv to")
-    p.set_defaults(func=_cmd_example)
-
-    p = sub.add_parser("sessions", help="read a real charging-session log (ACN-Data JSON, Dundee CSV) into a "
-                                        "vehicles table, with a per-row report of what was refused")
-    p.add_argument("log", help="the session log (.json, .csv, or gzipped)")
-    p.add_argument("--format", choices=["acn", "dundee"], required=True, help="acn (ACN-Data JSON) or dundee (CSV)")
-    p.add_argument("--site", help="dundee: keep one site's rows (the Site column)")
-    p.add_argument("--energy", choices=["delivered", "requested"], default="delivered",
-                   help="acn: the energy each vehicle needs: kWhDelivered (default) or the driver's kWhRequested")
-    p.add_argument("--out", help="write the vehicles table (CSV) here, for evopt schedule")
-    p.add_argument("--report", help="write the per-row report (CSV) here")
-    p.add_argument("--predict", choices=["stated", "site", "user", "range", "blend"],
-                   help="predict every day's sessions (after a 14-day warm-up) from the sessions that ended before "
-                        "it, and print the predictor's errors and interval coverage by month")
-    p.add_argument("--predictions", help="with --predict: write each session's truth and prediction (CSV) here")
-    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
-    p.set_defaults(func=_cmd_sessions)
-
-    p = sub.add_parser("queue", help="the rule-based charging queue over a day (thesis 4.4, Fig. 4.15)")
-    p.add_argument("scenario", help="'thesis' (the bundled Table 4.1 day) or a vehicles CSV")
-    p.add_argument("--capacity-kw", type=float, default=700.0, help="P_CS [kW] (default 700: binds on the thesis day)")
-    p.add_argument("--slots", type=int, default=600, help="chargers (default 600, thesis Table 4.1)")
-    p.add_argument("--slot-kw", type=float, default=7.0, help="power of each charger [kW] (default 7)")
-    p.add_argument("--order", choices=["energy", "fifo", "deadline"], default="energy", help="priority rule (default energy: least energy first, with waiting-time aging)")
-    p.add_argument("--aging", type=float, default=0.1, help="priority gained per minute waited (kWh/min for energy order; default 0.1)")
-    p.add_argument("--backfill", action="store_true", help="admit later vehicles that fit when the next does not")
-    p.add_argument("--seed", type=_whole, default=2024, help="seed of the thesis day's fleet (default 2024)")
-    p.add_argument("--compare-lp", action="store_true", help="beside the LP optimum at the same P_CS (about 10 s)")
-    p.add_argument("--plot", help="save queue length over the day and the waiting-time histogram to this PNG")
-    p.add_argument("--out", help="write the per-vehicle record to this CSV")
-    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
-    p.set_defaults(func=_cmd_queue)
-
-    p = sub.add_parser("fleet", help="scale-out on Dask: characterise a fleet's vehicles, schedule many station-days")
-    fsub = p.add_subparsers(dest="fleet_command", required=True)
-    cluster_help = {"workers": "Dask worker processes of a LocalCluster (default: one per core; 0: serial, in "
-                               "this process)",
-                    "scheduler": "address of a running Dask scheduler, e.g. tcp://10.0.0.5:8786, instead of a "
-                                 "LocalCluster"}
-    fc = fsub.add_parser("characterise", help="one row per vehicle: battery-side estimates, standard errors, flags",
-                         epilog="example: evopt fleet characterise logs/ --workers 2 --out fleet.csv  "
-                                "(logs/<vehicle_id>/<trip>.parquet|.csv, optional logs/vehicles.csv: vehicle_id,vehicle)")
-    fc.add_argument("dir", help="the fleet folder: one sub-folder of trip logs per vehicle")
-    fc.add_argument("--vehicle", default="generic-compact-ev",
-                    help="prior of vehicles vehicles.csv does not name (default generic-compact-ev)")
-    fc.add_argument("--workers", type=int, help=cluster_help["workers"])
-    fc.add_argument("--scheduler", help=cluster_help["scheduler"])
-    fc.add_argument("--regen-cap-kw", type=float, help="largest recuperated battery power [kW] (default: from the logs)")
-    fc.add_argument("--friction-decel-mps2", type=float,
-                    help="steps braking harder than this [m/s^2] are left out (default 1.3)")
-    fc.add_argument("--out", help="write the table here (.csv, or .parquet)")
-    fc.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
-    fs = fsub.add_parser("schedule", help="schedule every station-day scenario of a folder, one row per day",
-                         epilog="example: evopt fleet schedule days/ --workers 2 --out results/  "
-                                "(days/*.toml or days/*/scenario.toml)")
-    fs.add_argument("dir", help="a folder of scenario files (*.toml or */scenario.toml)")
-    fs.add_argument("--workers", type=int, help=cluster_help["workers"])
-    fs.add_argument("--scheduler", help=cluster_help["scheduler"])
-    fs.add_argument("--out", help="folder for days.parquet and the per-vehicle tables (vehicles/station_day=NAME/)")
-    fs.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
-    p.set_defaults(func=_cmd_fleet)
-
-    p = sub.add_parser("zoo", help="the problem zoo")
-    zsub = p.add_subparsers(dest="zoo_command", required=True)
-    zl = zsub.add_parser("list", help="list instances")
-    zl.add_argument("--root", help="zoo folder (default: problems/)")
-    zl.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of a table")
-    zr = zsub.add_parser("run", help="run instances, exit 1 if any leaves its tolerance")
-    zr.add_argument("names", nargs="*", help="instances to run (default: all)")
-    zr.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
-    zr.add_argument("--root", help="zoo folder (default: problems/)")
-    p.set_defaults(func=_cmd_zoo)
+    for _, register in sorted(_COMMANDS, key=lambda item: item[0]):
+        register(sub)
     return parser
 
 
