@@ -811,6 +811,36 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
     ParameterEstimate
         ``vehicle`` carries every estimated value, the auxiliary and HVAC terms included.
     """
+    veh, names, arrays, ambient_c, e, w, p, lower = _stage_c_inputs(trips, energies_kwh, vehicle, parameters,
+                                                                    initial, energy_sd_kwh, bounds, ambient_c, hvac)
+    gn = _StageC(veh, names, arrays, ambient_c, e, lower, prior, solver, tol, ftol, max_iter)
+    p, e_hat, cost, it, converged, step, moved = gn.solve(p, w)
+    if gn.with_prior and scale == "estimated":
+        # the trips' noise scale from their residuals, then the MAP again with the trips weighed by it:
+        # the prior's sd is absolute, the trips' is relative to the scale
+        dof0 = len(e) - len(names) + len(gn.with_prior)
+        if dof0 > 0:
+            s2 = max(float(np.sum((w * (e - e_hat)) ** 2)) / dof0, 1e-12)
+            w = w / np.sqrt(s2)
+            p, e_hat, cost, it2, converged, step, moved = gn.solve(p, w)
+            it += it2
+    res = _stage_c_result(gn, p, e_hat, cost, it, converged, step, w, scale, confidence, max_rel_se)
+    if not converged:
+        last = float(np.max(moved / np.maximum(np.abs(p), 1e-12)))
+        why = (f"did not converge in {max_iter} Gauss-Newton steps (the last moved a parameter by {last:.2g} "
+               f"relative, tol {tol:g}, and still lowered the cost by more than ftol {ftol:g}): the estimates "
+               "are the last iterate; raise max_iter or check the trips")
+        warnings.warn(f"{gn.context}: {why}", IdentifiabilityWarning, stacklevel=2)
+        res = replace(res, flags={**res.flags, "convergence": why})
+    return res
+
+
+def _stage_c_inputs(trips, energies_kwh, vehicle, parameters, initial, energy_sd_kwh, bounds, ambient_c, hvac):
+    """Stage C's inputs checked: the vehicle (projected onto the thesis form where f_rc or f_aero is
+    estimated), the names, the trips' arrays and ambient temperatures, the energies, their weights, the
+    starting point and the lower bounds."""
+    from ..io import TripLog
+
     veh = load_vehicle(vehicle)
     names = tuple(parameters)
     bad = [n for n in names if n not in _STAGE_C_PARAMS]
@@ -824,8 +854,6 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
     if veh.has_coastdown and {"f_rc", "f_aero"} & set(names):
         tf = known_params(veh)
         veh = apply_estimates(veh, {"f_rc": tf["f_rc"], "f_aero": tf["f_aero"]})
-    from ..io import TripLog
-
     if hvac == "off":
         ambient_c = None
     elif ambient_c is None and trips and all(isinstance(t, TripLog) for t in trips):
@@ -844,61 +872,72 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
     sd = 0.01 * np.abs(e) + 0.05 if energy_sd_kwh is None else np.broadcast_to(np.asarray(energy_sd_kwh, float), e.shape)
     if not (np.isfinite(sd).all() and (sd > 0).all()):
         raise InputError("energy_sd_kwh must be finite and > 0 for every trip")
-    w = 1.0 / sd
     thesis = known_params(veh)
     defaults = {n: (thesis[n] if n in thesis else float(getattr(veh, n))) for n in _STAGE_C_PARAMS}
     init = {**defaults, **(initial or {})}
     p = np.array([init[n] for n in names], dtype=float)
-    lower = _lower(names, bounds)
-    lo_valid = np.array([LOWER_BOUNDS[n] for n in names])  # the vehicle itself refuses values below these
-    context = f"stage C ({', '.join(names)})"
-    if isinstance(prior, dict):
-        extra = sorted(set(prior) - set(_STAGE_C_PARAMS))
-        if extra:
-            raise InputError(f"prior: unknown parameters {extra}; known: {list(_STAGE_C_PARAMS)}")
-        prior = {k: v for k, v in prior.items() if k in names}  # a prior on a held parameter has no row
-    rows_p = _prior_rows(prior, names, veh)
-    P, mu, sd_p = rows_p if rows_p is not None else (np.zeros((0, len(names))), np.zeros(0), np.zeros(0))
-    with_prior = [int(j) for j in np.argmax(P, axis=1)] if len(mu) else []
-    prior = {names[j]: (float(m), float(sd)) for j, m, sd in zip(with_prior, mu, sd_p)}
+    return veh, names, arrays, ambient_c, e, 1.0 / sd, p, _lower(names, bounds)
 
-    def prior_cost(q: np.ndarray) -> float:
-        return float(np.sum(((q[with_prior] - mu) / sd_p) ** 2)) if with_prior else 0.0
 
-    def model(q: np.ndarray) -> np.ndarray:
-        return trip_energies_kwh(_with(veh, names, q), arrays, ambient_c)
+class _StageC:
+    """Stage C's Gauss-Newton: the model's trip energies, their Jacobian by central differences, the
+    prior's rows, and the damped iteration (each step a cvxpy LS problem)."""
 
-    def jacobian(q: np.ndarray) -> np.ndarray:
-        H = np.empty((len(arrays), len(names)))
-        for j in range(len(names)):
-            h = 1e-5 * max(abs(q[j]), 1e-3 if names[j] == "f_rc" else 1e-2)
+    def __init__(self, veh, names, arrays, ambient_c, e, lower, prior, solver, tol, ftol, max_iter):
+        self.veh, self.names, self.arrays, self.ambient_c, self.e = veh, names, arrays, ambient_c, e
+        self.lower, self.solver, self.tol, self.ftol, self.max_iter = lower, solver, tol, ftol, max_iter
+        self.lo_valid = np.array([LOWER_BOUNDS[n] for n in names])  # the vehicle itself refuses values below these
+        self.context = f"stage C ({', '.join(names)})"
+        if isinstance(prior, dict):
+            extra = sorted(set(prior) - set(_STAGE_C_PARAMS))
+            if extra:
+                raise InputError(f"prior: unknown parameters {extra}; known: {list(_STAGE_C_PARAMS)}")
+            prior = {k: v for k, v in prior.items() if k in names}  # a prior on a held parameter has no row
+        rows_p = _prior_rows(prior, names, veh)
+        self.P, self.mu, self.sd_p = rows_p if rows_p is not None else (np.zeros((0, len(names))), np.zeros(0),
+                                                                        np.zeros(0))
+        self.with_prior = [int(j) for j in np.argmax(self.P, axis=1)] if len(self.mu) else []
+        self.prior = {names[j]: (float(m), float(sd)) for j, m, sd in zip(self.with_prior, self.mu, self.sd_p)}
+
+    def prior_cost(self, q: np.ndarray) -> float:
+        return float(np.sum(((q[self.with_prior] - self.mu) / self.sd_p) ** 2)) if self.with_prior else 0.0
+
+    def model(self, q: np.ndarray) -> np.ndarray:
+        return trip_energies_kwh(_with(self.veh, self.names, q), self.arrays, self.ambient_c)
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        H = np.empty((len(self.arrays), len(self.names)))
+        for j in range(len(self.names)):
+            h = 1e-5 * max(abs(q[j]), 1e-3 if self.names[j] == "f_rc" else 1e-2)
             up, dn = q.copy(), q.copy()
             up[j] += h
             dn[j] -= h
-            if dn[j] < lo_valid[j]:  # one-sided at the physical bound
+            if dn[j] < self.lo_valid[j]:  # one-sided at the physical bound
                 dn[j] = q[j]
-            H[:, j] = (model(up) - model(dn)) / (up[j] - dn[j])
+            H[:, j] = (self.model(up) - self.model(dn)) / (up[j] - dn[j])
         return H
 
-    def augmented(H: np.ndarray, r: np.ndarray, q: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        if not with_prior:
+    def augmented(self, H: np.ndarray, r: np.ndarray, q: np.ndarray, w: np.ndarray):
+        if not self.with_prior:
             return H, r, w
-        return np.vstack([H, P]), np.concatenate([r, mu - q[with_prior]]), np.concatenate([w, 1.0 / sd_p])
+        return (np.vstack([H, self.P]), np.concatenate([r, self.mu - q[self.with_prior]]),
+                np.concatenate([w, 1.0 / self.sd_p]))
 
-    def gauss_newton(p: np.ndarray, w: np.ndarray):
-        e_hat = model(p)
-        cost = float(np.sum((w * (e - e_hat)) ** 2)) + prior_cost(p)
+    def solve(self, p: np.ndarray, w: np.ndarray):
+        e = self.e
+        e_hat = self.model(p)
+        cost = float(np.sum((w * (e - e_hat)) ** 2)) + self.prior_cost(p)
         converged = was_stalled = False
-        for it in range(1, max_iter + 1):
-            H = jacobian(p)
-            Ha, ra, wa = augmented(H, e - e_hat, p, w)
-            step = solve_weighted(Ha, ra, wa, names=names, lower=None if lower is None else lower - p,
-                                  solver=solver, context=context)
+        for it in range(1, self.max_iter + 1):
+            H = self.jacobian(p)
+            Ha, ra, wa = self.augmented(H, e - e_hat, p, w)
+            step = solve_weighted(Ha, ra, wa, names=self.names, lower=None if self.lower is None else self.lower - p,
+                                  solver=self.solver, context=self.context)
             lam = 1.0
             while True:
-                trial = np.maximum(p + lam * step.p, lo_valid)
-                e_trial = model(trial)
-                c_trial = float(np.sum((w * (e - e_trial)) ** 2)) + prior_cost(trial)
+                trial = np.maximum(p + lam * step.p, self.lo_valid)
+                e_trial = self.model(trial)
+                c_trial = float(np.sum((w * (e - e_trial)) ** 2)) + self.prior_cost(trial)
                 if c_trial <= cost * (1 + 1e-12) or lam < 1e-6:
                     break
                 lam *= 0.5
@@ -907,32 +946,27 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
             p, e_hat, cost = trial, e_trial, c_trial
             # converged: the step no longer moves the parameters, or twice running no longer lowers the
             # cost (a model with caps and thresholds is not smooth at the 1e-5 level: steps then dither)
-            stalled = gain <= ftol * max(cost, 1e-300)
-            if np.all(moved <= tol * np.maximum(np.abs(p), 1e-12)) or (stalled and was_stalled):
+            stalled = gain <= self.ftol * max(cost, 1e-300)
+            if np.all(moved <= self.tol * np.maximum(np.abs(p), 1e-12)) or (stalled and was_stalled):
                 converged = True
                 break
             was_stalled = stalled
         return p, e_hat, cost, it, converged, step, moved
 
-    p, e_hat, cost, it, converged, step, moved = gauss_newton(p, w)
-    if with_prior and scale == "estimated":
-        # the trips' noise scale from their residuals, then the MAP again with the trips weighed by it:
-        # the prior's sd is absolute, the trips' is relative to the scale
-        dof0 = len(e) - len(names) + len(with_prior)
-        if dof0 > 0:
-            s2 = max(float(np.sum((w * (e - e_hat)) ** 2)) / dof0, 1e-12)
-            w = w / np.sqrt(s2)
-            p, e_hat, cost, it2, converged, step, moved = gauss_newton(p, w)
-            it += it2
-    H = jacobian(p)
-    Ha, _, wa = augmented(H, e - e_hat, p, w)
-    nm = normal_matrix(Ha * wa[:, None], names, context)  # identifiability and covariance at the solution
+
+def _stage_c_result(gn: _StageC, p, e_hat, cost, it, converged, step, w, scale, confidence, max_rel_se
+                    ) -> ParameterEstimate:
+    """Stage C's estimate at its solution: covariance, rank, the prior's share, flags."""
+    names, e, lower = gn.names, gn.e, gn.lower
+    H = gn.jacobian(p)
+    Ha, _, wa = gn.augmented(H, e - e_hat, p, w)
+    nm = normal_matrix(Ha * wa[:, None], names, gn.context)  # identifiability and covariance at the solution
     rank = int(np.sum(nm.singular_values >= RANK_TOL))
     data_cost = float(np.sum((w * (e - e_hat)) ** 2))
     # the share of each estimate's posterior precision that its prior gives
-    prior_weight = {names[j]: float(nm.covariance[j, j] / sd_p[k] ** 2) for k, j in enumerate(with_prior)}
+    prior_weight = {names[j]: float(nm.covariance[j, j] / gn.sd_p[k] ** 2) for k, j in enumerate(gn.with_prior)}
     dof = len(e) - (len(names) - sum(prior_weight.values()))
-    if with_prior:  # the trips are already weighed by their scale (or it is known)
+    if gn.with_prior:  # the trips are already weighed by their scale (or it is known)
         cov = nm.covariance
     else:
         cov = nm.covariance * (_scale(data_cost, dof, scale) if dof > 0 else 1.0)
@@ -940,11 +974,11 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
               leverage=np.full(len(e), np.nan), J=cost, objective=cost, status=step.status, solver=step.solver,
               at_bound=step.at_bound if lower is not None else np.zeros(len(names), bool),
               condition_number=nm.condition_number, singular_values=nm.singular_values, null_vectors=nm.null_vectors)
-    rows = pd.DataFrame({"start_s": [a[0][0] for a in arrays], "end_s": [a[0][-1] for a in arrays]})
+    rows = pd.DataFrame({"start_s": [a[0][0] for a in gn.arrays], "end_s": [a[0][-1] for a in gn.arrays]})
     res = _result("C", names, p, cov, fit, np.ones(len(e), bool), rows, pd.DataFrame(columns=["start_s", "end_s"]),
-                  veh, loss="squared", confidence=confidence, iterations=it, max_rel_se=max_rel_se,
+                  gn.veh, loss="squared", confidence=confidence, iterations=it, max_rel_se=max_rel_se,
                   details={"converged": converged, "energies_kwh": e_hat, "jacobian": H,
-                           "singular_values": nm.singular_values, "prior": prior, "prior_weight": prior_weight},
+                           "singular_values": nm.singular_values, "prior": gn.prior, "prior_weight": prior_weight},
                   lower=lower)
     res.rows["energy_kwh"] = e
     res.rows["model_kwh"] = e_hat
@@ -952,13 +986,6 @@ def estimate_from_energy(trips: Sequence[pd.DataFrame | str], energies_kwh: Sequ
         if weight > 0.5 and name not in res.flags:
             res = replace(res, flags={**res.flags, name: f"mostly the prior's: the trips moved it little "
                                                          f"(prior weight {weight:.2f})"})
-    if not converged:
-        last = float(np.max(moved / np.maximum(np.abs(p), 1e-12)))
-        why = (f"did not converge in {max_iter} Gauss-Newton steps (the last moved a parameter by {last:.2g} "
-               f"relative, tol {tol:g}, and still lowered the cost by more than ftol {ftol:g}): the estimates "
-               "are the last iterate; raise max_iter or check the trips")
-        warnings.warn(f"{context}: {why}", IdentifiabilityWarning, stacklevel=2)
-        res = replace(res, flags={**res.flags, "convergence": why})
     return replace(res, rank=rank)
 
 
