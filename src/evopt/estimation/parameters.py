@@ -661,34 +661,43 @@ def estimate_mass(measurements: Measurements | pd.DataFrame, vehicle: Vehicle | 
         iterations = 1
         at_bound_fit = fit
     elif method == "sequential":
-        xa, xb, yk, wk = x1[keep], x2[keep], y[keep], 1.0 / np.sqrt(var[keep])
-        corr = np.diag(np.sum(col_var[keep] / var[keep][:, None], axis=0))
-        p = np.array(initial if initial is not None else (veh.mass_kg, known["f_rc"]), dtype=float)
-        iterations, converged = 0, False
-        for iterations in range(1, max_iter + 1):
-            resid = yk - p[0] * xa - p[0] * p[1] * xb
-            jac_rows = np.column_stack([xa + p[1] * xb, p[0] * xb])
-            # the linearised step, with bounds on the new iterate: dp >= lower - p
-            step = solve_weighted(jac_rows, resid, wk, names=names, lower=None if lower is None else lower - p,
-                                  solver=solver, context=context, correction=corr, center=p)
-            p = p + step.p
-            if np.all(np.abs(step.p) <= tol * np.maximum(np.abs(p), 1e-300)):
-                converged = True
-                break
-        if not converged:
-            raise InputError(f"{context}: sequential LS did not converge in {max_iter} iterations "
-                             "(use method='linear', the exact reformulation)")
-        at_bound_fit = step
-        # the covariance at the converged point needs the normal matrix only, not another solve
-        jac_rows = np.column_stack([xa + p[1] * xb, p[0] * xb])
-        cov = normal_matrix(jac_rows * wk[:, None], names, context, corr).covariance * s2
-        fit = replace(fit, p=p, at_bound=step.at_bound)
+        p, cov, iterations, at_bound_fit = _sequential_mass(
+            x1[keep], x2[keep], y[keep], var[keep], col_var[keep], np.array(
+                initial if initial is not None else (veh.mass_kg, known["f_rc"]), dtype=float),
+            lower, solver, context, tol, max_iter, s2)
+        fit = replace(fit, p=p, at_bound=at_bound_fit.at_bound)
     else:
         raise InputError(f"method must be 'sequential' or 'linear', got {method!r}")
     return _result("B", names, p, cov, at_bound_fit if method == "linear" else fit, keep, rows, removed, veh,
                    loss="squared", confidence=confidence, iterations=iterations, max_rel_se=max_rel_se,
                    details={"known": {"sigma": veh.sigma, "f_aero": known["f_aero"]}, "method": method,
                             "q": float(p[0] * p[1]), "prior_weight": weights}, lower=lower)
+
+
+def _sequential_mass(xa, xb, yk, var, col_var, p, lower, solver, context, tol, max_iter, s2):
+    """Stage B's sequential LS in (m, f_rc): linearised steps with the bounds on each new iterate and
+    the errors-in-variables correction; returns the estimate, its covariance, the iterations and the last step."""
+    names = ("mass_kg", "f_rc")
+    wk = 1.0 / np.sqrt(var)
+    corr = np.diag(np.sum(col_var / var[:, None], axis=0))
+    iterations, converged = 0, False
+    for iterations in range(1, max_iter + 1):
+        resid = yk - p[0] * xa - p[0] * p[1] * xb
+        jac_rows = np.column_stack([xa + p[1] * xb, p[0] * xb])
+        # the linearised step, with bounds on the new iterate: dp >= lower - p
+        step = solve_weighted(jac_rows, resid, wk, names=names, lower=None if lower is None else lower - p,
+                              solver=solver, context=context, correction=corr, center=p)
+        p = p + step.p
+        if np.all(np.abs(step.p) <= tol * np.maximum(np.abs(p), 1e-300)):
+            converged = True
+            break
+    if not converged:
+        raise InputError(f"{context}: sequential LS did not converge in {max_iter} iterations "
+                         "(use method='linear', the exact reformulation)")
+    # the covariance at the converged point needs the normal matrix only, not another solve
+    jac_rows = np.column_stack([xa + p[1] * xb, p[0] * xb])
+    cov = normal_matrix(jac_rows * wk[:, None], names, context, corr).covariance * s2
+    return p, cov, iterations, step
 
 
 def _check_rows(rows: pd.DataFrame, names: Sequence[str], context: str) -> None:
