@@ -160,6 +160,33 @@ def run_queue(station: Station | float, vehicles: pd.DataFrame, *, order: str = 
         raise InputError(f"order must be one of {ORDERS}, got {order!r}")
     if not (np.isfinite(aging) and aging >= 0):
         raise InputError(f"aging = {aging!r} must be a number >= 0")
+    v, slots, slot_kw, cap0 = _queue_vehicles(station, vehicles)
+    times, res, cap = _grid(v, resolution, start, end, cap0 if capacity_kw is None else capacity_kw)
+    first, last = _queue_steps(v, times, res)
+    notes = []
+    max_kw = v["max_kw"].to_numpy(float)
+    too_big = max_kw > cap.min(initial=np.inf)
+    if too_big.any():
+        ids = v.vehicle_id[too_big].tolist()
+        notes.append(f"vehicles {ids[:5]}{'...' if len(ids) > 5 else ''} ask more than P_CS alone: they are given at most P_CS")
+    n = len(v)
+    status = np.array([""] * n, dtype=object)
+    reason = np.array([""] * n, dtype=object)
+    status[last <= first] = "rejected"
+    reason[last <= first] = "plugged in for less than one step"
+    if slots is not None:
+        reject_without_slot(first, last, slots, status, reason)
+    sched = _schedule_requests(schedule, v, times)
+    sim = _QueueRun(v, first, last, max_kw, cap, res / pd.Timedelta(hours=1), status, sched, order, aging, backfill,
+                    keep_power)
+    for k in range(len(times)):
+        sim.step(k)
+    return _queue_result(sim, v, times, res, status, reason, schedule, notes)
+
+
+def _queue_vehicles(station: Station | float, vehicles: pd.DataFrame):
+    """The checked vehicles with their ``max_kw`` (the charger's where not given, never above it), the
+    station's slots, slot power and P_CS."""
     v = check_vehicles(vehicles)
     if isinstance(station, Station):
         slots, slot_kw, cap0 = station.slots, station.slot_kw, station.capacity_kw
@@ -169,17 +196,20 @@ def run_queue(station: Station | float, vehicles: pd.DataFrame, *, order: str = 
         v["max_kw"] = np.nan
     if len(v) and v["max_kw"].isna().any():
         if slot_kw is None:
-            missing = v.vehicle_id[v.get("max_kw", pd.Series(np.nan, index=v.index)).isna()].iloc[0]
+            missing = v.vehicle_id[v["max_kw"].isna()].iloc[0]
             raise InputError(f"vehicles: max_kw of vehicle {missing!r} is missing and no station gives slot_kw")
-        v["max_kw"] = v["max_kw"].fillna(slot_kw) if "max_kw" in v else slot_kw
+        v["max_kw"] = v["max_kw"].fillna(slot_kw)
     if slot_kw is not None:
         v["max_kw"] = v["max_kw"].clip(upper=slot_kw)
-    times, res, cap = _grid(v, resolution, start, end, cap0 if capacity_kw is None else capacity_kw)
-    dt = res / pd.Timedelta(hours=1)
-    T, n = len(times), len(v)
-    t0 = times[0] if T else pd.Timestamp(0)
+    return v, slots, slot_kw, cap0
+
+
+def _queue_steps(v: pd.DataFrame, times: pd.DatetimeIndex, res: pd.Timedelta) -> tuple[np.ndarray, np.ndarray]:
+    """Each vehicle's first step and the step after its last (its whole steps inside the stay)."""
     from ..checks import align_zone
 
+    T, n = len(times), len(v)
+    t0 = times[0] if T else pd.Timestamp(0)
     for col in ("arrival", "departure"):
         if not n:  # no vehicle: empty times in the grid's zone
             v[col] = align_zone(v[col], times.tz, f"vehicles: {col}")
@@ -189,116 +219,125 @@ def run_queue(station: Station | float, vehicles: pd.DataFrame, *, order: str = 
     if outside.any():
         k = int(np.flatnonzero(outside)[0])
         raise InputError(f"vehicles: arrival ({v.arrival[k]}) of vehicle {v.vehicle_id[k]!r} is outside [{t0}, {times[-1] + res})")
-    last = np.clip(last, first, T)
-    notes = []
-    max_kw = v["max_kw"].to_numpy(float)
-    too_big = max_kw > cap.min(initial=np.inf)
-    if too_big.any():
-        ids = v.vehicle_id[too_big].tolist()
-        notes.append(f"vehicles {ids[:5]}{'...' if len(ids) > 5 else ''} ask more than P_CS alone: they are given at most P_CS")
-    status = np.array([""] * n, dtype=object)
-    reason = np.array([""] * n, dtype=object)
-    status[last <= first] = "rejected"
-    reason[last <= first] = "plugged in for less than one step"
-    if slots is not None:
-        reject_without_slot(first, last, slots, status, reason)
+    return first, np.clip(last, first, T)
 
-    sched = None
-    if schedule is not None:
-        if not isinstance(schedule, pd.DataFrame):
-            raise InputError("schedule: expected a DataFrame (time x vehicle_id, kW), e.g. ScheduleResult.ev_power")
-        unknown = sorted(set(map(str, schedule.columns)) - set(v.vehicle_id))
-        if unknown:
-            raise InputError(f"schedule: vehicles {unknown[:5]} are not in the vehicles table")
-        sched = schedule.rename(columns=str).reindex(columns=v.vehicle_id).reindex(times).fillna(0.0).to_numpy(float).T
-        sched = np.clip(sched, 0.0, None)  # discharging (V2G) is never queued
 
-    energy = v["energy_kwh"].to_numpy(float)
-    remaining = np.where(status == "rejected", 0.0, energy)
-    base_rank = {"energy": None, "fifo": first * dt * 60.0, "deadline": last * dt * 60.0}[order]
-    tiebreak = np.lexsort((v.vehicle_id.to_numpy(), first))  # arrival, then id
-    tie_pos = np.empty(n, dtype=float)
-    tie_pos[tiebreak] = np.arange(n)
-    waited = np.zeros(n)
-    start_step = np.full(n, -1)
-    finish_step = np.full(n, -1)
-    scheduled_so_far = np.zeros(n)
-    delivered = np.zeros(n)
-    charging = np.zeros(n, dtype=bool)
-    power = np.zeros((n, T)) if keep_power else None
-    state = np.zeros((n, T), dtype=np.int8) if keep_power else None  # 0 idle, 1 queued, 2 charging
-    q_len, c_cnt, p_tot = np.zeros(T, int), np.zeros(T, int), np.zeros(T)
-    by_arrival = np.argsort(first, kind="stable")
-    ptr = 0
-    active = np.zeros(0, dtype=int)
-    for k in range(T):
-        while ptr < n and first[by_arrival[ptr]] <= k:
-            i = by_arrival[ptr]
-            if status[i] != "rejected":
-                active = np.append(active, i)
-            ptr += 1
-        if len(active):
-            active = active[(last[active] > k) & (remaining[active] > 1e-12)]
-        if not len(active):
-            continue
-        a = active
-        ask = np.minimum(np.minimum(max_kw[a], cap[k]), remaining[a] / dt)
-        if sched is not None:
-            backlog = np.clip(scheduled_so_far[a] - delivered[a], 0.0, None) / dt
-            ask = np.minimum(ask, sched[a, k] + backlog)
-        wants = ask > 1e-12
-        base = remaining[a] if order == "energy" else base_rank[a]
-        key = base - aging * waited[a]
-        prio = np.lexsort((tie_pos[a], key))  # positions in a, highest priority first
-        rank = np.empty(len(a), dtype=int)
-        rank[prio] = np.arange(len(a))
-        member = charging[a] & wants
-        # step 2: incumbents that no longer fit go back to the queue, lowest priority first
+def _schedule_requests(schedule: pd.DataFrame | None, v: pd.DataFrame, times: pd.DatetimeIndex) -> np.ndarray | None:
+    """An LP's ``ev_power`` as each vehicle's requested power per step (vehicle x step, kW, charging only)."""
+    if schedule is None:
+        return None
+    if not isinstance(schedule, pd.DataFrame):
+        raise InputError("schedule: expected a DataFrame (time x vehicle_id, kW), e.g. ScheduleResult.ev_power")
+    unknown = sorted(set(map(str, schedule.columns)) - set(v.vehicle_id))
+    if unknown:
+        raise InputError(f"schedule: vehicles {unknown[:5]} are not in the vehicles table")
+    sched = schedule.rename(columns=str).reindex(columns=v.vehicle_id).reindex(times).fillna(0.0).to_numpy(float).T
+    return np.clip(sched, 0.0, None)  # discharging (V2G) is never queued
+
+
+class _QueueRun:
+    """The queue's state over the day, advanced by one `step` per time step."""
+
+    def __init__(self, v, first, last, max_kw, cap, dt, status, sched, order, aging, backfill, keep_power):
+        n, T = len(v), len(cap)
+        self.first, self.last, self.max_kw, self.cap, self.dt, self.sched = first, last, max_kw, cap, dt, sched
+        self.order, self.aging, self.backfill, self.status = order, aging, backfill, status
+        self.energy = v["energy_kwh"].to_numpy(float)
+        self.remaining = np.where(status == "rejected", 0.0, self.energy)
+        self.base_rank = {"energy": None, "fifo": first * dt * 60.0, "deadline": last * dt * 60.0}[order]
+        tiebreak = np.lexsort((v.vehicle_id.to_numpy(), first))  # arrival, then id
+        self.tie_pos = np.empty(n, dtype=float)
+        self.tie_pos[tiebreak] = np.arange(n)
+        self.waited, self.delivered, self.scheduled_so_far = np.zeros(n), np.zeros(n), np.zeros(n)
+        self.start_step, self.finish_step = np.full(n, -1), np.full(n, -1)
+        self.charging = np.zeros(n, dtype=bool)
+        self.power = np.zeros((n, T)) if keep_power else None
+        self.state = np.zeros((n, T), dtype=np.int8) if keep_power else None  # 0 idle, 1 queued, 2 charging
+        self.q_len, self.c_cnt, self.p_tot = np.zeros(T, int), np.zeros(T, int), np.zeros(T)
+        self.by_arrival = np.argsort(first, kind="stable")
+        self.ptr = 0
+        self.active = np.zeros(0, dtype=int)
+
+    def _present(self, k: int) -> np.ndarray:
+        """The vehicles plugged in at step k that still need energy."""
+        n = len(self.first)
+        while self.ptr < n and self.first[self.by_arrival[self.ptr]] <= k:
+            i = self.by_arrival[self.ptr]
+            if self.status[i] != "rejected":
+                self.active = np.append(self.active, i)
+            self.ptr += 1
+        if len(self.active):
+            self.active = self.active[(self.last[self.active] > k) & (self.remaining[self.active] > 1e-12)]
+        return self.active
+
+    def _admit(self, a: np.ndarray, ask: np.ndarray, wants: np.ndarray, k: int) -> np.ndarray:
+        """Who charges at step k (the rule's steps 2-4): incumbents that no longer fit leave, lowest
+        priority first; then admission in priority order while the request fits."""
+        base = self.remaining[a] if self.order == "energy" else self.base_rank[a]
+        key = base - self.aging * self.waited[a]
+        prio = np.lexsort((self.tie_pos[a], key))  # positions in a, highest priority first
+        member = self.charging[a] & wants
         used = float(ask[member].sum())
-        if used > cap[k] + 1e-9:
+        if used > self.cap[k] + 1e-9:
             for j in prio[::-1]:
                 if member[j]:
                     member[j] = False
                     used -= ask[j]
-                    if used <= cap[k] + 1e-9:
+                    if used <= self.cap[k] + 1e-9:
                         break
-        free = cap[k] - used
-        # steps 3-4: admit in priority order while the request fits
+        free = self.cap[k] - used
         for j in prio:
             if member[j] or not wants[j]:
                 continue
             if ask[j] <= free + 1e-9:
                 member[j] = True
                 free -= ask[j]
-            elif not backfill:
+            elif not self.backfill:
                 break
+        return member
+
+    def step(self, k: int) -> None:
+        a = self._present(k)
+        if not len(a):
+            return
+        dt = self.dt
+        ask = np.minimum(np.minimum(self.max_kw[a], self.cap[k]), self.remaining[a] / dt)
+        if self.sched is not None:
+            backlog = np.clip(self.scheduled_so_far[a] - self.delivered[a], 0.0, None) / dt
+            ask = np.minimum(ask, self.sched[a, k] + backlog)
+        wants = ask > 1e-12
+        member = self._admit(a, ask, wants, k)
         given = np.where(member, ask, 0.0)
         queued = wants & ~member
-        idx = a
-        charging[idx] = member | (charging[idx] & ~wants)  # a member asking 0 (LP pause) keeps its place
-        delivered[idx] += given * dt
-        remaining[idx] -= given * dt
-        if sched is not None:
-            scheduled_so_far[idx] += sched[idx, k] * dt
-        waited[idx[queued]] += dt * 60.0
-        newly = member & (start_step[idx] < 0)
-        start_step[idx[newly]] = k
-        done = member & (remaining[idx] <= 1e-9)
-        finish_step[idx[done]] = k + 1
-        charging[idx[done]] = False
-        if power is not None:
-            power[idx, k] = given
-            state[idx, k] = np.where(member, 2, np.where(queued, 1, 0))
-        q_len[k], c_cnt[k], p_tot[k] = int(queued.sum()), int(member.sum()), float(given.sum())
+        self.charging[a] = member | (self.charging[a] & ~wants)  # a member asking 0 (LP pause) keeps its place
+        self.delivered[a] += given * dt
+        self.remaining[a] -= given * dt
+        if self.sched is not None:
+            self.scheduled_so_far[a] += self.sched[a, k] * dt
+        self.waited[a[queued]] += dt * 60.0
+        newly = member & (self.start_step[a] < 0)
+        self.start_step[a[newly]] = k
+        done = member & (self.remaining[a] <= 1e-9)
+        self.finish_step[a[done]] = k + 1
+        self.charging[a[done]] = False
+        if self.power is not None:
+            self.power[a, k] = given
+            self.state[a, k] = np.where(member, 2, np.where(queued, 1, 0))
+        self.q_len[k], self.c_cnt[k], self.p_tot[k] = int(queued.sum()), int(member.sum()), float(given.sum())
 
+
+def _queue_result(sim: _QueueRun, v: pd.DataFrame, times: pd.DatetimeIndex, res: pd.Timedelta, status: np.ndarray,
+                  reason: np.ndarray, schedule: pd.DataFrame | None, notes: list[str]) -> QueueResult:
+    """Every vehicle out with its status and a true reason; the per-step table and the summary."""
+    n, dt, energy, delivered, waited = len(v), sim.dt, sim.energy, sim.delivered, sim.waited
     short = np.clip(energy - delivered, 0.0, None)
     short[short < 1e-9] = 0.0
     rejected = status == "rejected"
     status = np.where(rejected, "rejected", np.where(short == 0.0, "served", "partly served"))
-    planned = sched.sum(axis=1) * dt if sched is not None else None
+    planned = sim.sched.sum(axis=1) * dt if sim.sched is not None else None
     listed = set(map(str, schedule.columns)) if schedule is not None else set()
     for i in np.flatnonzero(status == "partly served"):
-        own = max_kw[i] * (last[i] - first[i]) * dt
+        own = sim.max_kw[i] * (sim.last[i] - sim.first[i]) * dt
         if own + 1e-9 < energy[i]:
             reason[i] = "dwell x power below demand"
         elif planned is not None and str(v.vehicle_id.iat[i]) not in listed:
@@ -310,20 +349,21 @@ def run_queue(station: Station | float, vehicles: pd.DataFrame, *, order: str = 
             reason[i] = f"left after {waited[i]:.0f} min in the queue"
     table = pd.DataFrame({
         "vehicle_id": v.vehicle_id, "arrival": v.arrival, "departure": v.departure, "energy_kwh": energy,
-        "start": [times[s] if s >= 0 else pd.NaT for s in start_step],
-        "finish": [times[f - 1] + res if f > 0 else pd.NaT for f in finish_step],
+        "start": [times[s] if s >= 0 else pd.NaT for s in sim.start_step],
+        "finish": [times[f - 1] + res if f > 0 else pd.NaT for f in sim.finish_step],
         "waiting_min": waited, "delivered_kwh": delivered, "shortfall_kwh": np.where(rejected, energy, short),
         "status": status, "reason": np.where(status == "served", "", reason)})
     w = table.loc[~rejected, "waiting_min"]
-    summary = {"vehicles": n, "served": int((status == "served").sum()), "served_share": float(np.mean(status == "served")) if n else float("nan"),
+    summary = {"vehicles": n, "served": int((status == "served").sum()),
+               "served_share": float(np.mean(status == "served")) if n else float("nan"),
                "rejected": int(rejected.sum()), "mean_wait_min": float(w.mean()) if len(w) else 0.0,
                "p95_wait_min": float(np.percentile(w, 95)) if len(w) else 0.0,
                "max_wait_min": float(w.max()) if len(w) else 0.0, "energy_delivered_kwh": float(delivered.sum()),
-               "energy_owed_kwh": float(table.shortfall_kwh.sum()), "max_queue": int(q_len.max(initial=0)),
-               "peak_power_kw": float(p_tot.max(initial=0))}
-    steps = pd.DataFrame({"time": times, "queue_length": q_len, "charging_count": c_cnt, "power_kw": p_tot,
-                          "capacity_kw": cap})
+               "energy_owed_kwh": float(table.shortfall_kwh.sum()), "max_queue": int(sim.q_len.max(initial=0)),
+               "peak_power_kw": float(sim.p_tot.max(initial=0))}
+    steps = pd.DataFrame({"time": times, "queue_length": sim.q_len, "charging_count": sim.c_cnt,
+                          "power_kw": sim.p_tot, "capacity_kw": sim.cap})
     cols = v.vehicle_id.to_list()
-    pw = pd.DataFrame(power.T, index=times, columns=cols) if power is not None else None
-    st = pd.DataFrame(state.T, index=times, columns=cols) if state is not None else None
+    pw = pd.DataFrame(sim.power.T, index=times, columns=cols) if sim.power is not None else None
+    st = pd.DataFrame(sim.state.T, index=times, columns=cols) if sim.state is not None else None
     return QueueResult(steps=steps, vehicles=table, summary=summary, power=pw, states=st, notes=notes)
