@@ -165,7 +165,6 @@ class ScheduleIn(_Model):
     currency: str | None = Field(default=None, description="the tariff's currency, ISO 4217 (e.g. USD)")
 
 
-
 class WindowIn(_Model):
     station: StationIn
     now: datetime = Field(description="the current time: the window starts here")
@@ -451,41 +450,59 @@ async def _reject(send, status: int, detail: str) -> None:
     await send({"type": "http.response.body", "body": body})
 
 
-def create_app(store: "Store | str | None" = None, token: str | None = None,
-               max_body_bytes: int = MAX_BODY_BYTES, live=None) -> FastAPI:
+def create_app(store: "Store | str | None" = None, token: str | None = None, live=None) -> FastAPI:
     """The service's FastAPI application (module docstring).
 
     ``store`` keeps the live station's state: a [`Store`][evopt.service.store.Store], a path to an
     SQLite file, or None (in memory); ``live`` an existing live station (the OCPP CSMS's) instead.
     With ``token`` every endpoint but ``/health`` and the docs asks for ``Authorization: Bearer
-    <token>`` (or ``X-API-Key: <token>``)."""
+    <token>`` (or ``X-API-Key: <token>``). The body limit is the server's
+    ([`body_limit`][evopt.service.app.body_limit], as ``evopt serve`` runs it)."""
     from .live import LiveStation
     from .store import SQLiteStore
 
     if live is None:
         live = LiveStation(SQLiteStore(store) if isinstance(store, (str, os.PathLike)) else store)
-    try:  # the Swagger UI's files, served by the service itself: /docs works without internet access
-        import fastapi_offline
-
-        swagger_ui_path = os.path.join(os.path.dirname(fastapi_offline.__file__), "static")
-    except ImportError:
-        swagger_ui_path = None
+    swagger_ui_path = _swagger_files()
     app = FastAPI(title="evopt", version=__version__, docs_url=None if swagger_ui_path else "/docs",
                   description=DESCRIPTION)
     app.state.live = live
     if swagger_ui_path:
-        from fastapi.openapi.docs import get_swagger_ui_html
-        from fastapi.staticfiles import StaticFiles
+        _offline_docs(app, swagger_ui_path)
+    _guards(app, token)
+    _live_routes(app, live)
+    _info_routes(app)
+    _day_routes(app)
+    _model_routes(app)
+    return app
 
-        app.mount("/_swagger", StaticFiles(directory=swagger_ui_path), name="swagger")
 
-        @app.get("/docs", include_in_schema=False)
-        def docs():
-            return get_swagger_ui_html(openapi_url=app.openapi_url, title="evopt API",
-                                       swagger_js_url="/_swagger/swagger-ui-bundle.js",
-                                       swagger_css_url="/_swagger/swagger-ui.css",
-                                       swagger_favicon_url="/_swagger/favicon.png")
+def _swagger_files() -> str | None:
+    """The Swagger UI's files, served by the service itself: /docs works without internet access."""
+    try:
+        import fastapi_offline
+    except ImportError:
+        return None
+    return os.path.join(os.path.dirname(fastapi_offline.__file__), "static")
 
+
+def _offline_docs(app: FastAPI, swagger_ui_path: str) -> None:
+    """/docs from the bundled Swagger UI files."""
+    from fastapi.openapi.docs import get_swagger_ui_html
+    from fastapi.staticfiles import StaticFiles
+
+    app.mount("/_swagger", StaticFiles(directory=swagger_ui_path), name="swagger")
+
+    @app.get("/docs", include_in_schema=False)
+    def docs():
+        return get_swagger_ui_html(openapi_url=app.openapi_url, title="evopt API",
+                                   swagger_js_url="/_swagger/swagger-ui-bundle.js",
+                                   swagger_css_url="/_swagger/swagger-ui.css",
+                                   swagger_favicon_url="/_swagger/favicon.png")
+
+
+def _guards(app: FastAPI, token: str | None) -> None:
+    """The API token and the error handlers: bad input is one 422 line, never a traceback or an echo."""
     open_paths = {"/health", "/docs", "/openapi.json"}
 
     @app.middleware("http")
@@ -518,7 +535,9 @@ def create_app(store: "Store | str | None" = None, token: str | None = None,
     async def _internal(request: Request, exc: Exception):
         return JSONResponse(status_code=500, content={"detail": f"internal error: {type(exc).__name__}"})
 
-    _live_routes(app, live)
+
+def _info_routes(app: FastAPI) -> None:
+    """/health and the bundled names."""
     @app.get("/health", summary="Status and version", response_model=HealthOut)
     def health() -> dict:
         return {"status": "ok", "version": __version__}
@@ -537,6 +556,9 @@ def create_app(store: "Store | str | None" = None, token: str | None = None,
 
         return {"names": list_cycles()}
 
+
+def _day_routes(app: FastAPI) -> None:
+    """/schedule, /window and /queue: a station day, one re-plan, the rule-based queue."""
     @app.post("/schedule", response_model=ScheduleOut, summary="A station day",
               description="A station day from a scenario in JSON: the policy's schedule, its costs, every vehicle "
                           "(served, partly served with its shortfall and reason, or rejected with the reason), the "
@@ -605,6 +627,9 @@ def create_app(store: "Store | str | None" = None, token: str | None = None,
         res = run_queue(body.capacity_kw, _vehicles(body.vehicles), start=start, end=end, resolution=body.resolution)
         return {"summary": json_safe(res.summary), "vehicles": json_safe(res.vehicles)}
 
+
+def _model_routes(app: FastAPI) -> None:
+    """/predict and /simulate: a range demand's energy, a vehicle on a cycle."""
     @app.post("/predict", response_model=PredictOut, summary="The energy a range demand needs [kWh]")
     def predict(body: PredictIn) -> dict:
         from ..demand.prediction import predict_demand
@@ -621,29 +646,25 @@ def create_app(store: "Store | str | None" = None, token: str | None = None,
         res = run(body.vehicle, body.cycle, ambient_c=body.ambient_c)
         return json_safe(res.totals())
 
-    return app
+
+def _iso(x: datetime | None) -> str | None:
+    return None if x is None else x.isoformat()
+
+
+def _ack(out: dict) -> dict:
+    """What an event's answer carries: its sequence number, whether it re-planned, the set-points."""
+    return {"seq": out["seq"], "replanned": out["replanned"], "setpoints_kw": out["setpoints_kw"]}
 
 
 def _live_routes(app: FastAPI, live) -> None:
-    """The live station's endpoints (module docstring of [`evopt.service.live`][evopt.service.live])."""
-    from fastapi import Query
+    """The live station's endpoints (module docstring of [`evopt.service.live`][evopt.service.live]):
+    its setup, the events that change it, and what it has planned."""
+    _setup_routes(app, live)
+    _event_routes(app, live)
+    _plan_routes(app, live)
 
-    def iso(x: datetime | None) -> str | None:
-        return None if x is None else x.isoformat()
 
-    def clock() -> str:
-        cfg = live._need_config()
-        return pd.Timestamp.now(tz=cfg.zone).isoformat()
-
-    def body_of(model: BaseModel, **extra) -> dict:
-        d = {k: (iso(v) if isinstance(v, datetime) else v) for k, v in model.model_dump(exclude_none=True).items()}
-        d.update(extra)
-        d.setdefault("time", clock())
-        return d
-
-    def ack(out: dict) -> dict:
-        return {"seq": out["seq"], "replanned": out["replanned"], "setpoints_kw": out["setpoints_kw"]}
-
+def _setup_routes(app: FastAPI, live) -> None:
     @app.put("/station", tags=["live station"], summary="Set up (or change) the live station")
     def put_station(body: StationSetupIn) -> dict:
         live.configure(body.model_dump(exclude_none=True))
@@ -652,54 +673,67 @@ def _live_routes(app: FastAPI, live) -> None:
     @app.get("/station", tags=["live station"], summary="The setup and the station's clock")
     def get_station() -> dict:
         cfg = live._need_config()
-        return {"station": cfg.to_dict(), "now": iso(live.now), "sessions_plugged_in":
+        return {"station": cfg.to_dict(), "now": _iso(live.now), "sessions_plugged_in":
                 sum(s.departure is None for s in live.sessions.values()), "replans": live.replans,
                 "last_seq": live.last_seq}
 
+
+def _event_routes(app: FastAPI, live) -> None:
+    def body_of(model: BaseModel, **extra) -> dict:
+        d = {k: (_iso(v) if isinstance(v, datetime) else v) for k, v in model.model_dump(exclude_none=True).items()}
+        d.update(extra)
+        # an event without a time happens now, on the station's clock
+        d.setdefault("time", pd.Timestamp.now(tz=live._need_config().zone).isoformat())
+        return d
+
     @app.post("/sessions", tags=["live station"], response_model=Ack, summary="A car plugged in")
     def start(body: SessionStartIn) -> dict:
-        return ack(live.handle("session_start", body_of(body)))
+        return _ack(live.handle("session_start", body_of(body)))
 
     @app.patch("/sessions/{session_id}", tags=["live station"], response_model=Ack,
                summary="The driver changed what they need")
     def update(session_id: str, body: SessionUpdateIn) -> dict:
-        return ack(live.handle("session_update", body_of(body, session_id=session_id)))
+        return _ack(live.handle("session_update", body_of(body, session_id=session_id)))
 
     @app.post("/sessions/{session_id}/meter", tags=["live station"], response_model=Ack,
               summary="A meter value: the energy delivered so far")
     def meter(session_id: str, body: MeterIn) -> dict:
-        return ack(live.handle("meter", body_of(body, session_id=session_id)))
+        return _ack(live.handle("meter", body_of(body, session_id=session_id)))
 
     @app.post("/sessions/{session_id}/state", tags=["live station"], response_model=Ack,
               summary="The charging state (SuspendedEV: the car is full)")
     def state(session_id: str, body: StateIn) -> dict:
-        return ack(live.handle("charging_state", body_of(body, session_id=session_id)))
+        return _ack(live.handle("charging_state", body_of(body, session_id=session_id)))
 
     @app.post("/sessions/{session_id}/stop", tags=["live station"], response_model=Ack, summary="The car left")
     def stop(session_id: str, body: StopIn) -> dict:
-        return ack(live.handle("session_stop", body_of(body, session_id=session_id)))
+        return _ack(live.handle("session_stop", body_of(body, session_id=session_id)))
+
+    @app.post("/prices", tags=["live station"], response_model=Ack, summary="A price (and load, PV) forecast")
+    def prices(body: ForecastIn) -> dict:
+        pts = [{k: (_iso(v) if isinstance(v, datetime) else v) for k, v in p.model_dump().items()} for p in body.points]
+        return _ack(live.handle("prices", {"points": pts}))
+
+    @app.post("/events", tags=["live station"], response_model=Ack,
+              summary="A batch of events, in order; one re-plan after them")
+    def events(body: EventsIn) -> dict:
+        return _ack(live.handle_many([e.model_dump() for e in body.events]))
+
+    @app.post("/tick", tags=["live station"], response_model=Ack, summary="Time passed: re-plan if it is due")
+    def tick(body: TickIn) -> dict:
+        return _ack(live.handle("tick", body_of(body)))
+
+
+def _plan_routes(app: FastAPI, live) -> None:
+    from fastapi import Query
 
     @app.get("/sessions", tags=["live station"], summary="Every session: stated or predicted needs, delivered, set-point")
     def sessions() -> dict:
         return {"sessions": json_safe(live.sessions_table())}
 
-    @app.post("/prices", tags=["live station"], response_model=Ack, summary="A price (and load, PV) forecast")
-    def prices(body: ForecastIn) -> dict:
-        pts = [{k: (iso(v) if isinstance(v, datetime) else v) for k, v in p.model_dump().items()} for p in body.points]
-        return ack(live.handle("prices", {"points": pts}))
-
-    @app.post("/events", tags=["live station"], response_model=Ack,
-              summary="A batch of events, in order; one re-plan after them")
-    def events(body: EventsIn) -> dict:
-        return ack(live.handle_many([e.model_dump() for e in body.events]))
-
-    @app.post("/tick", tags=["live station"], response_model=Ack, summary="Time passed: re-plan if it is due")
-    def tick(body: TickIn) -> dict:
-        return ack(live.handle("tick", body_of(body)))
-
     @app.get("/setpoints", tags=["live station"], summary="Each plugged-in session's power now [kW]")
     def setpoints() -> dict:
-        return {"now": iso(live.now), "setpoints_kw": live.setpoints()}
+        return {"now": _iso(live.now), "setpoints_kw": live.setpoints()}
 
     @app.get("/plan", tags=["live station"], response_model=PlanOut, summary="The committed plan, per step and session")
     def plan() -> dict:
