@@ -130,6 +130,29 @@ def read_acn(path: str | Path, *, energy: str = "delivered", l2_kw: float = ACN_
     if energy not in ("delivered", "requested"):
         raise InputError(f"read_acn: energy = {energy!r} must be 'delivered' or 'requested'")
     path = Path(path)
+    items = _acn_items(path)
+    report: list[tuple] = []
+    rows = []
+    zones = set()
+    seen: dict[str, int] = {}
+    for k, rec in enumerate(items):
+        row = _acn_record(rec, k, energy, seen, report)
+        if row is not None:
+            zones.add(rec.get("timezone"))
+            rows.append(row)
+    zones.discard(None)
+    if len(zones) > 1:
+        raise InputError(f"{path}: sessions from several time zones {sorted(zones)}: read one site at a time")
+    zone = next(iter(zones)) if zones else None
+    if not rows:
+        return SessionLog(vehicles=_empty_vehicles(), report=_report_frame(report), source=str(path), zone=zone)
+    vehicles, notes = _acn_vehicles(pd.DataFrame(rows), zone, energy, l2_kw, dc_kw, report)
+    return SessionLog(vehicles=vehicles, report=_report_frame(sorted(report, key=lambda r: r[0])), source=str(path),
+                      zone=zone, notes=notes)
+
+
+def _acn_items(path: Path) -> list:
+    """The session records of an ACN-Data JSON file (optionally gzipped)."""
     try:
         data = path.read_bytes()
         if path.suffix == ".gz":
@@ -144,94 +167,93 @@ def read_acn(path: str | Path, *, energy: str = "delivered", l2_kw: float = ACN_
     items = raw.get("_items") if isinstance(raw, dict) else raw
     if not isinstance(items, list):
         raise InputError(f"{path}: expected a list of session records (or a dict with '_items')")
-    report: list[tuple] = []
-    rows = []
-    zones = set()
-    seen: dict[str, int] = {}
+    return items
 
-    def when(text, k, sid, name, needed=True):
-        if text in (None, ""):
+
+def _acn_time(text, k: int, sid, name: str, report: list, needed: bool = True):
+    """An RFC 1123 GMT time; None if absent, NaT (and a report row) if unreadable."""
+    if text in (None, ""):
+        return None
+    try:
+        return pd.Timestamp(pd.to_datetime(text, format="%a, %d %b %Y %H:%M:%S GMT", utc=True))
+    except (ValueError, TypeError):
+        # a session needs its connection and disconnection; a bad optional time is left out
+        report.append((k, sid, "refused" if needed else "kept, changed",
+                       f"{name} {text!r} is not an RFC 1123 GMT time" + ("" if needed else ": left out")))
+        return pd.NaT
+
+
+def _acn_record(rec, k: int, energy: str, seen: dict, report: list) -> dict | None:
+    """One session record checked: its row, or None with the reason in ``report``."""
+    if not isinstance(rec, dict):
+        report.append((k, None, "refused", f"record is a {type(rec).__name__}, not an object"))
+        return None
+    sid = rec.get("sessionID")
+    if not sid:
+        report.append((k, None, "refused", "no sessionID"))
+        return None
+    sid = str(sid)
+    if sid in seen:
+        report.append((k, sid, "refused", f"duplicate sessionID (first at row {seen[sid]})"))
+        return None
+    seen[sid] = k
+    arr = _acn_time(rec.get("connectionTime"), k, sid, "connectionTime", report)
+    dep = _acn_time(rec.get("disconnectTime"), k, sid, "disconnectTime", report)
+    if arr is pd.NaT or dep is pd.NaT:
+        return None
+    if arr is None or dep is None:
+        report.append((k, sid, "refused", f"no {'connectionTime' if arr is None else 'disconnectTime'}"))
+        return None
+    if dep <= arr:
+        report.append((k, sid, "refused", f"disconnectTime {dep} is not after connectionTime {arr}"))
+        return None
+    delivered = rec.get("kWhDelivered")
+    if not isinstance(delivered, (int, float)) or isinstance(delivered, bool) or not np.isfinite(delivered) \
+            or delivered < 0:
+        report.append((k, sid, "refused", f"kWhDelivered = {delivered!r} is not a number >= 0"))
+        return None
+    if delivered > MAX_SESSION_KWH:
+        report.append((k, sid, "refused", f"kWhDelivered = {delivered:g} is more than a session delivers "
+                                          f"({MAX_SESSION_KWH:g} kWh)"))
+        return None
+    inputs = [u for u in (rec.get("userInputs") or []) if isinstance(u, dict)]
+    latest = max(inputs, key=lambda u: str(_acn_time(u.get("modifiedAt"), k, sid, "modifiedAt", report, False)
+                                           or "")) if inputs else None
+    requested = latest.get("kWhRequested") if latest else None
+    req_dep = _acn_time(latest.get("requestedDeparture"), k, sid, "requestedDeparture", report, False) \
+        if latest else None
+    if len(inputs) > 1:
+        report.append((k, sid, "kept, changed", f"{len(inputs)} revisions of the driver's inputs: the latest counts"))
+    if energy == "requested":
+        if requested is None:
+            report.append((k, sid, "refused", "no kWhRequested from the driver (energy='requested')"))
             return None
-        try:
-            return pd.Timestamp(pd.to_datetime(text, format="%a, %d %b %Y %H:%M:%S GMT", utc=True))
-        except (ValueError, TypeError):
-            # a session needs its connection and disconnection; a bad optional time is left out
-            report.append((k, sid, "refused" if needed else "kept, changed",
-                           f"{name} {text!r} is not an RFC 1123 GMT time" + ("" if needed else ": left out")))
-            return pd.NaT
+        if not (is_number(requested) and np.isfinite(requested) and 0 <= requested <= MAX_SESSION_KWH):
+            report.append((k, sid, "refused", f"kWhRequested = {requested!r} is not a number in "
+                                              f"[0, {MAX_SESSION_KWH:g}] kWh (energy='requested')"))
+            return None
+    done = _acn_time(rec.get("doneChargingTime"), k, sid, "doneChargingTime", report, False)
 
-    for k, rec in enumerate(items):
-        if not isinstance(rec, dict):
-            report.append((k, None, "refused", f"record is a {type(rec).__name__}, not an object"))
-            continue
-        sid = rec.get("sessionID")
-        if not sid:
-            report.append((k, None, "refused", "no sessionID"))
-            continue
-        sid = str(sid)
-        if sid in seen:
-            report.append((k, sid, "refused", f"duplicate sessionID (first at row {seen[sid]})"))
-            continue
-        seen[sid] = k
-        arr = when(rec.get("connectionTime"), k, sid, "connectionTime")
-        dep = when(rec.get("disconnectTime"), k, sid, "disconnectTime")
-        if arr is pd.NaT or dep is pd.NaT:
-            continue
-        if arr is None or dep is None:
-            report.append((k, sid, "refused", f"no {'connectionTime' if arr is None else 'disconnectTime'}"))
-            continue
-        if dep <= arr:
-            report.append((k, sid, "refused", f"disconnectTime {dep} is not after connectionTime {arr}"))
-            continue
-        delivered = rec.get("kWhDelivered")
-        if not isinstance(delivered, (int, float)) or isinstance(delivered, bool) or not np.isfinite(delivered) \
-                or delivered < 0:
-            report.append((k, sid, "refused", f"kWhDelivered = {delivered!r} is not a number >= 0"))
-            continue
-        if delivered > MAX_SESSION_KWH:
-            report.append((k, sid, "refused", f"kWhDelivered = {delivered:g} is more than a session delivers "
-                                              f"({MAX_SESSION_KWH:g} kWh)"))
-            continue
-        inputs = rec.get("userInputs") or []
-        inputs = [u for u in inputs if isinstance(u, dict)]
-        latest = max(inputs, key=lambda u: str(when(u.get("modifiedAt"), k, sid, "modifiedAt", False) or "")) \
-            if inputs else None
-        requested = latest.get("kWhRequested") if latest else None
-        req_dep = when(latest.get("requestedDeparture"), k, sid, "requestedDeparture", False) if latest else None
-        if len(inputs) > 1:
-            report.append((k, sid, "kept, changed", f"{len(inputs)} revisions of the driver's inputs: the latest counts"))
-        if energy == "requested":
-            if requested is None:
-                report.append((k, sid, "refused", "no kWhRequested from the driver (energy='requested')"))
-                continue
-            if not (is_number(requested) and np.isfinite(requested) and 0 <= requested <= MAX_SESSION_KWH):
-                report.append((k, sid, "refused", f"kWhRequested = {requested!r} is not a number in "
-                                                  f"[0, {MAX_SESSION_KWH:g}] kWh (energy='requested')"))
-                continue
-        zones.add(rec.get("timezone"))
-        done = when(rec.get("doneChargingTime"), k, sid, "doneChargingTime", False)
+    def number(key):
+        x = latest.get(key) if latest else None
+        return float(x) if isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x) else np.nan
 
-        def number(key):
-            x = latest.get(key) if latest else None
-            return float(x) if isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x) else np.nan
+    user = rec.get("userID")
+    return {"row": k, "vehicle_id": sid, "arrival": arr, "departure": dep, "delivered_kwh": float(delivered),
+            "requested_kwh": number("kWhRequested"),
+            "requested_departure": req_dep if isinstance(req_dep, pd.Timestamp) else pd.NaT,
+            "miles_requested": number("milesRequested"), "wh_per_mile": number("WhPerMile"),
+            "minutes_available": number("minutesAvailable"),
+            "user_id": str(user) if user not in (None, "") else None,
+            "space": str(rec.get("spaceID", "")),
+            # a done time outside the stay is a logging artefact: the car drew until it left
+            "done_charging": done if isinstance(done, pd.Timestamp) and arr < done <= dep else pd.NaT}
 
-        user = rec.get("userID")
-        rows.append({"row": k, "vehicle_id": sid, "arrival": arr, "departure": dep, "delivered_kwh": float(delivered),
-                     "requested_kwh": number("kWhRequested"),
-                     "requested_departure": req_dep if isinstance(req_dep, pd.Timestamp) else pd.NaT,
-                     "miles_requested": number("milesRequested"), "wh_per_mile": number("WhPerMile"),
-                     "minutes_available": number("minutesAvailable"),
-                     "user_id": str(user) if user not in (None, "") else None,
-                     "space": str(rec.get("spaceID", "")),
-                     # a done time outside the stay is a logging artefact: the car drew until it left
-                     "done_charging": done if isinstance(done, pd.Timestamp) and arr < done <= dep else pd.NaT})
-    zones.discard(None)
-    if len(zones) > 1:
-        raise InputError(f"{path}: sessions from several time zones {sorted(zones)}: read one site at a time")
-    zone = next(iter(zones)) if zones else None
-    if not rows:
-        return SessionLog(vehicles=_empty_vehicles(), report=_report_frame(report), source=str(path), zone=zone)
-    t = pd.DataFrame(rows)
+
+def _acn_vehicles(t: pd.DataFrame, zone: str | None, energy: str, l2_kw: float, dc_kw: float, report: list
+                  ) -> tuple[pd.DataFrame, list[str]]:
+    """The kept sessions as a vehicles table: local times, ports (DC where a space's mean power says so),
+    energies, powers, deadlines; what cannot have happened refused, what was changed reported."""
     for col in ("arrival", "departure", "requested_departure", "done_charging"):
         t[col] = pd.to_datetime(t[col], utc=True)
         if zone:
@@ -270,9 +292,7 @@ def read_acn(path: str | Path, *, energy: str = "delivered", l2_kw: float = ACN_
     vehicles = t[["vehicle_id", "arrival", "departure", "energy_kwh", "max_kw", "port", "label", "deadline",
                   "delivered_kwh", "requested_kwh", "requested_departure", "miles_requested", "wh_per_mile",
                   "minutes_available", "done_charging", "user_id", "space", "row"]].reset_index(drop=True)
-    notes = [f"{len(dc_spaces)} DC space(s) {sorted(dc_spaces)} (mean power above {DC_MEAN_KW:g} kW)"]
-    return SessionLog(vehicles=vehicles, report=_report_frame(sorted(report, key=lambda r: r[0])), source=str(path),
-                      zone=zone, notes=notes)
+    return vehicles, [f"{len(dc_spaces)} DC space(s) {sorted(dc_spaces)} (mean power above {DC_MEAN_KW:g} kW)"]
 
 
 def _empty_vehicles() -> pd.DataFrame:
