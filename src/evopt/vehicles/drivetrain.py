@@ -321,58 +321,16 @@ def simulate_arrays(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, gra
     p_wheel = force * v_bar
     w_wheel = v_bar / veh.wheel_radius_m
     w_motor = w_wheel * veh.gear_ratio
-    traction = force > 0.0
-    braking = force < 0.0
+    traction, braking = force > 0.0, force < 0.0
 
-    # braking: shared by axle loads (weight moves forward as the vehicle slows); only the
-    # driven axle(s) regenerate, within the motor envelope and above the low-speed cut-off
-    front_share = np.clip(veh.front_static_share - accel * veh.cg_height_m / (G_MPS2 * veh.wheelbase_m), 0.0, 1.0)
-    if veh.traction == "FWD":
-        driven_share = front_share
-    elif veh.traction == "RWD":
-        driven_share = 1.0 - front_share
-    else:
-        driven_share = np.ones_like(front_share)
-    p_brake = np.where(braking, -p_wheel, 0.0)
-    if veh.brake_blending == "axle_load":
-        p_driven = driven_share * p_brake
-    else:  # regen_first: the driven axles take the braking force up to their grip
-        grip_n = veh.tyre_road_mu * driven_share * veh.weight_n * cos_t
-        p_driven = np.minimum(p_brake, grip_n * v_bar)
-    t_limit = motor_torque_limit(veh, w_motor)
-    regen_cap = t_limit * w_motor / veh.eta_mech
-    p_regen_free = np.where(v_bar >= veh.regen_min_speed_mps, np.minimum(p_driven, regen_cap), 0.0)
+    p_brake, p_regen_free, t_limit = _recoverable(veh, accel, p_wheel, braking, cos_t, v_bar, w_motor)
     p_trac = np.where(traction, p_wheel, 0.0)
     hvac = 0.0 if amb_step is None else hvac_power_w(veh, amb_step)
 
     def battery(p_regen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        torque = np.where(traction, force * veh.wheel_radius_m / (veh.gear_ratio * veh.eta_mech),
-                          -np.divide(p_regen * veh.eta_mech, w_motor, out=np.zeros_like(w_motor), where=w_motor > 0))
-        if veh.drivetrain_losses == "chain":
-            p = p_trac / veh.eta_traction - p_regen * veh.eta_regen + veh.aux_power_w
-        elif veh.drivetrain_losses == "operating_point":
-            # battery terminals = motor shaft power + motor and inverter losses at the operating point
-            shaft = p_trac / veh.eta_mech - p_regen * veh.eta_mech
-            p = shaft + motor_loss_w(veh, torque, w_motor) + veh.aux_power_w
-        else:  # the thesis's constant efficiencies
-            eta_total = veh.eta_motor * veh.eta_mech * veh.eta_batt
-            p = p_trac / eta_total - p_regen * eta_total + veh.aux_power_w
-        return p + hvac, torque
+        return _battery_power(veh, p_trac, p_regen, force, traction, w_motor, hvac)
 
-    p_regen = p_regen_free
-    if veh.regen_max_w is not None:
-        limited = veh.regen_taper_start_soc is not None and soc_start is not None
-        p_regen = np.minimum(p_regen_free, veh.regen_max_w / veh.eta_mech)
-        # the state of charge depends on the recuperation it limits: iterate to the fixed point (a
-        # contraction: a step's limit moves with the energy of the steps before it, ~1e-4 per W s/J)
-        for _ in range(50 if limited else 0):
-            p_now, _ = battery(p_regen)
-            soc = soc_start - np.concatenate([[0.0], np.cumsum(p_now * dt)[:-1]]) / veh.battery_usable_j
-            new = np.minimum(p_regen_free, veh.regen_max_w * regen_share_at_soc(veh, soc) / veh.eta_mech)
-            done = np.max(np.abs(new - p_regen), initial=0.0) <= 1e-9 * max(veh.regen_max_w, 1.0)
-            p_regen = new
-            if done:
-                break
+    p_regen = _regen_within_limit(veh, p_regen_free, battery, dt, soc_start)
     p_friction = p_brake - p_regen
     p_batt, motor_torque = battery(p_regen)
     region = np.where(traction, np.where(w_motor <= veh.motor_base_speed_radps, 1, 2),
@@ -407,17 +365,68 @@ def simulate_arrays(veh: Vehicle, time_s: np.ndarray, speed_mps: np.ndarray, gra
         "region_code": pad(region, 0).astype(np.int8),
     }
     return SimulationResult(
-        vehicle=veh,
-        arrays=arrays,
-        energy_j=float(np.dot(p_batt, dt)),
-        distance_m=float(arrays["distance_m"][-1]),
-        duration_s=float(t[-1] - t[0]),
-        trace_miss_count=int(missed.sum()),
-        max_shortfall_mps=float(max(0.0, shortfall.max())),
-        regen_j=float(np.dot(p_regen, dt)),
-        friction_brake_j=float(np.dot(p_friction, dt)),
-        traction_j=float(np.dot(p_trac, dt)),
-    )
+        vehicle=veh, arrays=arrays, energy_j=float(np.dot(p_batt, dt)), distance_m=float(arrays["distance_m"][-1]),
+        duration_s=float(t[-1] - t[0]), trace_miss_count=int(missed.sum()),
+        max_shortfall_mps=float(max(0.0, shortfall.max())), regen_j=float(np.dot(p_regen, dt)),
+        friction_brake_j=float(np.dot(p_friction, dt)), traction_j=float(np.dot(p_trac, dt)))
+
+
+def _recoverable(veh: Vehicle, accel, p_wheel, braking, cos_t, v_bar, w_motor):
+    """Braking power [W], the part the motor could recover [W] and the motor's torque limit [N m].
+
+    Braking is shared by axle loads (weight moves forward as the vehicle slows); only the driven
+    axle(s) regenerate, within the motor envelope and above the low-speed cut-off."""
+    front_share = np.clip(veh.front_static_share - accel * veh.cg_height_m / (G_MPS2 * veh.wheelbase_m), 0.0, 1.0)
+    if veh.traction == "FWD":
+        driven_share = front_share
+    elif veh.traction == "RWD":
+        driven_share = 1.0 - front_share
+    else:
+        driven_share = np.ones_like(front_share)
+    p_brake = np.where(braking, -p_wheel, 0.0)
+    if veh.brake_blending == "axle_load":
+        p_driven = driven_share * p_brake
+    else:  # regen_first: the driven axles take the braking force up to their grip
+        grip_n = veh.tyre_road_mu * driven_share * veh.weight_n * cos_t
+        p_driven = np.minimum(p_brake, grip_n * v_bar)
+    t_limit = motor_torque_limit(veh, w_motor)
+    regen_cap = t_limit * w_motor / veh.eta_mech
+    return p_brake, np.where(v_bar >= veh.regen_min_speed_mps, np.minimum(p_driven, regen_cap), 0.0), t_limit
+
+
+def _battery_power(veh: Vehicle, p_trac, p_regen, force, traction, w_motor, hvac) -> tuple[np.ndarray, np.ndarray]:
+    """Battery power [W] (traction, recuperation, losses, auxiliaries and HVAC) and the motor torque [N m]."""
+    torque = np.where(traction, force * veh.wheel_radius_m / (veh.gear_ratio * veh.eta_mech),
+                      -np.divide(p_regen * veh.eta_mech, w_motor, out=np.zeros_like(w_motor), where=w_motor > 0))
+    if veh.drivetrain_losses == "chain":
+        p = p_trac / veh.eta_traction - p_regen * veh.eta_regen + veh.aux_power_w
+    elif veh.drivetrain_losses == "operating_point":
+        # battery terminals = motor shaft power + motor and inverter losses at the operating point
+        shaft = p_trac / veh.eta_mech - p_regen * veh.eta_mech
+        p = shaft + motor_loss_w(veh, torque, w_motor) + veh.aux_power_w
+    else:  # the thesis's constant efficiencies
+        eta_total = veh.eta_motor * veh.eta_mech * veh.eta_batt
+        p = p_trac / eta_total - p_regen * eta_total + veh.aux_power_w
+    return p + hvac, torque
+
+
+def _regen_within_limit(veh: Vehicle, p_regen_free, battery, dt, soc_start: float | None) -> np.ndarray:
+    """The recuperation within the battery's limit, tapered at high charge when ``soc_start`` is given."""
+    if veh.regen_max_w is None:
+        return p_regen_free
+    limited = veh.regen_taper_start_soc is not None and soc_start is not None
+    p_regen = np.minimum(p_regen_free, veh.regen_max_w / veh.eta_mech)
+    # the state of charge depends on the recuperation it limits: iterate to the fixed point (a
+    # contraction: a step's limit moves with the energy of the steps before it, ~1e-4 per W s/J)
+    for _ in range(50 if limited else 0):
+        p_now, _ = battery(p_regen)
+        soc = soc_start - np.concatenate([[0.0], np.cumsum(p_now * dt)[:-1]]) / veh.battery_usable_j
+        new = np.minimum(p_regen_free, veh.regen_max_w * regen_share_at_soc(veh, soc) / veh.eta_mech)
+        done = np.max(np.abs(new - p_regen), initial=0.0) <= 1e-9 * max(veh.regen_max_w, 1.0)
+        p_regen = new
+        if done:
+            break
+    return p_regen
 
 
 def trip_arrays(trip: pd.DataFrame | str, origin: str = "trip") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
