@@ -418,8 +418,33 @@ def prepare_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame, 
     if res <= pd.Timedelta(0):
         raise InputError(f"resolution = {resolution!r} must be positive")
     times, grid = _check_series(series, res, start, end)
-    v = check_vehicles(vehicles, dayfirst=dayfirst, date_format=date_format)
-    zone = times.tz
+    v = _vehicle_times(check_vehicles(vehicles, dayfirst=dayfirst, date_format=date_format), times.tz,
+                       dayfirst, date_format)
+    t0, horizon_end = times[0], times[-1] + res
+    early, beyond = _check_stays(v, t0, horizon_end, before_start, past_end)
+    _place_on_grid(v, t0, res, horizon_end)
+    v["cut_at_end"] = beyond & (past_end == "cut")
+    v["carried_out"] = beyond & (past_end == "carry")
+    v["carried_in"] = early
+    absurd = _vehicle_limits(v, station)
+    notes = []
+    if absurd.any():
+        notes.append(f"{int(absurd.sum())} vehicles rejected: energy above {station.max_vehicle_kwh:g} kWh")
+    if beyond.any():
+        notes.append(f"{int(beyond.sum())} vehicles depart after the day's end: "
+                     + ("what they need after it is carried over" if past_end == "carry"
+                        else "only their stay inside it is scheduled"))
+    if early.any():
+        notes.append(f"{int(early.sum())} vehicles carried over from before the start")
+    export = _export_prices(station, grid, times)
+    _check_import(station, grid, times)
+    return Day(times=times, dt_h=res / pd.Timedelta(hours=1), price=grid["price_per_kwh"].to_numpy(),
+               load_kw=grid["load_kw"].to_numpy(), pv_kw=grid["pv_kw"].to_numpy(), vehicles=v, station=station,
+               export_price=export, notes=notes)
+
+
+def _vehicle_times(v: pd.DataFrame, zone, dayfirst: bool, date_format: str | None) -> pd.DataFrame:
+    """The vehicles' times in the series' zone (the known-departure columns too, NaT allowed there)."""
     for col in ("arrival", "departure") + (("deadline",) if "deadline" in v.columns else ()):
         v[col] = align_zone(v[col], zone, f"vehicles: {col}")
     for col in ("known_departure", "known_departure_early", "known_departure_late"):
@@ -433,9 +458,12 @@ def prepare_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame, 
             got = parse_times(v[col][given], f"vehicles: {col}", ids, dayfirst=dayfirst, date_format=date_format)
             got.index = v.index[given]
             v[col] = align_zone(got, zone, f"vehicles: {col}").reindex(v.index)
-    dt_h = res / pd.Timedelta(hours=1)
-    t0 = times[0]
-    horizon_end = times[-1] + res
+    return v
+
+
+def _check_stays(v: pd.DataFrame, t0: pd.Timestamp, horizon_end: pd.Timestamp, before_start: str,
+                 past_end: str) -> tuple[np.ndarray, np.ndarray]:
+    """Every stay overlaps the day; which vehicles were plugged in before it and which leave after it."""
     early = (v["arrival"] < t0).to_numpy()
     if early.any() and before_start == "error":
         k = int(np.flatnonzero(early)[0])
@@ -453,7 +481,11 @@ def prepare_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame, 
         raise InputError(f"vehicles: departure ({v.departure[k]}) of vehicle {v.vehicle_id[k]!r} is after the end of "
                          f"the day ({horizon_end}); extend the series, or pass past_end='carry' or 'cut' (CLI "
                          f"--past-end) to carry it over or schedule only its stay inside the day ({int(beyond.sum())} vehicles)")
-    # exact overlap of each stay with the grid: the first and last step may be partial
+    return early, beyond
+
+
+def _place_on_grid(v: pd.DataFrame, t0: pd.Timestamp, res: pd.Timedelta, horizon_end: pd.Timestamp) -> None:
+    """Each stay's exact overlap with the grid: its steps and the shares of its first and last (partial) step."""
     arr = ((v["arrival"].clip(lower=t0) - t0) / res).to_numpy(dtype=float)
     dep = ((v["departure"].clip(upper=horizon_end) - t0) / res).to_numpy(dtype=float)
     first = np.floor(arr + 1e-9).astype(int)
@@ -466,13 +498,15 @@ def prepare_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame, 
     v["unplug_step"] = end_
     v["first_frac"] = np.clip(np.where(single, dep - arr, first + 1 - arr), 0.0, 1.0)
     v["last_frac"] = np.where(single, 1.0, np.clip(dep - (end_ - 1), 0.0, 1.0))
-    v["cut_at_end"] = beyond & (past_end == "cut")
-    v["carried_out"] = beyond & (past_end == "carry")
-    v["carried_in"] = early
     if "deadline" in v.columns:
         due = np.ceil(((v["deadline"].fillna(v["departure"]).clip(upper=horizon_end) - t0) / res)
                       .to_numpy(dtype=float) - 1e-9).astype(int)
         v["deadline_step"] = np.clip(due, v["first_step"] + 1, v["end_step"])
+
+
+def _vehicle_limits(v: pd.DataFrame, station: Station) -> np.ndarray:
+    """Each vehicle's power (its port's or charger's), a demand no battery holds rejected, the slots
+    assigned; returns which vehicles were rejected for their energy."""
     v["max_kw"] = v["max_kw"] if "max_kw" in v else np.nan
     v["status"] = ""
     v["reason"] = ""
@@ -486,35 +520,35 @@ def prepare_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame, 
         v.loc[i, ["status", "reason"]] = ["rejected", f"energy_kwh = {v.energy_kwh[i]:.6g} is more than any EV battery "
                                           f"holds (Station.max_vehicle_kwh = {station.max_vehicle_kwh:g}): check its unit"]
     _assign_slots(v, station)
-    notes = []
-    if absurd.any():
-        notes.append(f"{int(absurd.sum())} vehicles rejected: energy above {station.max_vehicle_kwh:g} kWh")
-    if beyond.any():
-        notes.append(f"{int(beyond.sum())} vehicles depart after the day's end: "
-                     + ("what they need after it is carried over" if past_end == "carry"
-                        else "only their stay inside it is scheduled"))
-    if early.any():
-        notes.append(f"{int(early.sum())} vehicles carried over from before the start")
-    export = None
-    if station.export_price_per_kwh is not None:
-        export = np.full(len(times), float(station.export_price_per_kwh))
-        above = export > grid["price_per_kwh"].to_numpy() + 1e-12
-        if above.any():
-            k = int(np.flatnonzero(above)[0])
-            raise InputError(f"station: export price {export[k]:g} exceeds the import price "
-                             f"{grid['price_per_kwh'].iloc[k]:g} at {times[k]}: the LP would import to export")
-    if station.grid_import_kw is not None:
-        # the least the site can import at a step: its load less PV and a full storage discharge
-        ess = station.storage.power_kw if station.storage is not None else 0.0
-        floor = grid["load_kw"].to_numpy() - grid["pv_kw"].to_numpy() - ess
-        over = floor > station.grid_import_kw + 1e-9
-        if over.any():
-            k = int(np.flatnonzero(over)[0])
-            raise InputError(f"station: grid_import_kw = {station.grid_import_kw:g} is below what the site must import "
-                             f"at {times[k]} (step {k}): load {grid['load_kw'].iloc[k]:g} kW - PV {grid['pv_kw'].iloc[k]:g} kW"
-                             f" - storage {ess:g} kW = {floor[k]:g} kW, before any EV ({int(over.sum())} steps)")
-    return Day(times=times, dt_h=dt_h, price=grid["price_per_kwh"].to_numpy(), load_kw=grid["load_kw"].to_numpy(),
-               pv_kw=grid["pv_kw"].to_numpy(), vehicles=v, station=station, export_price=export, notes=notes)
+    return absurd
+
+
+def _export_prices(station: Station, grid: pd.DataFrame, times: pd.DatetimeIndex) -> np.ndarray | None:
+    """The export price per step; one above the import price would make the LP import to export."""
+    if station.export_price_per_kwh is None:
+        return None
+    export = np.full(len(times), float(station.export_price_per_kwh))
+    above = export > grid["price_per_kwh"].to_numpy() + 1e-12
+    if above.any():
+        k = int(np.flatnonzero(above)[0])
+        raise InputError(f"station: export price {export[k]:g} exceeds the import price "
+                         f"{grid['price_per_kwh'].iloc[k]:g} at {times[k]}: the LP would import to export")
+    return export
+
+
+def _check_import(station: Station, grid: pd.DataFrame, times: pd.DatetimeIndex) -> None:
+    """The import limit is above the least the site must import at every step (its load less PV and a
+    full storage discharge), before any EV."""
+    if station.grid_import_kw is None:
+        return
+    ess = station.storage.power_kw if station.storage is not None else 0.0
+    floor = grid["load_kw"].to_numpy() - grid["pv_kw"].to_numpy() - ess
+    over = floor > station.grid_import_kw + 1e-9
+    if over.any():
+        k = int(np.flatnonzero(over)[0])
+        raise InputError(f"station: grid_import_kw = {station.grid_import_kw:g} is below what the site must import "
+                         f"at {times[k]} (step {k}): load {grid['load_kw'].iloc[k]:g} kW - PV {grid['pv_kw'].iloc[k]:g} kW"
+                         f" - storage {ess:g} kW = {floor[k]:g} kW, before any EV ({int(over.sum())} steps)")
 
 
 def _partial_steps(v: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
