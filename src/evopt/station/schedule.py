@@ -403,9 +403,6 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
     ScheduleResult
         Costs, per-vehicle rows, power flows; ``summary``, ``plot()``, ``export()``.
     """
-    from . import flow
-    from .policies import Offline
-
     pol = get_policy(policy, horizon=horizon, restart=restart)
     cur = _currency(currency, series)
     want_flow = isinstance(solver, str) and solver.upper() == "MCF"
@@ -418,33 +415,13 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
                       before_start=before_start, dayfirst=dayfirst, date_format=date_format)
     if solver_options is None:
         solver_options = {"presolve": "off"} if solver.upper() == "HIGHS" else {}
-    v = day.vehicles
-    T, dt, nv = day.steps, day.dt_h, len(v)
-    day.vehicles = v = v.assign(v2g=v2g, need_kwh=v["energy_kwh"].to_numpy(float), delivered_kwh=0.0)
-    unfold = has_known(v)
-    beliefs = Beliefs.of(day, overstay) if unfold else None
-    state = State(ev=np.zeros((nv, T)), scheduled=np.zeros(nv, bool), considered_from=v["first_step"].to_numpy(int).copy(),
-                  active=(v["status"] != "rejected").to_numpy(), v2g=v2g)
-    ess_kw, ess_energy, pv_used = np.zeros(T), np.zeros(T), day.pv_kw.copy()
-    shadow = np.zeros(T)
-    storage = station.storage
-    state.ess_state = storage.initial_kwh if storage is not None else 0.0
-    solves: list[dict] = []
-    seen = np.zeros(nv, bool)
-    restarts = np.asarray(pol.restarts(day), dtype=int)
-    H = pol.horizon_steps(day)
     extra = list(builders or [])
-    extra_costs: dict[str, float] = {}
-    use_flow = False
-    if auto or want_flow:
-        why = flow.applicable(day, station, v2g=v2g, extra=extra)
-        if want_flow and (why or not flow.available()):
-            raise InputError(f"solver='MCF': {why or 'OR-tools is not installed (pip install ortools)'}: "
-                             "the day is not a transportation problem; use the LP (solver=None or 'HIGHS')")
-        use_flow = why is None and flow.available()
+    run = _DayRun(day, v2g, overstay)
+    use_flow = _flow_applies(day, station, v2g, extra, auto, want_flow)
+    restarts = [int(r) for r in np.asarray(pol.restarts(day), dtype=int)]
+    H, T = pol.horizon_steps(day), day.steps
     bar = _Progress(len(restarts), progress, progress_label or f"policy {pol.name}{' V2G' if v2g else ''}")
-    restarts = [int(r) for r in restarts]
-    replans = unfold and getattr(pol, "replans", False)
+    replans = run.unfold and getattr(pol, "replans", False)
     k = -1
     while k + 1 < len(restarts):
         k += 1
@@ -455,44 +432,90 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
             raise InputError(f"policy {pol.name}: the window from step {w0} ends at {w1}, before the next restart "
                              f"at {next_start}: the horizon must be at least the restart period")
         # the policy plans on what is known at w0; the engine keeps what is true
-        view = beliefs.at(int(w0), state.delivered_kwh(dt), _interval_mode(pol), _levels(pol)) if unfold else day
-        win = solve_window(view, state, pol, int(w0), w1, seen=seen, v2g=v2g, solver=solver,
+        state = run.state
+        view = (run.beliefs.at(int(w0), state.delivered_kwh(day.dt_h), _interval_mode(pol), _levels(pol))
+                if run.unfold else day)
+        win = solve_window(view, state, pol, int(w0), w1, seen=run.seen, v2g=v2g, solver=solver,
                            solver_options=solver_options, use_flow=use_flow, extra=extra)
         next_start = _replan_at(day, view, win.ev, win.rows, state, int(w0), next_start, restarts, k, replans)
         pol.commit(view, state, win.rows, win.ev, int(w0), w1, next_start)
-        if unfold:
+        if run.unfold:
             clamp_to_truth(day, state.ev, int(w0), next_start)
-        span = next_start - w0
-        if win.ess_kw is not None:
-            ess_kw[w0:next_start] = win.ess_kw[:span]
-            ess_energy[w0:next_start] = win.ess_energy_kwh[:span]
-            state.ess_state = float(win.ess_energy_kwh[span - 1])
-        if win.pv_kw is not None:
-            pv_used[w0:next_start] = win.pv_kw[:span]
-        shadow[w0:next_start] = win.shadow[:span]
-        for name, value in win.extra_costs.items():
-            extra_costs[name] = extra_costs.get(name, 0.0) + value
-        solves.extend(win.solves)
+        run.record(win, int(w0), next_start)
         bar.update(k + 1)
-    name = policy if isinstance(policy, str) else pol.name
-    rolling = len(restarts) > 1
-    log.info("%s: %d windows, %d LPs, %.2f s solver", name, len(restarts), len(solves),
-             sum(s.get("seconds") or 0.0 for s in solves))
-    result = _finish(day, name, state.ev, ess_kw, ess_energy, pv_used, solves, v2g,
-                     state.considered_from if rolling else None)
+    result = run.result(policy if isinstance(policy, str) else pol.name, len(restarts))
     result.currency = cur
-    if unfold:
-        _report_known(result, day)
-    result.power["capacity_shadow_per_kwh"] = shadow
-    if extra_costs:
-        # cost terms of extra builders: exact for one window; for rolling policies the sum over the
-        # windows' plans, which is what the windows minimised, not a committed-day figure
-        result.costs = pd.concat([result.costs, pd.Series(extra_costs, name="cost")])
-        result.cost = float(result.costs.sum())
-        if rolling:
-            result.notes.append(f"extra builder costs {sorted(extra_costs)} are summed over the windows' plans")
     return result
 
+
+def _flow_applies(day: Day, station: Station, v2g: bool, extra: list, auto: bool, want_flow: bool) -> bool:
+    """Whether the day's windows are solved as min-cost flows (a plain transportation problem, OR-tools
+    installed); ``solver="MCF"`` on a day that is not one is an error."""
+    from . import flow
+
+    if not (auto or want_flow):
+        return False
+    why = flow.applicable(day, station, v2g=v2g, extra=extra)
+    if want_flow and (why or not flow.available()):
+        raise InputError(f"solver='MCF': {why or 'OR-tools is not installed (pip install ortools)'}: "
+                         "the day is not a transportation problem; use the LP (solver=None or 'HIGHS')")
+    return why is None and flow.available()
+
+
+class _DayRun:
+    """What the rolling day has committed so far: the engine's state, the storage, PV and shadow prices
+    per step, the solves and the extra builders' costs."""
+
+    def __init__(self, day: Day, v2g: bool, overstay):
+        v = day.vehicles
+        T, nv = day.steps, len(v)
+        day.vehicles = v = v.assign(v2g=v2g, need_kwh=v["energy_kwh"].to_numpy(float), delivered_kwh=0.0)
+        self.day, self.v2g = day, v2g
+        self.unfold = has_known(v)
+        self.beliefs = Beliefs.of(day, overstay) if self.unfold else None
+        self.state = State(ev=np.zeros((nv, T)), scheduled=np.zeros(nv, bool),
+                           considered_from=v["first_step"].to_numpy(int).copy(),
+                           active=(v["status"] != "rejected").to_numpy(), v2g=v2g)
+        self.ess_kw, self.ess_energy, self.pv_used = np.zeros(T), np.zeros(T), day.pv_kw.copy()
+        self.shadow = np.zeros(T)
+        storage = day.station.storage
+        self.state.ess_state = storage.initial_kwh if storage is not None else 0.0
+        self.solves: list[dict] = []
+        self.seen = np.zeros(nv, bool)
+        self.extra_costs: dict[str, float] = {}
+
+    def record(self, win: "WindowPlan", w0: int, next_start: int) -> None:
+        """Keep a window's plan from its start to the next restart."""
+        span = next_start - w0
+        if win.ess_kw is not None:
+            self.ess_kw[w0:next_start] = win.ess_kw[:span]
+            self.ess_energy[w0:next_start] = win.ess_energy_kwh[:span]
+            self.state.ess_state = float(win.ess_energy_kwh[span - 1])
+        if win.pv_kw is not None:
+            self.pv_used[w0:next_start] = win.pv_kw[:span]
+        self.shadow[w0:next_start] = win.shadow[:span]
+        for name, value in win.extra_costs.items():
+            self.extra_costs[name] = self.extra_costs.get(name, 0.0) + value
+        self.solves.extend(win.solves)
+
+    def result(self, name: str, windows: int) -> "ScheduleResult":
+        """The day's schedule from what was committed over ``windows`` windows."""
+        day, solves, rolling = self.day, self.solves, windows > 1
+        log.info("%s: %d windows, %d LPs, %.2f s solver", name, windows, len(solves),
+                 sum(s.get("seconds") or 0.0 for s in solves))
+        result = _finish(day, name, self.state.ev, self.ess_kw, self.ess_energy, self.pv_used, solves, self.v2g,
+                         self.state.considered_from if rolling else None)
+        if self.unfold:
+            _report_known(result, day)
+        result.power["capacity_shadow_per_kwh"] = self.shadow
+        if self.extra_costs:
+            # cost terms of extra builders: exact for one window; for rolling policies the sum over the
+            # windows' plans, which is what the windows minimised, not a committed-day figure
+            result.costs = pd.concat([result.costs, pd.Series(self.extra_costs, name="cost")])
+            result.cost = float(result.costs.sum())
+            if rolling:
+                result.notes.append(f"extra builder costs {sorted(self.extra_costs)} are summed over the windows' plans")
+        return result
 
 
 @dataclass
