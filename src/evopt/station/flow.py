@@ -123,7 +123,20 @@ def solve_flow(layout: dict[str, np.ndarray], price: np.ndarray, capacity_kw: fl
     status = flow.solve_max_flow_with_min_cost()
     if status != flow.OPTIMAL:
         raise SolverError(f"min-cost flow: status {status}")
-    flows = flow.flows(arcs)
+    power, short = _power_from_flow(flow.flows(arcs), layout, cell_cap, step_cap, supply, cap_kw, dt_h, steps,
+                                    deferred)
+    record = {"solver": "MCF", "status": "optimal", "seconds": time.perf_counter() - start, "fallback_from": None}
+    return power, short, record
+
+
+def _power_from_flow(flows: np.ndarray, layout: dict[str, np.ndarray], cell_cap: np.ndarray, step_cap: np.ndarray,
+                     supply: np.ndarray, cap_kw: np.ndarray, dt_h: float, steps: int, deferred: dict | None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """The flow's integer units back to cell power [kW] and each vehicle's shortfall [kWh]: limits
+    restored where the units' floors cut them, full vehicles given their need, the floors' leftovers
+    to vehicles still short (never past a cell's power or a step's capacity)."""
+    veh, step, upper, need = layout["veh"], layout["step"], layout["upper"], layout["need"]
+    nv, unit = len(need), ENERGY_UNIT_KWH
     cells = flows[:len(veh)].astype(float)
     got = np.bincount(veh, weights=cells, minlength=nv)
     if deferred is not None and len(deferred["rows"]):
@@ -166,8 +179,7 @@ def solve_flow(layout: dict[str, np.ndarray], price: np.ndarray, capacity_kw: fl
     energy = np.bincount(veh, weights=power, minlength=nv) * dt_h
     short = np.maximum(need - energy - deferred_kwh, 0.0)
     short[short < 1e-9] = 0.0  # float noise of a served vehicle
-    record = {"solver": "MCF", "status": "optimal", "seconds": time.perf_counter() - start, "fallback_from": None}
-    return power, short, record
+    return power, short
 
 
 def window_terms(builders: list, ctx: Any, layout: dict[str, np.ndarray]) -> tuple[np.ndarray | None, dict | None] | None:
