@@ -194,6 +194,43 @@ def _huber_steps(p, v, wm, sd, prior, torque, w, r, huber_m, solver, max_iter, t
 WHEEL_RADIUS_RANGE_M = (0.15, 0.8)
 
 
+def _fit_statistics(torque, w, r, wp, wv, ww, prior, sd, inv_var, active, res):
+    """The states' variances, the effective degrees of freedom and the normalised residuals of a fit."""
+    blocks = _blocks(torque, w, r, wp, wv, ww, prior)
+    c_tt, c_tw, c_ww, c_tr, c_wr, c_rr = blocks.covariance_blocks()
+    # leverages h_i G^-1 h_i^T; residual variances Omega_ii = R_ii - leverage (active rows)
+    hgh = {
+        "power_w": w * w * c_tt + 2 * w * torque * c_tw + torque ** 2 * c_ww,
+        "speed_mps": r * r * c_ww + 2 * r * w * c_wr + w * w * c_rr,
+        "wheel_speed_radps": c_ww,
+    }
+    dof = float(sum(np.sum(np.clip(1.0 - hgh[s] * inv_var[s], 0.0, 1.0)[active[s]]) for s in SENSORS))
+    if dof < 1.0:
+        raise InputError(f"state estimation: effective degrees of freedom {dof:.2f} < 1: the measurements are not redundant")
+    normalised = {}
+    for s in SENSORS:
+        omega = sd[s].to_numpy() ** 2 - hgh[s]
+        # a critical measurement (leverage ~1; only the weak torque prior keeps it off exactly 1)
+        # has no meaningful normalised residual
+        ok = active[s] & (omega > 1e-4 * sd[s].to_numpy() ** 2)
+        normalised[s] = np.where(ok, np.abs(res[s]) / np.sqrt(np.where(ok, omega, 1.0)), np.nan)
+    return c_tt, c_ww, c_rr, dof, normalised
+
+
+def _radius_flags(v: np.ndarray, r: float) -> dict[str, str]:
+    """What the wheel radius says of the log: not observable, a reversed sign, or a unit slip."""
+    flags: dict[str, str] = {}
+    if np.count_nonzero(np.abs(v) > 0.5) < 10:
+        flags["motion"] = "the vehicle barely moves (GPS speed above 0.5 m/s in fewer than 10 samples): r_d is not observable"
+    elif r <= 0:
+        flags["wheel_radius_m"] = (f"negative ({r:.3f} m): GPS speed and wheel speed have opposite signs; is "
+                                   "wheel_speed_radps reversed (multiply it by -1)?")
+    elif not WHEEL_RADIUS_RANGE_M[0] <= r <= WHEEL_RADIUS_RANGE_M[1]:
+        flags["wheel_radius_m"] = (f"implausible ({r:.3f} m, cars have {WHEEL_RADIUS_RANGE_M[0]:g}-"
+                                   f"{WHEEL_RADIUS_RANGE_M[1]:g} m): is wheel speed in rpm, or GPS speed in km/h?")
+    return flags
+
+
 def estimate_states(measurements: Measurements | pd.DataFrame, *, tol: float = 1e-6, max_iter: int = 50,
                     bad_data: bool = True, confidence: float = 0.99, lnr_threshold: float = 3.0,
                     max_removals: int = 100, torque_prior_sd_nm: float = TORQUE_PRIOR_SD_NM,
@@ -273,25 +310,9 @@ def estimate_states(measurements: Measurements | pd.DataFrame, *, tol: float = 1
             iters += extra
         res = {"power_w": p - torque * w, "speed_mps": v - w * r, "wheel_speed_radps": wm - w}
         J = float(sum(np.dot(inv_var[s] * active[s], res[s] ** 2) for s in SENSORS))
-        blocks = _blocks(torque, w, r, wp, wv, ww, prior)
-        c_tt, c_tw, c_ww, c_tr, c_wr, c_rr = blocks.covariance_blocks()
-        # leverages h_i G^-1 h_i^T; residual variances Omega_ii = R_ii - leverage (active rows)
-        hgh = {
-            "power_w": w * w * c_tt + 2 * w * torque * c_tw + torque ** 2 * c_ww,
-            "speed_mps": r * r * c_ww + 2 * r * w * c_wr + w * w * c_rr,
-            "wheel_speed_radps": c_ww,
-        }
-        dof = float(sum(np.sum(np.clip(1.0 - hgh[s] * inv_var[s], 0.0, 1.0)[active[s]]) for s in SENSORS))
-        if dof < 1.0:
-            raise InputError(f"state estimation: effective degrees of freedom {dof:.2f} < 1: the measurements are not redundant")
+        c_tt, c_ww, c_rr, dof, normalised = _fit_statistics(torque, w, r, wp, wv, ww, prior, sd, inv_var, active,
+                                                            res)
         threshold = float(stats.chi2.ppf(confidence, dof))
-        normalised = {}
-        for s in SENSORS:
-            omega = sd[s].to_numpy() ** 2 - hgh[s]
-            # a critical measurement (leverage ~1; only the weak torque prior keeps it off exactly 1)
-            # has no meaningful normalised residual
-            ok = active[s] & (omega > 1e-4 * sd[s].to_numpy() ** 2)
-            normalised[s] = np.where(ok, np.abs(res[s]) / np.sqrt(np.where(ok, omega, 1.0)), np.nan)
         if loss == "huber" or not bad_data or J <= threshold or len(flagged) >= max_removals:
             break
         worst_sensor, worst_row, worst = None, -1, lnr_threshold
@@ -306,15 +327,7 @@ def estimate_states(measurements: Measurements | pd.DataFrame, *, tol: float = 1
         active[worst_sensor][worst_row] = False
         flagged.append((int(table.index[worst_row]), worst_sensor))
 
-    flags: dict[str, str] = {}
-    if np.count_nonzero(np.abs(v) > 0.5) < 10:
-        flags["motion"] = "the vehicle barely moves (GPS speed above 0.5 m/s in fewer than 10 samples): r_d is not observable"
-    elif r <= 0:
-        flags["wheel_radius_m"] = (f"negative ({r:.3f} m): GPS speed and wheel speed have opposite signs; is "
-                                   "wheel_speed_radps reversed (multiply it by -1)?")
-    elif not WHEEL_RADIUS_RANGE_M[0] <= r <= WHEEL_RADIUS_RANGE_M[1]:
-        flags["wheel_radius_m"] = (f"implausible ({r:.3f} m, cars have {WHEEL_RADIUS_RANGE_M[0]:g}-"
-                                   f"{WHEEL_RADIUS_RANGE_M[1]:g} m): is wheel speed in rpm, or GPS speed in km/h?")
+    flags = _radius_flags(v, r)
     if loss == "squared" and bad_data and len(flagged) >= max_removals and J > threshold:
         flags["bad_data"] = (f"stopped at max_removals = {max_removals} with J = {J:.0f} still above its bound "
                              f"{threshold:.0f}: the noise model or the log is wrong")
