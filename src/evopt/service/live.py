@@ -383,46 +383,9 @@ class LiveStation:
             p["session_id"] = sid
         s = self.sessions.get(sid) if sid is not None else None
         if kind == "session_start":
-            p["arrival"] = self.time(p.get("arrival") or p["time"], f"session {sid!r}: arrival").isoformat()
-            for k in ("departure", "departure_early", "departure_late"):
-                if p.get(k) is not None:
-                    p[k] = self.time(p[k], f"session {sid!r}: {k}").isoformat()
-                    if pd.Timestamp(p[k]) <= pd.Timestamp(p["arrival"]):
-                        raise InputError(f"session {sid!r}: {k} {p[k]} is not after its arrival {p['arrival']}")
-            self._check_energy(p, sid)
-            if p.get("port") is not None and cfg.station.ports is not None:
-                names = [g.name for g in cfg.station.ports]
-                if p["port"] not in names:
-                    raise InputError(f"session {sid!r}: port {p['port']!r} is not one of the station's {names}")
-            if p.get("max_kw") is not None and not (float(p["max_kw"]) > 0):
-                raise InputError(f"session {sid!r}: max_kw = {p['max_kw']!r} must be positive")
-            if s is not None:
-                skip = ("time", "predicted")
-                same = {k: v for k, v in p.items() if k not in skip} == {k: v for k, v in s.start.items() if k not in skip}
-                if same:
-                    return None
-                raise InputError(f"session {sid!r} has already started (at {s.arrival}); a new session needs a new id")
-            p.pop("predicted", None)
-            if p.get("departure") is None or p.get("energy_kwh") is None:
-                p["predicted"] = self.predict(p)
-            return p
+            return self._check_start(p, sid, s, cfg)
         if kind == "prices":
-            pts = p["points"]
-            if not isinstance(pts, list) or not pts:
-                raise InputError("prices: 'points' must be a non-empty list of {time, price_per_kwh[, load_kw, pv_kw]}")
-            out = []
-            for i, q in enumerate(pts):
-                if not isinstance(q, dict) or "time" not in q or "price_per_kwh" not in q:
-                    raise InputError(f"prices: point {i} needs 'time' and 'price_per_kwh'")
-                row = {"time": self.time(q["time"], f"prices: point {i}").isoformat()}
-                for col in ("price_per_kwh", "load_kw", "pv_kw"):
-                    if col in q and q[col] is not None:
-                        x = float(q[col])
-                        if not np.isfinite(x):
-                            raise InputError(f"prices: point {i}: {col} = {q[col]!r} is not a finite number")
-                        row[col] = x
-                out.append(row)
-            p["points"] = out
+            p["points"] = self._check_points(p["points"])
             return p
         if kind == "tick":
             return p
@@ -450,6 +413,52 @@ class LiveStation:
             if p.get("delivered_kwh") is not None:
                 p["delivered_kwh"] = max(float(p["delivered_kwh"]), 0.0)
         return p
+
+    def _check_start(self, p: dict, sid: str, s, cfg) -> dict | None:
+        """A ``session_start``: its times, energy, port and power checked; a repeat of a start already
+        taken is None (idempotent), a new start under a used id an error; what it does not state is
+        predicted."""
+        p["arrival"] = self.time(p.get("arrival") or p["time"], f"session {sid!r}: arrival").isoformat()
+        for k in ("departure", "departure_early", "departure_late"):
+            if p.get(k) is not None:
+                p[k] = self.time(p[k], f"session {sid!r}: {k}").isoformat()
+                if pd.Timestamp(p[k]) <= pd.Timestamp(p["arrival"]):
+                    raise InputError(f"session {sid!r}: {k} {p[k]} is not after its arrival {p['arrival']}")
+        self._check_energy(p, sid)
+        if p.get("port") is not None and cfg.station.ports is not None:
+            names = [g.name for g in cfg.station.ports]
+            if p["port"] not in names:
+                raise InputError(f"session {sid!r}: port {p['port']!r} is not one of the station's {names}")
+        if p.get("max_kw") is not None and not (float(p["max_kw"]) > 0):
+            raise InputError(f"session {sid!r}: max_kw = {p['max_kw']!r} must be positive")
+        if s is not None:
+            skip = ("time", "predicted")
+            same = {k: v for k, v in p.items() if k not in skip} == {k: v for k, v in s.start.items() if k not in skip}
+            if same:
+                return None
+            raise InputError(f"session {sid!r} has already started (at {s.arrival}); a new session needs a new id")
+        p.pop("predicted", None)
+        if p.get("departure") is None or p.get("energy_kwh") is None:
+            p["predicted"] = self.predict(p)
+        return p
+
+    def _check_points(self, pts) -> list[dict]:
+        """A price forecast's points: each a time and a finite price (load and PV optional)."""
+        if not isinstance(pts, list) or not pts:
+            raise InputError("prices: 'points' must be a non-empty list of {time, price_per_kwh[, load_kw, pv_kw]}")
+        out = []
+        for i, q in enumerate(pts):
+            if not isinstance(q, dict) or "time" not in q or "price_per_kwh" not in q:
+                raise InputError(f"prices: point {i} needs 'time' and 'price_per_kwh'")
+            row = {"time": self.time(q["time"], f"prices: point {i}").isoformat()}
+            for col in ("price_per_kwh", "load_kw", "pv_kw"):
+                if col in q and q[col] is not None:
+                    x = float(q[col])
+                    if not np.isfinite(x):
+                        raise InputError(f"prices: point {i}: {col} = {q[col]!r} is not a finite number")
+                    row[col] = x
+            out.append(row)
+        return out
 
     # ---- what a session that states nothing will need -----------------------------------------
     def predict(self, start: dict) -> dict:
