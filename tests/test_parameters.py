@@ -441,3 +441,23 @@ def test_stage_c_on_the_real_i3_logs_agrees_with_the_epa_coast_down():
     assert lo_aux < 380.0 < hi_aux, (lo_aux, hi_aux)
     assert "convergence" not in est.flags
     assert 100.0 < est["hvac_heating_w_per_k"] < 300.0
+
+
+def test_the_huber_fit_takes_osqp_and_lands_on_scipys_point():
+    # OSQP is the Huber loss's default (measured faster than Clarabel on the N-row QP); after the
+    # polish both solvers give scipy's Huber minimiser (an independent implementation) to 1e-8
+    from scipy.optimize import least_squares
+
+    from evopt.estimation.lsq import solve_weighted
+
+    rng = np.random.default_rng(5)
+    A = np.column_stack([rng.normal(0, 3, 2000), rng.uniform(5, 15, 2000), rng.uniform(50, 300, 2000)])
+    y = A @ [1.1, 0.4, 0.7] + rng.standard_t(2, 2000)
+    ref = least_squares(lambda p: y - A @ p, np.linalg.lstsq(A, y, rcond=None)[0], loss="huber",
+                        f_scale=1.345, xtol=1e-15, ftol=1e-15, gtol=1e-15).x
+    fit = solve_weighted(A, y, np.ones(2000), names=("a", "b", "c"), loss="huber")
+    assert fit.solver == "OSQP"
+    np.testing.assert_allclose(fit.p, ref, rtol=1e-8)
+    other = solve_weighted(A, y, np.ones(2000), names=("a", "b", "c"), loss="huber", solver="CLARABEL")
+    assert other.solver == "CLARABEL"
+    np.testing.assert_allclose(other.p, ref, rtol=1e-8)

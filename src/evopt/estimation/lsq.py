@@ -31,6 +31,10 @@ from ..checks import check_solver
 from ..errors import InputError, SolverError
 
 DEFAULT_SOLVER = "CLARABEL"
+#: the Huber loss's default: OSQP (ADMM) solves the N-row Huber QP 1.8-2.8x faster than Clarabel and the
+#: polish (IRLS) brings both to the same point (benchmarks/bench_estimation.py --solvers); the k x k
+#: squared-loss problem costs the same in both, and keeps Clarabel's interior-point accuracy
+HUBER_SOLVER = "OSQP"
 #: singular value of the column-scaled weighted A, relative to the largest, below which a
 #: parameter combination counts as unidentifiable (eigenvalues of the Gram matrix carry ~1e-16
 #: relative error, so its singular values are reliable to ~1e-8)
@@ -56,8 +60,10 @@ class Fit:
     null_vectors: np.ndarray  # columns: near-null directions in scaled parameter space
 
 
-def solve_cvxpy(problem: cp.Problem, solver: str | None) -> tuple[str, str]:
-    name = check_solver(solver, DEFAULT_SOLVER)
+def solve_cvxpy(problem: cp.Problem, solver: str | None, default: str = DEFAULT_SOLVER) -> tuple[str, str]:
+    """Solve a least-squares problem by ``solver`` (``default`` if None); another solver if it fails.
+    Returns the status and the solver that answered."""
+    name = check_solver(solver, default)
     try:
         problem.solve(solver=name)
     except (KeyboardInterrupt, MemoryError):
@@ -72,6 +78,10 @@ def solve_cvxpy(problem: cp.Problem, solver: str | None) -> tuple[str, str]:
             raise SolverError(f"{name} failed ({type(exc).__name__}: {exc}) and so did {fallback} "
                               f"({type(exc2).__name__}: {exc2})") from None
         name = f"{fallback} (fallback from {name})"
+    if problem.status == cp.OPTIMAL_INACCURATE and name == "OSQP" and solver is None:
+        # a first-order method that stopped short: the interior point finishes the job
+        problem.solve(solver=DEFAULT_SOLVER)
+        name = f"{DEFAULT_SOLVER} (after OSQP stopped at optimal_inaccurate)"
     if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
         raise SolverError(f"least-squares problem: solver {name} returned status {problem.status!r}")
     return str(problem.status), name
@@ -188,7 +198,7 @@ def solve_weighted(A: np.ndarray, y: np.ndarray, w_sqrt: np.ndarray, *, names: t
         problem = cp.Problem(cp.Minimize(cp.sum(cp.huber(ys - An @ u, huber_m))), constraints)
     else:
         raise InputError(f"{context}: loss must be 'squared' or 'huber', got {loss!r}")
-    status, used = solve_cvxpy(problem, solver)
+    status, used = solve_cvxpy(problem, solver, HUBER_SOLVER if loss == "huber" else DEFAULT_SOLVER)
     u_val = np.asarray(u.value, dtype=float)
     active = np.zeros(k, dtype=bool)
     active[bounded] = u_val[bounded] <= lo[bounded] + 1e-7 * np.maximum(1.0, np.abs(lo[bounded]))
