@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -71,3 +72,50 @@ def test_run_scenario_refuses_an_override_it_does_not_know(tmp_path):
         run_scenario(scenario, policy="uncontrolled")
     base = run_scenario(scenario, name="uncontrolled")
     assert base.policy == "uncontrolled"
+
+
+def test_every_entry_runs_a_day_the_same_way(tmp_path, capsys, monkeypatch):
+    # one station day written as a scenario file and as evopt schedule's two CSVs: the same result,
+    # to the digit; and the service's /schedule runs its day through the same run_scenario
+    idx = pd.date_range("2025-03-03 08:00", periods=24, freq="30min")
+    series = pd.DataFrame({"price_per_kwh": np.where(idx.hour < 12, 0.12, 0.30), "load_kw": 5.0, "pv_kw": 0.0},
+                          index=idx.rename("time"))
+    vehicles = pd.DataFrame({"vehicle_id": ["a", "b", "c"],
+                             "arrival": ["2025-03-03 08:10", "2025-03-03 09:00", "2025-03-03 13:20"],
+                             "departure": ["2025-03-03 12:00", "2025-03-03 17:00", "2025-03-03 19:30"],
+                             "energy_kwh": [12.0, 30.0, 9.0]})
+    vehicles.to_csv(tmp_path / "vehicles.csv", index=False)
+    series.to_csv(tmp_path / "series.csv")
+    (tmp_path / "scenario.toml").write_text(
+        '[day]\nstart = "2025-03-03 08:00"\nend = "2025-03-03 20:00"\nresolution = "5min"\n'
+        '[station]\nslots = 3\nslot_kw = 7.0\ncapacity_kw = 4.0\n'
+        '[tariff]\nfile = "series.csv"\n[fleet]\nfile = "vehicles.csv"\n[policy]\nname = "mpc"\n')
+    results = []
+    for argv in (["schedule", str(tmp_path / "scenario.toml"), "--json"],
+                 ["schedule", str(tmp_path / "vehicles.csv"), str(tmp_path / "series.csv"), "--slots", "3",
+                  "--slot-kw", "7", "--capacity-kw", "4", "--resolution", "5min", "--json"]):
+        assert main(argv) == 0
+        results.append(json.loads(capsys.readouterr().out)["result"])
+    a, b = (r["summary"] for r in results)
+    assert a["cost"] == b["cost"] and a["energy_delivered_kwh"] == b["energy_delivered_kwh"]
+    assert a["shortfall_kwh"] > 1.0  # the capacity binds: the policy's choices matter
+    from evopt.station import scenario_file
+
+    calls = []
+    real = scenario_file.run_scenario
+    monkeypatch.setattr(scenario_file, "run_scenario", lambda spec, **kw: calls.append(spec) or real(spec, **kw))
+    from fastapi.testclient import TestClient
+
+    from evopt.service.app import create_app
+
+    body = {"station": {"slots": 3, "slot_kw": 7.0, "capacity_kw": 4.0}, "resolution": "5min",
+            "start": "2025-03-03T08:00:00Z", "end": "2025-03-03T20:00:00Z", "zone": "UTC",
+            "prices": [{"time": t.isoformat() + "Z", "price_per_kwh": float(p), "load_kw": 5.0}
+                       for t, p in series.price_per_kwh.items()],
+            "vehicles": [{"vehicle_id": r.vehicle_id, "arrival": r.arrival.replace(" ", "T") + ":00Z",
+                          "departure": r.departure.replace(" ", "T") + ":00Z", "energy_kwh": r.energy_kwh}
+                         for r in vehicles.itertuples()]}
+    r = TestClient(create_app()).post("/schedule", json=body)
+    assert r.status_code == 200, r.text
+    assert len(calls) == 1
+    assert r.json()["summary"]["cost"] == pytest.approx(a["cost"], rel=1e-9)

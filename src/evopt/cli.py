@@ -792,7 +792,6 @@ def _add_schedule(sub) -> None:
 
 
 def _cmd_schedule(args: argparse.Namespace) -> int:
-    from .station.schedule import schedule_day, uncontrolled_day
     from .station.model import Station, Storage
 
     out = check_output_dir(args.out_dir, "--out-dir")
@@ -819,32 +818,32 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
 
             spec.series.attrs["currency"] = check_currency(args.currency, "--currency")
         overrides = {k: v for k, v in (("name", args.policy_given), ("v2g", True if args.v2g else None)) if v}
-        res = run_scenario(spec, **overrides)
+        res = run_scenario(spec, progress=False if (args.json or args.quiet) else None, **overrides)
         return _schedule_output(args, res, out)
     if not args.series:
         raise InputError("give a vehicles CSV and a series CSV, or a scenario TOML file")
     if args.slots is None or args.slot_kw is None:
         raise InputError("--slots and --slot-kw are needed with a vehicles CSV (or use a scenario TOML file)")
-    vehicles = read_csv(args.vehicles, "vehicles file")
+    from .station.scenario_file import ScenarioSpec, run_scenario
+
     series = _read_series(args.series, args)
+    if args.currency:
+        from .checks import check_currency
+
+        series.attrs["currency"] = check_currency(args.currency, "--currency")
     if (args.storage_kwh is None) != (args.storage_kw is None):
         raise InputError("--storage-kwh and --storage-kw go together: give both, or neither")
     storage = Storage(args.storage_kwh, args.storage_kw) if args.storage_kwh else None
     station = Station(slots=args.slots, slot_kw=args.slot_kw, capacity_kw=args.capacity_kw, storage=storage,
                       grid_import_kw=args.grid_import_kw)
-    time_opts = dict(past_end=args.past_end, before_start=args.before_start, dayfirst=args.dayfirst,
-                     date_format=args.date_format, currency=args.currency)
-    args.policy = args.policy_given or "mpc"
-    if args.policy == "uncontrolled":
-        res = uncontrolled_day(station, vehicles, series, resolution=args.resolution, **time_opts)
-    else:
-        from .station.policies import MPC
-
-        policy = MPC(horizon=args.horizon, restart=args.restart, admit=args.admit) if args.policy == "mpc" \
-            else args.policy
-        res = schedule_day(station, vehicles, series, v2g=args.v2g, policy=policy, horizon=args.horizon,
-                           restart=args.restart, resolution=args.resolution, solver=args.solver,
-                           progress=False if (args.json or args.quiet) else None, **time_opts)
+    # the same day a scenario file describes, run the same way
+    policy = {"name": args.policy_given or "mpc", "horizon": args.horizon, "restart": args.restart,
+              "admit": args.admit, "v2g": bool(args.v2g), "past_end": args.past_end,
+              "before_start": args.before_start, "solver": args.solver}
+    spec = ScenarioSpec(path=None, station=station, vehicles=read_csv(args.vehicles, "vehicles file"), series=series,
+                        start=None, end=None, resolution=args.resolution, policy=policy, dayfirst=args.dayfirst,
+                        date_format=args.date_format)
+    res = run_scenario(spec, progress=False if (args.json or args.quiet) else None)
     return _schedule_output(args, res, out)
 
 

@@ -564,23 +564,24 @@ def _day_routes(app: FastAPI) -> None:
                           "(served, partly served with its shortfall and reason, or rejected with the reason), the "
                           "per-step plan and the site's series.")
     def schedule(body: ScheduleIn) -> dict:
-        from ..station.policies import MPC
+        from ..checks import check_currency
         from ..station.real_days import tou_series
-        from ..station.schedule import schedule_day, uncontrolled_day
+        from ..station.scenario_file import ScenarioSpec, run_scenario
 
         (start,), (end,) = _aware([body.start], body.zone, "start"), _aware([body.end], body.zone, "end")
         if (body.prices is None) == (body.tou is None):
             raise InputError("give exactly one of prices (a series) or tou (a time-of-use table)")
         series = (_series(body.prices, body.zone) if body.prices is not None
                   else tou_series(start, end, tariff=tuple(body.tou), resolution=body.resolution))
-        station, vehicles, pol = _station(body.station), _vehicles(body.vehicles, body.zone), body.policy
-        common = dict(resolution=body.resolution, start=start, end=end, past_end=pol.past_end,
-                      currency=body.currency)
-        if pol.name == "uncontrolled":
-            res = uncontrolled_day(station, vehicles, series, **common)
-        else:
-            policy = MPC(horizon=pol.horizon, restart=pol.restart, admit=pol.admit) if pol.name == "mpc" else pol.name
-            res = schedule_day(station, vehicles, series, policy=policy, v2g=pol.v2g, progress=False, **common)
+        if body.currency:
+            series.attrs["currency"] = check_currency(body.currency, "currency")
+        pol = body.policy
+        # the same day a scenario file describes, run the same way as evopt schedule runs it
+        spec = ScenarioSpec(path=None, station=_station(body.station), vehicles=_vehicles(body.vehicles, body.zone),
+                            series=series, start=start, end=end, resolution=body.resolution,
+                            policy={"name": pol.name, "horizon": pol.horizon, "restart": pol.restart,
+                                    "admit": pol.admit, "v2g": pol.v2g, "past_end": pol.past_end})
+        res = run_scenario(spec)
         return {**_payload(res), "plan": json_safe(res.power_long()),
                 "site": json_safe(res.power.reset_index(names="time"))}
 

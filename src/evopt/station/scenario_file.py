@@ -110,18 +110,23 @@ POLICY_KEYS = set(KEYS["policy"])
 
 @dataclass
 class ScenarioSpec:
-    """A scenario file read and checked: what [`run_scenario`][evopt.station.scenario_file.run_scenario] passes to the
-    scheduler."""
+    """A station day to schedule: what [`run_scenario`][evopt.station.scenario_file.run_scenario] passes to
+    the scheduler. A scenario file gives one ([`load_scenario`][evopt.station.scenario_file.load_scenario]);
+    so do ``evopt schedule VEHICLES.csv SERIES.csv`` and the service's ``/schedule``, so that every
+    entry runs a day the same way. ``start`` and ``end`` None: the series' own span; ``dayfirst`` and
+    ``date_format`` say how the vehicles' times are written."""
 
-    path: Path
+    path: Path | None
     station: Station
     vehicles: pd.DataFrame
     series: pd.DataFrame
-    start: pd.Timestamp
-    end: pd.Timestamp
+    start: pd.Timestamp | None
+    end: pd.Timestamp | None
     resolution: str
     policy: dict[str, Any]
     notes: list[str] = field(default_factory=list)
+    dayfirst: bool = False
+    date_format: str | None = None
 
 
 def _table(data: dict, key: str, where: str) -> dict:
@@ -308,7 +313,7 @@ def _series_file(path: Path, zone: str | None, column: str) -> pd.DataFrame:
     return table.drop(columns=[time_col]).set_axis(index)
 
 
-def run_scenario(spec: ScenarioSpec | str | Path, **overrides):
+def run_scenario(spec: ScenarioSpec | str | Path, *, progress: bool | None = False, **overrides):
     """Schedule a scenario day.
 
     Parameters
@@ -316,6 +321,8 @@ def run_scenario(spec: ScenarioSpec | str | Path, **overrides):
     spec
         A scenario file's path or a [`ScenarioSpec`][evopt.station.scenario_file.ScenarioSpec]
         ([`load_scenario`][evopt.station.scenario_file.load_scenario]).
+    progress
+        A progress bar over the rolling windows (None: on a terminal; default off).
     **overrides
         Replace keys of the scenario's ``[policy]`` table (``name="offline"``, ``v2g=True``, ...); any
         other key is refused.
@@ -335,16 +342,17 @@ def run_scenario(spec: ScenarioSpec | str | Path, **overrides):
                          f"{sorted(POLICY_KEYS)} (the policy is name=...)")
     pol = {**spec.policy, **overrides}
     name = pol.pop("name", "mpc")
-    common = dict(resolution=spec.resolution, start=spec.start, end=spec.end,
-                  past_end=pol.pop("past_end", "error"), before_start=pol.pop("before_start", "error"))
+    common = dict(resolution=spec.resolution, start=spec.start, end=spec.end, dayfirst=spec.dayfirst,
+                  date_format=spec.date_format, past_end=pol.pop("past_end", "error"),
+                  before_start=pol.pop("before_start", "error"))
     if name == "uncontrolled":
         result = uncontrolled_day(spec.station, spec.vehicles, spec.series, **common)
     else:
         horizon, restart = pol.pop("horizon", "3h"), pol.pop("restart", "30min")
         policy = MPC(horizon=horizon, restart=restart, admit=pol.pop("admit", "auto")) if name == "mpc" else name
         result = schedule_day(spec.station, spec.vehicles, spec.series, policy=policy, horizon=horizon,
-                              restart=restart, v2g=check_flag(pol.pop("v2g", False), "policy v2g"), solver=pol.pop("solver", None),
-                              **common)
+                              restart=restart, v2g=check_flag(pol.pop("v2g", False), "policy v2g"),
+                              solver=pol.pop("solver", None), progress=progress, **common)
     result.notes = list(spec.notes) + list(result.notes)
     return result
 
