@@ -161,3 +161,15 @@ def test_beside_a_schedule_a_short_vehicle_gets_the_schedules_reason():
     assert out.delivered_kwh.to_dict() == {"A": 3.5, "B": 0.0, "C": 7.0}
     assert out.reason["A"] == "the schedule planned 3.500 of its 7.000 kWh"
     assert out.reason["B"] == "not in the schedule" and out.status["C"] == "served"
+
+
+def test_a_stay_inside_one_step_is_rejected_not_an_error():
+    # found by the property test: every car plugged in for less than the day's one step (08:58:01 to
+    # 08:58:50 on a one-minute grid) was an "arrival outside the day" error instead of a rejection
+    fleet = pd.DataFrame({"vehicle_id": ["v0", "v1"], "arrival": pd.to_datetime(["2025-03-03 08:58:01"] * 2),
+                          "departure": pd.to_datetime(["2025-03-03 08:58:50", "2025-03-03 08:58:31"]),
+                          "energy_kwh": [2.0, 0.0]})
+    r = run_queue(evopt.Station(slots=2, slot_kw=7.0, capacity_kw=7.0), fleet)
+    assert r.vehicles.status.tolist() == ["rejected", "rejected"]
+    assert (r.vehicles.reason == "plugged in for less than one step").all()
+    assert r.vehicles.shortfall_kwh.tolist() == [2.0, 0.0]

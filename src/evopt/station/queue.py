@@ -215,10 +215,13 @@ def _queue_steps(v: pd.DataFrame, times: pd.DatetimeIndex, res: pd.Timedelta) ->
             v[col] = align_zone(v[col], times.tz, f"vehicles: {col}")
     first = np.ceil(((v["arrival"] - t0) / res).to_numpy(float) - 1e-9).astype(int)
     last = np.floor(((v["departure"] - t0) / res).to_numpy(float) + 1e-9).astype(int)
-    outside = (first < 0) | (first >= T)
+    # outside the grid is an error; inside its last step but for less than a whole step is a vehicle
+    # rejected for its short stay (first = T, no whole step), not an error
+    outside = ((v["arrival"] < t0) | (v["arrival"] >= t0 + T * res)).to_numpy() if T else np.zeros(n, bool)
     if outside.any():
         k = int(np.flatnonzero(outside)[0])
         raise InputError(f"vehicles: arrival ({v.arrival[k]}) of vehicle {v.vehicle_id[k]!r} is outside [{t0}, {times[-1] + res})")
+    first = np.minimum(first, T)
     return first, np.clip(last, first, T)
 
 

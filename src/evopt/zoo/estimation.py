@@ -3,23 +3,31 @@
 from __future__ import annotations
 
 import math
+import tempfile
+import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from .. import fleet
 from ..errors import InputError
+from ..estimation import estimate_battery_mass, estimate_battery_model, estimate_from_energy, parameters as par
+from ..estimation.lsq import solve_weighted
+from ..estimation.parameters import IdentifiabilityWarning
+from ..estimation.state_estimation import estimate_states
+from ..fleet.synthetic import REGEN_CAP_W
+from ..io import list_trip_logs, load_trip_log
+from ..validation import TUM_I3_MASS_KG
 from ..vehicles.drivetrain import simulate
 from ..vehicles.vehicle import Vehicle, load_vehicle
-
 from .inputs import Metrics, measurements_input, trip_input, truth_and_prior, vehicle_input
 
 
 def run_state_estimation(scenario: dict[str, Any], folder: Path) -> Metrics:
     """Kind ``state_estimation``: synthetic trip ->
     [`evopt.estimate_states`][evopt.estimation.state_estimation.estimate_states], against the truth."""
-    from ..estimation.state_estimation import estimate_states
 
     inputs = scenario["inputs"]
     vehicle = vehicle_input(inputs["vehicle"], folder)
@@ -46,9 +54,7 @@ def run_parameter_estimation(scenario: dict[str, Any], folder: Path) -> Metrics:
     ``flag.p`` = 1 when flagged; ``removed_count``, ``removed_start_s``/``removed_end_s`` (first),
     ``J_per_dof``, ``flag_count``, ``iterations``, ``rank``.
     """
-    import warnings
 
-    from ..estimation import parameters as par
 
     inputs = scenario["inputs"]
     truth, prior = truth_and_prior(inputs, folder)
@@ -88,7 +94,6 @@ def run_least_squares(scenario: dict[str, Any], folder: Path) -> Metrics:
     """Kind ``least_squares``: the estimators' cvxpy LS core on a table ``a0..ak, y, sd`` (CSV).
 
     ``lower`` optional bounds; ``loss``. Metrics ``p0..``, ``se0..`` (unscaled covariance), ``J``."""
-    from ..estimation.lsq import solve_weighted
 
     inputs = scenario["inputs"]
     table = pd.read_csv(folder / inputs["table"])
@@ -117,12 +122,7 @@ def run_battery_side(scenario: dict[str, Any], folder: Path) -> Metrics:
     trip with the
     battery-side model estimated on all of them: ``mass_median_kg``, ``mass_iqr_kg``, ``flagged``.
     """
-    import warnings
 
-    from ..estimation import estimate_battery_mass, estimate_battery_model, estimate_from_energy
-    from ..estimation.parameters import IdentifiabilityWarning
-    from ..io import list_trip_logs, load_trip_log
-    from ..validation import TUM_I3_MASS_KG
 
     inputs = scenario.get("inputs", {})
     logs = [load_trip_log(n) for n in inputs.get("trips", list_trip_logs())]
@@ -162,10 +162,7 @@ def run_fleet(scenario: dict[str, Any], folder: Path) -> Metrics:
     ``sizes``, ``seed``) by [`evopt.fleet.schedule_days`][evopt.fleet.days.schedule_days]; metrics ``cost_ev.K`` and
     ``delivered_kwh.K`` of day K.
     """
-    import tempfile
 
-    from .. import fleet
-    from ..fleet.synthetic import REGEN_CAP_W
 
     inputs = scenario.get("inputs", {})
     out: Metrics = {}

@@ -9,6 +9,9 @@ import numpy as np
 import pandas as pd
 
 from ..errors import InputError
+from ..estimation.measurements import GrossError, SensorNoise, synthesize_measurements
+from ..estimation.parameters import apply_estimates
+from ..station.model import Station, Storage
 from ..units import MPS_PER_KPH
 from ..vehicles.cycles import as_trip, load_cycle
 from ..vehicles.vehicle import Vehicle, load_vehicle
@@ -71,7 +74,6 @@ def trip_input(spec: Any, folder: Path) -> pd.DataFrame:
 def measurements_input(inputs: dict[str, Any], vehicle: Vehicle, folder: Path):
     """Synthetic measurements: ``seed``, ``noise`` (SensorNoise fields) or ``noise_scale`` (x the
     logger defaults), ``gross_errors`` ([{start_s, end_s, torque_nm}]), ``corrupt`` ([{row, sensor, add}])."""
-    from ..estimation.measurements import GrossError, SensorNoise, synthesize_measurements
 
     if "noise_scale" in inputs:
         k = float(inputs["noise_scale"])
@@ -90,7 +92,6 @@ def measurements_input(inputs: dict[str, Any], vehicle: Vehicle, folder: Path):
 
 def truth_and_prior(inputs: dict[str, Any], folder: Path) -> tuple[Vehicle, Vehicle]:
     """``vehicle`` with ``[inputs.truth]`` overrides (the data's) and ``[inputs.prior]`` (the estimator's)."""
-    from ..estimation.parameters import apply_estimates
 
     base = vehicle_input(inputs["vehicle"], folder)
     truth = apply_estimates(base, inputs.get("truth", {}))
@@ -99,7 +100,6 @@ def truth_and_prior(inputs: dict[str, Any], folder: Path) -> tuple[Vehicle, Vehi
 
 def station_inputs(inputs: dict[str, Any], folder: Path):
     """Station, vehicles and series from inline tables or CSVs in the folder."""
-    from ..station.model import Station, Storage
 
     st = dict(inputs["station"])
     storage = st.pop("storage", None)

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import math
+import os
+import re
+import textwrap
 import time
 import tomllib
 from dataclasses import dataclass
@@ -48,7 +51,6 @@ def default_root() -> Path:
     """The zoo folder: ``$EVOPT_PROBLEMS``, else ``problems/`` next to the source tree (a checkout),
     else the first ``problems/`` holding zoo instances in the working directory or a parent of it
     (an installed wheel run inside the repository), else the zoo the wheel ships (``evopt/problems``)."""
-    import os
 
     env = os.environ.get("EVOPT_PROBLEMS")
     if env:
@@ -146,8 +148,6 @@ def known_miss_notes(prefix: str, instances: list["Instance"] | None = None, wid
     """One line per known miss whose instance name starts with ``prefix``: the instance, the band its
     value is held in and the first sentence of its reason, from the reference files (what
     ``evopt validate`` prints under each table, so that a miss is explained where it is shown)."""
-    import re
-    import textwrap
 
     out = []
     for inst in discover() if instances is None else instances:

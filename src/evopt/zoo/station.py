@@ -2,12 +2,28 @@
 
 from __future__ import annotations
 
+import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from ..demand.sessions import get_predictor, prediction_errors, rolling_predictions
+from ..service.live import LiveConfig, LiveStation
+from ..service.replay import DayReplay
+from ..service.store import SQLiteStore
+from ..station import flow
+from ..station.builders import Context, EVFleet
+from ..station.model import prepare_day
+from ..station.policies import MPC
+from ..station.queue import run_queue
+from ..station.real_days import bundled_sessions, real_day, real_day_figures
+from ..station.scenarios import cost_analysis, load_peak_sensitivity, thesis_day
+from ..station.schedule import State, schedule_day, solve_window, uncontrolled_day
+from ..station.unfolding import with_known
+from ..station.value import default_policies, session_day, session_day_inputs
 from .inputs import Metrics, station_inputs
 
 
@@ -17,7 +33,6 @@ def run_station_lp(scenario: dict[str, Any], folder: Path) -> Metrics:
     Metrics: ``cost``, ``cost.<part>``, ``delivered_kwh``, ``shortfall_kwh``, ``served``,
     ``partly_served``, ``rejected``, ``delivered.<id>``, ``shortfall.<id>``, ``ess_final_kwh``, ``peak_ev_kw``.
     """
-    from ..station.schedule import schedule_day, uncontrolled_day
 
     inputs = scenario["inputs"]
     station, vehicles, series = station_inputs(inputs, folder)
@@ -45,7 +60,6 @@ def run_queue_kind(scenario: dict[str, Any], folder: Path) -> Metrics:
     Metrics: the summary's numbers, ``queue_length@K`` for every step K, and per vehicle
     ``start.ID``/``finish.ID`` (minutes from the first step, -1 if never), ``waiting.ID``, ``delivered.ID``.
     """
-    from ..station.queue import run_queue
 
     inputs = scenario["inputs"]
     veh = inputs["vehicles"]
@@ -75,7 +89,6 @@ def run_rolling_day(scenario: dict[str, Any], folder: Path) -> Metrics:
     Metrics ``cost.T``, ``ratio.T`` (T = 1.1, 1.2, 2.1, 3.1), ``delivered.T``, ``shortfall.T``, and
     ``v2g_saving`` (ratio 1.2 less ratio 2.1: what V2G saves).
     """
-    from ..station.scenarios import cost_analysis, thesis_day
 
     inputs = scenario.get("inputs", {})
     key = repr(sorted(inputs.get("scenario", {}).items())) + inputs.get("policy", "thesis")
@@ -102,7 +115,6 @@ def run_load_sensitivity(scenario: dict[str, Any], folder: Path) -> Metrics:
     ``ratio_min``, ``ratio_max``, ``ratio_increases`` (1 if the ratio rises with every step of the
     peak), ``ev_ratio_spread`` (max - min of the EV ratio over the peaks).
     """
-    from ..station.scenarios import load_peak_sensitivity
 
     inputs = scenario.get("inputs", {})
     table = load_peak_sensitivity(inputs.get("peaks_kw", [400.0, 800.0, 1200.0]), seed=int(inputs.get("seed", 2024)))
@@ -125,9 +137,7 @@ def run_real_day(scenario: dict[str, Any], folder: Path) -> Metrics:
     worse_than_uncontrolled (1 if the policy delivers less and costs more than uncontrolled
     charging, else 0); energy_over_uncontrolled_kwh; policy_seconds.
     """
-    import pandas as pd
 
-    from ..station.real_days import bundled_sessions, real_day, real_day_figures
 
     inputs = scenario["inputs"]
     log = bundled_sessions(inputs["source"])
@@ -148,8 +158,6 @@ def run_session_predictors(scenario: dict[str, Any], folder: Path) -> Metrics:
     sessions predicted), ``sessions.P``; and ``energy_mae_ratio`` / ``departure_mae_ratio`` of the
     second predictor listed to the first, and the first's errors on the sessions with driver inputs
     (``stated_only_energy_mae_kwh``, ``stated_only_departure_mae_h``)."""
-    from ..demand.sessions import prediction_errors, rolling_predictions
-    from ..station.real_days import bundled_sessions
 
     inputs = scenario["inputs"]
     v = bundled_sessions(inputs["source"]).vehicles
@@ -182,10 +190,7 @@ def run_session_day(scenario: dict[str, Any], folder: Path) -> Metrics:
     ``cost_per_kwh_ratio.I.P`` for information I and policy P, ``max_online_energy_ratio`` (the
     most any row but the offline one delivers, against it) and ``margin.I.P.J.Q`` (energy_ratio of
     I.P less that of J.Q) for the pairs listed in ``margins`` ([I, P, J, Q] each)."""
-    import pandas as pd
 
-    from ..station.real_days import bundled_sessions
-    from ..station.value import default_policies, session_day
 
     inputs = scenario["inputs"]
     log = bundled_sessions(inputs["source"])
@@ -213,17 +218,8 @@ def run_live_day(scenario: dict[str, Any], folder: Path) -> Metrics:
     drivers' stated inputs (inputs: source, date, resolution, hours, restart, restart_at_step).
     Metrics: ``delivered_kwh``, ``cost`` (the EV charging's), ``sessions``, ``events_kept`` (events in
     the store over events acknowledged, ticks aside)."""
-    import tempfile
 
-    import pandas as pd
 
-    from ..demand.sessions import get_predictor
-    from ..service.live import LiveConfig, LiveStation
-    from ..service.replay import DayReplay
-    from ..service.store import SQLiteStore
-    from ..station.real_days import bundled_sessions
-    from ..station.unfolding import with_known
-    from ..station.value import session_day_inputs
 
     inputs = scenario["inputs"]
     log = bundled_sessions(inputs["source"])
@@ -255,13 +251,7 @@ def rolling_window_case(inputs: dict[str, Any]):
     hours, site, capacity_share), MPC (``horizon``, 30-minute restarts, every arrival planned) run by its windows up to the
     first restart at or after ``at`` (a local clock time), each solved as a flow and committed.
     Returns (day, state, policy, w0, w1)."""
-    import pandas as pd
 
-    from ..station.model import prepare_day
-    from ..station.policies import MPC
-    from ..station.real_days import bundled_sessions
-    from ..station.schedule import State, solve_window
-    from ..station.value import session_day_inputs
 
     log = bundled_sessions(inputs["source"])
     date = pd.Timestamp(inputs["date"]).tz_localize(log.zone)
@@ -308,10 +298,7 @@ def run_rolling_window(scenario: dict[str, Any], folder: Path) -> Metrics:
     (`rolling_window_case`) solved as evopt solves it, a minimum-cost flow. Metrics:
     ``vehicles`` (in the window), ``shortfall_kwh`` (owed energy neither delivered nor left to the rest
     of a stay), ``objective`` (`window_objective`), ``seconds``."""
-    import time
 
-    from ..station import flow
-    from ..station.builders import Context, EVFleet
 
     day, state, pol, w0, w1 = rolling_window_case(scenario["inputs"])
     t0 = time.perf_counter()

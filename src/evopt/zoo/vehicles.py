@@ -8,12 +8,15 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ..demand.prediction import predict_demand
 from ..errors import InputError
 from ..units import J_PER_KWH
+from ..validation import (epa_dyno_cross_table, epa_dyno_table, real_trip_hvac_floor, real_trip_summary,
+                          real_trip_table, thesis_table_3_2_gap, validate_table)
+from ..vehicles import population as pop
 from ..vehicles.cycles import as_trip
 from ..vehicles.drivetrain import simulate
 from ..vehicles.vehicle import Vehicle
-
 from .inputs import Metrics, trip_input, vehicle_input
 
 
@@ -86,7 +89,6 @@ def run_drivetrain(scenario: dict[str, Any], folder: Path) -> Metrics:
 
 def run_table_3_2(scenario: dict[str, Any], folder: Path) -> Metrics:
     """Kind ``table_3_2``: one row of thesis Table 3.2 (WLTC 3b kWh/km x WLTP range)."""
-    from ..validation import validate_table
 
     inputs = scenario.get("inputs", {})
     overrides = inputs.get("overrides", {})
@@ -98,7 +100,6 @@ def run_table_3_2(scenario: dict[str, Any], folder: Path) -> Metrics:
 def run_demand(scenario: dict[str, Any], folder: Path) -> Metrics:
     """Kind ``demand``: [`evopt.predict_demand`][evopt.predict_demand]; metrics ``kwh_per_km``,
     ``energy_kwh.<vehicle_id>``."""
-    from ..demand.prediction import predict_demand
 
     inputs = scenario["inputs"]
     trips = [trip_input(t, folder) for t in inputs.get("station_trips", [])] or None
@@ -121,7 +122,6 @@ def run_real_trips(scenario: dict[str, Any], folder: Path) -> Metrics:
     ``hvac_floor_mae`` (``.winter``, ``.summer``): `evopt.validation.real_trip_hvac_floor`,
     ``implausible_flags`` (of the two folds' fitted models).
     """
-    from ..validation import real_trip_hvac_floor, real_trip_summary, real_trip_table
 
     inputs = scenario.get("inputs", {})
     table = real_trip_table(seed=int(inputs.get("seed", 2024)), confidence=float(inputs.get("confidence", 0.95)),
@@ -147,7 +147,6 @@ def run_epa_dyno(scenario: dict[str, Any], folder: Path) -> Metrics:
     """Kind ``epa_dyno``: one row of `evopt.validation.epa_dyno_table` (``vehicle`` prefix and
     ``model_year``), with ``overrides`` of vehicle fields. Metrics: ``difference_pct.CYCLE``,
     ``wall_kwh_per_100km.CYCLE``, ``epa_kwh_per_100km.CYCLE`` for udds and hwfet."""
-    from ..validation import epa_dyno_table
 
     inputs = scenario["inputs"]
     table = epa_dyno_table(**inputs.get("overrides", {}))
@@ -178,7 +177,6 @@ def run_epa_population(scenario: dict[str, Any], folder: Path) -> Metrics:
     ``eta_regen``, ``bench_aux_power_w``; with ``"unseen_makes"`` also ``q025``, ``q975``, ``robust_sd``
     (the unfitted spread).
     """
-    from ..vehicles import population as pop
 
     mode = scenario.get("inputs", {}).get("mode", "defaults")
     if mode == "fit":
@@ -186,7 +184,6 @@ def run_epa_population(scenario: dict[str, Any], folder: Path) -> Metrics:
     if mode == "one_figure":
         return {k: float(v) for k, v in pop.calibrated_spread().items()}
     if mode == "three_cars_one_figure":
-        from ..validation import epa_dyno_cross_table
 
         cross = epa_dyno_cross_table()
         return {"max_abs_difference_pct": float(cross.difference_pct.abs().max()),
@@ -216,7 +213,6 @@ def run_thesis_gap(scenario: dict[str, Any], folder: Path) -> Metrics:
     """Kind ``thesis_gap``: `evopt.validation.thesis_table_3_2_gap`. Metrics per car V:
     ``thesis_model_kwh.V``, ``aux_needed_w.V``, ``f_rc_needed.V``; and ``f_rc_needed_spread`` (largest
     over smallest f_rc needed: 1 if one setting served every car)."""
-    from ..validation import thesis_table_3_2_gap
 
     table = thesis_table_3_2_gap()
     out: Metrics = {}
