@@ -80,6 +80,12 @@ def _print_frame(frame: pd.DataFrame, floatfmt: str = "{:.4f}") -> None:
         print(frame.to_string(index=False))
 
 
+def _json_flag(p: argparse.ArgumentParser) -> None:
+    """--json: the command's result as the one JSON envelope every command prints."""
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON envelope {command, version, result, notes} instead of tables")
+
+
 #: the subcommands: each registers its parser beside its handler (the order is ``evopt --help``'s)
 _COMMANDS: list[tuple[int, Any]] = []
 
@@ -137,7 +143,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _add_validate(sub) -> None:
     p = sub.add_parser("validate", help="thesis Table 3.2, the US EPA dynamometer results and population, and "
                                         "(--real-trips) 60 real drives")
-    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
+    _json_flag(p)
     p.add_argument("--real-trips", action="store_true",
                    help="also predict the 60 bundled real BMW i3 drives over 10 seeded two-fold splits, whole "
                         "trip and drive alone (about 2.5 min)")
@@ -327,7 +333,7 @@ def _add_sessions(sub) -> None:
                    help="predict every day's sessions (after a 14-day warm-up) from the sessions that ended before "
                         "it, and print the predictor's errors and interval coverage by month")
     p.add_argument("--predictions", help="with --predict: write each session's truth and prediction (CSV) here")
-    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
+    _json_flag(p)
     p.set_defaults(func=_cmd_sessions)
 
 
@@ -424,7 +430,7 @@ def _add_fleet(sub) -> None:
     fc.add_argument("--friction-decel-mps2", type=float,
                     help="steps braking harder than this [m/s^2] are left out (default 1.3)")
     fc.add_argument("--out", help="write the table here (.csv, or .parquet)")
-    fc.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
+    _json_flag(fc)
     fs = fsub.add_parser("schedule", help="schedule every station-day scenario of a folder, one row per day",
                          epilog="example: evopt fleet schedule days/ --workers 2 --out results/  "
                                 "(days/*.toml or days/*/scenario.toml)")
@@ -432,7 +438,7 @@ def _add_fleet(sub) -> None:
     fs.add_argument("--workers", type=int, help=cluster_help["workers"])
     fs.add_argument("--scheduler", help=cluster_help["scheduler"])
     fs.add_argument("--out", help="folder for days.parquet and the per-vehicle tables (vehicles/station_day=NAME/)")
-    fs.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
+    _json_flag(fs)
     p.set_defaults(func=_cmd_fleet)
 
 
@@ -486,7 +492,7 @@ def _add_zoo(sub) -> None:
     zl.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of a table")
     zr = zsub.add_parser("run", help="run instances, exit 1 if any leaves its tolerance")
     zr.add_argument("names", nargs="*", help="instances to run (default: all)")
-    zr.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
+    _json_flag(zr)
     zr.add_argument("--root", help="zoo folder (default: problems/)")
     p.set_defaults(func=_cmd_zoo)
 
@@ -565,7 +571,7 @@ def _add_estimate(sub) -> None:
     p.add_argument("--no-bad-data", action="store_true", help="skip the chi-square / normalised-residual loop")
     p.add_argument("--solver", help="cvxpy solver (default CLARABEL)")
     p.add_argument("--confidence", type=float, default=0.95, help="level of the intervals (default 0.95)")
-    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
+    _json_flag(p)
     _add_noise_options(p)
     p.set_defaults(func=_cmd_estimate)
 
@@ -620,7 +626,7 @@ def _add_predict(sub) -> None:
     p.add_argument("--method", choices=["per_trip", "profile"], default="per_trip",
                    help="per_trip (default: mean kWh/km over the trips) or profile (one mean trip)")
     p.add_argument("--uncertainty", action="store_true", help="add the parameters' standard deviation [kWh]")
-    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
+    _json_flag(p)
     p.add_argument("--out", help="write the vehicles table to this CSV")
     _add_noise_options(p)
     p.set_defaults(func=_cmd_predict)
@@ -692,7 +698,7 @@ def _add_day(sub) -> None:
     p.add_argument("--solver", default="HIGHS", help="cvxpy LP solver (default HIGHS; Clarabel is the fallback)")
     p.add_argument("--plots", help="write thesis Figs. 4.11-4.14 (EV power per test) to this folder")
     p.add_argument("--out", help="write the cost table to this CSV")
-    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
+    _json_flag(p)
     p.set_defaults(func=_cmd_day)
 
 
@@ -787,7 +793,7 @@ def _add_schedule(sub) -> None:
     p.add_argument("--dayfirst", action="store_true", help="times are day-first (31/01/2025 09:00), not ISO 8601")
     p.add_argument("--date-format", help="strftime format of the times, e.g. '%%d/%%m/%%Y %%H:%%M' (default ISO 8601)")
     p.add_argument("--out-dir", help="write vehicles.csv, power.csv and ev_power_kw.csv here")
-    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
+    _json_flag(p)
     p.set_defaults(func=_cmd_schedule)
 
 
@@ -894,7 +900,7 @@ def _add_queue(sub) -> None:
     p.add_argument("--compare-lp", action="store_true", help="beside the LP optimum at the same P_CS (about 10 s)")
     p.add_argument("--plot", help="save queue length over the day and the waiting-time histogram to this PNG")
     p.add_argument("--out", help="write the per-vehicle record to this CSV")
-    p.add_argument("--json", action="store_true", help="print one JSON envelope {command, version, result, notes} instead of tables")
+    _json_flag(p)
     p.set_defaults(func=_cmd_queue)
 
 
