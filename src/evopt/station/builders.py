@@ -584,13 +584,10 @@ class V2GLimits:
         eps = THROUGHPUT_COST if self.throughput_cost is None else float(self.throughput_cost)
         if eps > 0:
             # the discharged part of each V2G cell, at the tie-break's cost: equal-cost plans in which
-            # one vehicle discharges into another are not picked over the one that does not. Written
-            # as a split p = charge - discharge: HiGHS's simplex solves it 7x faster than the same
-            # tie-break as discharge >= -p (600 vehicles x 180 steps: 4.7 s against 34 s, the same cost)
-            top = v["max_kw"].to_numpy(float)[owner]
-            charge = cp.Variable(m, bounds=[np.zeros(m), top], name="v2g_charge_kw")
-            out = cp.Variable(m, bounds=[np.zeros(m), top], name="v2g_discharge_kw")
-            ctx.add_constraint("v2g.split", p[cells] == charge - out)
+            # one vehicle discharges into another are not picked over the one that does not
+            out = cp.Variable(m, bounds=[np.zeros(m), v["max_kw"].to_numpy(float)[owner]],
+                              name="v2g_discharge_kw")
+            ctx.add_constraint("v2g.discharge_part", out >= -p[cells])
             ctx.costs["v2g_throughput"] = (eps * dt) * cp.sum(out)
 
     def values(self, ctx: Context) -> dict[str, Any]:
