@@ -1,7 +1,7 @@
 """The offline day as a minimum-cost flow (evopt.station.flow) against the LP: the same optimum.
 
-The flow is what schedule_day uses for a plain offline day (no storage, V2G, deadlines, grid
-limits): every case here is solved both ways, and the flow's cost, energies and statuses must be
+The flow is what schedule_day uses for a plain offline day (tests/test_v2g_flow.py has the V2G
+and storage days): every case here is solved both ways, and the flow's cost, energies and statuses must be
 the LP's (HiGHS on the cvxpy model, itself held to an independent scipy formulation in
 test_schedule), including partial first and last steps, infeasible demands, negative prices and
 port groups. A second reference, tests/direct_lp.py, is checked on one day directly.
@@ -93,11 +93,16 @@ def test_the_flow_against_an_independent_formulation():
     assert abs(res.vehicles.delivered_kwh.sum() - ref["delivered_kwh"]) <= 1e-6 * ref["delivered_kwh"]
 
 
-def test_days_that_are_not_transportation_problems_use_the_lp():
+def test_which_days_take_the_flow_and_which_the_lp():
     station, vehicles, series = random_day(3, n=20)
     with_storage = evopt.Station(slots=20, slot_kw=11.0, capacity_kw=40.0, storage=evopt.Storage(50.0, 20.0))
-    assert "MCF" not in set(evopt.schedule_day(with_storage, vehicles, series, policy="offline").solves.solver)
-    assert "MCF" not in set(evopt.schedule_day(station, vehicles, series, policy="offline", v2g=True).solves.solver)
+    limited = evopt.Station(slots=20, slot_kw=11.0, capacity_kw=40.0, grid_import_kw=60.0)
+    # storage stands apart from the vehicles (its own LP); V2G is the network simplex's
+    res = evopt.schedule_day(with_storage, vehicles, series, policy="offline")
+    assert res.path == "MCF + HIGHS (site)"
+    assert evopt.schedule_day(station, vehicles, series, policy="offline", v2g=True).path == "MCF-V2G"
+    # a grid limit joins them: the LP
+    assert evopt.schedule_day(limited, vehicles, series, policy="offline").path == "HIGHS"
     # a rolling window is a flow too (test_rolling_windows_are_the_lp_optimum); one whose builders have
     # no flow form is not
     assert set(evopt.schedule_day(station, vehicles, series, policy="mpc", progress=False).solves.solver) == {"MCF"}
@@ -106,8 +111,8 @@ def test_days_that_are_not_transportation_problems_use_the_lp():
     exact.builders = lambda *a: [DeferredEnergy(b.fleet, b.capacity_kw, segments=3, linear=False)
                                  if isinstance(b, DeferredEnergy) else b for b in exact_builders(*a)]
     assert "HIGHS" in set(evopt.schedule_day(station, vehicles, series, policy=exact, progress=False).solves.solver)
-    with pytest.raises(evopt.InputError, match="storage"):
-        evopt.schedule_day(with_storage, vehicles, series, policy="offline", solver="MCF")
+    with pytest.raises(evopt.InputError, match="grid limits"):
+        evopt.schedule_day(limited, vehicles, series, policy="offline", solver="MCF")
     res = evopt.schedule_day(station, vehicles, series, policy="offline")
     assert res.power.capacity_shadow_per_kwh.isna().all()  # no duals from the flow
 

@@ -35,11 +35,14 @@ def _dask():
 
 def warm_worker() -> None:
     """Import what the tasks run (evopt's station and estimation, cvxpy, the solvers) once per
-    worker, when the cluster starts, rather than inside the first task (about 2 s a worker)."""
+    worker, when the cluster starts (and the V2G flow's compiled simplex), rather than inside the first task (about 2 s a worker)."""
     import importlib
 
     for name in ("evopt.station.schedule", "evopt.estimation.battery_model", "evopt.fleet.characterise"):
         importlib.import_module(name)
+    from ..station import netsimplex
+
+    netsimplex.warm()  # the V2G flow's compiled simplex: from numba's cache, or compiled once here
 
 
 def check_cluster_args(workers: Any, scheduler: Any) -> None:

@@ -47,15 +47,28 @@ def available() -> bool:
 
 
 def applicable(day: Any, station: Any, *, v2g: bool, extra: list) -> str | None:
-    """None if the day is a transportation problem (module docstring), else why it is not."""
+    """None if the day's EV problem is a flow (module docstring) and its site part stands apart,
+    else why not. V2G needs the network simplex (numba); storage and curtailable PV are solved apart
+    from the vehicles, which is exact while nothing but the linear cost joins them (no grid limits, no
+    export price)."""
+    from . import netsimplex
+
     v = day.vehicles
-    reasons = [(v2g, "V2G"), (station.storage is not None, "storage"),
-               (bool(extra), "extra builders"), (station.pv_curtailable, "curtailable PV"),
+    reasons = [(v2g and not netsimplex.available(), "V2G without numba"),
+               (bool(extra), "extra builders"),
                (station.grid_import_kw is not None or station.grid_export_kw is not None, "grid limits"),
                (day.export_price is not None, "an export price"),
-               ("label" in v and bool(v["label"].fillna(False).astype(bool).any()), "deadline labels")]
+               (_has_deadlines(v), "deadline labels")]
     found = [why for cond, why in reasons if cond]
     return ", ".join(found) if found else None
+
+
+def _has_deadlines(v: Any) -> bool:
+    """Whether a labelled vehicle's deadline comes before its departure (DeadlineLabels then binds)."""
+    if "label" not in v or "deadline_step" not in v:
+        return False
+    labelled = v["label"].fillna(False).astype(bool).to_numpy()
+    return bool((labelled & (v["deadline_step"].to_numpy(int) < v["end_step"].to_numpy(int))).any())
 
 
 def solve_flow(layout: dict[str, np.ndarray], price: np.ndarray, capacity_kw: float | np.ndarray, dt_h: float,
@@ -218,3 +231,165 @@ def window_terms(builders: list, ctx: Any, layout: dict[str, np.ndarray]) -> tup
     room = deferred["room"] if deferred is not None else np.zeros(0)
     return cell_cost, {"rows": rows, "cap": np.minimum(need, layout["later_kwh"])[rows], "cost": cost[rows],
                        "order": order, "room": room}
+
+
+def v2g_limits(vehicles: Any, layout: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Each vehicle's cumulative-energy band in the window [kWh], as
+    [`V2GLimits`][evopt.station.builders.V2GLimits] builds it: (floor, headroom), relative to its
+    energy at the window's start."""
+    v = vehicles
+    delivered = v["delivered_kwh"].to_numpy(float) if "delivered_kwh" in v else np.zeros(len(v))
+    floor = -(v["v2g_kwh"].to_numpy(float) if "v2g_kwh" in v else np.zeros(len(v))) - delivered
+    demand = v["energy_kwh"].to_numpy(float)
+    head = v["headroom_kwh"].fillna(v["energy_kwh"]).to_numpy(float) if "headroom_kwh" in v else demand
+    return np.minimum(floor, 0.0), np.maximum(np.maximum(head, demand) - delivered, 0.0)
+
+
+#: energy unit of the V2G flow [kWh]: finer than the plain flow's (its cells' floors cost a vehicle at
+#: full power up to a unit a cell; the network simplex's work does not grow with the magnitudes)
+V2G_ENERGY_UNIT_KWH = 1e-8
+
+#: the V2G flow's cost unit: the largest cost of an arc is this many units (an exact int64 optimum
+#: with room for the potentials; see `solve_v2g_flow`)
+V2G_COST_UNITS = 1e10
+
+
+def _v2g_network(layout: dict[str, np.ndarray], floor: np.ndarray, head: np.ndarray, price: np.ndarray,
+                 up_kw: np.ndarray, down_kw: np.ndarray, dt_h: float, steps: int, cell_cost: np.ndarray | None,
+                 deferred: dict | None, eps: float) -> dict:
+    """The time-expanded network of `solve_v2g_flow` as arrays (energy in `V2G_ENERGY_UNIT_KWH`, costs in $/kWh)."""
+    veh, step, upper, need = layout["veh"], layout["step"], layout["upper"], layout["need"]
+    nv, unit = len(need), V2G_ENERGY_UNIT_KWH
+    two_way = layout["lower"] < 0
+    cell_cap = np.floor(upper * dt_h / unit * (1 + 1e-12)).astype(np.int64)
+    # floors everywhere: the flow never passes a limit, and a vehicle never gets more than its need
+    need_u = np.floor(np.maximum(need, 0.0) / unit * (1 + 1e-12)).astype(np.int64)
+    stock = np.floor(-floor / unit * (1 + 1e-12)).astype(np.int64)  # what it may give back [units]
+    band = np.floor(head / unit * (1 + 1e-12)).astype(np.int64) + stock
+    k = np.flatnonzero(two_way)
+    owner = veh[k]
+    m = len(k)
+    G, S, E = 0, 1 + np.arange(steps), 1 + steps + np.arange(nv)
+    N = 1 + steps + nv + np.arange(m)  # a V2G vehicle's battery at each step of its stay
+    X = 1 + steps + nv + m  # the shortfall's node
+    one = np.flatnonzero(~two_way)
+    firsts = np.r_[True, owner[1:] != owner[:-1]] if m else np.zeros(0, bool)
+    lasts = np.r_[owner[1:] != owner[:-1], True] if m else np.zeros(0, bool)
+    ccost = np.zeros(len(veh)) if cell_cost is None else np.asarray(cell_cost, float)
+    up_u = np.floor(np.maximum(up_kw, 0.0) * dt_h / unit).astype(np.int64)
+    down_u = np.floor(np.maximum(down_kw, 0.0) * dt_h / unit).astype(np.int64)
+    parts = [  # (tails, heads, capacities, costs)
+        (np.zeros(steps, np.int64), S, up_u, price),  # the grid into the station
+        (S, np.zeros(steps, np.int64), down_u, -price),  # the station back into the grid (V2G)
+        (S[step[one]], E[veh[one]], cell_cap[one], ccost[one]),  # one-way cells
+        (S[step[k]], N, cell_cap[k], ccost[k]),  # charging a V2G vehicle
+        # discharging it, at the tie-break's cost (THROUGHPUT_COST: equal-cost plans in which one
+        # vehicle discharges into another are not taken over the one that does not)
+        (N, S[step[k]], cell_cap[k], np.full(m, eps)),
+        (N, np.where(lasts, E[owner], np.r_[N[1:], 0]) if m else N, band[owner], np.zeros(m)),  # its battery
+        (np.array([G]), np.array([X]), np.array([int(need_u.sum())]), np.array([np.nan])),  # shortfall
+        (np.full(nv, X), E, need_u, np.zeros(nv)),
+    ]
+    nodes = X + 1
+    supply = np.zeros(nodes, np.int64)
+    supply[G] = need_u.sum()
+    np.add.at(supply, N[firsts], stock[owner[firsts]])
+    two_veh = np.zeros(nv, bool)
+    two_veh[owner] = True
+    supply[E] -= need_u + np.where(two_veh, stock, 0)
+    if deferred is not None and len(deferred["rows"]):
+        # what vehicles staying past the window may leave to the rest of their stay, from the grid
+        # through a chain of departures: the arc into the k-th group carries what the first k+1
+        # groups defer, at most room[k] (DeferredEnergy's cumulative bound; as in solve_flow, only
+        # the bounds that can bind are kept)
+        rows, order, room = deferred["rows"], deferred["order"], np.asarray(deferred["room"], float)
+        cap_units = np.minimum(np.floor(np.maximum(deferred["cap"], 0.0) / unit).astype(np.int64), need_u[rows])
+        room_units = np.floor(np.maximum(room, 0.0) / unit).astype(np.int64)
+        reach = np.cumsum(cap_units[order]) if len(order) else np.zeros(0, np.int64)
+        later_min = np.minimum.accumulate(room_units[::-1])[::-1] if len(order) else np.zeros(0, np.int64)
+        keep = (reach > room_units) & (room_units <= later_min)
+        group = np.concatenate([[0], np.cumsum(keep)[:-1]]) if len(order) else np.zeros(0, np.int64)
+        g = int(keep.sum()) + 1
+        chain = nodes + np.arange(g)
+        tail = np.zeros(len(rows), np.int64)  # unbounded rows straight from the grid
+        tail[order] = chain[group]
+        parts += [(tail, E[rows], cap_units, np.asarray(deferred["cost"], float)),
+                  # grid -> last group -> ... -> group 0: the arc into group k carries groups <= k
+                  (np.r_[G, chain[1:][::-1]], chain[::-1], np.r_[int(cap_units.sum()), room_units[keep][::-1]],
+                   np.zeros(g))]
+        nodes += g
+        supply = np.r_[supply, np.zeros(g, np.int64)]
+    tails, heads, caps, costs = (np.concatenate([p[i] for p in parts]) for i in range(4))
+    return {"tails": tails.astype(np.int64), "heads": heads.astype(np.int64), "caps": caps.astype(np.int64),
+            "costs": costs, "supply": supply, "nodes": nodes, "k": k, "one": one, "steps": steps,
+            "ncells": len(veh)}
+
+
+def solve_v2g_flow(layout: dict[str, np.ndarray], floor_kwh: np.ndarray, head_kwh: np.ndarray, price: np.ndarray,
+                   capacity_kw: float | np.ndarray, dt_h: float, steps: int, *, base_kw: np.ndarray | None = None,
+                   cell_cost: np.ndarray | None = None, deferred: dict | None = None,
+                   eps: float | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The station's EV problem with V2G as a minimum-cost flow over a time-expanded network; returns
+    (cell power [kW], shortfall per vehicle [kWh], a solve record), as `solve_flow`.
+
+    The grid feeds the station's step nodes (at most the capacity x the step, at the step's price)
+    and takes back from them (at most the capacity x the step, at minus the price: a kWh discharged
+    earns the step's price, as the LP's net cost has it). A step node charges one-way vehicles
+    directly and a V2G vehicle's battery node of that step, which discharges back into it at the
+    tie-break's cost ([`THROUGHPUT_COST`][evopt.station.builders.THROUGHPUT_COST]); the battery nodes
+    of a vehicle form a chain over its stay whose arcs carry its cumulative energy less its floor, so
+    that [`V2GLimits`][evopt.station.builders.V2GLimits]' band is their capacity. The floor is the
+    vehicle's own energy at the window's start, a supply of the chain's first node; its demand is
+    its need plus that floor. The shortfall is one arc from the grid of cost above any path's
+    (number of nodes x the largest cost), so the optimum is the LP's lexicographic one: the most
+    energy, then the least cost, exactly, in one solve. ``floor_kwh``/``head_kwh`` are `v2g_limits`'s;
+    ``base_kw`` frozen EV power (the thesis policy's); ``cell_cost`` and ``deferred`` as in `solve_flow`.
+    """
+    from . import netsimplex
+    from .builders import THROUGHPUT_COST
+
+    start = time.perf_counter()
+    cap_kw = np.broadcast_to(np.asarray(capacity_kw, float), (steps,))
+    base = np.zeros(steps) if base_kw is None else np.asarray(base_kw, float)
+    net = _v2g_network(layout, np.asarray(floor_kwh, float), np.asarray(head_kwh, float),
+                       np.asarray(price, float), cap_kw - base, cap_kw + base, dt_h, steps, cell_cost, deferred,
+                       THROUGHPUT_COST if eps is None else float(eps))
+    costs = net["costs"]
+    big = np.isnan(costs)
+    top = float(np.abs(costs[~big]).max(initial=0.0))
+    # integer costs: the largest arc cost is V2G_COST_UNITS units, the shortfall's above any path's
+    scale = V2G_COST_UNITS / max(top, 1e-300)
+    units = np.round(np.where(big, 0.0, costs) * scale).astype(np.int64)
+    units[big] = (net["nodes"] + 2) * int(V2G_COST_UNITS) + 1
+    flows, feasible, pivots = netsimplex.min_cost_flow(net["tails"], net["heads"], net["caps"], units, net["supply"])
+    if not feasible:
+        raise SolverError("V2G flow: infeasible (a vehicle's own energy cannot reach its departure)")
+    power, short = _power_from_v2g_flow(flows, layout, net, dt_h, deferred)
+    record = {"solver": "MCF-V2G", "status": "optimal", "seconds": time.perf_counter() - start,
+              "fallback_from": None, "pivots": pivots}
+    return power, short, record
+
+
+def _power_from_v2g_flow(flows: np.ndarray, layout: dict[str, np.ndarray], net: dict, dt_h: float,
+                         deferred: dict | None) -> tuple[np.ndarray, np.ndarray]:
+    """The V2G flow's integer units back to cell power [kW] and each vehicle's shortfall [kWh]."""
+    veh, need, steps = layout["veh"], layout["need"], net["steps"]
+    nv, unit, k, one = len(need), V2G_ENERGY_UNIT_KWH, net["k"], net["one"]
+    m = len(k)
+    at = 2 * steps
+    units = np.zeros(len(veh))
+    units[one] = flows[at:at + len(one)]
+    at += len(one)
+    units[k] = flows[at:at + m].astype(float) - flows[at + m:at + 2 * m]
+    # the floors of the units keep every cell within its limits; the clip is for float rounding only
+    power = np.clip(units * unit / dt_h, layout["lower"], layout["upper"])
+    energy = np.bincount(veh, weights=power, minlength=nv) * dt_h
+    deferred_kwh = np.zeros(nv)
+    if deferred is not None and len(deferred["rows"]):
+        first = at + 3 * m + 1 + nv
+        np.add.at(deferred_kwh, deferred["rows"], flows[first:first + len(deferred["rows"])] * unit)
+    # what the units' floors cost a vehicle (under a unit a cell, 1e-8 kWh) stays in its shortfall: the
+    # schedule's statuses count a vehicle served within SERVED_TOL_KWH
+    short = np.maximum(need - energy - deferred_kwh, 0.0)
+    short[short < 1e-12] = 0.0
+    return power, short

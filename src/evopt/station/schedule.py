@@ -87,6 +87,18 @@ class ScheduleResult:
                     "shortfall_vs_known_kwh": float(v.shortfall_vs_known_kwh.sum())}
                    if "known_energy_kwh" in v else {})}
 
+    @property
+    def path(self) -> str:
+        """How the day was solved, e.g. ``"MCF-V2G + HIGHS (site)"``: the solvers of its windows (``MCF``
+        the plain flow, ``MCF-V2G`` the V2G flow, ``HIGHS``/``CLARABEL`` the LP), the site's own LP
+        (storage, curtailable PV) marked, where the flow solved the vehicles apart from it."""
+        if not len(self.solves) or "solver" not in self.solves:
+            return "none"
+        site = self.solves["part"].eq("site") if "part" in self.solves else pd.Series(False, index=self.solves.index)
+        ev = list(dict.fromkeys(self.solves.loc[~site, "solver"].astype(str)))
+        own = list(dict.fromkeys(self.solves.loc[site, "solver"].astype(str)))
+        return " + ".join(ev + [f"{name} (site)" for name in own]) or "none"
+
     def __repr__(self) -> str:
         s = self.summary
         return (f"ScheduleResult(policy={s['policy']!r}, v2g={s['v2g']}, vehicles={s['vehicles']} "
@@ -363,14 +375,16 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
         The window length and the period between restarts of the named rolling policies
         (default 3 h and 30 min; ignored for a policy object, which carries its own).
     solver
-        None (default): a day that is a transportation problem (no storage, V2G, deadlines, grid
-        limits, export price or extra builders) has each window solved as a minimum-cost flow where
-        its policy's builders have a flow form (the offline day, MPC, the thesis policy:
-        `evopt.station.flow`, exact and 20-30x faster on large stations; no capacity shadow
-        prices), anything else by HiGHS. ``"MCF"`` asks for the flow (an error where it does not
-        apply); a cvxpy solver name (``"HIGHS"``, ``"CLARABEL"``) for the LPs, with Clarabel the
-        fallback, tried automatically if the first solver fails or is not optimal, which
-        ``result.solves`` records.
+        None (default): the fastest exact path, which ``result.path`` names. Each window's vehicles
+        are a minimum-cost flow where the day allows it ([`evopt.station.flow`][evopt.station.flow]: no
+        grid limits, export price, deadline labels or extra builders, and a policy whose builders have a
+        flow form: the offline day, MPC, the thesis policy): the plain day by OR-tools (``"MCF"``), a
+        V2G day by evopt's network simplex (``"MCF-V2G"``), both the LP's optimum to 1e-6 and 20-50x
+        faster on large stations, without capacity shadow prices; the storage and curtailable PV,
+        which share nothing with the vehicles there, by their own small LP (HiGHS). Anything else is
+        the station LP by HiGHS. ``"MCF"`` asks for the flow (an error where it does not apply); a
+        cvxpy solver name (``"HIGHS"``, ``"CLARABEL"``) for the LP, with Clarabel the fallback, tried
+        automatically if the first solver fails or is not optimal, which ``result.solves`` records.
     solver_options
         Passed to the solver (default for HiGHS: presolve off, measured 2-9x faster on this layout).
     resolution
@@ -449,8 +463,8 @@ def schedule_day(station: Station, vehicles: pd.DataFrame, series: pd.DataFrame,
 
 
 def _flow_applies(day: Day, station: Station, v2g: bool, extra: list, auto: bool, want_flow: bool) -> bool:
-    """Whether the day's windows are solved as min-cost flows (a plain transportation problem, OR-tools
-    installed); ``solver="MCF"`` on a day that is not one is an error."""
+    """Whether the day's windows are solved as min-cost flows (`flow.applicable`, OR-tools installed);
+    ``solver="MCF"`` on a day that is not one is an error."""
     from . import flow
 
     if not (auto or want_flow):
@@ -458,7 +472,7 @@ def _flow_applies(day: Day, station: Station, v2g: bool, extra: list, auto: bool
     why = flow.applicable(day, station, v2g=v2g, extra=extra)
     if want_flow and (why or not flow.available()):
         raise InputError(f"solver='MCF': {why or 'OR-tools is not installed (pip install ortools)'}: "
-                         "the day is not a transportation problem; use the LP (solver=None or 'HIGHS')")
+                         "the day is not a flow; use the LP (solver=None or 'HIGHS')")
     return why is None and flow.available()
 
 
@@ -542,9 +556,7 @@ def solve_window(view: Day, state: State, pol: Policy, w0: int, w1: int, *, seen
 
     The one window of [`schedule_day`][evopt.station.schedule.schedule_day]'s loop, and of a live station's re-plan
     ([`evopt.service.live`][evopt.service.live]). ``seen`` (vehicles already in a window) is updated in place."""
-    from . import flow
-
-    station, dt = view.station, view.dt_h
+    station = view.station
     rows = pol.select(view, state, w0)
     if seen is not None:
         new = rows[~seen[rows]]
@@ -561,18 +573,10 @@ def solve_window(view: Day, state: State, pol: Policy, w0: int, w1: int, *, seen
                           [{**info, "solver": pol.name, "status": "planned by the policy",
                             "seconds": time.perf_counter() - t_plan}])
     if use_flow:
-        lay = fleet.layout(ctx)
-        terms = flow.window_terms(pol.builders(view, state, fleet, w0, w1), ctx, lay)
-        if terms is not None:
-            base = pol.base_ev_kw(view, state, w0, w1)
-            cap = station.capacity_kw - (0.0 if base is None else base)
-            cells, _, record = flow.solve_flow(lay, np.asarray(view.price[w0:w1], float), cap, dt, w1 - w0,
-                                               cell_cost=terms[0], deferred=terms[1])
-            ev_window = np.zeros((len(sub), w1 - w0))
-            ev_window[lay["veh"], lay["step"]] = cells
-            # the flow gives no duals (solver="HIGHS" does)
-            return WindowPlan(rows, ev_window, np.full(w1 - w0, np.nan), [{**info, **record}])
-    T = view.steps
+        plan = _flow_window(view, state, pol, fleet, ctx, w0, w1, v2g, solver, solver_options, info)
+        if plan is not None:
+            plan.rows = rows
+            return plan
     storage = station.storage
     parts = [FixedLoad(), PV(curtailable=station.pv_curtailable), fleet]
     if v2g:
@@ -580,10 +584,7 @@ def solve_window(view: Day, state: State, pol: Policy, w0: int, w1: int, *, seen
     if "deadline_step" in sub and sub["label"].any():
         parts.append(DeadlineLabels(fleet))
     if storage is not None:
-        # the day's final energy must stay reachable: charging at full power after this window
-        reachable = storage.final_kwh - storage.power_kw * storage.charge_efficiency * dt * (T - w1)
-        parts.append(StorageUnit(storage, initial_kwh=state.ess_state, final_kwh=max(reachable, storage.min_kwh),
-                                 terminal=pol.storage_terminal(view, w1), target_kwh=storage.final_kwh))
+        parts.append(_storage_unit(view, state, pol, w1))
     parts.extend(pol.builders(view, state, fleet, w0, w1))
     parts.append(StationCapacity(station.capacity_kw, base_ev_kw=pol.base_ev_kw(view, state, w0, w1)))
     if station.grid_import_kw is not None or station.grid_export_kw is not None or view.export_price is not None:
@@ -600,6 +601,59 @@ def solve_window(view: Day, state: State, pol: Policy, w0: int, w1: int, *, seen
                       ess_kw=vals["ess_kw"] if storage is not None else None,
                       ess_energy_kwh=vals["ess_energy_kwh"] if storage is not None else None,
                       pv_kw=vals["pv_kw"], extra_costs=extra_costs)
+
+
+def _storage_unit(view: Day, state: State, pol: Policy, w1: int) -> StorageUnit:
+    """The storage of a window ending at ``w1``, from the state's energy."""
+    storage = view.station.storage
+    # the day's final energy must stay reachable: charging at full power after this window
+    reachable = storage.final_kwh - storage.power_kw * storage.charge_efficiency * view.dt_h * (view.steps - w1)
+    return StorageUnit(storage, initial_kwh=state.ess_state, final_kwh=max(reachable, storage.min_kwh),
+                       terminal=pol.storage_terminal(view, w1), target_kwh=storage.final_kwh)
+
+
+def _flow_window(view: Day, state: State, pol: Policy, fleet: EVFleet, ctx: Context, w0: int, w1: int, v2g: bool,
+                 solver: str, solver_options: dict | None, info: dict) -> "WindowPlan | None":
+    """A window by the flows (`evopt.station.flow`), or None if its policy's builders have no flow form.
+
+    The site's own part (storage, curtailable PV) does not share anything with the vehicles when the
+    grid has no limits and no export price (the caller's `flow.applicable`): the cost is linear in the
+    net power and the station's capacity binds EV power only, so it is its own small LP, solved apart.
+    """
+    from . import flow
+
+    station, dt = view.station, view.dt_h
+    lay = fleet.layout(ctx)
+    terms = flow.window_terms(pol.builders(view, state, fleet, w0, w1), ctx, lay)
+    if terms is None:
+        return None
+    base = pol.base_ev_kw(view, state, w0, w1)
+    price = np.asarray(view.price[w0:w1], float)
+    if v2g and lay["v2g"].any():
+        floor, head = flow.v2g_limits(fleet.vehicles, lay)
+        cells, _, record = flow.solve_v2g_flow(lay, floor, head, price, station.capacity_kw, dt, w1 - w0,
+                                               base_kw=base, cell_cost=terms[0], deferred=terms[1])
+    else:
+        cap = station.capacity_kw - (0.0 if base is None else base)
+        cells, _, record = flow.solve_flow(lay, price, cap, dt, w1 - w0, cell_cost=terms[0], deferred=terms[1])
+    ev_window = np.zeros((len(fleet.vehicles), w1 - w0))
+    ev_window[lay["veh"], lay["step"]] = cells
+    # the flow gives no duals (solver="HIGHS" does)
+    plan = WindowPlan(np.zeros(0, int), ev_window, np.full(w1 - w0, np.nan), [{**info, **record}])
+    if station.storage is None and not station.pv_curtailable:
+        return plan
+    site = [FixedLoad(), PV(curtailable=station.pv_curtailable)]
+    if station.storage is not None:
+        site.append(_storage_unit(view, state, pol, w1))
+    problem = StationProblem(Context(day=view, start=w0, stop=w1), site)
+    problem.solve(solver=solver, options=solver_options or {})
+    vals = problem.values()
+    plan.solves += [{**info, **sv, "part": "site"} for sv in problem.solves]
+    plan.pv_kw = vals["pv_kw"]
+    if station.storage is not None:
+        plan.ess_kw, plan.ess_energy_kwh = vals["ess_kw"], vals["ess_energy_kwh"]
+    return plan
+
 
 def _interval_mode(pol) -> bool | str:
     """How a policy plans on known intervals: False (on the points), True (the early departure), "point"

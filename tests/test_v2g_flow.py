@@ -1,0 +1,202 @@
+"""V2G and storage days by the flows (evopt.station.flow, evopt.station.netsimplex) against LPs.
+
+A V2G day's vehicles are a minimum-cost flow over a time-expanded network, solved by evopt's network
+simplex; the storage and curtailable PV are their own LP. Each is checked against a reference that
+shares no code with it: the simplex against OR-tools' cost-scaling min-cost flow on random networks
+(the same integer optimum), whole days against tests/direct_lp.py (scipy's HiGHS on a formulation
+written out row by row) with V2G floors, storage with and without losses, curtailable PV, port groups
+and negative prices, and rolling windows (MPC, the thesis policy) against the station LP of their own
+builders, into which the flow's schedule is put.
+"""
+
+import sys
+from pathlib import Path
+
+import dataclasses
+import numpy as np
+import pandas as pd
+import pytest
+
+import evopt
+from evopt.station import flow, netsimplex
+from evopt.station import schedule as engine
+from evopt.station.builders import DeferredEnergy, EVFleet
+from evopt.station.model import prepare_day
+from evopt.station.policies import MPC, get_policy
+
+sys.path.insert(0, str(Path(__file__).parent))
+from direct_lp import solve_direct  # noqa: E402
+from test_flow import random_day  # noqa: E402
+
+pytestmark = pytest.mark.skipif(not netsimplex.available(), reason="numba (a core dependency) is not installed")
+
+
+def test_the_network_simplex_is_the_exact_optimum():
+    from ortools.graph.python import min_cost_flow as ortools_flow
+
+    rng = np.random.default_rng(7)
+    infeasible = 0
+    for trial in range(300):
+        n = int(rng.integers(2, 40))
+        m = int(rng.integers(n, 6 * n))
+        tails = rng.integers(0, n, m)
+        heads = (tails + rng.integers(1, n, m)) % n
+        caps, costs = rng.integers(0, 20, m), rng.integers(-10, 30, m)
+        supply = np.zeros(n, np.int64)
+        for _ in range(5):
+            a, b = rng.integers(0, n, 2)
+            x = int(rng.integers(0, 10))
+            supply[a] += x
+            supply[b] -= x
+        ref = ortools_flow.SimpleMinCostFlow()
+        ref.add_arcs_with_capacity_and_unit_cost(tails, heads, caps, costs)
+        ref.set_nodes_supplies(np.arange(n), supply)
+        status = ref.solve()
+        flows, feasible, _ = netsimplex.min_cost_flow(tails, heads, caps, costs, supply)
+        assert feasible == (status == ref.OPTIMAL), trial
+        if not feasible:
+            infeasible += 1
+            continue
+        assert int(flows @ costs) == ref.optimal_cost(), trial
+        assert ((flows >= 0) & (flows <= caps)).all()
+        np.testing.assert_array_equal(np.bincount(tails, flows, n) - np.bincount(heads, flows, n), supply)
+    assert 10 < infeasible < 290  # both kinds are exercised
+
+
+def v2g_day(seed):
+    """A random day (test_flow.random_day) with V2G floors, and by seed storage (lossless or with
+    losses), curtailable PV, port groups, negative prices and a tight capacity."""
+    rng = np.random.default_rng(seed + 1000)
+    station, vehicles, series = random_day(seed, n=30, tight=seed % 2 == 0, negative=seed % 3 == 0, ports=seed % 4 == 1)
+    vehicles["v2g_kwh"] = rng.uniform(0, 8, len(vehicles)) * (rng.uniform(size=len(vehicles)) < 0.7)
+    eff = (1.0, 0.92)[seed % 2]
+    storage = evopt.Storage(60.0, 25.0, charge_efficiency=eff, discharge_efficiency=eff) if seed % 3 != 2 else None
+    slots = dict(slots=None, slot_kw=None) if station.ports else {}
+    station = dataclasses.replace(station, storage=storage, pv_curtailable=seed % 5 == 0, **slots)
+    return station, vehicles, series
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_v2g_days_are_the_lp_optimum(seed):
+    station, vehicles, series = v2g_day(seed)
+    kw = dict(policy="offline", resolution="5min", past_end="cut", v2g=True)
+    res = evopt.schedule_day(station, vehicles, series, **kw)
+    assert res.path.startswith("MCF-V2G")
+    assert ("HIGHS (site)" in res.path) == (station.storage is not None or station.pv_curtailable)
+    ref = solve_direct(prepare_day(station, vehicles, series, resolution="5min", past_end="cut"), v2g=True,
+                       details=True)
+    # the same optimum: the most energy, then the least cost (measured: 2e-7 at worst over these days)
+    assert abs(res.cost - ref["cost"]) <= 1e-6 * max(1.0, abs(ref["cost"])), (res.cost, ref["cost"])
+    assert abs(res.vehicles.delivered_kwh.sum() - ref["delivered_kwh"]) <= 1e-6 * max(1.0, ref["delivered_kwh"])
+    lp = evopt.schedule_day(station, vehicles, series, solver="HIGHS", **kw)
+    assert abs(res.vehicles.shortfall_kwh.sum() - lp.vehicles.shortfall_kwh.sum()) <= 1e-6 * max(
+        1.0, lp.vehicles.shortfall_kwh.sum())
+    if seed % 2 == 0:
+        assert lp.vehicles.shortfall_kwh.sum() > 1.0  # the lexicographic order is exercised
+    # every limit holds exactly: each vehicle's power, the station's capacity, the V2G floors
+    day = prepare_day(station, vehicles, series, resolution="5min", past_end="cut")
+    v = day.vehicles.set_index("vehicle_id")
+    power = res.ev_power[v.index]
+    assert (power.abs().to_numpy() <= v.max_kw.to_numpy()).all()
+    # the station's total: its flow units are within the capacity; the float sum of the cells may
+    # pass it by rounding (measured 4e-15 kW)
+    assert (res.power.ev_kw.abs() <= station.capacity_kw * (1 + 1e-12)).all()
+    cumulative = power.cumsum().to_numpy() * day.dt_h
+    assert (cumulative >= -v.v2g_kwh.to_numpy() - 1e-9).all()
+    assert (cumulative <= v.energy_kwh.to_numpy() + 1e-9).all()
+    assert (v.v2g_kwh > 0).any() and (power.to_numpy() < -1e-6).any()  # vehicles do discharge
+
+
+def _v2g_window(seed, w0, pol):
+    """A random V2G day and the policy's state at step ``w0`` after its earlier windows (by the flow)."""
+    import copy
+
+    station, vehicles, series = random_day(seed, n=50, tight=True, resolution_min=5)
+    vehicles["v2g_kwh"] = np.random.default_rng(seed).uniform(0, 6, len(vehicles))
+    day = prepare_day(station, vehicles, series, resolution="5min", past_end="cut")
+    v = day.vehicles
+    day.vehicles = v.assign(v2g=True, need_kwh=v["energy_kwh"].to_numpy(float), delivered_kwh=0.0)
+    nv, T = len(v), day.steps
+    state = engine.State(ev=np.zeros((nv, T)), scheduled=np.zeros(nv, bool),
+                         considered_from=v["first_step"].to_numpy(int).copy(),
+                         active=(v["status"] != "rejected").to_numpy(), v2g=True)
+    H = pol.horizon_steps(day)
+    restarts = [int(r) for r in pol.restarts(day)]
+    w0 = min(r for r in restarts if r >= w0)
+    starts = [r for r in restarts if r < w0] + [w0]
+    for a, b in zip(starts[:-1], starts[1:]):
+        win = engine.solve_window(day, state, pol, a, min(a + H, T), use_flow=True, v2g=True)
+        pol.commit(day, state, win.rows, win.ev, a, min(a + H, T), b)
+    return day, (lambda: copy.deepcopy(state)), w0, min(w0 + H, T)
+
+
+@pytest.mark.parametrize("policy,seed,w0", [(p, s, w) for p in ("mpc", "thesis") for s in range(3) for w in (36, 96)])
+def test_v2g_rolling_windows_are_the_lp_optimum(policy, seed, w0, monkeypatch):
+    # a window from a state mid-day (vehicles with energy already, some discharged; MPC's deferred
+    # energy, the thesis policy's frozen power): the V2G flow's schedule, put into the window's LP,
+    # keeps every constraint and reaches the LP's optimum (energy first, then cost with the tie-breaks)
+    made = []
+
+    class Recorded(engine.StationProblem):
+        def __init__(self, *a, **k):
+            super().__init__(*a, **k)
+            made.append(self)
+
+    pol = MPC(horizon="3h") if policy == "mpc" else get_policy("thesis", horizon="3h", restart="30min")
+    monkeypatch.setattr(engine, "StationProblem", Recorded)
+    for start in range(w0, w0 + 60, 6):  # the first window from w0 with vehicles to plan (the thesis
+        day, state, start, w1 = _v2g_window(seed, start, pol)  # policy plans only new arrivals)
+        engine.solve_window(day, state(), pol, start, w1, v2g=True, solver_options={"presolve": "off"})
+        if made and hasattr(made[-1].cost, "value"):
+            break
+    w0, prob = start, made[-1]
+    lp_cost, lp_short = float(prob.cost.value), float(prob.shortfall.value)
+    fleet = next(b for b in prob.builders if isinstance(b, EVFleet))
+    lay = fleet.layout(prob.ctx)
+    assert lay["v2g"].any()
+    terms = flow.window_terms(pol.builders(day, state(), fleet, w0, w1), prob.ctx, lay)
+    floor, head = flow.v2g_limits(fleet.vehicles, lay)
+    cells, short, _ = flow.solve_v2g_flow(lay, floor, head, day.price[w0:w1], day.station.capacity_kw, day.dt_h,
+                                          w1 - w0, base_kw=pol.base_ev_kw(day, state(), w0, w1),
+                                          cell_cost=terms[0], deferred=terms[1])
+    fleet.power.value, fleet.shortfall.value = cells, short
+    two_way = np.flatnonzero(fleet.v2g_cells)
+    for var in prob.ctx.constraints["v2g.cumulative_energy"].variables():
+        if var.name() == "ev_cumulative_kwh":
+            veh = lay["veh"][two_way]
+            cum = np.zeros(len(two_way))
+            for i in np.unique(veh):
+                at = veh == i
+                cum[at] = np.cumsum(cells[two_way][at]) * day.dt_h
+            var.value = cum
+    for var in prob.ctx.constraints["v2g.discharge_part"].variables():
+        if var.name() == "v2g_discharge_kw":
+            var.value = np.maximum(-cells[two_way], 0.0)
+    deliverable = prob.ctx.constraints.get("deferred.deliverable")
+    if deliverable is not None:
+        cum = next(x for x in deliverable.variables() if x.name() == "deferred_cumulative_kwh")
+        energy = np.bincount(lay["veh"], weights=cells * day.dt_h, minlength=len(lay["need"]))
+        d = next(b for b in pol.builders(day, state(), fleet, w0, w1) if isinstance(b, DeferredEnergy))
+        t = d.terms(prob.ctx, fleet.vehicles, lay["need"], lay["leaves_inside"])
+        deferred = np.cumsum((lay["need"] - energy - short)[t["out"][t["order"]]])
+        assert (deferred <= t["room"] + 1e-6).all() and (deferred >= -1e-6).all()
+        cum.value = np.clip(deferred, 0.0, t["room"])
+    for name, con in prob.ctx.constraints.items():
+        assert np.max(con.violation(), initial=0.0) <= 1e-6, name
+    assert short.sum() == pytest.approx(lp_short, abs=1e-5)
+    assert float(prob.cost.value) == pytest.approx(lp_cost, rel=1e-6, abs=1e-6)
+
+
+def test_days_the_flow_cannot_take_go_to_the_lp():
+    station, vehicles, series = v2g_day(3)
+    kw = dict(policy="offline", resolution="5min", past_end="cut", v2g=True)
+    for changed, why in ((dict(grid_import_kw=80.0), "grid limits"), (dict(export_price_per_kwh=-0.2), "export price")):
+        day = dataclasses.replace(station, **changed)
+        assert evopt.schedule_day(day, vehicles, series, **kw).path == "HIGHS"
+        with pytest.raises(evopt.InputError, match=why):
+            evopt.schedule_day(day, vehicles, series, solver="MCF", **kw)
+    labelled = vehicles.assign(label=np.arange(len(vehicles)) % 4 == 0,
+                               deadline=vehicles.arrival + (vehicles.departure - vehicles.arrival) / 2)
+    assert evopt.schedule_day(station, labelled, series, **kw).path == "HIGHS"
+    # a label without a deadline before departure binds nothing: still the flow
+    assert evopt.schedule_day(station, vehicles.assign(label=True), series, **kw).path.startswith("MCF-V2G")
