@@ -8,6 +8,7 @@ serial run's (checked). The extrapolation uses the measured per-task cost and th
 of going through the scheduler (1 worker against serial).
 
 Run: python benchmarks/bench_fleet.py [--vehicles 1000] [--trips 10] [--days 200] [--job fleet|city|both]
+     [--v2g] [--sizes 300 1000]
 """
 
 from __future__ import annotations
@@ -99,11 +100,19 @@ def bench_fleet(vehicles: int, trips: int) -> None:
               f"(tasks / workers, at least the scheduler's {100_000 * overhead:.0f} s)")
 
 
-def bench_city(days: int, policy: str = "offline") -> None:
+def bench_city(days: int, policy: str = "offline", v2g: bool = False, smallest: int = 300, largest: int = 1000) -> None:
     rng = np.random.default_rng(0)
-    sizes = rng.integers(300, 1001, days)
+    sizes = rng.integers(smallest, largest + 1, days)
     items = [fleet.synthetic_station_day(f"site-{k:04d}", int(n), seed=k, policy=policy) for k, n in enumerate(sizes)]
-    print(f"city: {days} station-days of {sizes.min()}-{sizes.max()} vehicles ({policy} policy, binding capacity)")
+    for it in items:
+        it.options["v2g"] = v2g
+    print(f"city: {days} station-days of {sizes.min()}-{sizes.max()} vehicles ({policy} policy"
+          f"{', V2G' if v2g else ''}, binding capacity)")
+    if v2g:
+        # the serial run in this process: the V2G flow's compiled simplex loaded first, as the workers do
+        from evopt.station import netsimplex
+
+        netsimplex.warm()
 
     def same(a, b):
         cols = [c for c in a.days.columns if c != "seconds"]
@@ -119,11 +128,14 @@ def main() -> None:
     parser.add_argument("--days", type=int, default=200, help="station-days (default 200)")
     parser.add_argument("--job", choices=["fleet", "city", "both"], default="both", help="which job (default both)")
     parser.add_argument("--policy", default="offline", help="the station-days' policy (default offline; mpc: rolling)")
+    parser.add_argument("--v2g", action="store_true", help="the station-days with V2G (issue 23's city)")
+    parser.add_argument("--sizes", type=int, nargs=2, default=[300, 1000], metavar=("SMALLEST", "LARGEST"),
+                        help="station-day sizes drawn between these (default 300 1000 vehicles)")
     args = parser.parse_args()
     if args.job in ("fleet", "both"):
         bench_fleet(args.vehicles, args.trips)
     if args.job in ("city", "both"):
-        bench_city(args.days, args.policy)
+        bench_city(args.days, args.policy, args.v2g, *args.sizes)
 
 
 if __name__ == "__main__":

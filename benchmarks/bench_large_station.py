@@ -1,9 +1,18 @@
-"""One large station (issue 14): the offline LP of a one-minute day (09:00-22:00) with a binding
-capacity (0.15 x n x 7 kW), n = 500 ... 4000 vehicles, through evopt beside the same LP built
-directly for highspy (dual simplex, the default; and interior point without crossover), with the
-optima cross-checked to 1e-6. The target is 4000 vehicles in at most 10 s on one core.
+"""One large station (issues 14 and 23): a one-minute day (09:00-22:00) with a binding capacity
+(0.15 x n x 7 kW), n = 300 ... 4000 vehicles, by evopt's default path beside the LP.
 
-Run: python benchmarks/bench_large_station.py [--sizes 500 1000 2000 4000]
+- ``--job plain``: the offline day (the min-cost flow) against the same LP built directly for highspy
+  (dual simplex; ``--ipm``: also interior point without crossover). Target: 4000 vehicles <= 10 s.
+- ``--job v2g``: the offline day with V2G (the network simplex) against the direct LP (up to
+  ``--lp-max`` vehicles: it takes 82 s at 1000) and evopt's own LP path (``solver="HIGHS"``, up to
+  ``--evopt-lp-max``), the growth exponent between sizes. Targets: 1000 <= 5 s, 4000 <= 20 s, n^1.2.
+- ``--job mpc``: the default MPC (26 windows), plain and with V2G, with the LP path's time for the
+  smallest size. Targets: 4000 vehicles <= 5 s; with V2G 1000 <= 5 s.
+
+Every row checks that the optima agree (1e-6 relative). ``--record PATH`` writes the rows as JSON
+(docs/_measured/large_station*.json are what docs/station.md shows).
+
+Run: python benchmarks/bench_large_station.py [--job plain|v2g|mpc] [--sizes ...] [--record PATH]
 """
 
 from __future__ import annotations
@@ -12,6 +21,8 @@ import argparse
 from pathlib import Path
 import os
 import time
+
+import numpy as np
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -24,13 +35,7 @@ from evopt.station.model import prepare_day  # noqa: E402
 TARGET_S = 10.0
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", type=int, nargs="+", default=[500, 1000, 2000, 4000], help="vehicles (default 500-4000)")
-    parser.add_argument("--ipm", action="store_true", help="also time the direct model by HiGHS's IPM without crossover")
-    parser.add_argument("--record", type=Path, default=None,
-                        help="write the rows as JSON (docs/_measured/large_station.json is what docs/station.md shows)")
-    args = parser.parse_args()
+def bench_plain(args) -> list[dict]:
     rows = []
     print(f"{'vehicles':>8s} {'evopt s':>8s} {'direct simplex s':>17s} {'ratio':>6s} "
           f"{'direct IPM s':>13s}  optima agree")
@@ -57,8 +62,104 @@ def main() -> None:
         if n == 4000:
             print(f"target: 4000 vehicles in <= {TARGET_S:.0f} s: {'met' if ours <= TARGET_S else 'MISSED'} "
                   f"({ours:.1f} s, {ours / TARGET_S:.1f} x the target)")
+    return rows
+
+
+def _target(label: str, seconds: float, target: float) -> None:
+    print(f"target: {label} <= {target:g} s: {'met' if seconds <= target else 'MISSED'} ({seconds:.1f} s, "
+          f"{seconds / target:.2f} x the target)")
+
+
+def _growth(rows: list[dict], key: str) -> None:
+    for a, b in zip(rows[:-1], rows[1:]):
+        if b[key] > 0 and a[key] > 0:
+            k = np.log(b[key] / a[key]) / np.log(b["vehicles"] / a["vehicles"])
+            print(f"growth {a['vehicles']} -> {b['vehicles']} vehicles: n^{k:.2f}")
+
+
+def bench_v2g(args) -> list[dict]:
+    rows = []
+    print(f"{'vehicles':>8s} {'evopt s':>8s} {'path':>8s} {'direct LP s':>12s} {'ratio':>6s} {'evopt LP s':>11s} "
+          f"{'ratio':>6s}  optima agree")
+    for n in args.sizes:
+        sd = synthetic_station_day(f"large-{n}", n, seed=0)
+        start = time.perf_counter()
+        res = schedule_day(sd.station, sd.vehicles, sd.series, policy="offline", v2g=True, progress=False)
+        ours = time.perf_counter() - start
+        row = {"vehicles": n, "evopt_s": ours, "path": res.path, "direct_s": None, "evopt_lp_s": None}
+        gaps = []
+        if n <= args.lp_max:
+            day = prepare_day(sd.station, sd.vehicles, sd.series)
+            start = time.perf_counter()
+            ref = direct_highspy(day, v2g=True)
+            row["direct_s"] = time.perf_counter() - start
+            gaps.append(abs(res.cost - ref) / max(1.0, abs(ref)))
+        if n <= args.evopt_lp_max:
+            start = time.perf_counter()
+            lp = schedule_day(sd.station, sd.vehicles, sd.series, policy="offline", v2g=True, solver="HIGHS",
+                              progress=False)
+            row["evopt_lp_s"] = time.perf_counter() - start
+            gaps.append(abs(res.cost - lp.cost) / max(1.0, abs(lp.cost)))
+        row["relative_gap"] = max(gaps) if gaps else None
+        rows.append(row)
+        fmt = lambda x: f"{x:.2f}" if x is not None else "-"  # noqa: E731
+        ratio = lambda x: f"{x / ours:.1f}" if x is not None else "-"  # noqa: E731
+        print(f"{n:8d} {ours:8.2f} {res.path:>8s} {fmt(row['direct_s']):>12s} {ratio(row['direct_s']):>6s} "
+              f"{fmt(row['evopt_lp_s']):>11s} {ratio(row['evopt_lp_s']):>6s}  "
+              + ("-" if not gaps else ("yes" if max(gaps) <= 1e-6 else "NO") + f" ({max(gaps):.1e})"))
+        for size, target in ((1000, 5.0), (4000, 20.0)):
+            if n == size:
+                _target(f"offline V2G day, {size} vehicles", ours, target)
+    _growth(rows, "evopt_s")
+    return rows
+
+
+def bench_mpc(args) -> list[dict]:
+    rows = []
+    for v2g in (False, True):
+        for n in (args.sizes if not v2g else [x for x in args.sizes if x <= args.mpc_v2g_max]):
+            sd = synthetic_station_day(f"large-{n}", n, seed=0)
+            start = time.perf_counter()
+            res = schedule_day(sd.station, sd.vehicles, sd.series, policy="mpc", v2g=v2g, progress=False)
+            ours = time.perf_counter() - start
+            row = {"vehicles": n, "v2g": v2g, "evopt_s": ours, "path": res.path, "windows": len(res.solves),
+                   "lp_s": None, "cost": res.cost, "shortfall_kwh": float(res.vehicles.shortfall_kwh.sum())}
+            if n == min(args.sizes):
+                start = time.perf_counter()
+                lp = schedule_day(sd.station, sd.vehicles, sd.series, policy="mpc", v2g=v2g, solver="HIGHS",
+                                  progress=False)
+                row["lp_s"] = time.perf_counter() - start
+                row["lp_cost"] = lp.cost
+            rows.append(row)
+            extra = (f"; the LP path {row['lp_s']:.2f} s ({row['lp_s'] / ours:.1f} x), cost {row['lp_cost']:.4f}"
+                     if row["lp_s"] is not None else "")
+            print(f"default MPC{' V2G' if v2g else '    '} {n:5d} vehicles: {ours:6.2f} s ({res.path}), cost "
+                  f"{res.cost:.4f}, short {row['shortfall_kwh']:.3f} kWh{extra}")
+        if v2g and any(r["vehicles"] == 1000 for r in rows if r["v2g"]):
+            _target("default MPC with V2G, 1000 vehicles", next(r["evopt_s"] for r in rows if r["v2g"] and
+                                                                  r["vehicles"] == 1000), 5.0)
+        if not v2g and any(r["vehicles"] == 4000 for r in rows):
+            _target("default MPC, 4000 vehicles", next(r["evopt_s"] for r in rows if r["vehicles"] == 4000), 5.0)
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--job", choices=["plain", "v2g", "mpc"], default="plain", help="which day (default plain)")
+    parser.add_argument("--sizes", type=int, nargs="+", default=None,
+                        help="vehicles (default 500-4000; v2g and mpc: 300-4000)")
+    parser.add_argument("--ipm", action="store_true", help="also time the direct model by HiGHS's IPM without crossover")
+    parser.add_argument("--lp-max", type=int, default=1000, help="v2g: the direct LP up to this size (default 1000)")
+    parser.add_argument("--evopt-lp-max", type=int, default=300,
+                        help="v2g: evopt's LP path up to this size (default 300: it takes 161 s at 1000)")
+    parser.add_argument("--mpc-v2g-max", type=int, default=2000, help="mpc: with V2G up to this size (default 2000)")
+    parser.add_argument("--record", type=Path, default=None, help="write the rows as JSON")
+    args = parser.parse_args()
+    if args.sizes is None:
+        args.sizes = [500, 1000, 2000, 4000] if args.job == "plain" else [300, 1000, 2000, 4000]
+    rows = {"plain": bench_plain, "v2g": bench_v2g, "mpc": bench_mpc}[args.job](args)
     if args.record is not None:
-        record(args.record, {"benchmark": "benchmarks/bench_large_station.py", "rows": rows})
+        record(args.record, {"benchmark": f"benchmarks/bench_large_station.py --job {args.job}", "rows": rows})
 
 
 if __name__ == "__main__":

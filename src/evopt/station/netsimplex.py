@@ -35,262 +35,220 @@ def available() -> bool:
     return njit is not None
 
 
-def _simplex(src, dst, cap, cost, demand, max_pivots):  # pragma: no cover - compiled by numba
-    n = demand.shape[0]
-    m = src.shape[0]
-    root = n
-    M = m + n
-    S = np.empty(M, np.int64)
-    D = np.empty(M, np.int64)
-    C = np.empty(M, np.int64)
-    W = np.empty(M, np.int64)
+def _init_tree(src, dst, cap, cost, demand):  # pragma: no cover - compiled by numba
+    """The arcs with the artificial ones appended (root ``n``) and the initial tree: every node below the
+    root by its artificial arc, carrying its supply or demand (a strongly feasible tree)."""
+    n, m = demand.shape[0], src.shape[0]
+    root, M = n, m + n
+    S, D, C, W = np.empty(M, np.int64), np.empty(M, np.int64), np.empty(M, np.int64), np.empty(M, np.int64)
     F = np.zeros(M, np.int64)
-    S[:m] = src
-    D[:m] = dst
-    C[:m] = cap
-    W[:m] = cost
-    tot_cap = 0
-    tot_w = 0
-    tot_d = 0
+    S[:m], D[:m], C[:m], W[:m] = src, dst, cap, cost
+    tot_cap, tot_w, tot_d = 0, 0, 0
     for k in range(m):
         tot_cap += cap[k]
         tot_w += abs(cost[k])
     for v in range(n):
         tot_d += abs(demand[v])
     # the artificial arcs: more capacity than any flow, a cost above any path's
-    faux_c = 3 * max(tot_cap, tot_d, 1)
-    faux_w = 3 * max(tot_w, 1)
+    faux_c, faux_w = 3 * max(tot_cap, tot_d, 1), 3 * max(tot_w, 1)
     pi = np.zeros(n + 1, np.int64)
-    parent = np.empty(n + 1, np.int64)
-    pedge = np.empty(n + 1, np.int64)
-    size = np.empty(n + 1, np.int64)
-    nxt = np.empty(n + 1, np.int64)
-    prv = np.empty(n + 1, np.int64)
-    last = np.empty(n + 1, np.int64)
+    tree = np.empty((6, n + 1), np.int64)  # parent, parent arc, subtree size, thread next, previous, last
     for v in range(n):
         e = m + v
         if demand[v] > 0:
-            S[e] = root
-            D[e] = v
-            pi[v] = -faux_w
+            S[e], D[e], pi[v] = root, v, -faux_w
         else:
-            S[e] = v
-            D[e] = root
-            pi[v] = faux_w
-        C[e] = faux_c
-        W[e] = faux_w
-        F[e] = abs(demand[v])
-        parent[v] = root
-        pedge[v] = e
-        size[v] = 1
-        nxt[v] = v + 1
-        prv[v] = v - 1
-        last[v] = v
-    nxt[n - 1] = root
-    prv[0] = root
-    parent[root] = _NONE
-    pedge[root] = _NONE
-    size[root] = n + 1
-    nxt[root] = 0
-    prv[root] = n - 1
-    last[root] = n - 1
-    Wn = np.empty(n + 2, np.int64)
-    We = np.empty(n + 2, np.int64)
-    Rn = np.empty(n + 2, np.int64)
-    Re = np.empty(n + 2, np.int64)
-    anc = np.empty(n + 2, np.int64)
-    B = max(10, int(np.ceil(np.sqrt(m)))) if m > 0 else 1
-    if B > m:
-        B = max(m, 1)
+            S[e], D[e], pi[v] = v, root, faux_w
+        C[e], W[e], F[e] = faux_c, faux_w, abs(demand[v])
+        tree[0, v], tree[1, v], tree[2, v], tree[3, v], tree[4, v], tree[5, v] = root, e, 1, v + 1, v - 1, v
+    tree[3, n - 1], tree[4, 0] = root, root
+    tree[0, root], tree[1, root], tree[2, root], tree[3, root], tree[4, root], tree[5, root] = \
+        _NONE, _NONE, n + 1, 0, n - 1, n - 1
+    return S, D, C, W, F, pi, tree
+
+
+def _entering(S, D, W, F, pi, m, f, B):  # pragma: no cover - compiled by numba
+    """Block search: the arc of most negative reduced cost among B from ``f`` (-1 if none)."""
+    best, bi = 0, -1
+    for r in range(B):
+        k = f + r
+        if k >= m:
+            k -= m
+        c = W[k] - pi[S[k]] + pi[D[k]]
+        if F[k] != 0:
+            c = -c
+        if c < best:
+            best, bi = c, k
+    return bi
+
+
+def _cycle(i, p, q, tree, Wn, We, Rn, Re):  # pragma: no cover - compiled by numba
+    """The cycle of arc i = (p, q) with the tree, oriented from p to q: its nodes ``Wn`` and arcs ``We``
+    (arc r traversed from node r), from their apex down to p, then i, then q back up. Returns (length,
+    position of i)."""
+    parent, pedge, size = tree[0], tree[1], tree[2]
+    a, b = p, q
+    while a != b:  # the lowest common ancestor, by subtree sizes
+        if size[a] < size[b]:
+            a = parent[a]
+        elif size[a] > size[b]:
+            b = parent[b]
+        else:
+            a, b = parent[a], parent[b]
+    w = a
+    npath, x = 0, p
+    Rn[0] = p
+    while x != w:
+        Re[npath] = pedge[x]
+        x = parent[x]
+        npath += 1
+        Rn[npath] = x
+    for r in range(npath + 1):
+        Wn[r] = Rn[npath - r]
+    for r in range(npath):
+        We[r] = Re[npath - 1 - r]
+    le = npath
+    We[le] = i
+    le += 1
+    L, x = npath + 1, q
+    while x != w:
+        We[le] = pedge[x]
+        Wn[L] = x
+        le += 1
+        L += 1
+        x = parent[x]
+    return le, npath
+
+
+def _leave_and_augment(S, C, F, Wn, We, le):  # pragma: no cover - compiled by numba
+    """The leaving arc (the last blocking one in the cycle's orientation, which keeps the tree strongly
+    feasible) and the flow sent round the cycle; returns its position."""
+    jpos, delta = -1, 0
+    for r in range(le - 1, -1, -1):
+        e = We[r]
+        res = C[e] - F[e] if S[e] == Wn[r] else F[e]
+        if jpos < 0 or res < delta:
+            delta, jpos = res, r
+    if delta > 0:
+        for r in range(le):
+            e = We[r]
+            if S[e] == Wn[r]:
+                F[e] += delta
+            else:
+                F[e] -= delta
+    return jpos
+
+
+def _cut(s, t, tree):  # pragma: no cover - compiled by numba
+    """Remove the tree arc from s to its child t: t's subtree leaves the thread."""
+    parent, pedge, size, nxt, prv, last = tree[0], tree[1], tree[2], tree[3], tree[4], tree[5]
+    size_t, prev_t, last_t = size[t], prv[t], last[t]
+    next_last_t = nxt[last_t]
+    parent[t], pedge[t] = _NONE, _NONE
+    nxt[prev_t], prv[next_last_t] = next_last_t, prev_t
+    nxt[last_t], prv[t] = t, last_t
+    x = s
+    while x != _NONE:
+        size[x] -= size_t
+        if last[x] == last_t:
+            last[x] = prev_t
+        x = parent[x]
+
+
+def _reroot(q, tree, anc):  # pragma: no cover - compiled by numba
+    """Make q the root of its (cut) subtree, reversing the path from the old root down to q."""
+    parent, pedge, size, nxt, prv, last = tree[0], tree[1], tree[2], tree[3], tree[4], tree[5]
+    na, x = 0, q
+    while x != _NONE:
+        anc[na] = x
+        na += 1
+        x = parent[x]
+    for r in range(na - 1, 0, -1):
+        pp, qq = anc[r], anc[r - 1]
+        size_p, last_p, prev_q, last_q = size[pp], last[pp], prv[qq], last[qq]
+        next_last_q = nxt[last_q]
+        parent[pp], parent[qq] = qq, _NONE
+        pedge[pp], pedge[qq] = pedge[qq], _NONE
+        size[pp], size[qq] = size_p - size[qq], size_p
+        nxt[prev_q], prv[next_last_q] = next_last_q, prev_q
+        nxt[last_q], prv[qq] = qq, last_q
+        if last_p == last_q:
+            last[pp] = prev_q
+            last_p = prev_q
+        prv[pp], nxt[last_q] = last_q, pp
+        nxt[last_p], prv[qq] = qq, last_p
+        last[qq] = last_p
+
+
+def _hang(i, p, q, tree):  # pragma: no cover - compiled by numba
+    """Hang the subtree rooted at q below p by the entering arc i."""
+    parent, pedge, size, nxt, prv, last = tree[0], tree[1], tree[2], tree[3], tree[4], tree[5]
+    last_p, size_q, last_q = last[p], size[q], last[q]
+    next_last_p = nxt[last_p]
+    parent[q], pedge[q] = p, i
+    nxt[last_p], prv[q] = q, last_p
+    prv[next_last_p], nxt[last_q] = last_q, next_last_p
+    x = p
+    while x != _NONE:
+        size[x] += size_q
+        if last[x] == last_p:
+            last[x] = last_q
+        x = parent[x]
+
+
+def _shift(q, d, tree, pi, n):  # pragma: no cover - compiled by numba
+    """Potentials of q's subtree by d, or (the same, potentials being relative) the rest by -d,
+    whichever is smaller."""
+    nxt, last, size = tree[3], tree[5], tree[2]
+    if 2 * size[q] <= n + 1:
+        x, lq = q, last[q]
+        while True:
+            pi[x] += d
+            if x == lq:
+                break
+            x = nxt[x]
+    else:
+        x = nxt[last[q]]
+        while x != q:
+            pi[x] -= d
+            x = nxt[x]
+
+
+def _simplex(src, dst, cap, cost, demand, max_pivots):  # pragma: no cover - compiled by numba
+    n, m = demand.shape[0], src.shape[0]
+    S, D, C, W, F, pi, tree = _init_tree(src, dst, cap, cost, demand)
+    Wn, We, Rn, Re, anc = (np.empty(n + 2, np.int64), np.empty(n + 2, np.int64), np.empty(n + 2, np.int64),
+                           np.empty(n + 2, np.int64), np.empty(n + 2, np.int64))
+    B = min(max(10, int(np.ceil(np.sqrt(m)))), max(m, 1))
     nblocks = (m + B - 1) // B
-    f = 0
-    miss = 0
-    pivots = 0
+    f, miss, pivots = 0, 0, 0
     while miss < nblocks:
         if pivots >= max_pivots:
             return F[:m].copy(), False, pivots, False
-        best = 0
-        bi = -1
-        for r in range(B):
-            k = f + r
-            if k >= m:
-                k -= m
-            if C[k] == 0:
-                continue
-            c = W[k] - pi[S[k]] + pi[D[k]]
-            if F[k] != 0:
-                c = -c
-            if c < best:
-                best = c
-                bi = k
+        i = _entering(S, D, W, F, pi, m, f, B)
         f += B
         if f >= m:
             f -= m
-        if bi < 0:
+        if i < 0:
             miss += 1
             continue
         miss = 0
         pivots += 1
-        i = bi
-        if F[i] == 0:
-            p = S[i]
-            q = D[i]
-        else:
-            p = D[i]
-            q = S[i]
-        # the cycle: p and q up to their lowest common ancestor (the apex)
-        a = p
-        b = q
-        sa = size[a]
-        sb = size[b]
-        while True:
-            while sa < sb:
-                a = parent[a]
-                sa = size[a]
-            while sa > sb:
-                b = parent[b]
-                sb = size[b]
-            if a == b:
-                break
-            if sa == sb:
-                a = parent[a]
-                sa = size[a]
-                b = parent[b]
-                sb = size[b]
-        w = a
-        npath = 0
-        x = p
-        Rn[0] = p
-        while x != w:
-            Re[npath] = pedge[x]
-            x = parent[x]
-            npath += 1
-            Rn[npath] = x
-        L = 0
-        for r in range(npath, -1, -1):
-            Wn[L] = Rn[r]
-            L += 1
-        le = 0
-        for r in range(npath - 1, -1, -1):
-            We[le] = Re[r]
-            le += 1
-        We[le] = i
-        le += 1
-        ipos = le - 1
-        x = q
-        while x != w:
-            We[le] = pedge[x]
-            le += 1
-            Wn[L] = x
-            L += 1
-            x = parent[x]
-        # the leaving arc: the last blocking one in the cycle's orientation (from w, through i, back)
-        jpos = -1
-        delta = 0
-        for r in range(le - 1, -1, -1):
-            e = We[r]
-            res = C[e] - F[e] if S[e] == Wn[r] else F[e]
-            if jpos < 0 or res < delta:
-                delta = res
-                jpos = r
-        j = We[jpos]
-        s = Wn[jpos]
-        t = D[j] if S[j] == s else S[j]
-        if delta > 0:
-            for r in range(le):
-                e = We[r]
-                if S[e] == Wn[r]:
-                    F[e] += delta
-                else:
-                    F[e] -= delta
+        p, q = (S[i], D[i]) if F[i] == 0 else (D[i], S[i])
+        le, ipos = _cycle(i, p, q, tree, Wn, We, Rn, Re)
+        jpos = _leave_and_augment(S, C, F, Wn, We, le)
+        j, s = We[jpos], Wn[jpos]
         if i == j:
             continue
-        if parent[t] != s:
+        t = D[j] if S[j] == s else S[j]
+        if tree[0, t] != s:
             s, t = t, s
         if ipos > jpos:
             p, q = q, p
-        # cut the tree arc (s, t): t's subtree leaves the thread
-        size_t = size[t]
-        prev_t = prv[t]
-        last_t = last[t]
-        next_last_t = nxt[last_t]
-        parent[t] = _NONE
-        pedge[t] = _NONE
-        nxt[prev_t] = next_last_t
-        prv[next_last_t] = prev_t
-        nxt[last_t] = t
-        prv[t] = last_t
-        x = s
-        while x != _NONE:
-            size[x] -= size_t
-            if last[x] == last_t:
-                last[x] = prev_t
-            x = parent[x]
-        # re-root the cut subtree at q
-        na = 0
-        x = q
-        while x != _NONE:
-            anc[na] = x
-            na += 1
-            x = parent[x]
-        for r in range(na - 1, 0, -1):
-            pp = anc[r]
-            qq = anc[r - 1]
-            size_p = size[pp]
-            last_p = last[pp]
-            prev_q = prv[qq]
-            last_q = last[qq]
-            next_last_q = nxt[last_q]
-            parent[pp] = qq
-            parent[qq] = _NONE
-            pedge[pp] = pedge[qq]
-            pedge[qq] = _NONE
-            size[pp] = size_p - size[qq]
-            size[qq] = size_p
-            nxt[prev_q] = next_last_q
-            prv[next_last_q] = prev_q
-            nxt[last_q] = qq
-            prv[qq] = last_q
-            if last_p == last_q:
-                last[pp] = prev_q
-                last_p = prev_q
-            prv[pp] = last_q
-            nxt[last_q] = pp
-            nxt[last_p] = qq
-            prv[qq] = last_p
-            last[qq] = last_p
-        # hang it below p by the entering arc
-        last_p = last[p]
-        next_last_p = nxt[last_p]
-        size_q = size[q]
-        last_q = last[q]
-        parent[q] = p
-        pedge[q] = i
-        nxt[last_p] = q
-        prv[q] = last_p
-        prv[next_last_p] = last_q
-        nxt[last_q] = next_last_p
-        x = p
-        while x != _NONE:
-            size[x] += size_q
-            if last[x] == last_p:
-                last[x] = last_q
-            x = parent[x]
-        # potentials: q's subtree moves by d, or (the same, potentials being relative) the rest by -d
-        d = pi[p] - W[i] - pi[q] if q == D[i] else pi[p] + W[i] - pi[q]
-        if 2 * size[q] <= n + 1:
-            x = q
-            lq = last[q]
-            while True:
-                pi[x] += d
-                if x == lq:
-                    break
-                x = nxt[x]
-        else:
-            x = nxt[last[q]]
-            while x != q:
-                pi[x] -= d
-                x = nxt[x]
+        _cut(s, t, tree)
+        _reroot(q, tree, anc)
+        _hang(i, p, q, tree)
+        _shift(q, pi[p] - W[i] - pi[q] if q == D[i] else pi[p] + W[i] - pi[q], tree, pi, n)
     feasible = True
     for v in range(n):
         if F[m + v] != 0:
@@ -299,6 +257,9 @@ def _simplex(src, dst, cap, cost, demand, max_pivots):  # pragma: no cover - com
 
 
 if njit is not None:
+    _init_tree, _entering, _cycle, _leave_and_augment, _cut, _reroot, _hang, _shift = (
+        njit(cache=True, inline="always")(fn) for fn in (_init_tree, _entering, _cycle, _leave_and_augment, _cut,
+                                                          _reroot, _hang, _shift))
     _simplex = njit(cache=True)(_simplex)
 
 
