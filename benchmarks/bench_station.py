@@ -1,11 +1,14 @@
-"""Station LP speed (issue 5): evopt's cvxpy + HiGHS LP against the same LP built directly for highspy.
+"""Station speed (issues 5 and 23): evopt's default path (the flows, issue 23) and its cvxpy + HiGHS
+LP against the same LP built directly for highspy.
 
-- one LP, 600 vehicles x 180 steps (1 minute), present cells only, limits as bounds: evopt
-  (cvxpy canonicalisation + HiGHS) vs a direct sparse model passed to highspy; the ratio is printed
-  and the optima must agree to 1e-6;
+- one window, 600 vehicles x 180 steps (1 minute): evopt's default path (the min-cost flow; with V2G
+  the network simplex) and its LP path (cvxpy canonicalisation + HiGHS, ``solver="HIGHS"``) vs a
+  direct sparse model passed to highspy; the ratios are printed and the optima must agree to 1e-6;
 - the same with V2G (cumulative-energy floors);
-- the thesis day (1000 vehicles, 780 steps): each policy, with and without V2G, beside the offline
-  LP; HiGHS presolve on and off for the rolling day (the default, off, is chosen by this measurement).
+- the thesis day (1000 vehicles, 780 steps, the station's storage): each policy, with and without V2G
+  (Table 4.3's tests; offline with V2G is test 3's day), beside the offline day, by the default path
+  (``path`` says which); the LP path with HiGHS presolve on and off for the rolling V2G day (the
+  default, off, is chosen by this measurement).
   Before the sound policies (issue 12) the plain rolling window took 2.4 s (13.0 s with V2G) here.
 
 Run: python benchmarks/bench_station.py [--quick]
@@ -103,12 +106,14 @@ def bench_single(v2g: bool) -> bool:
     kw = dict(policy="single", v2g=v2g, end=series.index[0] + pd.Timedelta("180min"))
     t_direct = median_time(lambda: direct_highspy(day, v2g), 3)
     t_ours = median_time(lambda: evopt.schedule_day(station, vehicles, series, **kw), 3)
-    ours = evopt.schedule_day(station, vehicles, series, **kw).cost
+    t_lp = median_time(lambda: evopt.schedule_day(station, vehicles, series, solver="HIGHS", **kw), 3)
+    res = evopt.schedule_day(station, vehicles, series, **kw)
+    lp = evopt.schedule_day(station, vehicles, series, solver="HIGHS", **kw).cost
     ref = direct_highspy(day, v2g)
-    ok = abs(ours - ref) <= 1e-6 * max(1.0, abs(ref))
-    print(f"600 vehicles x 180 steps{' with V2G' if v2g else ''}: evopt (cvxpy + HiGHS) {t_ours:.2f} s, "
-          f"direct highspy {t_direct:.2f} s -> ratio {t_ours / t_direct:.2f}; optima {ours:.6f} vs {ref:.6f} "
-          f"({'agree' if ok else 'DIFFER'})")
+    ok = all(abs(x - ref) <= 1e-6 * max(1.0, abs(ref)) for x in (res.cost, lp))
+    print(f"600 vehicles x 180 steps{' with V2G' if v2g else ''}: evopt {t_ours:.2f} s ({res.path}), its LP path "
+          f"(cvxpy + HiGHS) {t_lp:.2f} s, direct highspy {t_direct:.2f} s -> ratios {t_ours / t_direct:.2f} and "
+          f"{t_lp / t_direct:.2f}; optima {res.cost:.6f}, {lp:.6f} vs {ref:.6f} ({'agree' if ok else 'DIFFER'})")
     return ok
 
 
@@ -127,23 +132,25 @@ def bench_day(quick: bool) -> dict:
         start = time.perf_counter()
         off = evopt.schedule_day(sc.station, sc.vehicles, sc.series, policy="offline", v2g=v2g, **kw)
         t_off = time.perf_counter() - start
-        out[f"offline{'-v2g' if v2g else ''}"] = {"seconds": t_off, "lps": len(off.solves)}
-        print(f"thesis day, offline LP{' V2G' if v2g else '    '}: {t_off:6.2f} s, cost {off.cost:.3f} $")
+        out[f"offline{'-v2g' if v2g else ''}"] = {"seconds": t_off, "solves": len(off.solves), "path": off.path}
+        print(f"thesis day, offline      {' V2G' if v2g else '    '}: {t_off:6.2f} s ({off.path}), cost {off.cost:.3f} $")
         for name, policy in policies.items():
             if name == "mpc-auto" and v2g:
                 continue  # 529 LPs with V2G: minutes
             start = time.perf_counter()
             res = evopt.schedule_day(sc.station, sc.vehicles, sc.series, policy=policy, v2g=v2g, **kw)
             t = time.perf_counter() - start
-            out[f"{name}{'-v2g' if v2g else ''}"] = {"seconds": t, "lps": len(res.solves)}
-            print(f"thesis day, {name:13s}{' V2G' if v2g else '    '}: {t:6.2f} s ({len(res.solves)} LPs, solver "
+            out[f"{name}{'-v2g' if v2g else ''}"] = {"seconds": t, "solves": len(res.solves), "path": res.path}
+            print(f"thesis day, {name:13s}{' V2G' if v2g else '    '}: {t:6.2f} s ({len(res.solves)} solves, {res.path}, "
+                  f"solver "
                   f"{res.solves.seconds.sum():.2f} s) = {t / t_off:.1f} x offline; cost {res.cost:.3f} $ "
                   f"({res.cost / off.cost:.4f} x offline)")
     for presolve in ("off", "on"):
         start = time.perf_counter()
         evopt.schedule_day(sc.station, sc.vehicles, sc.series, policy=policies["mpc-immediate"], v2g=True,
                            solver_options={"presolve": presolve}, **kw)
-        print(f"thesis day, mpc-immediate V2G, HiGHS presolve {presolve:3s}: {time.perf_counter() - start:.2f} s")
+        print(f"thesis day, mpc-immediate V2G, the LP path, HiGHS presolve {presolve:3s}: "
+              f"{time.perf_counter() - start:.2f} s")
     return out
 
 

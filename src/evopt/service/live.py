@@ -786,7 +786,8 @@ class LiveStation:
                       considered_from=v["first_step"].to_numpy(int).copy(), active=(v["status"] != "rejected").to_numpy())
         delivered = state.delivered_kwh(day.dt_h)
         view = Beliefs.of(day, cfg.overstay).at(w0, delivered)
-        # a window without storage, V2G or grid limits is a minimum-cost flow: the LP's optimum, faster
+        # a window without grid limits or an export price is a minimum-cost flow (the storage its own
+        # small LP): the LP's optimum, faster
         use_flow = flow.available() and flow.applicable(view, cfg.station, v2g=False, extra=[]) is None
         job.update(args=(view, state, self._pol, w0, w1), ids=ids, view=view, delivered=delivered, offs=offs,
                    flow=use_flow)

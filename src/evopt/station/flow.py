@@ -1,11 +1,12 @@
 """A window of the day as a minimum-cost flow: exact, and 20-30x faster than the LP on large stations.
 
-Without storage, V2G, deadlines, grid limits, export prices or extra builders, the offline LP is a
-transportation problem: energy flows from each vehicle (its need) through the cells of its stay
+Without V2G, deadlines, grid limits, export prices or extra builders, the vehicles' part of the LP is
+a transportation problem (storage and curtailable PV are then a small LP of their own: the cost is
+linear in the net power and the station's capacity binds EV power only, so nothing joins them): energy flows from each vehicle (its need) through the cells of its stay
 (each at most its power x the step) into the steps (each at most the station's capacity x the
 step), and a kWh in step t costs that step's price whichever vehicle takes it. The LP's order,
-the most energy first and then the least cost, is the maximum flow of least cost, which a network
-simplex (OR-tools' ``SimpleMinCostFlow``) solves exactly in integers. Energies are counted in
+the most energy first and then the least cost, is the maximum flow of least cost, which OR-tools'
+``SimpleMinCostFlow`` (cost-scaling push-relabel) solves exactly in integers. Energies are counted in
 units of 1e-7 kWh and prices in integer units fine enough that the flow's total cost fits in 64
 bits, so the flow's optimum is the LP's to about 1e-7 relative (the tests hold its energy to 1e-7
 and its cost to 1e-6 against the LP on random days, up to 800 vehicles on a one-minute grid); each
@@ -17,6 +18,10 @@ A rolling window (MPC, the thesis policy) is a flow too: the early-charging tie-
 cell, the energy a vehicle staying past the window defers an arc into a chain of departures bounded by
 the capacity left by each ([`DeferredEnergy`][evopt.station.builders.DeferredEnergy]), frozen power a lower
 step capacity (`window_terms`); a window whose builders have no such form takes the LP.
+
+With V2G the vehicles are a flow over a time-expanded network (`solve_v2g_flow`: a battery node per
+step of a vehicle's stay, chained by its cumulative energy), solved exactly by evopt's network simplex
+([`evopt.station.netsimplex`][evopt.station.netsimplex]).
 
 Measured on this machine (one core, one-minute day 09:00-22:00, capacity 0.15 x n x 7 kW,
 ``benchmarks/bench_large_station.py``): 4000 vehicles in 1.3 s, where the same LP built directly
