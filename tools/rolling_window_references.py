@@ -38,7 +38,7 @@ def main(names: list[str]) -> None:
 
         engine.StationProblem, plain = Recorded, engine.StationProblem
         try:
-            engine.solve_window(day, state, pol, w0, w1, solver_options={"presolve": "off"})
+            engine.solve_window(day, state, pol, w0, w1, solver_options={"presolve": "off"}, v2g=bool(state.v2g))
         finally:
             engine.StationProblem = plain
         prob = made[-1]
@@ -47,6 +47,9 @@ def main(names: list[str]) -> None:
               f"{len(prob.solves)} HiGHS solves")
         print(f"shortfall_kwh = {float(prob.shortfall.value):.9g}")
         print(f"objective = {float(prob.cost.value) - fixed:.9g}")
+        if state.v2g:
+            fleet = prob.builders[2]
+            print(f"discharged_kwh = {float(np.maximum(-fleet.power.value, 0.0).sum() * day.dt_h):.9g}")
         assert np.isfinite(prob.cost.value)
 
 

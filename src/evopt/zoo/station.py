@@ -248,8 +248,9 @@ def run_live_day(scenario: dict[str, Any], folder: Path) -> Metrics:
 
 def rolling_window_case(inputs: dict[str, Any]):
     """The window of kind ``rolling_window``: a bundled real day (inputs: source, date, resolution,
-    hours, site, capacity_share), MPC (``horizon``, 30-minute restarts, every arrival planned) run by its windows up to the
-    first restart at or after ``at`` (a local clock time), each solved as a flow and committed.
+    hours, site, capacity_share; ``v2g_kwh``: with V2G, every vehicle may discharge that far below its
+    arrival energy), MPC (``horizon``, 30-minute restarts, every arrival planned) run by its windows up
+    to the first restart at or after ``at`` (a local clock time), each solved as a flow and committed.
     Returns (day, state, policy, w0, w1)."""
 
 
@@ -259,11 +260,15 @@ def rolling_window_case(inputs: dict[str, Any]):
     station, vehicles, series = session_day_inputs(log, date, resolution=resolution, hours=float(inputs.get("hours", 24)),
                                                    site=inputs.get("site"),
                                                    capacity_share=float(inputs.get("capacity_share", 0.5)))
+    v2g = "v2g_kwh" in inputs
+    if v2g:
+        vehicles = vehicles.assign(v2g_kwh=float(inputs["v2g_kwh"]))
     day = prepare_day(station, vehicles, series, resolution=resolution, past_end="cut")
     v = day.vehicles
-    day.vehicles = v = v.assign(v2g=False, need_kwh=v["energy_kwh"].to_numpy(float), delivered_kwh=0.0)
+    day.vehicles = v = v.assign(v2g=v2g, need_kwh=v["energy_kwh"].to_numpy(float), delivered_kwh=0.0)
     state = State(ev=np.zeros((len(v), day.steps)), scheduled=np.zeros(len(v), bool),
-                  considered_from=v["first_step"].to_numpy(int).copy(), active=(v["status"] != "rejected").to_numpy())
+                  considered_from=v["first_step"].to_numpy(int).copy(), active=(v["status"] != "rejected").to_numpy(),
+                  v2g=v2g)
     pol = MPC(horizon=inputs.get("horizon", "3h"), restart="30min", admit="arrival")
     restarts = [int(r) for r in pol.restarts(day)]
     at = (date + pd.Timedelta(inputs["at"]) - day.times[0]) / pd.Timedelta(resolution)
@@ -272,18 +277,21 @@ def rolling_window_case(inputs: dict[str, Any]):
     seen = np.zeros(len(v), bool)
     starts = [r for r in restarts if r < w0] + [w0]
     for a, b in zip(starts[:-1], starts[1:]):
-        win = solve_window(day, state, pol, a, min(a + H, day.steps), seen=seen, use_flow=True)
+        win = solve_window(day, state, pol, a, min(a + H, day.steps), seen=seen, use_flow=True, v2g=v2g)
         pol.commit(day, state, win.rows, win.ev, a, min(a + H, day.steps), b)
     return day, state, pol, w0, min(w0 + H, day.steps)
 
 
 def window_objective(day, fleet_vehicles, lay, cells, short, terms, w0: int, w1: int) -> float:
     """A window's objective without the site's fixed flows [$]: EV energy at the step prices, the
-    early-charging tie-break and the deferred energy at each vehicle's rate (the LP's cost terms)."""
+    early-charging tie-break, the deferred energy at each vehicle's rate and, with V2G, the tie-break
+    on discharged energy (the LP's cost terms)."""
+    from ..station.builders import THROUGHPUT_COST
+
     cell_cost, deferred = terms
     dt = day.dt_h
     kwh = cells * dt
-    out = float(day.price[w0:w1][lay["step"]] @ kwh)
+    out = float(day.price[w0:w1][lay["step"]] @ kwh) + THROUGHPUT_COST * float(np.maximum(-kwh, 0.0).sum())
     if cell_cost is not None:
         out += float(cell_cost @ kwh)
     if deferred is not None and len(deferred["rows"]):
@@ -297,7 +305,8 @@ def run_rolling_window(scenario: dict[str, Any], folder: Path) -> Metrics:
     """Kind ``rolling_window``: one MPC window of a real day from its state mid-day
     (`rolling_window_case`) solved as evopt solves it, a minimum-cost flow. Metrics:
     ``vehicles`` (in the window), ``shortfall_kwh`` (owed energy neither delivered nor left to the rest
-    of a stay), ``objective`` (`window_objective`), ``seconds``."""
+    of a stay), ``objective`` (`window_objective`), ``seconds``; with V2G (``v2g_kwh``) the V2G flow, and
+    ``discharged_kwh``."""
 
 
     day, state, pol, w0, w1 = rolling_window_case(scenario["inputs"])
@@ -305,11 +314,20 @@ def run_rolling_window(scenario: dict[str, Any], folder: Path) -> Metrics:
     rows = pol.select(day, state, w0)
     sub = pol.window_fleet(day, state, rows, w0, w1)
     ctx = Context(day=day, start=w0, stop=w1)
-    fleet = EVFleet(sub)
+    v2g = bool(state.v2g)
+    fleet = EVFleet(sub, v2g=v2g)
     lay = fleet.layout(ctx)
     terms = flow.window_terms(pol.builders(day, state, fleet, w0, w1), ctx, lay)
-    cells, short, _ = flow.solve_flow(lay, day.price[w0:w1], day.station.capacity_kw, day.dt_h, w1 - w0,
-                                      cell_cost=terms[0], deferred=terms[1])
+    if v2g:
+        floor, head = flow.v2g_limits(sub, lay)
+        cells, short, _ = flow.solve_v2g_flow(lay, floor, head, day.price[w0:w1], day.station.capacity_kw, day.dt_h,
+                                              w1 - w0, cell_cost=terms[0], deferred=terms[1])
+    else:
+        cells, short, _ = flow.solve_flow(lay, day.price[w0:w1], day.station.capacity_kw, day.dt_h, w1 - w0,
+                                          cell_cost=terms[0], deferred=terms[1])
     seconds = time.perf_counter() - t0
-    return {"vehicles": float(len(rows)), "shortfall_kwh": float(short.sum()),
-            "objective": window_objective(day, sub, lay, cells, short, terms, w0, w1), "seconds": seconds}
+    out = {"vehicles": float(len(rows)), "shortfall_kwh": float(short.sum()),
+           "objective": window_objective(day, sub, lay, cells, short, terms, w0, w1), "seconds": seconds}
+    if v2g:
+        out["discharged_kwh"] = float(np.maximum(-cells, 0.0).sum() * day.dt_h)
+    return out
