@@ -341,7 +341,7 @@ def solve_v2g_flow(layout: dict[str, np.ndarray], floor_kwh: np.ndarray, head_kw
     and takes back from them (at most the capacity x the step, at minus the price: a kWh discharged
     earns the step's price, as the LP's net cost has it). A step node charges one-way vehicles
     directly and a V2G vehicle's battery node of that step, which discharges back into it at the
-    tie-break's cost ([`THROUGHPUT_COST`][evopt.station.builders.THROUGHPUT_COST]); the battery nodes
+    tie-break's cost (`THROUGHPUT_COST`); the battery nodes
     of a vehicle form a chain over its stay whose arcs carry its cumulative energy less its floor, so
     that [`V2GLimits`][evopt.station.builders.V2GLimits]' band is their capacity. The floor is the
     vehicle's own energy at the window's start, a supply of the chain's first node; its demand is
