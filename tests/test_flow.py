@@ -139,9 +139,10 @@ def test_the_flow_never_exceeds_a_vehicles_power_or_the_stations_capacity():
         assert (day.power.ev_kw <= station.capacity_kw * (1 + 1e-12)).all(), case
 
 
-def _window(seed, w0, pol, tight=True, n=60, res=5, carried=False, long=False):
+def window_state(seed, w0, pol, tight=True, n=60, res=5, carried=False, long=False, v2g=False):
     """A random day and the policy's state at step ``w0`` after its earlier windows (solved as flows and
-    committed, so that vehicles have had energy and, for the thesis policy, frozen power)."""
+    committed, so that vehicles have had energy and, for the thesis policy, frozen power); with ``v2g``,
+    vehicles may discharge up to 6 kWh below their arrival energy."""
     import copy
 
     station, vehicles, series = random_day(seed, n=n, tight=tight, resolution_min=res)
@@ -153,19 +154,21 @@ def _window(seed, w0, pol, tight=True, n=60, res=5, carried=False, long=False):
     if carried:
         # some stay past the day's end: what they can get after it is not owed inside the day
         vehicles.loc[vehicles.index[::7], "departure"] = series.index[-1] + pd.Timedelta("3h")
+    if v2g:
+        vehicles["v2g_kwh"] = np.random.default_rng(seed).uniform(0, 6, len(vehicles))
     day = prepare_day(station, vehicles, series, resolution=f"{res}min", past_end="carry" if carried else "cut")
     v = day.vehicles
-    day.vehicles = v.assign(v2g=False, need_kwh=v["energy_kwh"].to_numpy(float), delivered_kwh=0.0)
+    day.vehicles = v.assign(v2g=v2g, need_kwh=v["energy_kwh"].to_numpy(float), delivered_kwh=0.0)
     nv, T = len(v), day.steps
     state = engine.State(ev=np.zeros((nv, T)), scheduled=np.zeros(nv, bool),
                          considered_from=v["first_step"].to_numpy(int).copy(),
-                         active=(v["status"] != "rejected").to_numpy(), v2g=False)
+                         active=(v["status"] != "rejected").to_numpy(), v2g=v2g)
     H = pol.horizon_steps(day)
     restarts = [int(r) for r in pol.restarts(day)]
     w0 = min(r for r in restarts if r >= w0)  # a window the policy solves
     starts = [r for r in restarts if r < w0] + [w0]
     for a, b in zip(starts[:-1], starts[1:]):
-        win = engine.solve_window(day, state, pol, a, min(a + H, T), use_flow=True)
+        win = engine.solve_window(day, state, pol, a, min(a + H, T), use_flow=True, v2g=v2g)
         pol.commit(day, state, win.rows, win.ev, a, min(a + H, T), b)
     return day, (lambda: copy.deepcopy(state)), w0, min(w0 + H, T)
 
@@ -189,7 +192,7 @@ def test_rolling_windows_are_the_lp_optimum(policy, seed, w0, horizon, carried, 
             made.append(self)
 
     pol = MPC(horizon=horizon) if policy == "mpc" else get_policy("thesis", horizon=horizon, restart="30min")
-    day, state, w0, w1 = _window(seed, w0, pol, carried=carried, long=long)
+    day, state, w0, w1 = window_state(seed, w0, pol, carried=carried, long=long)
     monkeypatch.setattr(engine, "StationProblem", Recorded)
     engine.solve_window(day, state(), pol, w0, w1, solver_options={"presolve": "off"})
     prob = made[-1]

@@ -14,7 +14,6 @@ from pathlib import Path
 
 import dataclasses
 import numpy as np
-import pandas as pd
 import pytest
 
 import evopt
@@ -26,7 +25,7 @@ from evopt.station.policies import MPC, get_policy
 
 sys.path.insert(0, str(Path(__file__).parent))
 from direct_lp import solve_direct  # noqa: E402
-from test_flow import random_day  # noqa: E402
+from test_flow import window_state, random_day  # noqa: E402
 
 pytestmark = pytest.mark.skipif(not netsimplex.available(), reason="numba (a core dependency) is not installed")
 
@@ -107,29 +106,6 @@ def test_v2g_days_are_the_lp_optimum(seed):
     assert (v.v2g_kwh > 0).any() and (power.to_numpy() < -1e-6).any()  # vehicles do discharge
 
 
-def _v2g_window(seed, w0, pol):
-    """A random V2G day and the policy's state at step ``w0`` after its earlier windows (by the flow)."""
-    import copy
-
-    station, vehicles, series = random_day(seed, n=50, tight=True, resolution_min=5)
-    vehicles["v2g_kwh"] = np.random.default_rng(seed).uniform(0, 6, len(vehicles))
-    day = prepare_day(station, vehicles, series, resolution="5min", past_end="cut")
-    v = day.vehicles
-    day.vehicles = v.assign(v2g=True, need_kwh=v["energy_kwh"].to_numpy(float), delivered_kwh=0.0)
-    nv, T = len(v), day.steps
-    state = engine.State(ev=np.zeros((nv, T)), scheduled=np.zeros(nv, bool),
-                         considered_from=v["first_step"].to_numpy(int).copy(),
-                         active=(v["status"] != "rejected").to_numpy(), v2g=True)
-    H = pol.horizon_steps(day)
-    restarts = [int(r) for r in pol.restarts(day)]
-    w0 = min(r for r in restarts if r >= w0)
-    starts = [r for r in restarts if r < w0] + [w0]
-    for a, b in zip(starts[:-1], starts[1:]):
-        win = engine.solve_window(day, state, pol, a, min(a + H, T), use_flow=True, v2g=True)
-        pol.commit(day, state, win.rows, win.ev, a, min(a + H, T), b)
-    return day, (lambda: copy.deepcopy(state)), w0, min(w0 + H, T)
-
-
 @pytest.mark.parametrize("policy,seed,w0", [(p, s, w) for p in ("mpc", "thesis") for s in range(3) for w in (36, 96)])
 def test_v2g_rolling_windows_are_the_lp_optimum(policy, seed, w0, monkeypatch):
     # a window from a state mid-day (vehicles with energy already, some discharged; MPC's deferred
@@ -145,7 +121,7 @@ def test_v2g_rolling_windows_are_the_lp_optimum(policy, seed, w0, monkeypatch):
     pol = MPC(horizon="3h") if policy == "mpc" else get_policy("thesis", horizon="3h", restart="30min")
     monkeypatch.setattr(engine, "StationProblem", Recorded)
     for start in range(w0, w0 + 60, 6):  # the first window from w0 with vehicles to plan (the thesis
-        day, state, start, w1 = _v2g_window(seed, start, pol)  # policy plans only new arrivals)
+        day, state, start, w1 = window_state(seed, start, pol, v2g=True)  # policy plans only new arrivals)
         engine.solve_window(day, state(), pol, start, w1, v2g=True, solver_options={"presolve": "off"})
         if made and hasattr(made[-1].cost, "value"):
             break
