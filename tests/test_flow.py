@@ -173,6 +173,23 @@ def window_state(seed, w0, pol, tight=True, n=60, res=5, carried=False, long=Fal
     return day, (lambda: copy.deepcopy(state)), w0, min(w0 + H, T)
 
 
+def put_deferred(prob, pol, day, state, fleet, lay, cells, short, w0, w1):
+    """Put a flow's cumulative deferred energy by departure into the window LP's variable, checking it
+    against its bound (the capacity left by then) within the flow's unit; returns (deferred, bound),
+    or None if the window has no such bound."""
+    deliverable = prob.ctx.constraints.get("deferred.deliverable")
+    if deliverable is None:
+        return None
+    cum = next(x for x in deliverable.variables() if x.name() == "deferred_cumulative_kwh")
+    energy = np.bincount(lay["veh"], weights=cells * day.dt_h, minlength=len(lay["need"]))
+    d = next(b for b in pol.builders(day, state, fleet, w0, w1) if isinstance(b, DeferredEnergy))
+    t = d.terms(prob.ctx, fleet.vehicles, lay["need"], lay["leaves_inside"])
+    deferred = np.cumsum((lay["need"] - energy - short)[t["out"][t["order"]]])
+    assert (deferred <= t["room"] + 1e-6).all() and (deferred >= -1e-6).all()
+    cum.value = np.clip(deferred, 0.0, t["room"])
+    return deferred, t["room"]
+
+
 ROLLING = [(p, s, w0, h, c, False) for p in ("mpc", "thesis") for s in range(3)
            for w0, h in ((24, "3h"), (100, "3h"), (150, "3h"), (40, "20h")) for c in (False, True)]
 ROLLING += [("mpc", s, w0, "3h", False, True) for s, w0 in ((0, 120), (1, 120), (2, 120), (1, 60), (2, 60))]
@@ -207,21 +224,9 @@ def test_rolling_windows_are_the_lp_optimum(policy, seed, w0, horizon, carried, 
     cells, short, _ = flow.solve_flow(lay, day.price[w0:w1], cap, day.dt_h, w1 - w0,
                                       cell_cost=terms[0], deferred=terms[1])
     fleet.power.value, fleet.shortfall.value = cells, short
-    deliverable = prob.ctx.constraints.get("deferred.deliverable")
-    if deliverable is not None:
-        # the cumulative deferred energy by departure, and its bound: the capacity left by then
-        cum = next(x for x in deliverable.variables() if x.name() == "deferred_cumulative_kwh")
-        energy = np.bincount(lay["veh"], weights=cells * day.dt_h, minlength=len(lay["need"]))
-        d = next(b for b in pol.builders(day, state(), fleet, w0, w1) if isinstance(b, DeferredEnergy))
-        t = d.terms(prob.ctx, fleet.vehicles, lay["need"], lay["leaves_inside"])
-        deferred = np.cumsum((lay["need"] - energy - short)[t["out"][t["order"]]])
-        # within the flow's unit (1e-7 kWh) of its bounds
-        assert (deferred <= t["room"] + 1e-6).all() and (deferred >= -1e-6).all()
-        if long:
-            assert np.isclose(deferred, t["room"], atol=1e-6).any()  # the bound is exercised
-        cum.value = np.clip(deferred, 0.0, t["room"])
-    else:
-        assert not long
+    deferred = put_deferred(prob, pol, day, state(), fleet, lay, cells, short, w0, w1)
+    if long:
+        assert deferred is not None and np.isclose(deferred[0], deferred[1], atol=1e-6).any()  # the bound binds
     for name, con in prob.ctx.constraints.items():
         assert np.max(con.violation(), initial=0.0) <= 1e-6, name
     assert short.sum() == pytest.approx(lp_short, abs=1e-5)

@@ -19,13 +19,13 @@ import pytest
 import evopt
 from evopt.station import flow, netsimplex
 from evopt.station import schedule as engine
-from evopt.station.builders import DeferredEnergy, EVFleet
+from evopt.station.builders import EVFleet
 from evopt.station.model import prepare_day
 from evopt.station.policies import MPC, get_policy
 
 sys.path.insert(0, str(Path(__file__).parent))
 from direct_lp import solve_direct  # noqa: E402
-from test_flow import window_state, random_day  # noqa: E402
+from test_flow import put_deferred, random_day, window_state  # noqa: E402
 
 pytestmark = pytest.mark.skipif(not netsimplex.available(), reason="numba (a core dependency) is not installed")
 
@@ -148,15 +148,7 @@ def test_v2g_rolling_windows_are_the_lp_optimum(policy, seed, w0, monkeypatch):
     for var in prob.ctx.constraints["v2g.discharge_part"].variables():
         if var.name() == "v2g_discharge_kw":
             var.value = np.maximum(-cells[two_way], 0.0)
-    deliverable = prob.ctx.constraints.get("deferred.deliverable")
-    if deliverable is not None:
-        cum = next(x for x in deliverable.variables() if x.name() == "deferred_cumulative_kwh")
-        energy = np.bincount(lay["veh"], weights=cells * day.dt_h, minlength=len(lay["need"]))
-        d = next(b for b in pol.builders(day, state(), fleet, w0, w1) if isinstance(b, DeferredEnergy))
-        t = d.terms(prob.ctx, fleet.vehicles, lay["need"], lay["leaves_inside"])
-        deferred = np.cumsum((lay["need"] - energy - short)[t["out"][t["order"]]])
-        assert (deferred <= t["room"] + 1e-6).all() and (deferred >= -1e-6).all()
-        cum.value = np.clip(deferred, 0.0, t["room"])
+    put_deferred(prob, pol, day, state(), fleet, lay, cells, short, w0, w1)
     for name, con in prob.ctx.constraints.items():
         assert np.max(con.violation(), initial=0.0) <= 1e-6, name
     assert short.sum() == pytest.approx(lp_short, abs=1e-5)

@@ -568,11 +568,7 @@ class V2GLimits:
         cells = np.flatnonzero(fl.v2g_cells)
         m = len(cells)
         owner = veh[cells]
-        delivered = v["delivered_kwh"].to_numpy(float) if "delivered_kwh" in v else np.zeros(len(v))
-        floor = -(v["v2g_kwh"].to_numpy(float) if "v2g_kwh" in v else np.zeros(len(v))) - delivered
-        demand = v["energy_kwh"].to_numpy(float)
-        headroom = v["headroom_kwh"].fillna(v["energy_kwh"]).to_numpy(float) if "headroom_kwh" in v else demand
-        headroom = np.maximum(headroom, demand) - delivered
+        floor, headroom = self.band(v)
         e = cp.Variable(m, bounds=[floor[owner], headroom[owner]], name="ev_cumulative_kwh")
         same = np.r_[False, owner[1:] == owner[:-1]]  # cells are grouped by vehicle, in step order
         rows = np.concatenate([np.arange(m), np.flatnonzero(same)])
@@ -589,6 +585,18 @@ class V2GLimits:
                               name="v2g_discharge_kw")
             ctx.add_constraint("v2g.discharge_part", out >= -p[cells])
             ctx.costs["v2g_throughput"] = (eps * dt) * cp.sum(out)
+
+    @staticmethod
+    def band(vehicles: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+        """Each vehicle's cumulative energy in the window [kWh], relative to its energy at the window's
+        start: (floor, headroom), ``v2g_kwh`` below its arrival energy and ``headroom_kwh`` (default
+        its demand) above it, less what it had before the window."""
+        v = vehicles
+        delivered = v["delivered_kwh"].to_numpy(float) if "delivered_kwh" in v else np.zeros(len(v))
+        floor = -(v["v2g_kwh"].to_numpy(float) if "v2g_kwh" in v else np.zeros(len(v))) - delivered
+        demand = v["energy_kwh"].to_numpy(float)
+        headroom = v["headroom_kwh"].fillna(v["energy_kwh"]).to_numpy(float) if "headroom_kwh" in v else demand
+        return floor, np.maximum(headroom, demand) - delivered
 
     def values(self, ctx: Context) -> dict[str, Any]:
         return {}

@@ -115,10 +115,7 @@ def solve_flow(layout: dict[str, np.ndarray], price: np.ndarray, capacity_kw: fl
         # implies is dropped, and the departures between two kept bounds share a node (a long
         # chain is what makes the flow slow: measured 6x on a full station's 3 h window)
         room_units = np.floor(np.maximum(room, 0.0) / unit).astype(np.int64)
-        reach = np.cumsum(cap_units[order]) if len(order) else np.zeros(0, np.int64)
-        later_min = np.minimum.accumulate(room_units[::-1])[::-1]
-        keep = (reach > room_units) & (room_units <= later_min)
-        group = np.concatenate([[0], np.cumsum(keep)[:-1]]) if len(order) else np.zeros(0, np.int64)
+        keep, group = _binding_bounds(cap_units, order, room_units)
         m = int(keep.sum()) + 1  # groups: the last one goes to the sink unbounded
         head = np.full(len(rows), -1)
         head[order] = nodes + group
@@ -145,6 +142,18 @@ def solve_flow(layout: dict[str, np.ndarray], price: np.ndarray, capacity_kw: fl
                                     deferred)
     record = {"solver": "MCF", "status": "optimal", "seconds": time.perf_counter() - start, "fallback_from": None}
     return power, short, record
+
+
+def _binding_bounds(cap_units: np.ndarray, order: np.ndarray, room_units: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Of DeferredEnergy's cumulative bounds (``room_units`` on what the first k+1 vehicles of ``order``
+    defer), the ones that can bind: not one the first k+1 cannot reach (their caps sum to less) nor one
+    a later, lower bound implies. Returns (kept, each position's group: the bounds kept before it)."""
+    if not len(order):
+        return np.zeros(0, bool), np.zeros(0, np.int64)
+    reach = np.cumsum(cap_units[order])
+    later_min = np.minimum.accumulate(room_units[::-1])[::-1]
+    keep = (reach > room_units) & (room_units <= later_min)
+    return keep, np.concatenate([[0], np.cumsum(keep)[:-1]])
 
 
 def _power_from_flow(flows: np.ndarray, layout: dict[str, np.ndarray], cell_cap: np.ndarray, step_cap: np.ndarray,
@@ -239,15 +248,14 @@ def window_terms(builders: list, ctx: Any, layout: dict[str, np.ndarray]) -> tup
 
 
 def v2g_limits(vehicles: Any, layout: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Each vehicle's cumulative-energy band in the window [kWh], as
-    [`V2GLimits`][evopt.station.builders.V2GLimits] builds it: (floor, headroom), relative to its
-    energy at the window's start."""
-    v = vehicles
-    delivered = v["delivered_kwh"].to_numpy(float) if "delivered_kwh" in v else np.zeros(len(v))
-    floor = -(v["v2g_kwh"].to_numpy(float) if "v2g_kwh" in v else np.zeros(len(v))) - delivered
-    demand = v["energy_kwh"].to_numpy(float)
-    head = v["headroom_kwh"].fillna(v["energy_kwh"]).to_numpy(float) if "headroom_kwh" in v else demand
-    return np.minimum(floor, 0.0), np.maximum(np.maximum(head, demand) - delivered, 0.0)
+    """Each vehicle's cumulative-energy band in the window [kWh],
+    [`V2GLimits`][evopt.station.builders.V2GLimits]' own: (floor, headroom), relative to its energy at
+    the window's start, the floor at most 0 and the headroom at least 0 (float noise of earlier windows
+    cut off: the flow's chain starts at the floor)."""
+    from .builders import V2GLimits
+
+    floor, head = V2GLimits.band(vehicles)
+    return np.minimum(floor, 0.0), np.maximum(head, 0.0)
 
 
 #: energy unit of the V2G flow [kWh]: finer than the plain flow's (its cells' floors cost a vehicle at
@@ -310,10 +318,7 @@ def _v2g_network(layout: dict[str, np.ndarray], floor: np.ndarray, head: np.ndar
         rows, order, room = deferred["rows"], deferred["order"], np.asarray(deferred["room"], float)
         cap_units = np.minimum(np.floor(np.maximum(deferred["cap"], 0.0) / unit).astype(np.int64), need_u[rows])
         room_units = np.floor(np.maximum(room, 0.0) / unit).astype(np.int64)
-        reach = np.cumsum(cap_units[order]) if len(order) else np.zeros(0, np.int64)
-        later_min = np.minimum.accumulate(room_units[::-1])[::-1] if len(order) else np.zeros(0, np.int64)
-        keep = (reach > room_units) & (room_units <= later_min)
-        group = np.concatenate([[0], np.cumsum(keep)[:-1]]) if len(order) else np.zeros(0, np.int64)
+        keep, group = _binding_bounds(cap_units, order, room_units)
         g = int(keep.sum()) + 1
         chain = nodes + np.arange(g)
         tail = np.zeros(len(rows), np.int64)  # unbounded rows straight from the grid
@@ -325,9 +330,11 @@ def _v2g_network(layout: dict[str, np.ndarray], floor: np.ndarray, head: np.ndar
         nodes += g
         supply = np.r_[supply, np.zeros(g, np.int64)]
     tails, heads, caps, costs = (np.concatenate([p[i] for p in parts]) for i in range(4))
+    # where each part's arcs start: the one-way cells, charging, discharging, and the deferred rows
+    starts = np.concatenate([[0], np.cumsum([len(p[0]) for p in parts])])
     return {"tails": tails.astype(np.int64), "heads": heads.astype(np.int64), "caps": caps.astype(np.int64),
-            "costs": costs, "supply": supply, "nodes": nodes, "k": k, "one": one, "steps": steps,
-            "ncells": len(veh)}
+            "costs": costs, "supply": supply, "nodes": nodes, "k": k, "one": one,
+            "at": {"one": starts[2], "charge": starts[3], "discharge": starts[4], "deferred": starts[8]}}
 
 
 def solve_v2g_flow(layout: dict[str, np.ndarray], floor_kwh: np.ndarray, head_kwh: np.ndarray, price: np.ndarray,
@@ -378,20 +385,19 @@ def solve_v2g_flow(layout: dict[str, np.ndarray], floor_kwh: np.ndarray, head_kw
 def _power_from_v2g_flow(flows: np.ndarray, layout: dict[str, np.ndarray], net: dict, dt_h: float,
                          deferred: dict | None) -> tuple[np.ndarray, np.ndarray]:
     """The V2G flow's integer units back to cell power [kW] and each vehicle's shortfall [kWh]."""
-    veh, need, steps = layout["veh"], layout["need"], net["steps"]
-    nv, unit, k, one = len(need), V2G_ENERGY_UNIT_KWH, net["k"], net["one"]
+    veh, need = layout["veh"], layout["need"]
+    nv, unit, k, one, at = len(need), V2G_ENERGY_UNIT_KWH, net["k"], net["one"], net["at"]
     m = len(k)
-    at = 2 * steps
     units = np.zeros(len(veh))
-    units[one] = flows[at:at + len(one)]
-    at += len(one)
-    units[k] = flows[at:at + m].astype(float) - flows[at + m:at + 2 * m]
+    units[one] = flows[at["one"]:at["one"] + len(one)]
+    units[k] = (flows[at["charge"]:at["charge"] + m].astype(float)
+                - flows[at["discharge"]:at["discharge"] + m])
     # the floors of the units keep every cell within its limits; the clip is for float rounding only
     power = np.clip(units * unit / dt_h, layout["lower"], layout["upper"])
     energy = np.bincount(veh, weights=power, minlength=nv) * dt_h
     deferred_kwh = np.zeros(nv)
     if deferred is not None and len(deferred["rows"]):
-        first = at + 3 * m + 1 + nv
+        first = at["deferred"]
         np.add.at(deferred_kwh, deferred["rows"], flows[first:first + len(deferred["rows"])] * unit)
     # what the units' floors cost a vehicle (under a unit a cell, 1e-8 kWh) stays in its shortfall: the
     # schedule's statuses count a vehicle served within SERVED_TOL_KWH
