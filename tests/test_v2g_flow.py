@@ -59,6 +59,21 @@ def test_the_network_simplex_is_the_exact_optimum():
         assert int(flows @ costs) == ref.optimal_cost(), trial
         assert ((flows >= 0) & (flows <= caps)).all()
         np.testing.assert_array_equal(np.bincount(tails, flows, n) - np.bincount(heads, flows, n), supply)
+        # a given first basis: the artificial star written out is strongly feasible and taken; a tree
+        # with a cycle (two nodes each other's parent) is refused for the artificial start; both reach
+        # the same optimum
+        live = np.flatnonzero(caps > 0)
+        for pred, taken in ((np.full(n, -1), "given"), (None, "artificial")):
+            if pred is None:
+                if not len(live):
+                    continue
+                a = live[0]
+                pred = np.full(n, -1)
+                pred[tails[a]], pred[heads[a]] = a, a
+            again, feasible, _ = netsimplex.min_cost_flow(tails, heads, caps, costs, supply,
+                                                          start=(np.zeros(m, np.int64), pred))
+            assert feasible and netsimplex.last_start == taken, trial
+            assert int(again @ costs) == ref.optimal_cost(), trial
     assert 10 < infeasible < 290  # both kinds are exercised
 
 
@@ -104,6 +119,47 @@ def test_v2g_days_are_the_lp_optimum(seed):
     assert (cumulative >= -v.v2g_kwh.to_numpy() - 1e-9).all()
     assert (cumulative <= v.energy_kwh.to_numpy() + 1e-9).all()
     assert (v.v2g_kwh > 0).any() and (power.to_numpy() < -1e-6).any()  # vehicles do discharge
+
+
+def test_block_priced_v2g_days_keep_the_band_at_every_step():
+    # prices constant over an hour (12 steps) or the whole day: a battery node covers a stretch of one
+    # price, which the flow splits where the energy leaves the band inside it (the tight days need
+    # it: measured up to 8 rounds). Against the direct LP, which has the band at every step
+    rounds = []
+    for seed in range(8):
+        station, vehicles, series = v2g_day(seed)
+        block = 12 if seed < 4 else len(series)
+        series["price_per_kwh"] = series["price_per_kwh"].to_numpy()[np.arange(len(series)) // block * block]
+        kw = dict(policy="offline", resolution="5min", past_end="cut", v2g=True)
+        res = evopt.schedule_day(station, vehicles, series, **kw)
+        rounds.append(int(res.solves["rounds"].max()))
+        day = prepare_day(station, vehicles, series, resolution="5min", past_end="cut")
+        ref = solve_direct(day, v2g=True, details=True)
+        assert abs(res.cost - ref["cost"]) <= 1e-6 * max(1.0, abs(ref["cost"])), (seed, res.cost, ref["cost"])
+        assert abs(res.vehicles.delivered_kwh.sum() - ref["delivered_kwh"]) <= 1e-6 * max(1.0, ref["delivered_kwh"])
+        v = day.vehicles.set_index("vehicle_id")
+        cumulative = res.ev_power[v.index].cumsum().to_numpy() * day.dt_h
+        assert (cumulative >= -v.v2g_kwh.to_numpy() - 1e-9).all(), seed
+        assert (cumulative <= v.energy_kwh.to_numpy() + 1e-9).all(), seed
+    assert max(rounds) > 2 and min(rounds) == 1, rounds  # the splitting is exercised, and not always needed
+
+
+def test_the_crash_start_changes_the_path_not_the_optimum():
+    station, vehicles, series = v2g_day(4)
+    day = prepare_day(station, vehicles, series, resolution="5min", past_end="cut")
+    fleet = EVFleet(day.vehicles.assign(need_kwh=day.vehicles.energy_kwh), v2g=True)
+    ctx = engine.Context(day=day, start=0, stop=day.steps)
+    lay = fleet.layout(ctx)
+    floor, head = flow.v2g_limits(fleet.vehicles, lay)
+    got = {}
+    for crash in (False, True):
+        cells, short, rec = flow.solve_v2g_flow(lay, floor, head, day.price, station.capacity_kw, day.dt_h,
+                                                day.steps, crash=crash)
+        got[crash] = (float(np.bincount(lay["step"], cells, day.steps) @ day.price) * day.dt_h, short.sum(), rec)
+    assert got[False][2]["start"] == "artificial" and got[True][2]["start"] == "given"
+    assert got[True][2]["pivots"] < got[False][2]["pivots"]
+    assert abs(got[True][0] - got[False][0]) <= 1e-9 * abs(got[False][0])
+    assert abs(got[True][1] - got[False][1]) <= 1e-9
 
 
 @pytest.mark.parametrize("policy,seed,w0", [(p, s, w) for p in ("mpc", "thesis") for s in range(3) for w in (36, 96)])

@@ -269,8 +269,9 @@ V2G_COST_UNITS = 1e10
 
 def _v2g_network(layout: dict[str, np.ndarray], floor: np.ndarray, head: np.ndarray, price: np.ndarray,
                  up_kw: np.ndarray, down_kw: np.ndarray, dt_h: float, steps: int, cell_cost: np.ndarray | None,
-                 deferred: dict | None, eps: float) -> dict:
-    """The time-expanded network of `solve_v2g_flow` as arrays (energy in `V2G_ENERGY_UNIT_KWH`, costs in $/kWh)."""
+                 deferred: dict | None, eps: float, seg: np.ndarray | None = None) -> dict:
+    """The time-expanded network of `solve_v2g_flow` as arrays (energy in `V2G_ENERGY_UNIT_KWH`, costs in $/kWh).
+    ``seg``: each V2G cell's battery node (non-decreasing, a vehicle's own; default one a cell)."""
     veh, step, upper, need = layout["veh"], layout["step"], layout["upper"], layout["need"]
     nv, unit = len(need), V2G_ENERGY_UNIT_KWH
     two_way = layout["lower"] < 0
@@ -280,14 +281,17 @@ def _v2g_network(layout: dict[str, np.ndarray], floor: np.ndarray, head: np.ndar
     stock = np.floor(-floor / unit * (1 + 1e-12)).astype(np.int64)  # what it may give back [units]
     band = np.floor(head / unit * (1 + 1e-12)).astype(np.int64) + stock
     k = np.flatnonzero(two_way)
-    owner = veh[k]
     m = len(k)
+    seg = np.arange(m) if seg is None else np.asarray(seg, np.int64)
+    g = int(seg[-1]) + 1 if m else 0
+    owner = np.zeros(g, np.int64)
+    owner[seg] = veh[k]  # each battery node's vehicle
     G, S, E = 0, 1 + np.arange(steps), 1 + steps + np.arange(nv)
-    N = 1 + steps + nv + np.arange(m)  # a V2G vehicle's battery at each step of its stay
-    X = 1 + steps + nv + m  # the shortfall's node
+    N = 1 + steps + nv + np.arange(g)  # a V2G vehicle's battery over each stretch of its stay
+    X = 1 + steps + nv + g  # the shortfall's node
     one = np.flatnonzero(~two_way)
-    firsts = np.r_[True, owner[1:] != owner[:-1]] if m else np.zeros(0, bool)
-    lasts = np.r_[owner[1:] != owner[:-1], True] if m else np.zeros(0, bool)
+    firsts = np.r_[True, owner[1:] != owner[:-1]] if g else np.zeros(0, bool)
+    lasts = np.r_[owner[1:] != owner[:-1], True] if g else np.zeros(0, bool)
     ccost = np.zeros(len(veh)) if cell_cost is None else np.asarray(cell_cost, float)
     up_u = np.floor(np.maximum(up_kw, 0.0) * dt_h / unit).astype(np.int64)
     down_u = np.floor(np.maximum(down_kw, 0.0) * dt_h / unit).astype(np.int64)
@@ -295,11 +299,11 @@ def _v2g_network(layout: dict[str, np.ndarray], floor: np.ndarray, head: np.ndar
         (np.zeros(steps, np.int64), S, up_u, price),  # the grid into the station
         (S, np.zeros(steps, np.int64), down_u, -price),  # the station back into the grid (V2G)
         (S[step[one]], E[veh[one]], cell_cap[one], ccost[one]),  # one-way cells
-        (S[step[k]], N, cell_cap[k], ccost[k]),  # charging a V2G vehicle
+        (S[step[k]], N[seg], cell_cap[k], ccost[k]),  # charging a V2G vehicle
         # discharging it, at the tie-break's cost (THROUGHPUT_COST: equal-cost plans in which one
         # vehicle discharges into another are not taken over the one that does not)
-        (N, S[step[k]], cell_cap[k], np.full(m, eps)),
-        (N, np.where(lasts, E[owner], np.r_[N[1:], 0]) if m else N, band[owner], np.zeros(m)),  # its battery
+        (N[seg], S[step[k]], cell_cap[k], np.full(m, eps)),
+        (N, np.where(lasts, E[owner], np.r_[N[1:], 0]) if g else N, band[owner], np.zeros(g)),  # its battery
         (np.array([G]), np.array([X]), np.array([int(need_u.sum())]), np.array([np.nan])),  # shortfall
         (np.full(nv, X), E, need_u, np.zeros(nv)),
     ]
@@ -334,28 +338,80 @@ def _v2g_network(layout: dict[str, np.ndarray], floor: np.ndarray, head: np.ndar
     starts = np.concatenate([[0], np.cumsum([len(p[0]) for p in parts])])
     return {"tails": tails.astype(np.int64), "heads": heads.astype(np.int64), "caps": caps.astype(np.int64),
             "costs": costs, "supply": supply, "nodes": nodes, "k": k, "one": one,
-            "at": {"one": starts[2], "charge": starts[3], "discharge": starts[4], "deferred": starts[8]}}
+            "at": {"grid": starts[0], "one": starts[2], "charge": starts[3], "discharge": starts[4],
+                   "battery": starts[5], "short": starts[6], "short_each": starts[7], "deferred": starts[8]},
+            "ids": {"S": S, "E": E, "N": N, "X": X}, "seg": seg,
+            "units": {"cell": cell_cap, "need": need_u, "stock": stock, "band": band, "up": up_u}}
+
+
+def _v2g_start(net: dict, layout: dict[str, np.ndarray], start_kw: np.ndarray, steps: int
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """A first basis of the V2G network (the simplex's crash start) from a one-way schedule
+    ``start_kw`` per cell (the plain flow's): its full cells charged, the rest of each need short.
+    The tree: the grid's arcs into the steps that charge, the shortfall's arcs into the vehicles short,
+    each battery's chain into its vehicle (cut where the battery is full); every other node hangs from
+    the root by its artificial arc, empty. Every tree arc that is empty is directed towards the root and
+    every full one away from it, so the tree is strongly feasible. Returns (flows, parent arc per node)."""
+    veh, step, upper = layout["veh"], layout["step"], layout["upper"]
+    u, at, ids, k, one = net["units"], net["at"], net["ids"], net["k"], net["one"]
+    nv, m = len(u["need"]), len(k)
+    cells = np.where((np.asarray(start_kw) >= upper * (1 - 1e-12)) & (upper > 0), u["cell"], 0)
+    # what a vehicle may take: its need, and a V2G one no more than its battery's headroom
+    limit = u["need"].copy()
+    limit[veh[k]] = np.minimum(limit[veh[k]], u["band"][veh[k]] - u["stock"][veh[k]])
+    first = np.concatenate([[0], np.cumsum(layout["n_i"])[:-1]])
+    for _ in range(2):  # a full cell past the limit, then any step past the grid's capacity, taken out
+        cum = np.cumsum(cells)
+        cum = cum - (cum[first] - cells[first])[veh]
+        cells = np.where(cum <= limit[veh], cells, 0)
+        per_step = np.bincount(step, weights=cells, minlength=steps).astype(np.int64)
+        cells = np.where(per_step[step] <= u["up"][step], cells, 0)
+    per_step = np.bincount(step, weights=cells, minlength=steps).astype(np.int64)
+    cum = np.cumsum(cells)
+    cum = cum - (cum[first] - cells[first])[veh]
+    short = u["need"] - np.bincount(veh, weights=cells, minlength=nv).astype(np.int64)
+    flows = np.zeros(len(net["tails"]), np.int64)
+    flows[at["grid"]:at["grid"] + steps] = per_step
+    flows[at["one"]:at["one"] + len(one)] = cells[one]
+    flows[at["charge"]:at["charge"] + m] = cells[k]
+    ends = np.r_[net["seg"][1:] != net["seg"][:-1], True] if m else np.zeros(0, bool)
+    chain = (u["stock"][veh[k]] + cum[k])[ends]  # each battery node's energy as it hands on
+    flows[at["battery"]:at["battery"] + len(chain)] = chain
+    flows[at["short"]] = short.sum()
+    flows[at["short_each"]:at["short_each"] + nv] = short
+    pred = np.full(net["nodes"], -1, np.int64)
+    pred[ids["S"]] = np.where(per_step > 0, at["grid"] + np.arange(steps), -1)
+    pred[ids["X"]] = at["short"] if short.sum() > 0 else -1
+    pred[ids["E"]] = np.where(short > 0, at["short_each"] + np.arange(nv), -1)
+    pred[ids["N"]] = np.where(chain < u["band"][veh[k][ends]], at["battery"] + np.arange(len(chain)), -1)
+    return flows, pred
 
 
 def solve_v2g_flow(layout: dict[str, np.ndarray], floor_kwh: np.ndarray, head_kwh: np.ndarray, price: np.ndarray,
                    capacity_kw: float | np.ndarray, dt_h: float, steps: int, *, base_kw: np.ndarray | None = None,
                    cell_cost: np.ndarray | None = None, deferred: dict | None = None,
-                   eps: float | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
+                   eps: float | None = None, crash: bool = True) -> tuple[np.ndarray, np.ndarray, dict]:
     """The station's EV problem with V2G as a minimum-cost flow over a time-expanded network; returns
     (cell power [kW], shortfall per vehicle [kWh], a solve record), as `solve_flow`.
 
     The grid feeds the station's step nodes (at most the capacity x the step, at the step's price)
     and takes back from them (at most the capacity x the step, at minus the price: a kWh discharged
     earns the step's price, as the LP's net cost has it). A step node charges one-way vehicles
-    directly and a V2G vehicle's battery node of that step, which discharges back into it at the
-    tie-break's cost (`THROUGHPUT_COST`); the battery nodes
-    of a vehicle form a chain over its stay whose arcs carry its cumulative energy less its floor, so
-    that [`V2GLimits`][evopt.station.builders.V2GLimits]' band is their capacity. The floor is the
-    vehicle's own energy at the window's start, a supply of the chain's first node; its demand is
-    its need plus that floor. The shortfall is one arc from the grid of cost above any path's
-    (number of nodes x the largest cost), so the optimum is the LP's lexicographic one: the most
-    energy, then the least cost, exactly, in one solve. ``floor_kwh``/``head_kwh`` are `v2g_limits`'s;
-    ``base_kw`` frozen EV power (the thesis policy's); ``cell_cost`` and ``deferred`` as in `solve_flow`.
+    directly and a V2G vehicle's battery node, which discharges back into it at the tie-break's cost
+    (`THROUGHPUT_COST`); the battery nodes of a vehicle form a chain over its stay whose arcs carry
+    its cumulative energy less its floor, so that [`V2GLimits`][evopt.station.builders.V2GLimits]'
+    band is their capacity. The floor is the vehicle's own energy at the window's start, a supply of
+    the chain's first node; its demand is its need plus that floor. The shortfall is one arc from the
+    grid of cost above any path's (number of nodes x the largest cost), so the optimum is the LP's
+    lexicographic one: the most energy, then the least cost, exactly.
+
+    A battery node covers a stretch of steps of one cost, not one step: the band then holds at the
+    stretch's ends only, a relaxation. Its optimum is checked cell by cell, and a stretch whose
+    energy leaves the band inside it is split where it does, and solved again (``rounds`` in the
+    record): the optimum returned keeps the band at every step, so it is the full network's. With
+    ``crash``, the simplex starts from the one-way day's flow (`solve_flow`: `_v2g_start`).
+    ``floor_kwh``/``head_kwh`` are `v2g_limits`'s; ``base_kw`` frozen EV power (the thesis
+    policy's); ``cell_cost`` and ``deferred`` as in `solve_flow`.
     """
     from . import netsimplex
     from .builders import THROUGHPUT_COST
@@ -363,23 +419,76 @@ def solve_v2g_flow(layout: dict[str, np.ndarray], floor_kwh: np.ndarray, head_kw
     start = time.perf_counter()
     cap_kw = np.broadcast_to(np.asarray(capacity_kw, float), (steps,))
     base = np.zeros(steps) if base_kw is None else np.asarray(base_kw, float)
-    net = _v2g_network(layout, np.asarray(floor_kwh, float), np.asarray(head_kwh, float),
-                       np.asarray(price, float), cap_kw - base, cap_kw + base, dt_h, steps, cell_cost, deferred,
-                       THROUGHPUT_COST if eps is None else float(eps))
+    one_way = None
+    if crash and available():
+        one_way, _, _ = solve_flow(layout, price, cap_kw - base, dt_h, steps, cell_cost=cell_cost, deferred=deferred)
+    cut = _price_cuts(layout, price, cell_cost)
+    pivots, rounds = 0, 0
+    while True:
+        net = _v2g_network(layout, np.asarray(floor_kwh, float), np.asarray(head_kwh, float),
+                           np.asarray(price, float), cap_kw - base, cap_kw + base, dt_h, steps, cell_cost, deferred,
+                           THROUGHPUT_COST if eps is None else float(eps), seg=np.cumsum(cut) - 1)
+        begin = None if one_way is None else _v2g_start(net, layout, one_way, steps)
+        flows, feasible, used = netsimplex.min_cost_flow(net["tails"], net["heads"], net["caps"],
+                                                         _integer_costs(net), net["supply"], start=begin)
+        pivots, rounds = pivots + used, rounds + 1
+        if not feasible:
+            raise SolverError("V2G flow: infeasible (a vehicle's own energy cannot reach its departure)")
+        split = _band_breaks(flows, layout, net)
+        if not len(split):
+            break
+        cut[split + 1] = True
+    power, short = _power_from_v2g_flow(flows, layout, net, dt_h, deferred)
+    record = {"solver": "MCF-V2G", "status": "optimal", "seconds": time.perf_counter() - start,
+              "fallback_from": None, "pivots": pivots, "rounds": rounds, "start": netsimplex.last_start}
+    return power, short, record
+
+
+def _integer_costs(net: dict) -> np.ndarray:
+    """The network's costs in integer units: the largest arc cost is `V2G_COST_UNITS` units, the
+    shortfall's above any path's."""
     costs = net["costs"]
     big = np.isnan(costs)
     top = float(np.abs(costs[~big]).max(initial=0.0))
-    # integer costs: the largest arc cost is V2G_COST_UNITS units, the shortfall's above any path's
     scale = V2G_COST_UNITS / max(top, 1e-300)
     units = np.round(np.where(big, 0.0, costs) * scale).astype(np.int64)
     units[big] = (net["nodes"] + 2) * int(V2G_COST_UNITS) + 1
-    flows, feasible, pivots = netsimplex.min_cost_flow(net["tails"], net["heads"], net["caps"], units, net["supply"])
-    if not feasible:
-        raise SolverError("V2G flow: infeasible (a vehicle's own energy cannot reach its departure)")
-    power, short = _power_from_v2g_flow(flows, layout, net, dt_h, deferred)
-    record = {"solver": "MCF-V2G", "status": "optimal", "seconds": time.perf_counter() - start,
-              "fallback_from": None, "pivots": pivots}
-    return power, short, record
+    return units
+
+
+def _price_cuts(layout: dict[str, np.ndarray], price: np.ndarray, cell_cost: np.ndarray | None) -> np.ndarray:
+    """Where a V2G vehicle's battery starts a new node (per V2G cell): at its first cell and wherever its
+    cell's cost changes. Within a stretch of one cost, moving energy back in time gains nothing."""
+    veh, step = layout["veh"], layout["step"]
+    k = np.flatnonzero(layout["lower"] < 0)
+    cost = np.asarray(price, float)[step[k]]
+    if cell_cost is not None:
+        cost = cost + np.asarray(cell_cost, float)[k]
+    owner = veh[k]
+    return np.r_[True, (owner[1:] != owner[:-1]) | (cost[1:] != cost[:-1])] if len(k) else np.zeros(0, bool)
+
+
+def _band_breaks(flows: np.ndarray, layout: dict[str, np.ndarray], net: dict) -> np.ndarray:
+    """The V2G cells after which a battery node must be split: in each node whose energy, cell by cell,
+    leaves its band [0, band] inside it (the node's own arcs bound it only at its ends), the cell
+    furthest above and the one furthest below."""
+    k, at, u, seg = net["k"], net["at"], net["units"], net["seg"]
+    m = len(k)
+    if not m:
+        return np.zeros(0, np.int64)
+    owner = layout["veh"][k]
+    net_units = flows[at["charge"]:at["charge"] + m] - flows[at["discharge"]:at["discharge"] + m]
+    level = np.cumsum(net_units)
+    first = np.r_[True, owner[1:] != owner[:-1]]
+    starts = np.flatnonzero(first)
+    level = level - np.repeat(level[starts] - net_units[starts], np.diff(np.r_[starts, m])) + u["stock"][owner]
+    split = []
+    for excess in (level - u["band"][owner], -level):
+        bad = np.flatnonzero(excess > 0)
+        if len(bad):
+            order = bad[np.lexsort((-excess[bad], seg[bad]))]
+            split.append(order[np.r_[True, seg[order][1:] != seg[order][:-1]]])
+    return np.unique(np.concatenate(split)) if split else np.zeros(0, np.int64)
 
 
 def _power_from_v2g_flow(flows: np.ndarray, layout: dict[str, np.ndarray], net: dict, dt_h: float,

@@ -68,6 +68,88 @@ def _init_tree(src, dst, cap, cost, demand):  # pragma: no cover - compiled by n
     return S, D, C, W, F, pi, tree
 
 
+def _init_given(src, dst, cap, cost, demand, flow0, pred):  # pragma: no cover - compiled by numba
+    """The arcs as `_init_tree`'s, and the tree given by each node's arc to its parent (``pred``; -1: its
+    artificial arc to the root) with the non-tree arcs' flows ``flow0`` (each 0 or its capacity). The tree
+    arcs' flows follow from the balances. Returns the tree or, if it is not a strongly feasible one (an arc
+    past its bounds, a zero arc directed away from the root, a full one towards it, a cycle), ok False."""
+    n, m = demand.shape[0], src.shape[0]
+    root = n
+    S, D, C, W, F, pi, tree = _init_tree(src, dst, cap, cost, demand)
+    parent, pedge, size, nxt, prv, last = tree[0], tree[1], tree[2], tree[3], tree[4], tree[5]
+    intree = np.zeros(m, np.bool_)
+    for v in range(n):
+        a = pred[v]
+        if a >= 0:
+            if S[a] != v and D[a] != v:  # not an arc of v's
+                return S, D, C, W, F, pi, tree, False
+            intree[a] = True
+            F[m + v] = 0  # its artificial arc is out of the tree, empty
+            pedge[v] = a
+            parent[v] = S[a] if D[a] == v else D[a]
+        else:
+            parent[v] = root
+    # what the tree must bring into each node, given the other arcs' flows
+    need = demand.copy()
+    for k in range(m):
+        F[k] = 0 if intree[k] else flow0[k]
+        need[S[k]] += F[k]
+        need[D[k]] -= F[k]
+    # preorder by an explicit stack over each node's children (CSR)
+    count = np.zeros(n + 2, np.int64)
+    for v in range(n):
+        count[parent[v] + 1] += 1
+    for v in range(n + 1):
+        count[v + 1] += count[v]
+    kids, fill = np.empty(n, np.int32), count.copy()
+    for v in range(n):
+        kids[fill[parent[v]]] = v
+        fill[parent[v]] += 1
+    order, stack = np.empty(n + 1, np.int32), np.empty(n + 1, np.int32)
+    top, seen = 1, 0
+    stack[0] = root
+    while top > 0:
+        top -= 1
+        u = stack[top]
+        order[seen] = u
+        seen += 1
+        for r in range(count[u], count[u + 1]):
+            stack[top] = kids[r]
+            top += 1
+    if seen != n + 1:  # a cycle among the given arcs: some nodes never reached from the root
+        return S, D, C, W, F, pi, tree, False
+    ok = True
+    sub = np.zeros(n + 1, np.int64)
+    for r in range(n, 0, -1):  # children before parents: subtree sizes, balances and tree flows
+        v = order[r]
+        sub[v] += need[v]
+        e = pedge[v]
+        if e >= m:  # the artificial arc: oriented so that its flow is not negative
+            if sub[v] > 0:
+                S[e], D[e], F[e] = root, v, sub[v]
+            else:
+                S[e], D[e], F[e] = v, root, -sub[v]
+        else:
+            F[e] = sub[v] if D[e] == v else -sub[v]
+            if F[e] < 0 or F[e] > C[e] or (F[e] == 0 and D[e] == v) or (F[e] == C[e] and S[e] == v):
+                ok = False
+        sub[parent[v]] += sub[v]
+    size[:] = 1
+    for r in range(n, 0, -1):
+        size[parent[order[r]]] += size[order[r]]
+    for r in range(n + 1):
+        v = order[r]
+        nxt[v] = order[r + 1] if r < n else root
+        prv[v] = order[r - 1] if r > 0 else order[n]
+        last[v] = order[r + size[v] - 1]
+        if r > 0:
+            e, u = pedge[v], parent[v]
+            pi[v] = W[e] + pi[u] if S[e] == v else pi[u] - W[e]
+    pi[root] = 0
+    parent[root], pedge[root] = _NONE, _NONE
+    return S, D, C, W, F, pi, tree, ok
+
+
 def _entering(S, D, W, F, pi, m, f, B):  # pragma: no cover - compiled by numba
     """Block search: the arc of most negative reduced cost among B from ``f`` (-1 if none)."""
     best, bi = 0, -1
@@ -215,9 +297,13 @@ def _shift(q, d, tree, pi, n):  # pragma: no cover - compiled by numba
             x = nxt[x]
 
 
-def _simplex(src, dst, cap, cost, demand, max_pivots):  # pragma: no cover - compiled by numba
+def _simplex(src, dst, cap, cost, demand, max_pivots, flow0, pred):  # pragma: no cover - compiled by numba
     n, m = demand.shape[0], src.shape[0]
-    S, D, C, W, F, pi, tree = _init_tree(src, dst, cap, cost, demand)
+    warm = pred.shape[0] == n
+    if warm:
+        S, D, C, W, F, pi, tree, warm = _init_given(src, dst, cap, cost, demand, flow0, pred)
+    if not warm:
+        S, D, C, W, F, pi, tree = _init_tree(src, dst, cap, cost, demand)
     Wn, We, Rn, Re, anc = (np.empty(n + 2, np.int32), np.empty(n + 2, np.int32), np.empty(n + 2, np.int32),
                            np.empty(n + 2, np.int32), np.empty(n + 2, np.int32))
     B = min(max(10, int(np.ceil(np.sqrt(m)))), max(m, 1))
@@ -225,7 +311,7 @@ def _simplex(src, dst, cap, cost, demand, max_pivots):  # pragma: no cover - com
     f, miss, pivots = 0, 0, 0
     while miss < nblocks:
         if pivots >= max_pivots:
-            return F[:m].copy(), False, pivots, False
+            return F[:m].copy(), False, pivots, False, warm
         i = _entering(S, D, W, F, pi, m, f, B)
         f += B
         if f >= m:
@@ -254,39 +340,62 @@ def _simplex(src, dst, cap, cost, demand, max_pivots):  # pragma: no cover - com
     for v in range(n):
         if F[m + v] != 0:
             feasible = False
-    return F[:m].copy(), feasible, pivots, True
+    return F[:m].copy(), feasible, pivots, True, warm
 
 
 if njit is not None:
     _init_tree, _entering, _cycle, _leave_and_augment, _cut, _reroot, _hang, _shift = (
         njit(cache=True, inline="always")(fn) for fn in (_init_tree, _entering, _cycle, _leave_and_augment, _cut,
                                                           _reroot, _hang, _shift))
+    _init_given = njit(cache=True)(_init_given)
     _simplex = njit(cache=True)(_simplex)
 
 
 def min_cost_flow(tails: np.ndarray, heads: np.ndarray, capacities: np.ndarray, costs: np.ndarray,
-                  supplies: np.ndarray, *, max_pivots: int = 1 << 62) -> tuple[np.ndarray, bool, int]:
+                  supplies: np.ndarray, *, max_pivots: int = 1 << 62,
+                  start: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, bool, int]:
     """The minimum-cost flow of a network: arcs ``tails`` -> ``heads`` with integer ``capacities`` and
     integer unit ``costs``, node ``supplies`` (positive: sent, negative: received; they sum to zero).
-    Returns (flow per arc, feasible, pivots). Arcs of capacity 0 and self-loops carry nothing."""
+    Returns (flow per arc, feasible, pivots). Arcs of capacity 0 and self-loops carry nothing.
+
+    ``start`` = (flows, parent arcs): a first basis instead of the artificial one (a crash start): each
+    node's arc to its parent in a spanning tree (-1: the root's artificial arc) and every other arc's
+    flow, 0 or its capacity; the tree's flows follow. If that tree is not strongly feasible, the
+    artificial start is taken (`last_start` says which ran)."""
+    global last_start
     if njit is None:
         raise SolverError("the network simplex needs numba (pip install numba)")
     supplies = np.asarray(supplies, np.int64)
     if int(supplies.sum()) != 0:
         raise SolverError(f"network simplex: supplies sum to {int(supplies.sum())}, not 0")
     tails, heads = np.asarray(tails, np.int64), np.asarray(heads, np.int64)
-    keep = np.flatnonzero((np.asarray(capacities) > 0) & (tails != heads))
+    caps = np.asarray(capacities, np.int64)
+    keep = np.flatnonzero((caps > 0) & (tails != heads))
     flows = np.zeros(len(tails), np.int64)
     if not len(supplies):
         return flows, True, 0
     if len(supplies) + len(tails) >= 2 ** 31 - 2:
         raise SolverError(f"network simplex: {len(supplies)} nodes and {len(tails)} arcs are past its 32-bit indices")
-    got, feasible, pivots, finished = _simplex(tails[keep], heads[keep], np.asarray(capacities, np.int64)[keep],
-                                               np.asarray(costs, np.int64)[keep], -supplies, int(max_pivots))
+    flow0, pred = np.zeros(0, np.int64), np.zeros(0, np.int64)
+    if start is not None:
+        # the given arcs renumbered as kept; a parent arc of capacity 0 is replaced by the artificial one
+        where = np.full(len(tails), -1, np.int64)
+        where[keep] = np.arange(len(keep))
+        given = np.asarray(start[1], np.int64)
+        pred = np.where(given >= 0, where[np.maximum(given, 0)], -1)
+        flow0 = np.asarray(start[0], np.int64)[keep]
+    got, feasible, pivots, finished, warm = _simplex(tails[keep], heads[keep], caps[keep],
+                                                     np.asarray(costs, np.int64)[keep], -supplies, int(max_pivots),
+                                                     flow0, pred)
+    last_start = "given" if warm else "artificial"
     if not finished:
         raise SolverError(f"network simplex: stopped after {pivots} pivots (max_pivots)")
     flows[keep] = got
     return flows, bool(feasible), int(pivots)
+
+
+#: which first basis the last `min_cost_flow` took: "given" (its ``start``) or "artificial"
+last_start = "artificial"
 
 
 def warm() -> None:
