@@ -5,7 +5,9 @@
   (dual simplex; ``--ipm``: also interior point without crossover). Target: 4000 vehicles <= 10 s.
 - ``--job v2g``: the offline day with V2G (the network simplex) against the direct LP (up to
   ``--lp-max`` vehicles: it takes 82 s at 1000) and evopt's own LP path (``solver="HIGHS"``, up to
-  ``--evopt-lp-max``), the growth exponent between sizes. Targets: 1000 <= 5 s, 4000 <= 20 s, n^1.2.
+  ``--evopt-lp-max``), the growth exponent between sizes, and the simplex's pivots and stretch
+  rounds, beside the same day from the artificial start (no crash start; up to ``--cold-max``).
+  Targets: 1000 <= 5 s, 4000 <= 20 s, n^1.2.
 - ``--job mpc``: the default MPC (26 windows), plain and with V2G, with the LP path's time for the
   smallest size. Targets: 4000 vehicles <= 5 s; with V2G 1000 <= 5 s.
 
@@ -18,6 +20,7 @@ Run: python benchmarks/bench_large_station.py [--job plain|v2g|mpc] [--sizes ...
 from __future__ import annotations
 
 import argparse
+import functools
 from pathlib import Path
 import os
 import time
@@ -30,6 +33,7 @@ from bench_station import direct_highspy  # noqa: E402
 from evopt import schedule_day  # noqa: E402
 from evopt.fleet import synthetic_station_day  # noqa: E402
 from _timing import record  # noqa: E402
+from evopt.station import flow  # noqa: E402
 from evopt.station.model import prepare_day  # noqa: E402
 
 TARGET_S = 10.0
@@ -79,15 +83,27 @@ def _growth(rows: list[dict], key: str) -> None:
 
 def bench_v2g(args) -> list[dict]:
     rows = []
-    print(f"{'vehicles':>8s} {'evopt s':>8s} {'path':>8s} {'direct LP s':>12s} {'ratio':>6s} {'evopt LP s':>11s} "
-          f"{'ratio':>6s}  optima agree")
+    print(f"{'vehicles':>8s} {'evopt s':>8s} {'path':>8s} {'pivots':>8s} {'rounds':>6s} {'artificial s':>12s} "
+          f"{'direct LP s':>12s} {'ratio':>6s} {'evopt LP s':>11s} {'ratio':>6s}  optima agree")
     for n in args.sizes:
         sd = synthetic_station_day(f"large-{n}", n, seed=0)
         start = time.perf_counter()
         res = schedule_day(sd.station, sd.vehicles, sd.series, policy="offline", v2g=True, progress=False)
         ours = time.perf_counter() - start
-        row = {"vehicles": n, "evopt_s": ours, "path": res.path, "direct_s": None, "evopt_lp_s": None}
+        row = {"vehicles": n, "evopt_s": ours, "path": res.path, "direct_s": None, "evopt_lp_s": None,
+               "pivots": int(res.solves["pivots"].sum()), "rounds": int(res.solves["rounds"].max()),
+               "cold_s": None, "cold_pivots": None}
         gaps = []
+        if n <= args.cold_max:  # the same day from the simplex's artificial start (no crash start)
+            plain = flow.solve_v2g_flow
+            flow.solve_v2g_flow = functools.partial(plain, crash=False)
+            try:
+                start = time.perf_counter()
+                cold = schedule_day(sd.station, sd.vehicles, sd.series, policy="offline", v2g=True, progress=False)
+                row["cold_s"], row["cold_pivots"] = time.perf_counter() - start, int(cold.solves["pivots"].sum())
+            finally:
+                flow.solve_v2g_flow = plain
+            gaps.append(abs(res.cost - cold.cost) / max(1.0, abs(cold.cost)))
         if n <= args.lp_max:
             day = prepare_day(sd.station, sd.vehicles, sd.series)
             start = time.perf_counter()
@@ -104,7 +120,8 @@ def bench_v2g(args) -> list[dict]:
         rows.append(row)
         fmt = lambda x: f"{x:.2f}" if x is not None else "-"  # noqa: E731
         ratio = lambda x: f"{x / ours:.1f}" if x is not None else "-"  # noqa: E731
-        print(f"{n:8d} {ours:8.2f} {res.path:>8s} {fmt(row['direct_s']):>12s} {ratio(row['direct_s']):>6s} "
+        print(f"{n:8d} {ours:8.2f} {res.path:>8s} {row['pivots']:8d} {row['rounds']:6d} {fmt(row['cold_s']):>12s} "
+              f"{fmt(row['direct_s']):>12s} {ratio(row['direct_s']):>6s} "
               f"{fmt(row['evopt_lp_s']):>11s} {ratio(row['evopt_lp_s']):>6s}  "
               + ("-" if not gaps else ("yes" if max(gaps) <= 1e-6 else "NO") + f" ({max(gaps):.1e})"))
         for size, target in ((1000, 5.0), (4000, 20.0)):
@@ -152,6 +169,8 @@ def main() -> None:
     parser.add_argument("--lp-max", type=int, default=1000, help="v2g: the direct LP up to this size (default 1000)")
     parser.add_argument("--evopt-lp-max", type=int, default=300,
                         help="v2g: evopt's LP path up to this size (default 300: it takes 161 s at 1000)")
+    parser.add_argument("--cold-max", type=int, default=4000,
+                        help="v2g: also from the simplex's artificial start up to this size (default 4000)")
     parser.add_argument("--mpc-v2g-max", type=int, default=2000, help="mpc: with V2G up to this size (default 2000)")
     parser.add_argument("--record", type=Path, default=None, help="write the rows as JSON")
     args = parser.parse_args()

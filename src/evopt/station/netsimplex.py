@@ -14,6 +14,11 @@ thread, the entering arc by block search (Dantzig's rule in blocks of sqrt(arcs)
 turn), the leaving arc the last blocking one of the cycle (which keeps the tree strongly feasible
 and the method finite). Flows, capacities and costs are int64, so the optimum is exact: the caller
 scales its costs (`evopt.station.flow` chooses the scale).
+
+A caller that knows a good flow may give the first basis instead of the artificial one (``start``: each
+node's arc to its parent and the other arcs' flows, each at a bound); it is taken if it is a strongly
+feasible tree. The V2G flow starts from the one-way day's optimum this way (fewer pivots, measured in
+benchmarks/bench_large_station.py).
 """
 
 from __future__ import annotations
