@@ -860,9 +860,12 @@ def _script() -> list[str]:
 
 @pytest.mark.parametrize("delay_s", [0.0, 2.0])
 def test_ctrl_c_ends_with_one_line_and_exit_130(delay_s):
-    # wait until evopt is imported and main() runs (a slow machine must not interrupt the import)
-    script = ("import sys; from evopt.cli import main; sys.stderr.write('ready\\n'); sys.stderr.flush(); "
-              "sys.exit(main())")
+    # wait until evopt is imported and main() runs (a slow machine must not interrupt the import): "ready"
+    # is written from inside main, as it builds its parser (written before the call, a signal between
+    # the two bytecodes came before main and gave Python's own traceback: seen in a full-suite run)
+    script = ("import sys; import evopt.cli as cli; parser = cli.build_parser; "
+              "cli.build_parser = lambda: (sys.stderr.write('ready\\n'), sys.stderr.flush(), parser())[2]; "
+              "sys.exit(cli.main())")
     proc = subprocess.Popen([sys.executable, "-c", script, "day"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             text=True)
     assert proc.stderr.readline().strip() == "ready"

@@ -341,7 +341,7 @@ def _v2g_network(layout: dict[str, np.ndarray], floor: np.ndarray, head: np.ndar
             "at": {"grid": starts[0], "one": starts[2], "charge": starts[3], "discharge": starts[4],
                    "battery": starts[5], "short": starts[6], "short_each": starts[7], "deferred": starts[8]},
             "ids": {"S": S, "E": E, "N": N, "X": X}, "seg": seg,
-            "units": {"cell": cell_cap, "need": need_u, "stock": stock, "band": band, "up": up_u}}
+            "units": {"cell": cell_cap, "need": need_u, "stock": stock, "band": band, "up": up_u, "down": down_u}}
 
 
 def _v2g_start(net: dict, layout: dict[str, np.ndarray], start_kw: np.ndarray, steps: int
