@@ -160,6 +160,19 @@ def bench_mpc(args) -> list[dict]:
     return rows
 
 
+def _warm_up() -> None:
+    """The first call's one-off costs (numba's cached simplex loaded, OR-tools imported), timed apart so
+    that the first size's row is the solve's alone."""
+    from evopt.station import netsimplex
+
+    start = time.perf_counter()
+    netsimplex.warm()
+    flow.solve_flow({"veh": np.zeros(1, int), "step": np.zeros(1, int), "upper": np.ones(1), "need": np.ones(1),
+                     "n_i": np.ones(1, int)}, np.ones(1), 1.0, 1.0, 1)
+    print(f"first call (the compiled simplex loaded, OR-tools imported): {time.perf_counter() - start:.2f} s, "
+          "not in the rows")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--job", choices=["plain", "v2g", "mpc"], default="plain", help="which day (default plain)")
@@ -176,6 +189,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.sizes is None:
         args.sizes = [500, 1000, 2000, 4000] if args.job == "plain" else [300, 1000, 2000, 4000]
+    _warm_up()
     rows = {"plain": bench_plain, "v2g": bench_v2g, "mpc": bench_mpc}[args.job](args)
     if args.record is not None:
         record(args.record, {"benchmark": f"benchmarks/bench_large_station.py --job {args.job}", "rows": rows})
