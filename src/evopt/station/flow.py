@@ -360,12 +360,13 @@ def _v2g_start(net: dict, layout: dict[str, np.ndarray], start_kw: np.ndarray, s
     limit = u["need"].copy()
     limit[veh[k]] = np.minimum(limit[veh[k]], u["band"][veh[k]] - u["stock"][veh[k]])
     first = np.concatenate([[0], np.cumsum(layout["n_i"])[:-1]])
-    for _ in range(2):  # a full cell past the limit, then any step past the grid's capacity, taken out
-        cum = np.cumsum(cells)
-        cum = cum - (cum[first] - cells[first])[veh]
-        cells = np.where(cum <= limit[veh], cells, 0)
-        per_step = np.bincount(step, weights=cells, minlength=steps).astype(np.int64)
-        cells = np.where(per_step[step] <= u["up"][step], cells, 0)
+    # a full cell past the limit taken out, then every cell of a step past the grid's capacity (taking
+    # cells out only lowers what a vehicle has had, so the limits hold after both)
+    cum = np.cumsum(cells)
+    cum = cum - (cum[first] - cells[first])[veh]
+    cells = np.where(cum <= limit[veh], cells, 0)
+    per_step = np.bincount(step, weights=cells, minlength=steps).astype(np.int64)
+    cells = np.where(per_step[step] <= u["up"][step], cells, 0)
     per_step = np.bincount(step, weights=cells, minlength=steps).astype(np.int64)
     cum = np.cumsum(cells)
     cum = cum - (cum[first] - cells[first])[veh]
