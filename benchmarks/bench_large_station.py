@@ -6,7 +6,8 @@
 - ``--job v2g``: the offline day with V2G (the network simplex) against the direct LP (up to
   ``--lp-max`` vehicles: it takes 82 s at 1000) and evopt's own LP path (``solver="HIGHS"``, up to
   ``--evopt-lp-max``), the growth exponent between sizes, and the simplex's pivots and stretch
-  rounds, beside the same day from the artificial start (no crash start; up to ``--cold-max``).
+  rounds, beside the same day from the artificial start (no merged stations, no crash start; up to
+  ``--cold-max``).
   Targets: 1000 <= 5 s, 4000 <= 20 s, n^1.2.
 - ``--job mpc``: the default MPC (26 windows), plain and with V2G, with the LP path's time for the
   smallest size. Targets: 4000 vehicles <= 5 s; with V2G 1000 <= 5 s.
@@ -83,7 +84,7 @@ def _growth(rows: list[dict], key: str) -> None:
 
 def bench_v2g(args) -> list[dict]:
     rows = []
-    print(f"{'vehicles':>8s} {'evopt s':>8s} {'path':>8s} {'pivots':>8s} {'rounds':>6s} {'artificial s':>12s} "
+    print(f"{'vehicles':>8s} {'evopt s':>8s} {'solved by':>15s} {'pivots':>8s} {'rounds':>6s} {'artificial s':>12s} "
           f"{'direct LP s':>12s} {'ratio':>6s} {'evopt LP s':>11s} {'ratio':>6s}  optima agree")
     for n in args.sizes:
         sd = synthetic_station_day(f"large-{n}", n, seed=0)
@@ -92,11 +93,12 @@ def bench_v2g(args) -> list[dict]:
         ours = time.perf_counter() - start
         row = {"vehicles": n, "evopt_s": ours, "path": res.path, "direct_s": None, "evopt_lp_s": None,
                "pivots": int(res.solves["pivots"].sum()), "rounds": int(res.solves["rounds"].max()),
+               "start": str(res.solves["start"].iloc[0]),
                "cold_s": None, "cold_pivots": None}
         gaps = []
-        if n <= args.cold_max:  # the same day from the simplex's artificial start (no crash start)
+        if n <= args.cold_max:  # the same day from the simplex's artificial start (no merging, no crash start)
             plain = flow.solve_v2g_flow
-            flow.solve_v2g_flow = functools.partial(plain, crash=False)
+            flow.solve_v2g_flow = functools.partial(plain, crash=False, merge=False)
             try:
                 start = time.perf_counter()
                 cold = schedule_day(sd.station, sd.vehicles, sd.series, policy="offline", v2g=True, progress=False)
@@ -120,7 +122,7 @@ def bench_v2g(args) -> list[dict]:
         rows.append(row)
         fmt = lambda x: f"{x:.2f}" if x is not None else "-"  # noqa: E731
         ratio = lambda x: f"{x / ours:.1f}" if x is not None else "-"  # noqa: E731
-        print(f"{n:8d} {ours:8.2f} {res.path:>8s} {row['pivots']:8d} {row['rounds']:6d} {fmt(row['cold_s']):>12s} "
+        print(f"{n:8d} {ours:8.2f} {row['start']:>15s} {row['pivots']:8d} {row['rounds']:6d} {fmt(row['cold_s']):>12s} "
               f"{fmt(row['direct_s']):>12s} {ratio(row['direct_s']):>6s} "
               f"{fmt(row['evopt_lp_s']):>11s} {ratio(row['evopt_lp_s']):>6s}  "
               + ("-" if not gaps else ("yes" if max(gaps) <= 1e-6 else "NO") + f" ({max(gaps):.1e})"))

@@ -59,6 +59,12 @@ def test_the_network_simplex_is_the_exact_optimum():
         assert int(flows @ costs) == ref.optimal_cost(), trial
         assert ((flows >= 0) & (flows <= caps)).all()
         np.testing.assert_array_equal(np.bincount(tails, flows, n) - np.bincount(heads, flows, n), supply)
+        # the potentials are optimal duals: complementary slackness on every arc that can carry flow
+        _, _, _, pi = netsimplex.min_cost_flow(tails, heads, caps, costs, supply, duals=True)
+        live = np.flatnonzero((caps > 0) & (tails != heads))
+        rc = costs[live] - pi[tails[live]] + pi[heads[live]]
+        assert (rc[flows[live] == 0] >= 0).all() and (rc[flows[live] == caps[live]] <= 0).all(), trial
+        assert (rc[(flows[live] > 0) & (flows[live] < caps[live])] == 0).all(), trial
         # a given first basis: the artificial star written out is strongly feasible and taken; a tree
         # with a cycle (two nodes each other's parent) is refused for the artificial start; both reach
         # the same optimum
@@ -125,7 +131,7 @@ def test_block_priced_v2g_days_keep_the_band_at_every_step():
     # prices constant over an hour (12 steps) or the whole day: a battery node covers a stretch of one
     # price, which the flow splits where the energy leaves the band inside it (the tight days need
     # it: measured up to 8 rounds). Against the direct LP, which has the band at every step
-    rounds = []
+    rounds, paths = [], set()
     for seed in range(8):
         station, vehicles, series = v2g_day(seed)
         block = 12 if seed < 4 else len(series)
@@ -133,6 +139,7 @@ def test_block_priced_v2g_days_keep_the_band_at_every_step():
         kw = dict(policy="offline", resolution="5min", past_end="cut", v2g=True)
         res = evopt.schedule_day(station, vehicles, series, **kw)
         rounds.append(int(res.solves["rounds"].max()))
+        paths.add(res.solves["start"].iloc[0])
         day = prepare_day(station, vehicles, series, resolution="5min", past_end="cut")
         ref = solve_direct(day, v2g=True, details=True)
         assert abs(res.cost - ref["cost"]) <= 1e-6 * max(1.0, abs(ref["cost"])), (seed, res.cost, ref["cost"])
@@ -142,6 +149,9 @@ def test_block_priced_v2g_days_keep_the_band_at_every_step():
         assert (cumulative >= -v.v2g_kwh.to_numpy() - 1e-9).all(), seed
         assert (cumulative <= v.energy_kwh.to_numpy() + 1e-9).all(), seed
     assert max(rounds) > 2 and min(rounds) == 1, rounds  # the splitting is exercised, and not always needed
+    # the merged stations' relaxation is exact on some of these days, and on the tight ones its value is
+    # below the network's, which is then solved itself (measured: 4 of 8 each)
+    assert paths == {"merged stations", "given"}, paths
 
 
 def test_the_crash_start_changes_the_path_not_the_optimum():
@@ -154,7 +164,7 @@ def test_the_crash_start_changes_the_path_not_the_optimum():
     got = {}
     for crash in (False, True):
         cells, short, rec = flow.solve_v2g_flow(lay, floor, head, day.price, station.capacity_kw, day.dt_h,
-                                                day.steps, crash=crash)
+                                                day.steps, crash=crash, merge=False)
         got[crash] = (float(np.bincount(lay["step"], cells, day.steps) @ day.price) * day.dt_h, short.sum(), rec)
     assert got[False][2]["start"] == "artificial" and got[True][2]["start"] == "given"
     assert got[True][2]["pivots"] < got[False][2]["pivots"]

@@ -391,7 +391,8 @@ def _v2g_start(net: dict, layout: dict[str, np.ndarray], start_kw: np.ndarray, s
 def solve_v2g_flow(layout: dict[str, np.ndarray], floor_kwh: np.ndarray, head_kwh: np.ndarray, price: np.ndarray,
                    capacity_kw: float | np.ndarray, dt_h: float, steps: int, *, base_kw: np.ndarray | None = None,
                    cell_cost: np.ndarray | None = None, deferred: dict | None = None,
-                   eps: float | None = None, crash: bool = True) -> tuple[np.ndarray, np.ndarray, dict]:
+                   eps: float | None = None, crash: bool = True, merge: bool = True
+                   ) -> tuple[np.ndarray, np.ndarray, dict]:
     """The station's EV problem with V2G as a minimum-cost flow over a time-expanded network; returns
     (cell power [kW], shortfall per vehicle [kWh], a solve record), as `solve_flow`.
 
@@ -409,8 +410,16 @@ def solve_v2g_flow(layout: dict[str, np.ndarray], floor_kwh: np.ndarray, head_kw
     A battery node covers a stretch of steps of one cost, not one step: the band then holds at the
     stretch's ends only, a relaxation. Its optimum is checked cell by cell, and a stretch whose
     energy leaves the band inside it is split where it does, and solved again (``rounds`` in the
-    record): the optimum returned keeps the band at every step, so it is the full network's. With
-    ``crash``, the simplex starts from the one-way day's flow (`solve_flow`: `_v2g_start`).
+    record): the optimum returned keeps the band at every step, so it is the full network's.
+
+    With ``merge``, each network is first solved with its station nodes merged over each stretch of
+    one price (a fifth of the arcs on a one-minute grid with five-minute prices): a relaxation whose
+    optimal potentials, put back on the steps, are feasible duals of the network. Complementary
+    slackness with them fixes the arcs of non-zero reduced cost; if a maximum flow on the rest meets
+    the balances, that flow is the network's optimum (its cost is the duals' value), else the
+    relaxation's value was below the network's and the network is solved itself (``start`` in the
+    record: "merged stations", or how the simplex started). With ``crash``, the network's simplex
+    starts from the one-way day's flow (`solve_flow`: `_v2g_start`).
     ``floor_kwh``/``head_kwh`` are `v2g_limits`'s; ``base_kw`` frozen EV power (the thesis
     policy's); ``cell_cost`` and ``deferred`` as in `solve_flow`.
     """
@@ -420,29 +429,96 @@ def solve_v2g_flow(layout: dict[str, np.ndarray], floor_kwh: np.ndarray, head_kw
     start = time.perf_counter()
     cap_kw = np.broadcast_to(np.asarray(capacity_kw, float), (steps,))
     base = np.zeros(steps) if base_kw is None else np.asarray(base_kw, float)
-    one_way = None
-    if crash and available():
-        one_way, _, _ = solve_flow(layout, price, cap_kw - base, dt_h, steps, cell_cost=cell_cost, deferred=deferred)
+    one_way, relax, solved_by = None, merge and available(), None
     cut = _price_cuts(layout, price, cell_cost)
     pivots, rounds = 0, 0
     while True:
         net = _v2g_network(layout, np.asarray(floor_kwh, float), np.asarray(head_kwh, float),
                            np.asarray(price, float), cap_kw - base, cap_kw + base, dt_h, steps, cell_cost, deferred,
                            THROUGHPUT_COST if eps is None else float(eps), seg=np.cumsum(cut) - 1)
-        begin = None if one_way is None else _v2g_start(net, layout, one_way, steps)
-        flows, feasible, used = netsimplex.min_cost_flow(net["tails"], net["heads"], net["caps"],
-                                                         _integer_costs(net), net["supply"], start=begin)
+        units = _integer_costs(net)
+        flows, used = _v2g_relaxed(net, units, price, steps) if relax else (None, 0)
         pivots, rounds = pivots + used, rounds + 1
-        if not feasible:
-            raise SolverError("V2G flow: infeasible (a vehicle's own energy cannot reach its departure)")
+        if flows is None:
+            relax = False  # the relaxation's value was below the network's: the network itself
+            if crash and available() and one_way is None:
+                one_way, _, _ = solve_flow(layout, price, cap_kw - base, dt_h, steps, cell_cost=cell_cost,
+                                           deferred=deferred)
+            begin = None if one_way is None else _v2g_start(net, layout, one_way, steps)
+            flows, feasible, used = netsimplex.min_cost_flow(net["tails"], net["heads"], net["caps"], units,
+                                                             net["supply"], start=begin)
+            pivots += used
+            if not feasible:
+                raise SolverError("V2G flow: infeasible (a vehicle's own energy cannot reach its departure)")
+        else:
+            solved_by = "merged stations"
         split = _band_breaks(flows, layout, net)
         if not len(split):
             break
         cut[split + 1] = True
     power, short = _power_from_v2g_flow(flows, layout, net, dt_h, deferred)
     record = {"solver": "MCF-V2G", "status": "optimal", "seconds": time.perf_counter() - start,
-              "fallback_from": None, "pivots": pivots, "rounds": rounds, "start": netsimplex.last_start}
+              "fallback_from": None, "pivots": pivots, "rounds": rounds,
+              "start": solved_by or netsimplex.last_start}
     return power, short, record
+
+
+def _v2g_relaxed(net: dict, units: np.ndarray, price: np.ndarray, steps: int) -> tuple[np.ndarray | None, int]:
+    """The network's optimum through its relaxation with merged station nodes (`_merged_stations`,
+    `_from_duals`): (flows or None, the relaxation's pivots)."""
+    from . import netsimplex
+
+    tails, heads, caps, costs, where = _merged_stations(net, units, price, steps)
+    _, feasible, used, pi = netsimplex.min_cost_flow(tails, heads, caps, costs, net["supply"], duals=True)
+    if not feasible:
+        return None, used
+    return _from_duals(net, units, pi[where]), used
+
+
+def _merged_stations(net: dict, units: np.ndarray, price: np.ndarray, steps: int) -> tuple[np.ndarray, ...]:
+    """The network with the station's step nodes merged over each stretch of one price (a relaxation:
+    merging nodes is adding free arcs between them), and the parallel arcs that this makes, consecutive,
+    merged into one of their summed capacity. Returns (tails, heads, capacities, costs, node map): the
+    map takes each node to the one it is merged into."""
+    price = np.asarray(price, float)
+    block_start = np.flatnonzero(np.r_[True, price[1:] != price[:-1]])
+    first_step = block_start[np.searchsorted(block_start, np.arange(steps), side="right") - 1]
+    where = np.arange(net["nodes"])
+    where[net["ids"]["S"]] = net["ids"]["S"][first_step]
+    tails, heads = where[net["tails"]], where[net["heads"]]
+    new = np.r_[True, (tails[1:] != tails[:-1]) | (heads[1:] != heads[:-1]) | (units[1:] != units[:-1])]
+    run = np.cumsum(new) - 1
+    caps = np.bincount(run, weights=net["caps"].astype(float), minlength=run[-1] + 1)
+    # summed in float64: exact while a merged capacity is below 2^53 units (9e7 kWh)
+    return tails[new], heads[new], np.round(caps).astype(np.int64), units[new], where
+
+
+def _from_duals(net: dict, units: np.ndarray, pi: np.ndarray) -> np.ndarray | None:
+    """An optimal flow of the network from node potentials ``pi`` that are optimal for a relaxation
+    with the same value (`_merged_stations`'s, lifted), or None if there is none. Complementary
+    slackness fixes every arc of non-zero reduced cost at a bound; the arcs of reduced cost zero must
+    then carry the rest of the balances, a maximum flow. If they can, the flow's cost equals the
+    potentials' dual value, so it is optimal; if they cannot, the relaxation's value is below the
+    network's and the caller solves the network itself."""
+    from ortools.graph.python import max_flow
+
+    tails, heads, caps = net["tails"], net["heads"], net["caps"]
+    rc = units - pi[tails] + pi[heads]
+    flows = np.where(rc < 0, caps, 0)
+    free = np.flatnonzero((rc == 0) & (caps > 0))
+    nodes = net["nodes"]
+    rest = net["supply"] - np.bincount(tails, weights=flows, minlength=nodes).astype(np.int64) \
+        + np.bincount(heads, weights=flows, minlength=nodes).astype(np.int64)
+    give, take = np.flatnonzero(rest > 0), np.flatnonzero(rest < 0)
+    source, sink = nodes, nodes + 1
+    solver = max_flow.SimpleMaxFlow()
+    arcs = solver.add_arcs_with_capacity(tails[free], heads[free], caps[free])
+    solver.add_arcs_with_capacity(np.full(len(give), source), give, rest[give])
+    solver.add_arcs_with_capacity(take, np.full(len(take), sink), -rest[take])
+    if solver.solve(source, sink) != solver.OPTIMAL or solver.optimal_flow() != int(rest[give].sum()):
+        return None
+    flows[free] = solver.flows(arcs)
+    return flows
 
 
 def _integer_costs(net: dict) -> np.ndarray:

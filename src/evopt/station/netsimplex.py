@@ -316,7 +316,7 @@ def _simplex(src, dst, cap, cost, demand, max_pivots, flow0, pred):  # pragma: n
     f, miss, pivots = 0, 0, 0
     while miss < nblocks:
         if pivots >= max_pivots:
-            return F[:m].copy(), False, pivots, False, warm
+            return F[:m].copy(), False, pivots, False, warm, pi[:n].copy()
         i = _entering(S, D, W, F, pi, m, f, B)
         f += B
         if f >= m:
@@ -345,7 +345,7 @@ def _simplex(src, dst, cap, cost, demand, max_pivots, flow0, pred):  # pragma: n
     for v in range(n):
         if F[m + v] != 0:
             feasible = False
-    return F[:m].copy(), feasible, pivots, True, warm
+    return F[:m].copy(), feasible, pivots, True, warm, pi[:n] - pi[n]
 
 
 if njit is not None:
@@ -358,7 +358,7 @@ if njit is not None:
 
 def min_cost_flow(tails: np.ndarray, heads: np.ndarray, capacities: np.ndarray, costs: np.ndarray,
                   supplies: np.ndarray, *, max_pivots: int = 1 << 62,
-                  start: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, bool, int]:
+                  start: tuple[np.ndarray, np.ndarray] | None = None, duals: bool = False) -> tuple:
     """The minimum-cost flow of a network: arcs ``tails`` -> ``heads`` with integer ``capacities`` and
     integer unit ``costs``, node ``supplies`` (positive: sent, negative: received; they sum to zero).
     Returns (flow per arc, feasible, pivots). Arcs of capacity 0 and self-loops carry nothing.
@@ -366,7 +366,10 @@ def min_cost_flow(tails: np.ndarray, heads: np.ndarray, capacities: np.ndarray, 
     ``start`` = (flows, parent arcs): a first basis instead of the artificial one (a crash start): each
     node's arc to its parent in a spanning tree (-1: the root's artificial arc) and every other arc's
     flow, 0 or its capacity; the tree's flows follow. If that tree is not strongly feasible, the
-    artificial start is taken (`last_start` says which ran)."""
+    artificial start is taken (`last_start` says which ran).
+
+    ``duals``: also the node potentials ``pi`` (int64) of the optimal tree, a fourth item: each arc's
+    reduced cost ``cost - pi[tail] + pi[head]`` is >= 0 where it is empty and <= 0 where it is full."""
     global last_start
     if njit is None:
         raise SolverError("the network simplex needs numba (pip install numba)")
@@ -378,7 +381,7 @@ def min_cost_flow(tails: np.ndarray, heads: np.ndarray, capacities: np.ndarray, 
     keep = np.flatnonzero((caps > 0) & (tails != heads))
     flows = np.zeros(len(tails), np.int64)
     if not len(supplies):
-        return flows, True, 0
+        return (flows, True, 0, np.zeros(0, np.int64)) if duals else (flows, True, 0)
     if len(supplies) + len(tails) >= 2 ** 31 - 2:
         raise SolverError(f"network simplex: {len(supplies)} nodes and {len(tails)} arcs are past its 32-bit indices")
     flow0, pred = np.zeros(0, np.int64), np.zeros(0, np.int64)
@@ -389,13 +392,15 @@ def min_cost_flow(tails: np.ndarray, heads: np.ndarray, capacities: np.ndarray, 
         given = np.asarray(start[1], np.int64)
         pred = np.where(given >= 0, where[np.maximum(given, 0)], -1)
         flow0 = np.asarray(start[0], np.int64)[keep]
-    got, feasible, pivots, finished, warm = _simplex(tails[keep], heads[keep], caps[keep],
+    got, feasible, pivots, finished, warm, pi = _simplex(tails[keep], heads[keep], caps[keep],
                                                      np.asarray(costs, np.int64)[keep], -supplies, int(max_pivots),
                                                      flow0, pred)
     last_start = "given" if warm else "artificial"
     if not finished:
         raise SolverError(f"network simplex: stopped after {pivots} pivots (max_pivots)")
     flows[keep] = got
+    if duals:
+        return flows, bool(feasible), int(pivots), pi
     return flows, bool(feasible), int(pivots)
 
 
