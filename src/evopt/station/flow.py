@@ -440,7 +440,7 @@ def solve_v2g_flow(layout: dict[str, np.ndarray], floor_kwh: np.ndarray, head_kw
         flows, used = _v2g_relaxed(net, units, price, steps) if relax else (None, 0)
         pivots, rounds = pivots + used, rounds + 1
         if flows is None:
-            relax = False  # the relaxation's value was below the network's: the network itself
+            relax, solved_by = False, None  # the relaxation's value was below the network's: the network itself
             if crash and available() and one_way is None:
                 one_way, _, _ = solve_flow(layout, price, cap_kw - base, dt_h, steps, cell_cost=cell_cost,
                                            deferred=deferred)
