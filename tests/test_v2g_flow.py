@@ -127,11 +127,16 @@ def test_v2g_days_are_the_lp_optimum(seed):
     assert (v.v2g_kwh > 0).any() and (power.to_numpy() < -1e-6).any()  # vehicles do discharge
 
 
-def test_block_priced_v2g_days_keep_the_band_at_every_step():
+@pytest.mark.parametrize("share", ["default", 0.09])
+def test_block_priced_v2g_days_keep_the_band_at_every_step(share, monkeypatch):
     # prices constant over an hour (12 steps) or the whole day: a battery node covers a stretch of one
     # price, which the flow splits where the energy leaves the band inside it (the tight days need
-    # it: measured up to 8 rounds). Against the direct LP, which has the band at every step
-    rounds, paths = [], set()
+    # it: measured up to 6 rounds). Against the direct LP, which has the band at every step.
+    # share 0.09: the merged stations' relaxation may not be split past 9 % of the steps (hourly prices
+    # make 8 %), so the tight days fall back to the network itself
+    if share != "default":
+        monkeypatch.setattr(flow, "MERGE_SHARE", share)
+    rounds, relaxations, paths = [], [], set()
     for seed in range(8):
         station, vehicles, series = v2g_day(seed)
         block = 12 if seed < 4 else len(series)
@@ -139,6 +144,7 @@ def test_block_priced_v2g_days_keep_the_band_at_every_step():
         kw = dict(policy="offline", resolution="5min", past_end="cut", v2g=True)
         res = evopt.schedule_day(station, vehicles, series, **kw)
         rounds.append(int(res.solves["rounds"].max()))
+        relaxations.append(int(res.solves["relaxations"].max()))
         paths.add(res.solves["start"].iloc[0])
         day = prepare_day(station, vehicles, series, resolution="5min", past_end="cut")
         ref = solve_direct(day, v2g=True, details=True)
@@ -149,9 +155,14 @@ def test_block_priced_v2g_days_keep_the_band_at_every_step():
         assert (cumulative >= -v.v2g_kwh.to_numpy() - 1e-9).all(), seed
         assert (cumulative <= v.energy_kwh.to_numpy() + 1e-9).all(), seed
     assert max(rounds) > 2 and min(rounds) == 1, rounds  # the splitting is exercised, and not always needed
-    # the merged stations' relaxation is exact on some of these days, and on the tight ones its value is
-    # below the network's, which is then solved itself (measured: 4 of 8 each)
-    assert paths == {"merged stations", "given"}, paths
+    if share == "default":
+        # the merged stations' relaxation is exact at once on some days; on the tight ones its
+        # minimum cut splits merged nodes and it is solved again (measured: up to 10 relaxations a day),
+        # and every day ends on it
+        assert max(relaxations) > 2 and min(relaxations) == 1, relaxations
+        assert paths == {"merged stations"}, paths
+    else:
+        assert paths == {"merged stations", "given"}, paths
 
 
 def test_the_crash_start_changes_the_path_not_the_optimum():

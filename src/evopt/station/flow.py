@@ -265,6 +265,9 @@ V2G_ENERGY_UNIT_KWH = 1e-8
 #: the V2G flow's cost unit: the largest cost of an arc is this many units (an exact int64 optimum
 #: with room for the potentials; see `solve_v2g_flow`)
 V2G_COST_UNITS = 1e10
+#: the merged stations' relaxation is split and solved again while it has at most this share of the
+#: network's step nodes (past it, the network itself is solved)
+MERGE_SHARE = 0.5
 
 
 def _v2g_network(layout: dict[str, np.ndarray], floor: np.ndarray, head: np.ndarray, price: np.ndarray,
@@ -431,14 +434,15 @@ def solve_v2g_flow(layout: dict[str, np.ndarray], floor_kwh: np.ndarray, head_kw
     base = np.zeros(steps) if base_kw is None else np.asarray(base_kw, float)
     one_way, relax, solved_by = None, merge and available(), None
     cut = _price_cuts(layout, price, cell_cost)
-    pivots, rounds = 0, 0
+    pivots, rounds, relaxations = 0, 0, 0
+    blocks = np.r_[True, np.asarray(price, float)[1:] != np.asarray(price, float)[:-1]]
     while True:
         net = _v2g_network(layout, np.asarray(floor_kwh, float), np.asarray(head_kwh, float),
                            np.asarray(price, float), cap_kw - base, cap_kw + base, dt_h, steps, cell_cost, deferred,
                            THROUGHPUT_COST if eps is None else float(eps), seg=np.cumsum(cut) - 1)
         units = _integer_costs(net)
-        flows, used = _v2g_relaxed(net, units, price, steps) if relax else (None, 0)
-        pivots, rounds = pivots + used, rounds + 1
+        flows, used, solved = _v2g_relaxed(net, units, blocks) if relax else (None, 0, 0)
+        pivots, rounds, relaxations = pivots + used, rounds + 1, relaxations + solved
         if flows is None:
             relax, solved_by = False, None  # the relaxation's value was below the network's: the network itself
             if crash and available() and one_way is None:
@@ -458,30 +462,46 @@ def solve_v2g_flow(layout: dict[str, np.ndarray], floor_kwh: np.ndarray, head_kw
         cut[split + 1] = True
     power, short = _power_from_v2g_flow(flows, layout, net, dt_h, deferred)
     record = {"solver": "MCF-V2G", "status": "optimal", "seconds": time.perf_counter() - start,
-              "fallback_from": None, "pivots": pivots, "rounds": rounds,
+              "fallback_from": None, "pivots": pivots, "rounds": rounds, "relaxations": relaxations,
               "start": solved_by or netsimplex.last_start}
     return power, short, record
 
 
-def _v2g_relaxed(net: dict, units: np.ndarray, price: np.ndarray, steps: int) -> tuple[np.ndarray | None, int]:
+def _v2g_relaxed(net: dict, units: np.ndarray, blocks: np.ndarray) -> tuple[np.ndarray | None, int, int]:
     """The network's optimum through its relaxation with merged station nodes (`_merged_stations`,
-    `_from_duals`): (flows or None, the relaxation's pivots)."""
+    `_from_duals`): (flows or None, the relaxations' pivots, how many were solved). Where the lifted
+    duals are not the network's, the maximum flow's minimum cut splits some merged node's steps
+    between its sides (it cannot run along the merged nodes: their relaxation would then have had a
+    better dual); each such node is split where the cut passes through it (``blocks``, each step's
+    flag of starting a merged node, is updated in place) and the relaxation solved again, while it
+    stays smaller than the network itself (`MERGE_SHARE`)."""
     from . import netsimplex
 
-    tails, heads, caps, costs, where = _merged_stations(net, units, price, steps)
-    _, feasible, used, pi = netsimplex.min_cost_flow(tails, heads, caps, costs, net["supply"], duals=True)
-    if not feasible:
-        return None, used
-    return _from_duals(net, units, pi[where]), used
+    pivots, solved = 0, 0
+    S = net["ids"]["S"]
+    while blocks.sum() <= MERGE_SHARE * len(blocks):
+        tails, heads, caps, costs, where = _merged_stations(net, units, blocks)
+        _, feasible, used, pi = netsimplex.min_cost_flow(tails, heads, caps, costs, net["supply"], duals=True)
+        pivots, solved = pivots + used, solved + 1
+        if not feasible:
+            break
+        flows, side = _from_duals(net, units, pi[where])
+        if flows is not None:
+            return flows, pivots, solved
+        split = np.r_[False, side[S][1:] != side[S][:-1]] & ~blocks
+        if not split.any():
+            break
+        blocks |= split
+    return None, pivots, solved
 
 
-def _merged_stations(net: dict, units: np.ndarray, price: np.ndarray, steps: int) -> tuple[np.ndarray, ...]:
-    """The network with the station's step nodes merged over each stretch of one price (a relaxation:
-    merging nodes is adding free arcs between them), and the parallel arcs that this makes, consecutive,
-    merged into one of their summed capacity. Returns (tails, heads, capacities, costs, node map): the
-    map takes each node to the one it is merged into."""
-    price = np.asarray(price, float)
-    block_start = np.flatnonzero(np.r_[True, price[1:] != price[:-1]])
+def _merged_stations(net: dict, units: np.ndarray, blocks: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The network with the station's step nodes merged over each block of steps (``blocks``: where each
+    starts; a relaxation: merging nodes is adding free arcs between them), and the parallel arcs that this
+    makes, consecutive, merged into one of their summed capacity. Returns (tails, heads, capacities, costs,
+    node map): the map takes each node to the one it is merged into."""
+    block_start = np.flatnonzero(blocks)
+    steps = len(blocks)
     first_step = block_start[np.searchsorted(block_start, np.arange(steps), side="right") - 1]
     where = np.arange(net["nodes"])
     where[net["ids"]["S"]] = net["ids"]["S"][first_step]
@@ -493,13 +513,13 @@ def _merged_stations(net: dict, units: np.ndarray, price: np.ndarray, steps: int
     return tails[new], heads[new], np.round(caps).astype(np.int64), units[new], where
 
 
-def _from_duals(net: dict, units: np.ndarray, pi: np.ndarray) -> np.ndarray | None:
+def _from_duals(net: dict, units: np.ndarray, pi: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
     """An optimal flow of the network from node potentials ``pi`` that are optimal for a relaxation
-    with the same value (`_merged_stations`'s, lifted), or None if there is none. Complementary
-    slackness fixes every arc of non-zero reduced cost at a bound; the arcs of reduced cost zero must
-    then carry the rest of the balances, a maximum flow. If they can, the flow's cost equals the
-    potentials' dual value, so it is optimal; if they cannot, the relaxation's value is below the
-    network's and the caller solves the network itself."""
+    with the same value (`_merged_stations`'s, lifted): (flows, None), or (None, the source side of the
+    maximum flow's minimum cut, a mask of the nodes) if there is none. Complementary slackness fixes
+    every arc of non-zero reduced cost at a bound; the arcs of reduced cost zero must then carry the
+    rest of the balances, a maximum flow. If they can, the flow's cost equals the potentials' dual
+    value, so it is optimal; if they cannot, the relaxation's value is below the network's."""
     from ortools.graph.python import max_flow
 
     tails, heads, caps = net["tails"], net["heads"], net["caps"]
@@ -515,10 +535,14 @@ def _from_duals(net: dict, units: np.ndarray, pi: np.ndarray) -> np.ndarray | No
     arcs = solver.add_arcs_with_capacity(tails[free], heads[free], caps[free])
     solver.add_arcs_with_capacity(np.full(len(give), source), give, rest[give])
     solver.add_arcs_with_capacity(take, np.full(len(take), sink), -rest[take])
-    if solver.solve(source, sink) != solver.OPTIMAL or solver.optimal_flow() != int(rest[give].sum()):
-        return None
+    if solver.solve(source, sink) != solver.OPTIMAL:
+        return None, np.zeros(nodes + 2, bool)
+    if solver.optimal_flow() != int(rest[give].sum()):
+        side = np.zeros(nodes + 2, bool)
+        side[np.asarray(solver.get_source_side_min_cut(), np.int64)] = True
+        return None, side
     flows[free] = solver.flows(arcs)
-    return flows
+    return flows, None
 
 
 def _integer_costs(net: dict) -> np.ndarray:
