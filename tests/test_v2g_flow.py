@@ -58,6 +58,9 @@ def test_the_network_simplex_is_the_exact_optimum():
             continue
         assert int(flows @ costs) == ref.optimal_cost(), trial
         assert ((flows >= 0) & (flows <= caps)).all()
+        # another pricing order: another path, the same optimum
+        scanned, _, _ = netsimplex.min_cost_flow(tails, heads, caps, costs, supply, scan=rng.permutation(m))
+        assert int(scanned @ costs) == ref.optimal_cost(), trial
         np.testing.assert_array_equal(np.bincount(tails, flows, n) - np.bincount(heads, flows, n), supply)
         # the potentials are optimal duals: complementary slackness on every arc that can carry flow
         _, _, _, pi = netsimplex.min_cost_flow(tails, heads, caps, costs, supply, duals=True)
@@ -163,6 +166,32 @@ def test_block_priced_v2g_days_keep_the_band_at_every_step(share, monkeypatch):
         assert paths == {"merged stations"}, paths
     else:
         assert paths == {"merged stations", "given"}, paths
+
+
+def test_a_split_relaxation_starts_from_the_last_ones_basis(monkeypatch):
+    # hourly prices: the merged stations' relaxation is split by its minimum cut and solved again
+    # (measured: 10 relaxations in 6 rounds on this day); again from the last one's basis
+    # (`_split_start`), which the simplex takes where it is strongly feasible (measured: 2 of 4 here;
+    # a tree with two nodes out of balance may not be), to the same optimum as from its artificial start
+    station, vehicles, series = v2g_day(0)
+    series["price_per_kwh"] = series["price_per_kwh"].to_numpy()[np.arange(len(series)) // 12 * 12]
+    kw = dict(policy="offline", resolution="5min", past_end="cut", v2g=True)
+    starts, plain = [], netsimplex.min_cost_flow
+
+    def spy(*a, **k):
+        out = plain(*a, **k)
+        if k.get("start") is not None:
+            starts.append(netsimplex.last_start)
+        return out
+
+    monkeypatch.setattr(netsimplex, "min_cost_flow", spy)
+    warm = evopt.schedule_day(station, vehicles, series, **kw)
+    assert warm.solves["relaxations"].max() > 2 and "given" in starts, starts
+    monkeypatch.setattr(flow, "_split_start", lambda *a: None)
+    cold = evopt.schedule_day(station, vehicles, series, **kw)
+    assert abs(warm.cost - cold.cost) <= 1e-9 * abs(cold.cost)
+    assert abs(warm.vehicles.delivered_kwh.sum() - cold.vehicles.delivered_kwh.sum()) <= 1e-9
+    assert warm.solves["pivots"].sum() < cold.solves["pivots"].sum()
 
 
 def test_the_crash_start_changes_the_path_not_the_optimum():

@@ -7,7 +7,11 @@ its cost terms (without the site's fixed load and PV) are the references of the 
 the builders' terms (each vehicle's deferred-energy rate, the capacity left after the window, the
 tie-break's cost per cell), not their formulation or solver.
 
-Run: python tools/rolling_window_references.py [INSTANCE ...]
+The window's state (the power the earlier windows committed) is the instance's ``state`` file, so that
+the window stays fixed when the flow's path through the earlier windows' non-unique optima changes;
+``--freeze`` (re)writes it from the earlier windows as evopt solves them now.
+
+Run: python tools/rolling_window_references.py [--freeze] [INSTANCE ...]
 """
 
 from __future__ import annotations
@@ -20,15 +24,22 @@ import numpy as np
 
 from evopt.station import schedule as engine
 from evopt.zoo import rolling_window_case
+from evopt.zoo.station import write_window_state
 
 ROOT = Path(__file__).resolve().parents[1] / "problems"
 
 
 def main(names: list[str]) -> None:
+    freeze = "--freeze" in names
+    names = [n for n in names if n != "--freeze"]
     folders = [ROOT / n for n in names] if names else sorted(ROOT.glob("rolling_window_*"))
     for folder in folders:
         inputs = tomllib.loads((folder / "scenario.toml").read_text())["inputs"]
-        day, state, pol, w0, w1 = rolling_window_case(inputs)
+        if freeze:
+            rows = write_window_state(inputs, folder / inputs.get("state", "state.csv"))
+            print(f"# {folder.name}: the earlier windows' power written to {inputs.get('state', 'state.csv')} "
+                  f"({rows} cells)")
+        day, state, pol, w0, w1 = rolling_window_case(inputs, folder)
         made = []
 
         class Recorded(engine.StationProblem):

@@ -450,7 +450,8 @@ def solve_v2g_flow(layout: dict[str, np.ndarray], floor_kwh: np.ndarray, head_kw
                                            deferred=deferred)
             begin = None if one_way is None else _v2g_start(net, layout, one_way, steps)
             flows, feasible, used = netsimplex.min_cost_flow(net["tails"], net["heads"], net["caps"], units,
-                                                             net["supply"], start=begin)
+                                                             net["supply"], start=begin,
+                                                             scan=_scan_order(net["tails"], net["heads"]))
             pivots += used
             if not feasible:
                 raise SolverError("V2G flow: infeasible (a vehicle's own energy cannot reach its departure)")
@@ -473,15 +474,17 @@ def _v2g_relaxed(net: dict, units: np.ndarray, blocks: np.ndarray) -> tuple[np.n
     duals are not the network's, the maximum flow's minimum cut splits some merged node's steps
     between its sides (it cannot run along the merged nodes: their relaxation would then have had a
     better dual); each such node is split where the cut passes through it (``blocks``, each step's
-    flag of starting a merged node, is updated in place) and the relaxation solved again, while it
-    stays smaller than the network itself (`MERGE_SHARE`)."""
+    flag of starting a merged node, is updated in place) and the relaxation solved again from the
+    last one's basis (`_split_start`), while it stays smaller than the network itself (`MERGE_SHARE`)."""
     from . import netsimplex
 
-    pivots, solved = 0, 0
+    pivots, solved, last = 0, 0, None
     S = net["ids"]["S"]
     while blocks.sum() <= MERGE_SHARE * len(blocks):
-        tails, heads, caps, costs, where = _merged_stations(net, units, blocks)
-        _, feasible, used, pi = netsimplex.min_cost_flow(tails, heads, caps, costs, net["supply"], duals=True)
+        tails, heads, caps, costs, where, run = _merged_stations(net, units, blocks)
+        begin = None if last is None else _split_start(*last, run, tails, heads, caps, net["supply"])
+        got, feasible, used, pi = netsimplex.min_cost_flow(tails, heads, caps, costs, net["supply"], duals=True,
+                                                           scan=_scan_order(tails, heads), start=begin)
         pivots, solved = pivots + used, solved + 1
         if not feasible:
             break
@@ -492,14 +495,54 @@ def _v2g_relaxed(net: dict, units: np.ndarray, blocks: np.ndarray) -> tuple[np.n
         if not split.any():
             break
         blocks |= split
+        last = (got, run)
     return None, pivots, solved
+
+
+def _split_start(flows: np.ndarray, old_run: np.ndarray, run: np.ndarray, tails: np.ndarray, heads: np.ndarray,
+                 caps: np.ndarray, supply: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A first basis for a relaxation whose merged nodes split the last one's, from the last one's
+    optimal ``flows`` (``old_run``/``run``: each network arc's merged arc, before and after). Each old
+    arc's flow fills its new parts in turn, so at most one part is strictly inside its bounds; those
+    parts are a forest (the old ones, inside the old optimal tree, were), and each of its trees hangs
+    from the root by one node's artificial arc: the node the split leaves out of balance, if the tree
+    has one (the split nodes' parts, seen at 1000-4000 vehicles), so that the other arcs keep their
+    flows. The simplex takes it if the tree's flows, which follow from the balances, keep their bounds
+    (`netsimplex.min_cost_flow`'s ``start``; else its artificial start)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import breadth_first_order, connected_components
+
+    first = np.flatnonzero(np.r_[True, run[1:] != run[:-1]])
+    parent = old_run[first]  # each new arc's old one (non-decreasing: the new runs split the old)
+    group = np.r_[True, parent[1:] != parent[:-1]]
+    before = np.cumsum(caps) - caps  # the capacity of the parts before each, within its old arc
+    before -= before[group][np.cumsum(group) - 1]
+    part = np.clip(flows[parent] - before, 0, caps).astype(np.int64)
+    free = np.flatnonzero((part > 0) & (part < caps))
+    nodes = len(supply)
+    graph = coo_matrix((np.ones(len(free)), (tails[free], heads[free])), shape=(nodes, nodes)).tocsr()
+    _, label = connected_components(graph, directed=False)
+    off = np.flatnonzero(supply - np.bincount(tails, weights=part, minlength=nodes)
+                         + np.bincount(heads, weights=part, minlength=nodes))
+    roots = np.unique(label, return_index=True)[1]
+    roots[label[off]] = off  # a tree's root: its node out of balance, if any
+    top = nodes  # a super node joined to one node of each tree: its breadth-first tree is the forest's
+    both = coo_matrix((np.r_[free + 1, free + 1, np.ones(len(roots))],
+                       (np.r_[tails[free], heads[free], np.full(len(roots), top)],
+                        np.r_[heads[free], tails[free], roots])), shape=(nodes + 1, nodes + 1)).tocsr()
+    _, pred_node = breadth_first_order(both, top, directed=True, return_predecessors=True)
+    pred = np.full(nodes, -1, np.int64)
+    inner = np.flatnonzero(pred_node[:nodes] >= 0)
+    inner = inner[pred_node[inner] != top]
+    pred[inner] = np.asarray(both[pred_node[inner], inner]).ravel().astype(np.int64) - 1
+    return part, pred
 
 
 def _merged_stations(net: dict, units: np.ndarray, blocks: np.ndarray) -> tuple[np.ndarray, ...]:
     """The network with the station's step nodes merged over each block of steps (``blocks``: where each
     starts; a relaxation: merging nodes is adding free arcs between them), and the parallel arcs that this
     makes, consecutive, merged into one of their summed capacity. Returns (tails, heads, capacities, costs,
-    node map): the map takes each node to the one it is merged into."""
+    node map, arc map): the maps take each node and arc to the one it is merged into."""
     block_start = np.flatnonzero(blocks)
     steps = len(blocks)
     first_step = block_start[np.searchsorted(block_start, np.arange(steps), side="right") - 1]
@@ -510,7 +553,7 @@ def _merged_stations(net: dict, units: np.ndarray, blocks: np.ndarray) -> tuple[
     run = np.cumsum(new) - 1
     caps = np.bincount(run, weights=net["caps"].astype(float), minlength=run[-1] + 1)
     # summed in float64: exact while a merged capacity is below 2^53 units (9e7 kWh)
-    return tails[new], heads[new], np.round(caps).astype(np.int64), units[new], where
+    return tails[new], heads[new], np.round(caps).astype(np.int64), units[new], where, run
 
 
 def _from_duals(net: dict, units: np.ndarray, pi: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -543,6 +586,14 @@ def _from_duals(net: dict, units: np.ndarray, pi: np.ndarray) -> tuple[np.ndarra
         return None, side
     flows[free] = solver.flows(arcs)
     return flows, None
+
+
+def _scan_order(tails: np.ndarray, heads: np.ndarray) -> np.ndarray:
+    """The order in which the simplex prices the V2G network's arcs: each vehicle's together (its
+    charging, discharging and battery arcs: by the larger of their nodes, which are its battery's)
+    and the grid's last. Measured at 1000-4000 vehicles on the merged stations: a third fewer pivots
+    than part by part (benchmarks/bench_large_station.py)."""
+    return np.lexsort((np.maximum(tails, heads), (tails == 0) | (heads == 0)))
 
 
 def _integer_costs(net: dict) -> np.ndarray:

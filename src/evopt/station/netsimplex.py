@@ -358,7 +358,8 @@ if njit is not None:
 
 def min_cost_flow(tails: np.ndarray, heads: np.ndarray, capacities: np.ndarray, costs: np.ndarray,
                   supplies: np.ndarray, *, max_pivots: int = 1 << 62,
-                  start: tuple[np.ndarray, np.ndarray] | None = None, duals: bool = False) -> tuple:
+                  start: tuple[np.ndarray, np.ndarray] | None = None, duals: bool = False,
+                  scan: np.ndarray | None = None) -> tuple:
     """The minimum-cost flow of a network: arcs ``tails`` -> ``heads`` with integer ``capacities`` and
     integer unit ``costs``, node ``supplies`` (positive: sent, negative: received; they sum to zero).
     Returns (flow per arc, feasible, pivots). Arcs of capacity 0 and self-loops carry nothing.
@@ -369,7 +370,11 @@ def min_cost_flow(tails: np.ndarray, heads: np.ndarray, capacities: np.ndarray, 
     artificial start is taken (`last_start` says which ran).
 
     ``duals``: also the node potentials ``pi`` (int64) of the optimal tree, a fourth item: each arc's
-    reduced cost ``cost - pi[tail] + pi[head]`` is >= 0 where it is empty and <= 0 where it is full."""
+    reduced cost ``cost - pi[tail] + pi[head]`` is >= 0 where it is empty and <= 0 where it is full.
+
+    ``scan``: the order in which the block search prices the arcs (a permutation of them; default as
+    given). It changes the path, not the optimum: an order that keeps the arcs round one node together
+    takes fewer pivots (the V2G flow's `_scan_order`)."""
     global last_start
     if njit is None:
         raise SolverError("the network simplex needs numba (pip install numba)")
@@ -379,6 +384,10 @@ def min_cost_flow(tails: np.ndarray, heads: np.ndarray, capacities: np.ndarray, 
     tails, heads = np.asarray(tails, np.int64), np.asarray(heads, np.int64)
     caps = np.asarray(capacities, np.int64)
     keep = np.flatnonzero((caps > 0) & (tails != heads))
+    if scan is not None:
+        rank = np.empty(len(tails), np.int64)
+        rank[np.asarray(scan, np.int64)] = np.arange(len(tails))
+        keep = keep[np.argsort(rank[keep], kind="stable")]
     flows = np.zeros(len(tails), np.int64)
     if not len(supplies):
         return (flows, True, 0, np.zeros(0, np.int64)) if duals else (flows, True, 0)

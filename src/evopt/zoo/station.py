@@ -24,6 +24,7 @@ from ..station.scenarios import cost_analysis, load_peak_sensitivity, thesis_day
 from ..station.schedule import State, schedule_day, solve_window, uncontrolled_day
 from ..station.unfolding import with_known
 from ..station.value import default_policies, session_day, session_day_inputs
+from ..errors import InputError
 from .inputs import Metrics, station_inputs
 
 
@@ -246,12 +247,15 @@ def run_live_day(scenario: dict[str, Any], folder: Path) -> Metrics:
             "events_kept": kept / (out.events - rp.day.steps)}
 
 
-def rolling_window_case(inputs: dict[str, Any]):
+def rolling_window_case(inputs: dict[str, Any], folder: Path | None = None, *, frozen: bool = True):
     """The window of kind ``rolling_window``: a bundled real day (inputs: source, date, resolution,
     hours, site, capacity_share; ``v2g_kwh``: with V2G, every vehicle may discharge that far below its
     arrival energy), MPC (``horizon``, 30-minute restarts, every arrival planned) run by its windows up
     to the first restart at or after ``at`` (a local clock time), each solved as a flow and committed.
-    Returns (day, state, policy, w0, w1)."""
+    With ``state`` (a CSV in ``folder``: vehicle_id, step, kw) and ``frozen``, the power committed
+    before the window is read from it instead: the earlier windows' optima are not unique, so the state
+    they leave moves whenever the flow's path to an optimum does, and the instance checks the window,
+    not them (`write_window_state` writes the file). Returns (day, state, policy, w0, w1)."""
 
 
     log = bundled_sessions(inputs["source"])
@@ -274,12 +278,33 @@ def rolling_window_case(inputs: dict[str, Any]):
     at = (date + pd.Timedelta(inputs["at"]) - day.times[0]) / pd.Timedelta(resolution)
     w0 = min(r for r in restarts if r >= at)
     H = pol.horizon_steps(day)
+    if frozen and "state" in inputs:
+        path = Path(folder) / inputs["state"]
+        got = pd.read_csv(path)
+        row = pd.Index(v["vehicle_id"].astype(str)).get_indexer(got["vehicle_id"].astype(str))
+        if (row < 0).any() or (got["step"] >= w0).any():
+            raise InputError(f"{path}: vehicle_id {got.vehicle_id[row < 0].tolist()[:3]} not in the day, or a step "
+                             f"at or after the window's start {w0}")
+        state.ev[row, got["step"].to_numpy(int)] = got["kw"].to_numpy(float)
+        return day, state, pol, w0, min(w0 + H, day.steps)
     seen = np.zeros(len(v), bool)
     starts = [r for r in restarts if r < w0] + [w0]
     for a, b in zip(starts[:-1], starts[1:]):
         win = solve_window(day, state, pol, a, min(a + H, day.steps), seen=seen, use_flow=True, v2g=v2g)
         pol.commit(day, state, win.rows, win.ev, a, min(a + H, day.steps), b)
     return day, state, pol, w0, min(w0 + H, day.steps)
+
+
+def write_window_state(inputs: dict[str, Any], path: Path) -> int:
+    """Run the earlier windows of a ``rolling_window`` instance (`rolling_window_case`, not frozen) and
+    write the power they committed (vehicle_id, step, kw; the non-zero cells, exact to the bit) to
+    ``path``. Returns the number of rows."""
+    day, state, _, w0, _ = rolling_window_case(inputs, frozen=False)
+    veh, step = np.nonzero(state.ev[:, :w0])
+    out = pd.DataFrame({"vehicle_id": day.vehicles["vehicle_id"].to_numpy()[veh], "step": step,
+                        "kw": state.ev[veh, step]})
+    out.to_csv(path, index=False, float_format="%.17g")
+    return len(out)
 
 
 def window_objective(day, fleet_vehicles, lay, cells, short, terms, w0: int, w1: int) -> float:
@@ -309,7 +334,7 @@ def run_rolling_window(scenario: dict[str, Any], folder: Path) -> Metrics:
     ``discharged_kwh``."""
 
 
-    day, state, pol, w0, w1 = rolling_window_case(scenario["inputs"])
+    day, state, pol, w0, w1 = rolling_window_case(scenario["inputs"], folder)
     t0 = time.perf_counter()
     rows = pol.select(day, state, w0)
     sub = pol.window_fleet(day, state, rows, w0, w1)
