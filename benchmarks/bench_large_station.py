@@ -5,8 +5,8 @@
   (dual simplex; ``--ipm``: also interior point without crossover). Target: 4000 vehicles <= 10 s.
 - ``--job v2g``: the offline day with V2G (the network simplex) against the direct LP (up to
   ``--lp-max`` vehicles: it takes 82 s at 1000) and evopt's own LP path (``solver="HIGHS"``, up to
-  ``--evopt-lp-max``), the growth exponent between sizes, and the simplex's pivots and stretch
-  rounds, beside the same day from the artificial start (no merged stations, no crash start; up to
+  ``--evopt-lp-max``), the growth exponent between sizes (evopt's time the median of ``--repeats``
+  runs), and the simplex's pivots, stretch rounds and relaxations solved, beside the same day from the artificial start (no merged stations, no crash start; up to
   ``--cold-max``).
   Targets: 1000 <= 5 s, 4000 <= 20 s, n^1.2.
 - ``--job mpc``: the default MPC (26 windows), plain and with V2G, with the LP path's time for the
@@ -84,14 +84,18 @@ def _growth(rows: list[dict], key: str) -> None:
 
 def bench_v2g(args) -> list[dict]:
     rows = []
-    print(f"{'vehicles':>8s} {'evopt s':>8s} {'solved by':>15s} {'pivots':>8s} {'rounds':>6s} {'artificial s':>12s} "
+    print(f"{'vehicles':>8s} {'evopt s':>8s} {'solved by':>15s} {'pivots':>8s} {'rounds':>6s} {'relax':>5s} {'artificial s':>12s} "
           f"{'direct LP s':>12s} {'ratio':>6s} {'evopt LP s':>11s} {'ratio':>6s}  optima agree")
     for n in args.sizes:
         sd = synthetic_station_day(f"large-{n}", n, seed=0)
-        start = time.perf_counter()
-        res = schedule_day(sd.station, sd.vehicles, sd.series, policy="offline", v2g=True, progress=False)
-        ours = time.perf_counter() - start
-        row = {"vehicles": n, "evopt_s": ours, "path": res.path, "direct_s": None, "evopt_lp_s": None,
+        runs = []
+        for _ in range(args.repeats):  # the median of a few runs: the machine's speed drifts
+            start = time.perf_counter()
+            res = schedule_day(sd.station, sd.vehicles, sd.series, policy="offline", v2g=True, progress=False)
+            runs.append(time.perf_counter() - start)
+        ours = float(np.median(runs))
+        row = {"vehicles": n, "evopt_s": ours, "evopt_runs_s": runs, "path": res.path, "direct_s": None,
+               "evopt_lp_s": None, "relaxations": int(res.solves["relaxations"].max()),
                "pivots": int(res.solves["pivots"].sum()), "rounds": int(res.solves["rounds"].max()),
                "start": str(res.solves["start"].iloc[0]),
                "cold_s": None, "cold_pivots": None}
@@ -122,7 +126,7 @@ def bench_v2g(args) -> list[dict]:
         rows.append(row)
         fmt = lambda x: f"{x:.2f}" if x is not None else "-"  # noqa: E731
         ratio = lambda x: f"{x / ours:.1f}" if x is not None else "-"  # noqa: E731
-        print(f"{n:8d} {ours:8.2f} {row['start']:>15s} {row['pivots']:8d} {row['rounds']:6d} {fmt(row['cold_s']):>12s} "
+        print(f"{n:8d} {ours:8.2f} {row['start']:>15s} {row['pivots']:8d} {row['rounds']:6d} {row['relaxations']:5d} {fmt(row['cold_s']):>12s} "
               f"{fmt(row['direct_s']):>12s} {ratio(row['direct_s']):>6s} "
               f"{fmt(row['evopt_lp_s']):>11s} {ratio(row['evopt_lp_s']):>6s}  "
               + ("-" if not gaps else ("yes" if max(gaps) <= 1e-6 else "NO") + f" ({max(gaps):.1e})"))
@@ -130,6 +134,10 @@ def bench_v2g(args) -> list[dict]:
             if n == size:
                 _target(f"offline V2G day, {size} vehicles", ours, target)
     _growth(rows, "evopt_s")
+    by = {r["vehicles"]: r["evopt_s"] for r in rows}
+    if 1000 in by and 4000 in by:
+        k = np.log(by[4000] / by[1000]) / np.log(4)
+        print(f"target: growth 1000 -> 4000 vehicles no worse than n^1.2: {'met' if k <= 1.2 else 'MISSED'} (n^{k:.2f})")
     return rows
 
 
@@ -186,6 +194,7 @@ def main() -> None:
                         help="v2g: evopt's LP path up to this size (default 300: it takes 161 s at 1000)")
     parser.add_argument("--cold-max", type=int, default=4000,
                         help="v2g: also from the simplex's artificial start up to this size (default 4000)")
+    parser.add_argument("--repeats", type=int, default=3, help="v2g: evopt's day this many times, the median (default 3)")
     parser.add_argument("--mpc-v2g-max", type=int, default=2000, help="mpc: with V2G up to this size (default 2000)")
     parser.add_argument("--record", type=Path, default=None, help="write the rows as JSON")
     args = parser.parse_args()

@@ -79,9 +79,10 @@ def test_the_network_simplex_is_the_exact_optimum():
                 a = live[0]
                 pred = np.full(n, -1)
                 pred[tails[a]], pred[heads[a]] = a, a
+            info = {}
             again, feasible, _ = netsimplex.min_cost_flow(tails, heads, caps, costs, supply,
-                                                          start=(np.zeros(m, np.int64), pred))
-            assert feasible and netsimplex.last_start == taken, trial
+                                                          start=(np.zeros(m, np.int64), pred), info=info)
+            assert feasible and info["start"] == taken, trial
             assert int(again @ costs) == ref.optimal_cost(), trial
     assert 10 < infeasible < 290  # both kinds are exercised
 
@@ -179,9 +180,10 @@ def test_a_split_relaxation_starts_from_the_last_ones_basis(monkeypatch):
     starts, plain = [], netsimplex.min_cost_flow
 
     def spy(*a, **k):
-        out = plain(*a, **k)
+        info = {}
+        out = plain(*a, **k, info=info)
         if k.get("start") is not None:
-            starts.append(netsimplex.last_start)
+            starts.append(info["start"])
         return out
 
     monkeypatch.setattr(netsimplex, "min_cost_flow", spy)

@@ -419,9 +419,11 @@ def solve_v2g_flow(layout: dict[str, np.ndarray], floor_kwh: np.ndarray, head_kw
     one price (a fifth of the arcs on a one-minute grid with five-minute prices): a relaxation whose
     optimal potentials, put back on the steps, are feasible duals of the network. Complementary
     slackness with them fixes the arcs of non-zero reduced cost; if a maximum flow on the rest meets
-    the balances, that flow is the network's optimum (its cost is the duals' value), else the
-    relaxation's value was below the network's and the network is solved itself (``start`` in the
-    record: "merged stations", or how the simplex started). With ``crash``, the network's simplex
+    the balances (from the relaxation's flow spread over the steps: `_disaggregated`), that flow is
+    the network's optimum (its cost is the duals' value), else the relaxation's value was below the
+    network's: its minimum cut splits merged nodes, and the relaxation is solved again from the last
+    basis (``relaxations`` in the record; `_v2g_relaxed`), or past `MERGE_SHARE` the network itself
+    (``start`` in the record: "merged stations", or how the simplex started). With ``crash``, the network's simplex
     starts from the one-way day's flow (`solve_flow`: `_v2g_start`).
     ``floor_kwh``/``head_kwh`` are `v2g_limits`'s; ``base_kw`` frozen EV power (the thesis
     policy's); ``cell_cost`` and ``deferred`` as in `solve_flow`.
@@ -449,9 +451,11 @@ def solve_v2g_flow(layout: dict[str, np.ndarray], floor_kwh: np.ndarray, head_kw
                 one_way, _, _ = solve_flow(layout, price, cap_kw - base, dt_h, steps, cell_cost=cell_cost,
                                            deferred=deferred)
             begin = None if one_way is None else _v2g_start(net, layout, one_way, steps)
+            took = {}
             flows, feasible, used = netsimplex.min_cost_flow(net["tails"], net["heads"], net["caps"], units,
                                                              net["supply"], start=begin,
-                                                             scan=_scan_order(net["tails"], net["heads"]))
+                                                             scan=_scan_order(net["tails"], net["heads"]), info=took)
+            solved_by = took["start"]
             pivots += used
             if not feasible:
                 raise SolverError("V2G flow: infeasible (a vehicle's own energy cannot reach its departure)")
@@ -464,7 +468,7 @@ def solve_v2g_flow(layout: dict[str, np.ndarray], floor_kwh: np.ndarray, head_kw
     power, short = _power_from_v2g_flow(flows, layout, net, dt_h, deferred)
     record = {"solver": "MCF-V2G", "status": "optimal", "seconds": time.perf_counter() - start,
               "fallback_from": None, "pivots": pivots, "rounds": rounds, "relaxations": relaxations,
-              "start": solved_by or netsimplex.last_start}
+              "start": solved_by}
     return power, short, record
 
 
@@ -488,7 +492,7 @@ def _v2g_relaxed(net: dict, units: np.ndarray, blocks: np.ndarray) -> tuple[np.n
         pivots, solved = pivots + used, solved + 1
         if not feasible:
             break
-        flows, side = _from_duals(net, units, pi[where])
+        flows, side = _from_duals(net, units, pi[where], base=_disaggregated(net, units, pi[where], got, run, where))
         if flows is not None:
             return flows, pivots, solved
         split = np.r_[False, side[S][1:] != side[S][:-1]] & ~blocks
@@ -556,26 +560,85 @@ def _merged_stations(net: dict, units: np.ndarray, blocks: np.ndarray) -> tuple[
     return tails[new], heads[new], np.round(caps).astype(np.int64), units[new], where, run
 
 
-def _from_duals(net: dict, units: np.ndarray, pi: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+def _disaggregated(net: dict, units: np.ndarray, pi: np.ndarray, got: np.ndarray, run: np.ndarray,
+                   where: np.ndarray) -> np.ndarray:
+    """The relaxation's optimal flow ``got`` (on the merged arcs; ``run``, ``where``: each arc's and node's
+    merged one) spread over the network's arcs, as far as it goes. Only the arcs at the station's step nodes differ:
+    each other arc is its own merged arc. What the relaxation sends between a merged node and another
+    node (the grid, a battery node, a vehicle) must then pass between that other node and the merged
+    node's steps: a maximum flow, one small bipartite problem a merged node, on the arcs that
+    complementary slackness with the lifted duals ``pi`` leaves free (the others at the bound it fixes).
+    Every arc keeps its bounds and complementary slackness; if the maximum flow meets every total, the
+    flow keeps every balance too and is the network's optimum. If not (the per-step capacity binds
+    where a vehicle comes or goes inside a merged node: the relaxation's totals cannot be spread as
+    they are), the maximum flow over the whole network (`_from_duals`) moves the rest from it."""
+    from ortools.graph.python import max_flow
+
+    is_step = np.zeros(net["nodes"], bool)
+    is_step[net["ids"]["S"]] = True
+    flows = got[run]  # exact on the arcs that no merging touched
+    at = slice(0, net["at"]["battery"])  # the station's arcs: the grid's, the cells (charging, discharging)
+    tails, heads, caps, run = net["tails"][at], net["heads"][at], net["caps"][at], run[at]
+    into = is_step[tails]  # the arc runs from a step into its other node (no arc joins two steps)
+    step = np.where(into, tails, heads)
+    other = np.where(into, heads, tails)
+    rc = units[at] - pi[tails] + pi[heads]
+    fixed = np.where(rc < 0, caps, 0)
+    free = (rc == 0) & (caps > 0)
+    # a node for each (other node, merged node) pair, found among the merged arcs (a merged arc's
+    # arcs are consecutive and share it); the steps keep their own numbers
+    new = np.r_[True, run[1:] != run[:-1]]
+    first = np.flatnonzero(new)  # each merged arc once
+    pair, pair_id = np.unique(other[first] * net["nodes"] + where[step[first]], return_inverse=True)
+    pair_node = net["nodes"] + pair_id[np.cumsum(new) - 1]
+    sign = np.where(into, 1, -1)
+    need = np.zeros(net["nodes"] + len(pair), np.int64)  # what each node must take in by the free arcs
+    np.add.at(need, pair_node[first], sign[first] * got[run[first]])
+    np.add.at(need, pair_node, -sign * fixed)
+    np.add.at(need, step, sign * fixed)
+    src = np.where(into, step, pair_node)
+    dst = np.where(into, pair_node, step)
+    k = np.flatnonzero(free)
+    source, sink = len(need), len(need) + 1
+    give, take = np.flatnonzero(need < 0), np.flatnonzero(need > 0)
+    solver = max_flow.SimpleMaxFlow()
+    arcs = solver.add_arcs_with_capacity(src[k], dst[k], caps[k])
+    solver.add_arcs_with_capacity(np.full(len(give), source), give, -need[give])
+    solver.add_arcs_with_capacity(take, np.full(len(take), sink), need[take])
+    spread = fixed.copy()
+    if solver.solve(source, sink) == solver.OPTIMAL:  # else the free arcs start empty
+        spread[k] = solver.flows(arcs)
+    flows[at] = spread
+    return flows
+
+
+def _from_duals(net: dict, units: np.ndarray, pi: np.ndarray, base: np.ndarray | None = None
+                ) -> tuple[np.ndarray | None, np.ndarray | None]:
     """An optimal flow of the network from node potentials ``pi`` that are optimal for a relaxation
     with the same value (`_merged_stations`'s, lifted): (flows, None), or (None, the source side of the
     maximum flow's minimum cut, a mask of the nodes) if there is none. Complementary slackness fixes
     every arc of non-zero reduced cost at a bound; the arcs of reduced cost zero must then carry the
     rest of the balances, a maximum flow. If they can, the flow's cost equals the potentials' dual
-    value, so it is optimal; if they cannot, the relaxation's value is below the network's."""
+    value, so it is optimal; if they cannot, the relaxation's value is below the network's.
+    ``base``: a flow that keeps the bounds complementary slackness sets (`_disaggregated`'s), from
+    which the maximum flow starts (on its residual arcs), so that only what it leaves out of balance
+    is moved."""
     from ortools.graph.python import max_flow
 
     tails, heads, caps = net["tails"], net["heads"], net["caps"]
     rc = units - pi[tails] + pi[heads]
-    flows = np.where(rc < 0, caps, 0)
     free = np.flatnonzero((rc == 0) & (caps > 0))
+    flows = np.where(rc < 0, caps, 0) if base is None else base.copy()
     nodes = net["nodes"]
     rest = net["supply"] - np.bincount(tails, weights=flows, minlength=nodes).astype(np.int64) \
         + np.bincount(heads, weights=flows, minlength=nodes).astype(np.int64)
+    if not rest.any():
+        return flows, None
     give, take = np.flatnonzero(rest > 0), np.flatnonzero(rest < 0)
     source, sink = nodes, nodes + 1
     solver = max_flow.SimpleMaxFlow()
-    arcs = solver.add_arcs_with_capacity(tails[free], heads[free], caps[free])
+    up = solver.add_arcs_with_capacity(tails[free], heads[free], caps[free] - flows[free])
+    back = solver.add_arcs_with_capacity(heads[free], tails[free], flows[free])
     solver.add_arcs_with_capacity(np.full(len(give), source), give, rest[give])
     solver.add_arcs_with_capacity(take, np.full(len(take), sink), -rest[take])
     if solver.solve(source, sink) != solver.OPTIMAL:
@@ -584,7 +647,7 @@ def _from_duals(net: dict, units: np.ndarray, pi: np.ndarray) -> tuple[np.ndarra
         side = np.zeros(nodes + 2, bool)
         side[np.asarray(solver.get_source_side_min_cut(), np.int64)] = True
         return None, side
-    flows[free] = solver.flows(arcs)
+    flows[free] += solver.flows(up) - solver.flows(back)
     return flows, None
 
 

@@ -359,7 +359,7 @@ if njit is not None:
 def min_cost_flow(tails: np.ndarray, heads: np.ndarray, capacities: np.ndarray, costs: np.ndarray,
                   supplies: np.ndarray, *, max_pivots: int = 1 << 62,
                   start: tuple[np.ndarray, np.ndarray] | None = None, duals: bool = False,
-                  scan: np.ndarray | None = None) -> tuple:
+                  scan: np.ndarray | None = None, info: dict | None = None) -> tuple:
     """The minimum-cost flow of a network: arcs ``tails`` -> ``heads`` with integer ``capacities`` and
     integer unit ``costs``, node ``supplies`` (positive: sent, negative: received; they sum to zero).
     Returns (flow per arc, feasible, pivots). Arcs of capacity 0 and self-loops carry nothing.
@@ -367,15 +367,16 @@ def min_cost_flow(tails: np.ndarray, heads: np.ndarray, capacities: np.ndarray, 
     ``start`` = (flows, parent arcs): a first basis instead of the artificial one (a crash start): each
     node's arc to its parent in a spanning tree (-1: the root's artificial arc) and every other arc's
     flow, 0 or its capacity; the tree's flows follow. If that tree is not strongly feasible, the
-    artificial start is taken (`last_start` says which ran).
+    artificial start is taken (``info["start"]`` says which ran: "given" or "artificial").
 
     ``duals``: also the node potentials ``pi`` (int64) of the optimal tree, a fourth item: each arc's
     reduced cost ``cost - pi[tail] + pi[head]`` is >= 0 where it is empty and <= 0 where it is full.
 
     ``scan``: the order in which the block search prices the arcs (a permutation of them; default as
     given). It changes the path, not the optimum: an order that keeps the arcs round one node together
-    takes fewer pivots (the V2G flow's `_scan_order`)."""
-    global last_start
+    takes fewer pivots (the V2G flow's `_scan_order`).
+
+    ``info``: a dict to fill with how the solve went ("start", "pivots")."""
     if njit is None:
         raise SolverError("the network simplex needs numba (pip install numba)")
     supplies = np.asarray(supplies, np.int64)
@@ -404,17 +405,14 @@ def min_cost_flow(tails: np.ndarray, heads: np.ndarray, capacities: np.ndarray, 
     got, feasible, pivots, finished, warm, pi = _simplex(tails[keep], heads[keep], caps[keep],
                                                      np.asarray(costs, np.int64)[keep], -supplies, int(max_pivots),
                                                      flow0, pred)
-    last_start = "given" if warm else "artificial"
+    if info is not None:
+        info.update(start="given" if warm else "artificial", pivots=int(pivots))
     if not finished:
         raise SolverError(f"network simplex: stopped after {pivots} pivots (max_pivots)")
     flows[keep] = got
     if duals:
         return flows, bool(feasible), int(pivots), pi
     return flows, bool(feasible), int(pivots)
-
-
-#: which first basis the last `min_cost_flow` took: "given" (its ``start``) or "artificial"
-last_start = "artificial"
 
 
 def warm() -> None:
