@@ -6,7 +6,8 @@
 - ``--job v2g``: the offline day with V2G (the network simplex) against the direct LP (up to
   ``--lp-max`` vehicles: it takes 82 s at 1000) and evopt's own LP path (``solver="HIGHS"``, up to
   ``--evopt-lp-max``), the growth exponent between sizes (evopt's time the median of ``--repeats``
-  runs), and the simplex's pivots, stretch rounds and relaxations solved, beside the same day from the artificial start (no merged stations, no crash start; up to
+  runs), and the simplex's pivots (with the nodes whose potentials a pivot shifts, on average), stretch
+  rounds and relaxations solved, beside the same day from the artificial start (no merged stations, no crash start; up to
   ``--cold-max``).
   Targets: 1000 <= 5 s, 4000 <= 20 s, n^1.2.
 - ``--job mpc``: the default MPC (26 windows), plain and with V2G, with the LP path's time for the
@@ -84,7 +85,7 @@ def _growth(rows: list[dict], key: str) -> None:
 
 def bench_v2g(args) -> list[dict]:
     rows = []
-    print(f"{'vehicles':>8s} {'evopt s':>8s} {'solved by':>15s} {'pivots':>8s} {'rounds':>6s} {'relax':>5s} {'artificial s':>12s} "
+    print(f"{'vehicles':>8s} {'evopt s':>8s} {'solved by':>15s} {'pivots':>8s} {'shift/pivot':>11s} {'rounds':>6s} {'relax':>5s} {'artificial s':>12s} "
           f"{'direct LP s':>12s} {'ratio':>6s} {'evopt LP s':>11s} {'ratio':>6s}  optima agree")
     for n in args.sizes:
         sd = synthetic_station_day(f"large-{n}", n, seed=0)
@@ -96,6 +97,7 @@ def bench_v2g(args) -> list[dict]:
         ours = float(np.median(runs))
         row = {"vehicles": n, "evopt_s": ours, "evopt_runs_s": runs, "path": res.path, "direct_s": None,
                "evopt_lp_s": None, "relaxations": int(res.solves["relaxations"].max()),
+               "shifted": int(res.solves["shifted"].sum()),
                "pivots": int(res.solves["pivots"].sum()), "rounds": int(res.solves["rounds"].max()),
                "start": str(res.solves["start"].iloc[0]),
                "cold_s": None, "cold_pivots": None}
@@ -126,7 +128,7 @@ def bench_v2g(args) -> list[dict]:
         rows.append(row)
         fmt = lambda x: f"{x:.2f}" if x is not None else "-"  # noqa: E731
         ratio = lambda x: f"{x / ours:.1f}" if x is not None else "-"  # noqa: E731
-        print(f"{n:8d} {ours:8.2f} {row['start']:>15s} {row['pivots']:8d} {row['rounds']:6d} {row['relaxations']:5d} {fmt(row['cold_s']):>12s} "
+        print(f"{n:8d} {ours:8.2f} {row['start']:>15s} {row['pivots']:8d} {row['shifted'] / max(row['pivots'], 1):11.0f} {row['rounds']:6d} {row['relaxations']:5d} {fmt(row['cold_s']):>12s} "
               f"{fmt(row['direct_s']):>12s} {ratio(row['direct_s']):>6s} "
               f"{fmt(row['evopt_lp_s']):>11s} {ratio(row['evopt_lp_s']):>6s}  "
               + ("-" if not gaps else ("yes" if max(gaps) <= 1e-6 else "NO") + f" ({max(gaps):.1e})"))

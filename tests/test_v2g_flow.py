@@ -180,10 +180,10 @@ def test_a_split_relaxation_starts_from_the_last_ones_basis(monkeypatch):
     starts, plain = [], netsimplex.min_cost_flow
 
     def spy(*a, **k):
-        info = {}
-        out = plain(*a, **k, info=info)
+        k.setdefault("info", {})
+        out = plain(*a, **k)
         if k.get("start") is not None:
-            starts.append(info["start"])
+            starts.append(k["info"]["start"])
         return out
 
     monkeypatch.setattr(netsimplex, "min_cost_flow", spy)

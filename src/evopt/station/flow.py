@@ -436,15 +436,15 @@ def solve_v2g_flow(layout: dict[str, np.ndarray], floor_kwh: np.ndarray, head_kw
     base = np.zeros(steps) if base_kw is None else np.asarray(base_kw, float)
     one_way, relax, solved_by = None, merge and available(), None
     cut = _price_cuts(layout, price, cell_cost)
-    pivots, rounds, relaxations = 0, 0, 0
+    pivots, rounds, relaxations, shifted = 0, 0, 0, 0
     blocks = np.r_[True, np.asarray(price, float)[1:] != np.asarray(price, float)[:-1]]
     while True:
         net = _v2g_network(layout, np.asarray(floor_kwh, float), np.asarray(head_kwh, float),
                            np.asarray(price, float), cap_kw - base, cap_kw + base, dt_h, steps, cell_cost, deferred,
                            THROUGHPUT_COST if eps is None else float(eps), seg=np.cumsum(cut) - 1)
         units = _integer_costs(net)
-        flows, used, solved = _v2g_relaxed(net, units, blocks) if relax else (None, 0, 0)
-        pivots, rounds, relaxations = pivots + used, rounds + 1, relaxations + solved
+        flows, used, solved, moved = _v2g_relaxed(net, units, blocks) if relax else (None, 0, 0, 0)
+        pivots, rounds, relaxations, shifted = pivots + used, rounds + 1, relaxations + solved, shifted + moved
         if flows is None:
             relax, solved_by = False, None  # the relaxation's value was below the network's: the network itself
             if crash and available() and one_way is None:
@@ -455,7 +455,7 @@ def solve_v2g_flow(layout: dict[str, np.ndarray], floor_kwh: np.ndarray, head_kw
             flows, feasible, used = netsimplex.min_cost_flow(net["tails"], net["heads"], net["caps"], units,
                                                              net["supply"], start=begin,
                                                              scan=_scan_order(net["tails"], net["heads"]), info=took)
-            solved_by = took["start"]
+            solved_by, shifted = took["start"], shifted + took["shifted"]
             pivots += used
             if not feasible:
                 raise SolverError("V2G flow: infeasible (a vehicle's own energy cannot reach its departure)")
@@ -467,14 +467,15 @@ def solve_v2g_flow(layout: dict[str, np.ndarray], floor_kwh: np.ndarray, head_kw
         cut[split + 1] = True
     power, short = _power_from_v2g_flow(flows, layout, net, dt_h, deferred)
     record = {"solver": "MCF-V2G", "status": "optimal", "seconds": time.perf_counter() - start,
-              "fallback_from": None, "pivots": pivots, "rounds": rounds, "relaxations": relaxations,
-              "start": solved_by}
+              "fallback_from": None, "pivots": pivots, "shifted": shifted, "rounds": rounds,
+              "relaxations": relaxations, "start": solved_by}
     return power, short, record
 
 
-def _v2g_relaxed(net: dict, units: np.ndarray, blocks: np.ndarray) -> tuple[np.ndarray | None, int, int]:
+def _v2g_relaxed(net: dict, units: np.ndarray, blocks: np.ndarray) -> tuple[np.ndarray | None, int, int, int]:
     """The network's optimum through its relaxation with merged station nodes (`_merged_stations`,
-    `_from_duals`): (flows or None, the relaxations' pivots, how many were solved). Where the lifted
+    `_from_duals`): (flows or None, the relaxations' pivots, how many were solved, the nodes their pivots
+    shifted). Where the lifted
     duals are not the network's, the maximum flow's minimum cut splits some merged node's steps
     between its sides (it cannot run along the merged nodes: their relaxation would then have had a
     better dual); each such node is split where the cut passes through it (``blocks``, each step's
@@ -482,25 +483,26 @@ def _v2g_relaxed(net: dict, units: np.ndarray, blocks: np.ndarray) -> tuple[np.n
     last one's basis (`_split_start`), while it stays smaller than the network itself (`MERGE_SHARE`)."""
     from . import netsimplex
 
-    pivots, solved, last = 0, 0, None
+    pivots, solved, last, shifted = 0, 0, None, 0
     S = net["ids"]["S"]
     while blocks.sum() <= MERGE_SHARE * len(blocks):
         tails, heads, caps, costs, where, run = _merged_stations(net, units, blocks)
         begin = None if last is None else _split_start(*last, run, tails, heads, caps, net["supply"])
+        took = {}
         got, feasible, used, pi = netsimplex.min_cost_flow(tails, heads, caps, costs, net["supply"], duals=True,
-                                                           scan=_scan_order(tails, heads), start=begin)
-        pivots, solved = pivots + used, solved + 1
+                                                           scan=_scan_order(tails, heads), start=begin, info=took)
+        pivots, solved, shifted = pivots + used, solved + 1, shifted + took["shifted"]
         if not feasible:
             break
         flows, side = _from_duals(net, units, pi[where], base=_disaggregated(net, units, pi[where], got, run, where))
         if flows is not None:
-            return flows, pivots, solved
+            return flows, pivots, solved, shifted
         split = np.r_[False, side[S][1:] != side[S][:-1]] & ~blocks
         if not split.any():
             break
         blocks |= split
         last = (got, run)
-    return None, pivots, solved
+    return None, pivots, solved, shifted
 
 
 def _split_start(flows: np.ndarray, old_run: np.ndarray, run: np.ndarray, tails: np.ndarray, heads: np.ndarray,

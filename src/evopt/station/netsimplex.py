@@ -313,10 +313,10 @@ def _simplex(src, dst, cap, cost, demand, max_pivots, flow0, pred):  # pragma: n
                            np.empty(n + 2, np.int32), np.empty(n + 2, np.int32))
     B = min(max(10, int(np.ceil(np.sqrt(m)))), max(m, 1))
     nblocks = (m + B - 1) // B
-    f, miss, pivots = 0, 0, 0
+    f, miss, pivots, shifted = 0, 0, 0, 0
     while miss < nblocks:
         if pivots >= max_pivots:
-            return F[:m].copy(), False, pivots, False, warm, pi[:n].copy()
+            return F[:m].copy(), False, pivots, False, warm, pi[:n].copy(), shifted
         i = _entering(S, D, W, F, pi, m, f, B)
         f += B
         if f >= m:
@@ -340,12 +340,13 @@ def _simplex(src, dst, cap, cost, demand, max_pivots, flow0, pred):  # pragma: n
         _cut(s, t, tree)
         _reroot(q, tree, anc)
         _hang(i, p, q, tree)
+        shifted += min(tree[2, q], n + 1 - tree[2, q])  # the nodes whose potentials _shift moves
         _shift(q, pi[p] - W[i] - pi[q] if q == D[i] else pi[p] + W[i] - pi[q], tree, pi, n)
     feasible = True
     for v in range(n):
         if F[m + v] != 0:
             feasible = False
-    return F[:m].copy(), feasible, pivots, True, warm, pi[:n] - pi[n]
+    return F[:m].copy(), feasible, pivots, True, warm, pi[:n] - pi[n], shifted
 
 
 if njit is not None:
@@ -376,7 +377,8 @@ def min_cost_flow(tails: np.ndarray, heads: np.ndarray, capacities: np.ndarray, 
     given). It changes the path, not the optimum: an order that keeps the arcs round one node together
     takes fewer pivots (the V2G flow's `_scan_order`).
 
-    ``info``: a dict to fill with how the solve went ("start", "pivots")."""
+    ``info``: a dict to fill with how the solve went ("start", "pivots", and "shifted": the nodes whose
+    potentials the pivots moved, the bulk of a large network's work)."""
     if njit is None:
         raise SolverError("the network simplex needs numba (pip install numba)")
     supplies = np.asarray(supplies, np.int64)
@@ -402,11 +404,11 @@ def min_cost_flow(tails: np.ndarray, heads: np.ndarray, capacities: np.ndarray, 
         given = np.asarray(start[1], np.int64)
         pred = np.where(given >= 0, where[np.maximum(given, 0)], -1)
         flow0 = np.asarray(start[0], np.int64)[keep]
-    got, feasible, pivots, finished, warm, pi = _simplex(tails[keep], heads[keep], caps[keep],
+    got, feasible, pivots, finished, warm, pi, shifted = _simplex(tails[keep], heads[keep], caps[keep],
                                                      np.asarray(costs, np.int64)[keep], -supplies, int(max_pivots),
                                                      flow0, pred)
     if info is not None:
-        info.update(start="given" if warm else "artificial", pivots=int(pivots))
+        info.update(start="given" if warm else "artificial", pivots=int(pivots), shifted=int(shifted))
     if not finished:
         raise SolverError(f"network simplex: stopped after {pivots} pivots (max_pivots)")
     flows[keep] = got
