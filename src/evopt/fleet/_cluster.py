@@ -21,9 +21,9 @@ log = logging.getLogger("evopt.fleet")
 #: stays at 128 KiB: every array above it (the V2G day's network: MBs) is a fresh mmap, zeroed by
 #: the kernel page by page, and unmapped when freed: V2G station-days ran slower so than in-process,
 #: with the mmap threshold fixed at 32 MiB (glibc's largest dynamic value) faster
-#: (benchmarks/bench_allocator.py prints the three settings' times and page faults). A worker's own housekeeping (the event loop's 20 ms tick, the statistical
-#: profiler, the memory monitor) takes the GIL from the task too: 16 % slower with Dask's defaults,
-#: 9-13 % without it.
+#: (benchmarks/bench_allocator.py prints the three settings' times and page faults).
+#: A worker's own housekeeping (the event loop's 20 ms tick, the statistical profiler, the memory
+#: monitor) takes the GIL from the task too: 16 % slower with Dask's defaults, 9-13 % without it.
 QUIET_WORKERS = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
                  "distributed.worker.memory.monitor-interval": "1s",
                  "distributed.admin.system-monitor.interval": "5s",

@@ -423,8 +423,8 @@ def solve_v2g_flow(layout: dict[str, np.ndarray], floor_kwh: np.ndarray, head_kw
     the network's optimum (its cost is the duals' value), else the relaxation's value was below the
     network's: its minimum cut splits merged nodes, and the relaxation is solved again from the last
     basis (``relaxations`` in the record; `_v2g_relaxed`), or past `MERGE_SHARE` the network itself
-    (``start`` in the record: "merged stations", or how the simplex started). With ``crash``, the network's simplex
-    starts from the one-way day's flow (`solve_flow`: `_v2g_start`).
+    (``start`` in the record: "merged stations", or how the simplex started). With ``crash``, the
+    network's simplex starts from the one-way day's flow (`solve_flow`: `_v2g_start`).
     ``floor_kwh``/``head_kwh`` are `v2g_limits`'s; ``base_kw`` frozen EV power (the thesis
     policy's); ``cell_cost`` and ``deferred`` as in `solve_flow`.
     """
@@ -474,9 +474,9 @@ def solve_v2g_flow(layout: dict[str, np.ndarray], floor_kwh: np.ndarray, head_kw
 
 def _v2g_relaxed(net: dict, units: np.ndarray, blocks: np.ndarray) -> tuple[np.ndarray | None, int, int, int]:
     """The network's optimum through its relaxation with merged station nodes (`_merged_stations`,
-    `_from_duals`): (flows or None, the relaxations' pivots, how many were solved, the nodes their pivots
-    shifted). Where the lifted
-    duals are not the network's, the maximum flow's minimum cut splits some merged node's steps
+    `_from_duals`): (flows or None, the relaxations' pivots, how many were solved, the nodes their
+    pivots shifted). Where the lifted duals are not the network's, the maximum flow's minimum cut
+    splits some merged node's steps
     between its sides (it cannot run along the merged nodes: their relaxation would then have had a
     better dual); each such node is split where the cut passes through it (``blocks``, each step's
     flag of starting a merged node, is updated in place) and the relaxation solved again from the
@@ -494,7 +494,9 @@ def _v2g_relaxed(net: dict, units: np.ndarray, blocks: np.ndarray) -> tuple[np.n
         pivots, solved, shifted = pivots + used, solved + 1, shifted + took["shifted"]
         if not feasible:
             break
-        flows, side = _from_duals(net, units, pi[where], base=_disaggregated(net, units, pi[where], got, run, where))
+        lifted = pi[where]
+        rc = units - lifted[net["tails"]] + lifted[net["heads"]]  # each arc's reduced cost, for both steps
+        flows, side = _from_duals(net, rc, _disaggregated(net, rc, got, run, where))
         if flows is not None:
             return flows, pivots, solved, shifted
         split = np.r_[False, side[S][1:] != side[S][:-1]] & ~blocks
@@ -562,14 +564,14 @@ def _merged_stations(net: dict, units: np.ndarray, blocks: np.ndarray) -> tuple[
     return tails[new], heads[new], np.round(caps).astype(np.int64), units[new], where, run
 
 
-def _disaggregated(net: dict, units: np.ndarray, pi: np.ndarray, got: np.ndarray, run: np.ndarray,
-                   where: np.ndarray) -> np.ndarray:
+def _disaggregated(net: dict, rc: np.ndarray, got: np.ndarray, run: np.ndarray, where: np.ndarray) -> np.ndarray:
     """The relaxation's optimal flow ``got`` (on the merged arcs; ``run``, ``where``: each arc's and node's
-    merged one) spread over the network's arcs, as far as it goes. Only the arcs at the station's step nodes differ:
-    each other arc is its own merged arc. What the relaxation sends between a merged node and another
+    merged one) spread over the network's arcs, as far as it goes. Only the arcs at the station's step
+    nodes differ: each other arc is its own merged arc. What the relaxation sends between a merged node and another
     node (the grid, a battery node, a vehicle) must then pass between that other node and the merged
     node's steps: a maximum flow, one small bipartite problem a merged node, on the arcs that
-    complementary slackness with the lifted duals ``pi`` leaves free (the others at the bound it fixes).
+    complementary slackness with the lifted duals leaves free (``rc``, each arc's reduced cost, zero;
+    the others at the bound it fixes).
     Every arc keeps its bounds and complementary slackness; if the maximum flow meets every total, the
     flow keeps every balance too and is the network's optimum. If not (the per-step capacity binds
     where a vehicle comes or goes inside a merged node: the relaxation's totals cannot be spread as
@@ -584,7 +586,7 @@ def _disaggregated(net: dict, units: np.ndarray, pi: np.ndarray, got: np.ndarray
     into = is_step[tails]  # the arc runs from a step into its other node (no arc joins two steps)
     step = np.where(into, tails, heads)
     other = np.where(into, heads, tails)
-    rc = units[at] - pi[tails] + pi[heads]
+    rc = rc[at]
     fixed = np.where(rc < 0, caps, 0)
     free = (rc == 0) & (caps > 0)
     # a node for each (other node, merged node) pair, found among the merged arcs (a merged arc's
@@ -614,11 +616,10 @@ def _disaggregated(net: dict, units: np.ndarray, pi: np.ndarray, got: np.ndarray
     return flows
 
 
-def _from_duals(net: dict, units: np.ndarray, pi: np.ndarray, base: np.ndarray | None = None
-                ) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """An optimal flow of the network from node potentials ``pi`` that are optimal for a relaxation
-    with the same value (`_merged_stations`'s, lifted): (flows, None), or (None, the source side of the
-    maximum flow's minimum cut, a mask of the nodes) if there is none. Complementary slackness fixes
+def _from_duals(net: dict, rc: np.ndarray, base: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """An optimal flow of the network from the reduced costs ``rc`` of node potentials that are optimal
+    for a relaxation with the same value (`_merged_stations`'s, lifted): (flows, None), or (None, the
+    source side of the maximum flow's minimum cut, a mask of the nodes) if there is none. Complementary slackness fixes
     every arc of non-zero reduced cost at a bound; the arcs of reduced cost zero must then carry the
     rest of the balances, a maximum flow. If they can, the flow's cost equals the potentials' dual
     value, so it is optimal; if they cannot, the relaxation's value is below the network's.
@@ -628,9 +629,8 @@ def _from_duals(net: dict, units: np.ndarray, pi: np.ndarray, base: np.ndarray |
     from ortools.graph.python import max_flow
 
     tails, heads, caps = net["tails"], net["heads"], net["caps"]
-    rc = units - pi[tails] + pi[heads]
     free = np.flatnonzero((rc == 0) & (caps > 0))
-    flows = np.where(rc < 0, caps, 0) if base is None else base.copy()
+    flows = base.copy()
     nodes = net["nodes"]
     rest = net["supply"] - np.bincount(tails, weights=flows, minlength=nodes).astype(np.int64) \
         + np.bincount(heads, weights=flows, minlength=nodes).astype(np.int64)

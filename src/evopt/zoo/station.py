@@ -282,9 +282,12 @@ def rolling_window_case(inputs: dict[str, Any], folder: Path | None = None, *, f
         path = Path(folder) / inputs["state"]
         got = pd.read_csv(path)
         row = pd.Index(v["vehicle_id"].astype(str)).get_indexer(got["vehicle_id"].astype(str))
-        if (row < 0).any() or (got["step"] >= w0).any():
-            raise InputError(f"{path}: vehicle_id {got.vehicle_id[row < 0].tolist()[:3]} not in the day, or a step "
-                             f"at or after the window's start {w0}")
+        if (row < 0).any():
+            bad = int(np.flatnonzero(row < 0)[0])
+            raise InputError(f"{path}: row {bad + 2}, vehicle_id {got.vehicle_id[bad]!r} is not a vehicle of the day")
+        if (got["step"] >= w0).any():
+            bad = int(np.flatnonzero(got["step"].to_numpy() >= w0)[0])
+            raise InputError(f"{path}: row {bad + 2}, step {got.step[bad]} is not before the window's start {w0}")
         state.ev[row, got["step"].to_numpy(int)] = got["kw"].to_numpy(float)
         return day, state, pol, w0, min(w0 + H, day.steps)
     seen = np.zeros(len(v), bool)
