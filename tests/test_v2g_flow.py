@@ -87,6 +87,59 @@ def test_the_network_simplex_is_the_exact_optimum():
     assert 10 < infeasible < 290  # both kinds are exercised
 
 
+def test_hub_potentials_change_the_work_not_the_path():
+    """The simplex holds each node's potential as its nearest hub's plus an offset (netsimplex's
+    ``hubs``). The potentials are the same integers as held plainly, so every mask of hubs takes the
+    same pivots to the same flow and duals; the optimum is OR-tools' on networks with a few nodes of
+    many arcs (the default finds them), hundreds of pivots each, most of them feasible."""
+    from ortools.graph.python import min_cost_flow as ortools_flow
+
+    rng = np.random.default_rng(23)
+    found, feasible_count = 0, 0
+    for trial in range(40):
+        n = int(rng.integers(50, 400))
+        m = int(rng.integers(2 * n, 5 * n))
+        tails, heads = rng.integers(0, n, m), rng.integers(0, n, m)
+        centre = rng.choice(n, int(rng.integers(2, 12)), replace=False)
+        near = rng.uniform(size=m) < 0.6  # most arcs touch a hub, in either direction
+        side = rng.uniform(size=m) < 0.5
+        tails = np.where(near & side, rng.choice(centre, m), tails)
+        heads = np.where(near & ~side, rng.choice(centre, m), heads)
+        heads = np.where(heads == tails, (heads + 1) % n, heads)
+        caps, costs = rng.integers(0, 30, m), rng.integers(-20, 40, m)
+        # supplies with a dear arc for each, so that most networks are feasible
+        pairs = rng.choice(n, (n // 3, 2))
+        pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+        sent = rng.integers(0, 15, len(pairs))
+        supply = np.bincount(pairs[:, 0], sent, n).astype(np.int64) - np.bincount(pairs[:, 1], sent, n).astype(np.int64)
+        if trial % 4:
+            tails, heads = np.r_[tails, pairs[:, 0]], np.r_[heads, pairs[:, 1]]
+            caps, costs = np.r_[caps, sent], np.r_[costs, np.full(len(pairs), 100)]
+        ref = ortools_flow.SimpleMinCostFlow()
+        ref.add_arcs_with_capacity_and_unit_cost(tails, heads, caps, costs)
+        ref.set_nodes_supplies(np.arange(n), supply)
+        status = ref.solve()
+        runs = []
+        for hubs in (np.zeros(n, bool), None, np.ones(n, bool), rng.uniform(size=n) < 0.3):
+            info = {}
+            flows, feasible, pivots, pi = netsimplex.min_cost_flow(tails, heads, caps, costs, supply, duals=True,
+                                                                   hubs=hubs, info=info, max_pivots=200_000)
+            runs.append((flows, feasible, pivots, pi, info))
+        plain = runs[0]
+        assert plain[4]["hubs"] == 0
+        found += runs[1][4]["hubs"] > 0
+        for flows, feasible, pivots, pi, _ in runs[1:]:
+            assert feasible == plain[1] and pivots == plain[2], trial
+            np.testing.assert_array_equal(flows, plain[0])
+            np.testing.assert_array_equal(pi, plain[3])
+        assert plain[1] == (status == ref.OPTIMAL), trial
+        if plain[1]:
+            assert int(plain[0] @ costs) == ref.optimal_cost(), trial
+        feasible_count += plain[1]
+    assert found >= 30  # the default found hubs on most networks
+    assert 20 <= feasible_count < 40  # both kinds are exercised
+
+
 def v2g_day(seed):
     """A random day (test_flow.random_day) with V2G floors, and by seed storage (lossless or with
     losses), curtailable PV, port groups, negative prices and a tight capacity."""

@@ -10,10 +10,23 @@ network instead, which follows the chains cheaply.
 The method is the textbook one (Ahuja, Magnanti and Orlin, *Network Flows*, ch. 11), with the
 choices of LEMON's ``NetworkSimplex`` and networkx's port of it: an artificial root joined to every
 node (a strongly feasible initial tree), the tree held as parent, subtree size and a depth-first
-thread, the entering arc by block search (Dantzig's rule in blocks of sqrt(arcs), blocks taken in
-turn), the leaving arc the last blocking one of the cycle (which keeps the tree strongly feasible
-and the method finite). Flows, capacities and costs are int64, so the optimum is exact: the caller
-scales its costs (`evopt.station.flow` chooses the scale).
+thread, the entering arc by block search (Dantzig's rule in blocks, taken in turn), the leaving arc
+the last blocking one of the cycle (which keeps the tree strongly feasible and the method finite).
+Flows, capacities and costs are int64, so the optimum is exact: the caller scales its costs
+(`evopt.station.flow` chooses the scale).
+
+Two choices differ from LEMON's, for networks with a few nodes of very many arcs (the V2G day's
+station steps, its grid and its shortfall, with the vehicles' chains hanging from them). After a
+pivot, the potentials of the subtree it moved change by one amount; held plainly, that is a walk over
+the smaller side of the tree, and on these networks the subtrees moved are a station node with the
+vehicles below it, whose size grows with the station. So each node's potential is held as its nearest
+hub's (an ancestor of many arcs, or the root) plus its own offset: a pivot moves the hubs in the
+subtree (found through each hub's nearest hub above) and re-offsets only the nodes whose nearest hub
+changed, those hanging from the rerooted path down to the next hubs (a few dozen). The potentials are
+the same integers, so the pivots are the same. With pivots that cheap, pricing is the bulk, and a
+block of at most `BLOCK_MAX` arcs rather than sqrt(arcs) wins (a few more pivots, each priced over
+fewer arcs). Both are measured by benchmarks/bench_netsimplex.py on the V2G day's merged relaxation
+against LEMON's choices (docs/station.md prints the recorded run).
 
 A caller that knows a good flow may give the first basis instead of the artificial one (``start``: each
 node's arc to its parent and the other arcs' flows, each at a bound); it is taken if it is a strongly
@@ -33,6 +46,14 @@ except ImportError:  # the V2G flow then is not offered (flow.v2g_available)
     njit = None
 
 _NONE = -1
+# A node of at least this many arcs is a hub (the V2G network's station steps, the grid, the
+# shortfall: hundreds of arcs, every other node at most six), at most HUB_SHARE x sqrt(nodes) of them,
+# those of most arcs (a pivot that moves hubs visits every hub once).
+HUB_DEGREE = 16
+HUB_SHARE = 2.0
+# The block search's block: sqrt(arcs), at most BLOCK_MAX arcs (the fastest of those
+# benchmarks/bench_netsimplex.py tries at 1000 and 4000 V2G vehicles).
+BLOCK_MAX = 200
 
 
 def available() -> bool:
@@ -266,6 +287,7 @@ def _reroot(q, tree, anc):  # pragma: no cover - compiled by numba
         prv[pp], nxt[last_q] = last_q, pp
         nxt[last_p], prv[qq] = qq, last_p
         last[qq] = last_p
+    return na
 
 
 def _hang(i, p, q, tree):  # pragma: no cover - compiled by numba
@@ -302,7 +324,94 @@ def _shift(q, d, tree, pi, n):  # pragma: no cover - compiled by numba
             x = nxt[x]
 
 
-def _simplex(src, dst, cap, cost, demand, max_pivots, flow0, pred):  # pragma: no cover - compiled by numba
+def _entering_hubs(S, D, W, F, PH, HR, m, f, B):  # pragma: no cover - compiled by numba
+    """`_entering` with each node's potential held as its hub's (``PH``) plus its own offset (`_hub_update`)."""
+    best, bi = 0, -1
+    for r in range(B):
+        k = f + r
+        if k >= m:
+            k -= m
+        u, v = S[k], D[k]
+        c = W[k] - PH[HR[u, 0]] - HR[u, 1] + PH[HR[v, 0]] + HR[v, 1]
+        if F[k] != 0:
+            c = -c
+        if c < best:
+            best, bi = c, k
+    return bi
+
+
+def _hub_init(tree, pi, hix, HR, PH, hp, n):  # pragma: no cover - compiled by numba
+    """Each node's hub (itself if it is one, else its nearest hub ancestor; by index, ``hix``) and its
+    offset from the potentials ``pi``, and each hub's nearest hub above (``hp``), walking the tree in
+    thread order (parents before children)."""
+    parent, nxt = tree[0], tree[3]
+    x = n
+    while True:
+        u = parent[x]
+        if hix[x] >= 0:
+            HR[x, 0], HR[x, 1], PH[hix[x]] = hix[x], 0, pi[x]
+            hp[hix[x]] = -1 if u < 0 else (hix[u] if hix[u] >= 0 else HR[u, 0])
+        else:
+            h = hix[u] if hix[u] >= 0 else HR[u, 0]
+            HR[x, 0], HR[x, 1] = h, pi[x] - PH[h]
+        x = nxt[x]
+        if x == n:
+            break
+
+
+def _hub_update(p, d, tree, anc, na, hix, HR, PH, hp, top, memo, val, epoch):  # pragma: no cover - compiled by numba
+    """Potentials of the subtree hung below p (rooted at anc[0], down the rerooted path anc[:na]) by d,
+    each node's potential being its hub's ``PH`` plus its offset ``HR[., 1]``: the hubs in the subtree
+    move by d, and only the nodes whose nearest hub changes (the path's nodes that are not hubs and
+    what hangs below them down to the next hubs) get new hubs and offsets. The hubs whose nearest hub
+    above changes are among the path's and those hanging from these nodes (``hp``); the subtree's
+    topmost hubs are marked, and every hub below one of them moves. Returns the nodes touched."""
+    nxt, last = tree[3], tree[5]
+    touched, found = 0, False
+    up = hix[p] if hix[p] >= 0 else HR[p, 0]  # the hub above the path's top node (outside the subtree)
+    inside = False
+    for r in range(na):
+        y = anc[r]
+        if hix[y] >= 0:
+            hp[hix[y]] = up
+            if not inside:
+                top[hix[y]], found = epoch, True
+            up, inside = hix[y], True
+            continue
+        # y and what hangs below it down to the next hubs: their hub is `up`
+        below = anc[r + 1] if r + 1 < na else -1
+        x, end = y, nxt[last[y]]
+        while x != end:
+            if x != y and (x == below or hix[x] >= 0):
+                if x != below:
+                    hp[hix[x]] = up
+                    if not inside:
+                        top[hix[x]], found = epoch, True
+                x = nxt[last[x]]
+                continue
+            old = PH[HR[x, 0]] + HR[x, 1]
+            HR[x, 0] = up
+            HR[x, 1] = old - PH[up] + (0 if inside else d)
+            touched += 1
+            x = nxt[x]
+    if found:  # every hub below a topmost one moves by d: up the hubs' tree to a mark or the root
+        H = hp.shape[0]
+        for h in range(H):
+            x = h
+            while x >= 0 and top[x] != epoch and memo[x] != epoch:
+                x = hp[x]
+            res = False if x < 0 else (top[x] == epoch or val[x])
+            x = h
+            while x >= 0 and top[x] != epoch and memo[x] != epoch:
+                memo[x], val[x] = epoch, res
+                x = hp[x]
+            if res:
+                PH[h] += d
+        touched += H
+    return touched
+
+
+def _simplex(src, dst, cap, cost, demand, max_pivots, flow0, pred, hub, block):  # pragma: no cover - compiled by numba
     n, m = demand.shape[0], src.shape[0]
     warm = pred.shape[0] == n
     if warm:
@@ -311,13 +420,27 @@ def _simplex(src, dst, cap, cost, demand, max_pivots, flow0, pred):  # pragma: n
         S, D, C, W, F, pi, tree = _init_tree(src, dst, cap, cost, demand)
     Wn, We, Rn, Re, anc = (np.empty(n + 2, np.int32), np.empty(n + 2, np.int32), np.empty(n + 2, np.int32),
                            np.empty(n + 2, np.int32), np.empty(n + 2, np.int32))
-    B = min(max(10, int(np.ceil(np.sqrt(m)))), max(m, 1))
+    H = 0
+    hix = np.full(n + 1, -1, np.int32)  # each hub's index among the hubs, -1 elsewhere
+    for v in range(n + 1):
+        if hub[v]:
+            hix[v] = H
+            H += 1
+    use_hubs = H > 1  # the root and at least one node of the network
+    HR, PH, hp = np.zeros((n + 1, 2), np.int64), np.zeros(H, np.int64), np.full(H, -1, np.int64)
+    top, memo, val = np.full(H, -1, np.int64), np.full(H, -1, np.int64), np.zeros(H, np.bool_)
+    if use_hubs:
+        _hub_init(tree, pi, hix, HR, PH, hp, n)
+    B = min(max(10, int(np.ceil(np.sqrt(m)))), block, max(m, 1))
     nblocks = (m + B - 1) // B
     f, miss, pivots, shifted = 0, 0, 0, 0
     while miss < nblocks:
         if pivots >= max_pivots:
-            return F[:m].copy(), False, pivots, False, warm, pi[:n].copy(), shifted
-        i = _entering(S, D, W, F, pi, m, f, B)
+            break
+        if use_hubs:
+            i = _entering_hubs(S, D, W, F, PH, HR, m, f, B)
+        else:
+            i = _entering(S, D, W, F, pi, m, f, B)
         f += B
         if f >= m:
             f -= m
@@ -337,22 +460,35 @@ def _simplex(src, dst, cap, cost, demand, max_pivots, flow0, pred):  # pragma: n
             s, t = t, s
         if ipos > jpos:
             p, q = q, p
+        if use_hubs:
+            pp, pq = PH[HR[p, 0]] + HR[p, 1], PH[HR[q, 0]] + HR[q, 1]
+        else:
+            pp, pq = pi[p], pi[q]
+        d = pp - W[i] - pq if q == D[i] else pp + W[i] - pq
         _cut(s, t, tree)
-        _reroot(q, tree, anc)
+        na = _reroot(q, tree, anc)
         _hang(i, p, q, tree)
-        shifted += min(tree[2, q], n + 1 - tree[2, q])  # the nodes whose potentials _shift moves
-        _shift(q, pi[p] - W[i] - pi[q] if q == D[i] else pi[p] + W[i] - pi[q], tree, pi, n)
+        if use_hubs:
+            shifted += _hub_update(p, d, tree, anc, na, hix, HR, PH, hp, top, memo, val, pivots)
+        else:
+            shifted += min(tree[2, q], n + 1 - tree[2, q])  # the nodes whose potentials _shift moves
+            _shift(q, d, tree, pi, n)
+    if use_hubs:
+        for v in range(n + 1):
+            pi[v] = PH[HR[v, 0]] + HR[v, 1]
+    finished = pivots < max_pivots or miss >= nblocks
     feasible = True
     for v in range(n):
         if F[m + v] != 0:
             feasible = False
-    return F[:m].copy(), feasible, pivots, True, warm, pi[:n] - pi[n], shifted
+    return F[:m].copy(), feasible, pivots, finished, warm, pi[:n] - pi[n], shifted
 
 
 if njit is not None:
-    _init_tree, _entering, _cycle, _leave_and_augment, _cut, _reroot, _hang, _shift = (
+    _init_tree, _entering, _cycle, _leave_and_augment, _cut, _reroot, _hang, _shift, _entering_hubs = (
         njit(cache=True, inline="always")(fn) for fn in (_init_tree, _entering, _cycle, _leave_and_augment, _cut,
-                                                          _reroot, _hang, _shift))
+                                                          _reroot, _hang, _shift, _entering_hubs))
+    _hub_init, _hub_update = njit(cache=True)(_hub_init), njit(cache=True)(_hub_update)
     _init_given = njit(cache=True)(_init_given)
     _simplex = njit(cache=True)(_simplex)
 
@@ -360,7 +496,8 @@ if njit is not None:
 def min_cost_flow(tails: np.ndarray, heads: np.ndarray, capacities: np.ndarray, costs: np.ndarray,
                   supplies: np.ndarray, *, max_pivots: int = 1 << 62,
                   start: tuple[np.ndarray, np.ndarray] | None = None, duals: bool = False,
-                  scan: np.ndarray | None = None, info: dict | None = None) -> tuple:
+                  scan: np.ndarray | None = None, info: dict | None = None,
+                  hubs: np.ndarray | None = None) -> tuple:
     """The minimum-cost flow of a network: arcs ``tails`` -> ``heads`` with integer ``capacities`` and
     integer unit ``costs``, node ``supplies`` (positive: sent, negative: received; they sum to zero).
     Returns (flow per arc, feasible, pivots). Arcs of capacity 0 and self-loops carry nothing.
@@ -377,8 +514,11 @@ def min_cost_flow(tails: np.ndarray, heads: np.ndarray, capacities: np.ndarray, 
     given). It changes the path, not the optimum: an order that keeps the arcs round one node together
     takes fewer pivots (the V2G flow's `_scan_order`).
 
-    ``info``: a dict to fill with how the solve went ("start", "pivots", and "shifted": the nodes whose
-    potentials the pivots moved, the bulk of a large network's work)."""
+    ``hubs``: which nodes hold their potential for the nodes below them in the tree (a mask; default:
+    the nodes of at least `HUB_DEGREE` arcs, `_hubs`). It changes the work, not the path.
+
+    ``info``: a dict to fill with how the solve went ("start", "pivots", "hubs", and "shifted": the
+    nodes whose potentials the pivots' updates touched)."""
     if njit is None:
         raise SolverError("the network simplex needs numba (pip install numba)")
     supplies = np.asarray(supplies, np.int64)
@@ -404,17 +544,33 @@ def min_cost_flow(tails: np.ndarray, heads: np.ndarray, capacities: np.ndarray, 
         given = np.asarray(start[1], np.int64)
         pred = np.where(given >= 0, where[np.maximum(given, 0)], -1)
         flow0 = np.asarray(start[0], np.int64)[keep]
+    hub = _hubs(tails[keep], heads[keep], len(supplies)) if hubs is None else np.r_[np.asarray(hubs, bool), True]
     got, feasible, pivots, finished, warm, pi, shifted = _simplex(tails[keep], heads[keep], caps[keep],
                                                      np.asarray(costs, np.int64)[keep], -supplies, int(max_pivots),
-                                                     flow0, pred)
+                                                     flow0, pred, hub, BLOCK_MAX)
     if info is not None:
-        info.update(start="given" if warm else "artificial", pivots=int(pivots), shifted=int(shifted))
+        info.update(start="given" if warm else "artificial", pivots=int(pivots), shifted=int(shifted),
+                    hubs=int(hub.sum()) - 1)
     if not finished:
         raise SolverError(f"network simplex: stopped after {pivots} pivots (max_pivots)")
     flows[keep] = got
     if duals:
         return flows, bool(feasible), int(pivots), pi
     return flows, bool(feasible), int(pivots)
+
+
+def _hubs(tails: np.ndarray, heads: np.ndarray, n: int) -> np.ndarray:
+    """The default hubs (a mask over the nodes and the root, which is one): the nodes of at least
+    `HUB_DEGREE` arcs, the HUB_SHARE x sqrt(n) of most arcs if there are more."""
+    deg = np.bincount(tails, minlength=n) + np.bincount(heads, minlength=n)
+    cand = np.flatnonzero(deg >= HUB_DEGREE)
+    limit = max(64, int(HUB_SHARE * np.sqrt(n)))
+    if len(cand) > limit:
+        cand = cand[np.argsort(-deg[cand], kind="stable")[:limit]]
+    hub = np.zeros(n + 1, np.bool_)
+    hub[cand] = True
+    hub[n] = True
+    return hub
 
 
 def warm() -> None:
