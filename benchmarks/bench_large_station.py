@@ -10,13 +10,15 @@
   rounds and relaxations solved, beside the same day from the artificial start (no merged stations, no crash start; up to
   ``--cold-max``).
   Targets: 1000 <= 5 s, 4000 <= 20 s, n^1.2.
+- ``--job growth``: the V2G day's growth exponent between 1000 and 4000 vehicles on ``--seeds`` days of the
+  generator (each size the median of ``--repeats`` runs), with its mean, spread and range.
 - ``--job mpc``: the default MPC (26 windows), plain and with V2G, with the LP path's time for the
   smallest size. Targets: 4000 vehicles <= 5 s; with V2G 1000 <= 5 s.
 
 Every row checks that the optima agree (1e-6 relative). ``--record PATH`` writes the rows as JSON
 (docs/_measured/large_station*.json are what docs/station.md shows).
 
-Run: python benchmarks/bench_large_station.py [--job plain|v2g|mpc] [--sizes ...] [--record PATH]
+Run: python benchmarks/bench_large_station.py [--job plain|v2g|growth|mpc] [--sizes ...] [--record PATH]
 """
 
 from __future__ import annotations
@@ -143,6 +145,32 @@ def bench_v2g(args) -> list[dict]:
     return rows
 
 
+def bench_growth(args) -> list[dict]:
+    """The growth exponent of the offline V2G day between the two sizes (the first and last of
+    ``--sizes``; default 1000 and 4000) on ``--seeds`` days of the generator, each size's time the median
+    of ``--repeats`` runs, the sizes in turn (so the machine's drift falls on both)."""
+    small, large = (args.sizes[0], args.sizes[-1]) if len(args.sizes) > 1 else (1000, 4000)
+    rows = []
+    print(f"{'seed':>4s} {str(small) + ' s':>8s} {str(large) + ' s':>8s} {'growth':>7s}")
+    for seed in range(args.seeds):
+        days = {n: synthetic_station_day(f"large-{n}", n, seed=seed) for n in (small, large)}
+        runs = {small: [], large: []}
+        for _ in range(args.repeats):
+            for n, sd in days.items():
+                start = time.perf_counter()
+                schedule_day(sd.station, sd.vehicles, sd.series, policy="offline", v2g=True, progress=False)
+                runs[n].append(time.perf_counter() - start)
+        t_small, t_large = float(np.median(runs[small])), float(np.median(runs[large]))
+        k = float(np.log(t_large / t_small) / np.log(large / small))
+        rows.append({"seed": seed, "small": small, "large": large, "small_s": t_small, "large_s": t_large,
+                     "exponent": k, "small_runs_s": runs[small], "large_runs_s": runs[large]})
+        print(f"{seed:4d} {t_small:8.2f} {t_large:8.2f} {'n^' + format(k, '.2f'):>7s}")
+    ks = np.array([r["exponent"] for r in rows])
+    print(f"growth {small} -> {large} over {len(ks)} seeds: n^{ks.mean():.2f} +- {ks.std(ddof=1) if len(ks) > 1 else 0:.2f} "
+          f"(n^{ks.min():.2f} - n^{ks.max():.2f}); no worse than n^1.2 on {int((ks <= 1.2).sum())} of {len(ks)}")
+    return rows
+
+
 def bench_mpc(args) -> list[dict]:
     rows = []
     for v2g in (False, True):
@@ -187,7 +215,9 @@ def _warm_up() -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--job", choices=["plain", "v2g", "mpc"], default="plain", help="which day (default plain)")
+    parser.add_argument("--job", choices=["plain", "v2g", "mpc", "growth"], default="plain",
+                        help="which day (default plain; growth: the V2G day's growth over --seeds days)")
+    parser.add_argument("--seeds", type=int, default=10, help="growth: the generator's days (default 10)")
     parser.add_argument("--sizes", type=int, nargs="+", default=None,
                         help="vehicles (default 500-4000; v2g and mpc: 300-4000)")
     parser.add_argument("--ipm", action="store_true", help="also time the direct model by HiGHS's IPM without crossover")
@@ -201,9 +231,9 @@ def main() -> None:
     parser.add_argument("--record", type=Path, default=None, help="write the rows as JSON")
     args = parser.parse_args()
     if args.sizes is None:
-        args.sizes = [500, 1000, 2000, 4000] if args.job == "plain" else [300, 1000, 2000, 4000]
+        args.sizes = {"plain": [500, 1000, 2000, 4000], "growth": [1000, 4000]}.get(args.job, [300, 1000, 2000, 4000])
     _warm_up()
-    rows = {"plain": bench_plain, "v2g": bench_v2g, "mpc": bench_mpc}[args.job](args)
+    rows = {"plain": bench_plain, "v2g": bench_v2g, "mpc": bench_mpc, "growth": bench_growth}[args.job](args)
     if args.record is not None:
         record(args.record, {"benchmark": f"benchmarks/bench_large_station.py --job {args.job}", "rows": rows})
 

@@ -639,8 +639,11 @@ def _from_duals(net: dict, rc: np.ndarray, base: np.ndarray) -> tuple[np.ndarray
     give, take = np.flatnonzero(rest > 0), np.flatnonzero(rest < 0)
     source, sink = nodes, nodes + 1
     solver = max_flow.SimpleMaxFlow()
-    up = solver.add_arcs_with_capacity(tails[free], heads[free], caps[free] - flows[free])
-    back = solver.add_arcs_with_capacity(heads[free], tails[free], flows[free])
+    # the residual arcs that can carry something (about 0.6 of them at 4000 V2G vehicles)
+    room, held = caps[free] - flows[free], flows[free]
+    fwd, rev = free[room > 0], free[held > 0]
+    up = solver.add_arcs_with_capacity(tails[fwd], heads[fwd], room[room > 0])
+    back = solver.add_arcs_with_capacity(heads[rev], tails[rev], held[held > 0])
     solver.add_arcs_with_capacity(np.full(len(give), source), give, rest[give])
     solver.add_arcs_with_capacity(take, np.full(len(take), sink), -rest[take])
     if solver.solve(source, sink) != solver.OPTIMAL:
@@ -649,7 +652,8 @@ def _from_duals(net: dict, rc: np.ndarray, base: np.ndarray) -> tuple[np.ndarray
         side = np.zeros(nodes + 2, bool)
         side[np.asarray(solver.get_source_side_min_cut(), np.int64)] = True
         return None, side
-    flows[free] += solver.flows(up) - solver.flows(back)
+    flows[fwd] += solver.flows(up)
+    flows[rev] -= solver.flows(back)
     return flows, None
 
 
