@@ -50,7 +50,7 @@ P, SH = 0, m  # columns: EV cells, shortfalls
 nx = m + n
 cost = np.zeros(nx)
 cost[P:P + m] = dt * price[[k for _, k in cells]]
-lower = np.array([-slot_kw if v2g_kwh[i] > 0 else 0.0 for i, _ in cells])
+lower = np.full(m, -slot_kw)  # a V2G day: every vehicle may discharge, down to v2g_kwh below its arrival
 bounds = [(float(lo), slot_kw) for lo in lower] + [(0.0, float(d)) for d in demand]
 A_eq = sp.lil_matrix((n, nx))
 for j, (i, k) in enumerate(cells):
