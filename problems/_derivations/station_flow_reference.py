@@ -19,6 +19,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linprog
 
+from _station_csv import write_day
+
 HERE = Path(__file__).resolve().parents[1] / "station_flow_v2g_lossy_storage_direct"
 rng = np.random.default_rng(23)
 T, dt = 72, 5 / 60  # 6 hours of 5-minute steps
@@ -36,14 +38,7 @@ S_E, S_P, S_MIN, S_MAX, S_0, ETA = 80.0, 30.0, 8.0, 72.0, 40.0, 0.92
 t0 = np.datetime64("2025-01-31T09:00")
 stamp = lambda k: str(t0 + np.timedelta64(int(5 * k), "m")).replace("T", " ")  # noqa: E731
 if __name__ == "__main__":
-    with open(HERE / "series.csv", "w") as fh:
-        fh.write("time,price_per_kwh,load_kw,pv_kw\n")
-        for k in range(T):
-            fh.write(f"{stamp(k)},{float(price[k])!r},{float(load[k])!r},{float(pv[k])!r}\n")
-    with open(HERE / "vehicles.csv", "w") as fh:
-        fh.write("vehicle_id,arrival,departure,energy_kwh,v2g_kwh\n")
-        for i in range(n):
-            fh.write(f"ev{i},{stamp(first[i])},{stamp(end[i])},{float(demand[i])!r},{float(v2g_kwh[i])!r}\n")
+    write_day(HERE, stamp, price, first, end, demand, v2g_kwh, load, pv)
 
 cells = [(i, k) for i in range(n) for k in range(first[i], end[i])]
 m = len(cells)

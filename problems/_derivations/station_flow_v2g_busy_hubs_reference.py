@@ -25,6 +25,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linprog
 
+from _station_csv import write_day
+
 HERE = Path(__file__).resolve().parents[1] / "station_flow_v2g_busy_hubs_direct"
 rng = np.random.default_rng(2312)
 T, dt = 360, 1 / 60  # six hours of one-minute steps
@@ -40,15 +42,7 @@ cap = 0.15 * n * slot_kw
 t0 = np.datetime64("2025-03-04T12:00")
 stamp = lambda k: str(t0 + np.timedelta64(int(k), "m")).replace("T", " ")  # noqa: E731
 if __name__ == "__main__":
-    HERE.mkdir(exist_ok=True)
-    with open(HERE / "series.csv", "w") as fh:
-        fh.write("time,price_per_kwh,load_kw,pv_kw\n")
-        for k in range(T):
-            fh.write(f"{stamp(k)},{float(price[k])!r},0.0,0.0\n")
-    with open(HERE / "vehicles.csv", "w") as fh:
-        fh.write("vehicle_id,arrival,departure,energy_kwh,v2g_kwh\n")
-        for i in range(n):
-            fh.write(f"ev{i},{stamp(first[i])},{stamp(end[i])},{float(demand[i])!r},{float(v2g_kwh[i])!r}\n")
+    write_day(HERE, stamp, price, first, end, demand, v2g_kwh)
 
 # columns: power p per cell, energy e per cell (after it), shortfall per vehicle
 stay = end - first

@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import linprog
 
+from _station_csv import write_day
+
 HERE = Path(__file__).resolve().parents[1] / "station_lp_random_direct"
 rng = np.random.default_rng(7)
 T, dt = 36, 5 / 60  # 3 hours of 5-minute steps
@@ -29,14 +31,7 @@ S_E, S_P, S_MIN, S_MAX, S_0 = 60.0, 20.0, 6.0, 54.0, 30.0
 
 t0 = np.datetime64("2025-01-31T09:00")
 stamp = lambda k: str(t0 + np.timedelta64(int(5 * k), "m")).replace("T", " ")
-with open(HERE / "series.csv", "w") as fh:
-    fh.write("time,price_per_kwh,load_kw,pv_kw\n")
-    for k in range(T):
-        fh.write(f"{stamp(k)},{float(price[k])!r},{float(load[k])!r},{float(pv[k])!r}\n")
-with open(HERE / "vehicles.csv", "w") as fh:
-    fh.write("vehicle_id,arrival,departure,energy_kwh,v2g_kwh\n")
-    for i in range(n):
-        fh.write(f"ev{i},{stamp(first[i])},{stamp(end[i])},{float(demand[i])!r},{float(floor[i])!r}\n")
+write_day(HERE, stamp, price, first, end, demand, floor, load, pv)
 
 cells = [(i, k) for i in range(n) for k in range(first[i], end[i])]
 m = len(cells)
