@@ -1,6 +1,6 @@
 """The network simplex's own choices (issue 23): hub potentials and the block search's block, on the
-V2G day's merged relaxation (the first network `solve_v2g_flow` gives the simplex on the large-station
-benchmark's day: one-minute grid 09:00-22:00, binding capacity).
+V2G day's merged relaxation (the first network `solve_v2g_flow` gives the simplex) on the thesis day with
+V2G and on the large-station benchmark's days (one-minute grid 09:00-22:00, binding capacity).
 
 For each size, the same network is solved with each choice in turn, ``--repeats`` rounds (so the
 machine's drift falls on all of them), and the median time printed beside the pivots, the nodes the
@@ -25,8 +25,11 @@ from evopt.fleet import synthetic_station_day
 from evopt.station import netsimplex
 
 
-def relaxation(n: int) -> dict:
-    """The arguments of the day's first simplex solve (its merged relaxation), caught on the way."""
+def relaxation(n: int | None) -> dict:
+    """The arguments of the day's first simplex solve (its merged relaxation), caught on the way: the
+    large-station day of n vehicles, or (None) the thesis day with V2G (Table 4.3, test 3)."""
+    import evopt
+
     plain, caught = netsimplex.min_cost_flow, []
 
     def spy(*args, **kwargs):
@@ -36,8 +39,13 @@ def relaxation(n: int) -> dict:
 
     netsimplex.min_cost_flow = spy
     try:
-        sd = synthetic_station_day(f"large-{n}", n, seed=0)
-        schedule_day(sd.station, sd.vehicles, sd.series, policy="offline", v2g=True, progress=False)
+        if n is None:
+            sc = evopt.thesis_day()
+            schedule_day(sc.station, sc.vehicles, sc.series, policy="offline", v2g=True, horizon=sc.horizon,
+                         restart=sc.restart, progress=False)
+        else:
+            sd = synthetic_station_day(f"large-{n}", n, seed=0)
+            schedule_day(sd.station, sd.vehicles, sd.series, policy="offline", v2g=True, progress=False)
     finally:
         netsimplex.min_cost_flow = plain
     (tails, heads, caps, costs, supply), kwargs = caught[0]
@@ -57,8 +65,9 @@ def main() -> None:
     choices = [("plain", 0)] + [(h, b) for h in ("plain", "hubs") for b in args.blocks]  # 0: sqrt(arcs)
     rows = []
     try:
-        for n in args.sizes:
+        for n in [None] + args.sizes:  # the thesis day first
             net = relaxation(n)
+            day = "thesis day" if n is None else f"{n} vehicles"
             nodes, arcs = len(net["supply"]), len(net["tails"])
             runs = {c: [] for c in choices}
             for _ in range(args.repeats):
@@ -73,8 +82,8 @@ def main() -> None:
                     runs[(hubs, block)].append((time.perf_counter() - start, info, cost))
             base = float(np.median([r[0] for r in runs[("plain", 0)]]))
             costs = {r[2] for rs in runs.values() for r in rs}
-            assert len(costs) == 1, f"{n} vehicles: the choices' optima differ: {costs}"
-            print(f"{n} vehicles: {nodes} nodes, {arcs} arcs "
+            assert len(costs) == 1, f"{day}: the choices' optima differ: {costs}"
+            print(f"{day}: {nodes} nodes, {arcs} arcs "
                   f"(median of {args.repeats}; ratio to plain, sqrt(arcs))")
             print(f"  {'potentials':>10s} {'block':>6s} {'s':>7s} {'ratio':>6s} {'pivots':>8s} "
                   f"{'touched/pivot':>13s} {'hubs':>5s}")
@@ -84,7 +93,7 @@ def main() -> None:
                 label = str(block) if block else f"{int(np.ceil(np.sqrt(arcs)))}*"
                 print(f"  {hubs:>10s} {label:>6s} {med:7.3f} {med / base:6.2f} {info['pivots']:8d} "
                       f"{info['shifted'] / max(info['pivots'], 1):13.0f} {info['hubs']:5d}")
-                rows.append({"vehicles": n, "nodes": nodes, "arcs": arcs, "potentials": hubs,
+                rows.append({"day": day, "vehicles": n, "nodes": nodes, "arcs": arcs, "potentials": hubs,
                              "block": block or int(np.ceil(np.sqrt(arcs))), "seconds": med, "ratio": med / base,
                              "runs_s": [r[0] for r in rs], "pivots": info["pivots"], "touched": info["shifted"],
                              "hubs": info["hubs"], "default": hubs == "hubs" and block == keep})
