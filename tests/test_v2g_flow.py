@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 import evopt
+from evopt.errors import SolverError
 from evopt.station import flow, netsimplex
 from evopt.station import schedule as engine
 from evopt.station.builders import EVFleet
@@ -137,6 +138,8 @@ def test_hub_potentials_change_the_work_not_the_path():
             assert int(plain[0] @ costs) == ref.optimal_cost(), trial
         feasible_count += plain[1]
     assert found >= 30  # the default found hubs on most networks
+    with pytest.raises(SolverError, match="hubs has shape"):  # a mask of the wrong length is refused
+        netsimplex.min_cost_flow(tails, heads, caps, costs, supply, hubs=np.ones(n + 1, bool))
     assert 20 <= feasible_count < 40  # both kinds are exercised
 
 

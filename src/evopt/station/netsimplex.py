@@ -24,8 +24,8 @@ hub's (an ancestor of many arcs, or the root) plus its own offset: a pivot moves
 subtree (found through each hub's nearest hub above) and re-offsets only the nodes whose nearest hub
 changed, those hanging from the rerooted path down to the next hubs (a few dozen). The potentials are
 the same integers, so the pivots are the same. With pivots that cheap, pricing is the bulk, and a
-block of at most `BLOCK_MAX` arcs rather than sqrt(arcs) wins (a few more pivots, each priced over
-fewer arcs). Both are measured by benchmarks/bench_netsimplex.py on the V2G day's merged relaxation
+block of at most `BLOCK_MAX` arcs rather than sqrt(arcs) wins on large days (a few more pivots, each
+priced over fewer arcs). Both are measured by benchmarks/bench_netsimplex.py on the V2G day's merged relaxation
 against LEMON's choices (docs/station.md prints the recorded run).
 
 A caller that knows a good flow may give the first basis instead of the artificial one (``start``: each
@@ -47,12 +47,13 @@ except ImportError:  # the V2G flow then is not offered (flow.v2g_available)
 
 _NONE = -1
 # A node of at least this many arcs is a hub (the V2G network's station steps, the grid, the
-# shortfall: hundreds of arcs, every other node at most six), at most HUB_SHARE x sqrt(nodes) of them,
-# those of most arcs (a pivot that moves hubs visits every hub once).
+# shortfall: hundreds of arcs, every other node at most six), at most max(64, HUB_SHARE x sqrt(nodes))
+# of them, those of most arcs (a pivot that moves hubs visits every hub once).
 HUB_DEGREE = 16
 HUB_SHARE = 2.0
 # The block search's block: sqrt(arcs), at most BLOCK_MAX arcs (the fastest of those
-# benchmarks/bench_netsimplex.py tries at 1000 and 4000 V2G vehicles).
+# benchmarks/bench_netsimplex.py tries on the 1000- and 4000-vehicle V2G days; on the thesis day,
+# sqrt(arcs) is faster: docs/station.md prints both).
 BLOCK_MAX = 200
 
 
@@ -427,7 +428,8 @@ def _simplex(src, dst, cap, cost, demand, max_pivots, flow0, pred, hub, block): 
             hix[v] = H
             H += 1
     use_hubs = H > 1  # the root and at least one node of the network
-    HR, PH, hp = np.zeros((n + 1, 2), np.int64), np.zeros(H, np.int64), np.full(H, -1, np.int64)
+    HR = np.zeros((n + 1 if use_hubs else 1, 2), np.int64)  # each node's hub and offset
+    PH, hp = np.zeros(H, np.int64), np.full(H, -1, np.int64)
     top, memo, val = np.full(H, -1, np.int64), np.full(H, -1, np.int64), np.zeros(H, np.bool_)
     if use_hubs:
         _hub_init(tree, pi, hix, HR, PH, hp, n)
@@ -544,6 +546,8 @@ def min_cost_flow(tails: np.ndarray, heads: np.ndarray, capacities: np.ndarray, 
         given = np.asarray(start[1], np.int64)
         pred = np.where(given >= 0, where[np.maximum(given, 0)], -1)
         flow0 = np.asarray(start[0], np.int64)[keep]
+    if hubs is not None and np.shape(hubs) != (len(supplies),):
+        raise SolverError(f"network simplex: hubs has shape {np.shape(hubs)}, not one flag a node ({len(supplies)})")
     hub = _hubs(tails[keep], heads[keep], len(supplies)) if hubs is None else np.r_[np.asarray(hubs, bool), True]
     got, feasible, pivots, finished, warm, pi, shifted = _simplex(tails[keep], heads[keep], caps[keep],
                                                      np.asarray(costs, np.int64)[keep], -supplies, int(max_pivots),
@@ -561,7 +565,7 @@ def min_cost_flow(tails: np.ndarray, heads: np.ndarray, capacities: np.ndarray, 
 
 def _hubs(tails: np.ndarray, heads: np.ndarray, n: int) -> np.ndarray:
     """The default hubs (a mask over the nodes and the root, which is one): the nodes of at least
-    `HUB_DEGREE` arcs, the HUB_SHARE x sqrt(n) of most arcs if there are more."""
+    `HUB_DEGREE` arcs, the max(64, HUB_SHARE x sqrt(n)) of most arcs if there are more."""
     deg = np.bincount(tails, minlength=n) + np.bincount(heads, minlength=n)
     cand = np.flatnonzero(deg >= HUB_DEGREE)
     limit = max(64, int(HUB_SHARE * np.sqrt(n)))
